@@ -1,0 +1,119 @@
+"""The state box X, the action disk U and the histogram of the swarm (SPEC "Spaces").
+
+Shapes: positions ``[B, N, D]`` (D = 2, or 3 where cheap), moves ``[B, N, D]``.
+Bins are numbered row-major over the axes, ``b = ix * G + iy`` in 2-D, which is
+the order of ``numpy.histogram2d(x, y, ...)[0].ravel()``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import torch
+
+from .errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Space:
+    """Box ``X = [low, high]`` (per axis), disk ``U`` of radius ``u_max``, ``bins`` per axis.
+
+    Defaults are the paper's: X = [-2, 2]^2, u_max = 0.2, 6 x 6 bins.
+    """
+
+    low: tuple[float, ...] = (-2.0, -2.0)
+    high: tuple[float, ...] = (2.0, 2.0)
+    u_max: float = 0.2
+    bins: int = 6
+
+    def __post_init__(self):
+        object.__setattr__(self, "low", tuple(float(v) for v in self.low))
+        object.__setattr__(self, "high", tuple(float(v) for v in self.high))
+        if len(self.low) not in (2, 3) or len(self.high) != len(self.low):
+            raise ConfigError("space.low/high", (self.low, self.high),
+                              "two lists of equal length 2 or 3")
+        if any(h <= l for l, h in zip(self.low, self.high)):
+            raise ConfigError("space.high", self.high, f"each entry greater than space.low {self.low}")
+        if not (isinstance(self.u_max, (int, float)) and self.u_max > 0):
+            raise ConfigError("space.u_max", self.u_max, "a number > 0")
+        if not (isinstance(self.bins, int) and not isinstance(self.bins, bool) and self.bins >= 1):
+            raise ConfigError("space.bins", self.bins, "an integer >= 1")
+
+    @property
+    def dim(self) -> int:
+        return len(self.low)
+
+    @property
+    def num_bins(self) -> int:
+        """M = bins ** dim (36 for the paper)."""
+        return self.bins ** self.dim
+
+    @property
+    def widths(self) -> tuple[float, ...]:
+        return tuple((h - l) / self.bins for l, h in zip(self.low, self.high))
+
+    def bounds(self, like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        lo = torch.tensor(self.low, dtype=like.dtype, device=like.device)
+        hi = torch.tensor(self.high, dtype=like.dtype, device=like.device)
+        return lo, hi
+
+    def clip(self, x: torch.Tensor) -> torch.Tensor:
+        """Positions clipped into X, componentwise."""
+        lo, hi = self.bounds(x)
+        return torch.maximum(torch.minimum(x, hi), lo)
+
+    def project(self, u: torch.Tensor) -> torch.Tensor:
+        """Radial projection onto U: ``u * min(1, u_max / |u|)`` (u = 0 stays 0)."""
+        return project_disk(u, self.u_max)
+
+    def bin_index(self, x: torch.Tensor) -> torch.Tensor:
+        """Bin of each point, ``[..., D] -> [...]`` int64. Points outside X are
+        clipped first; a point on an upper edge belongs to the last bin."""
+        lo, hi = self.bounds(x)
+        g = self.bins
+        rel = (self.clip(x) - lo) / (hi - lo) * g
+        idx = torch.clamp(torch.floor(rel).to(torch.int64), 0, g - 1)
+        flat = idx[..., 0]
+        for k in range(1, self.dim):
+            flat = flat * g + idx[..., k]
+        return flat
+
+    def bin_centers(self, dtype=torch.float64, device=None) -> torch.Tensor:
+        """Centres of the bins in bin order, ``[M, D]``."""
+        axes = [torch.linspace(l + w / 2, h - w / 2, self.bins, dtype=dtype, device=device)
+                for l, h, w in zip(self.low, self.high, self.widths)]
+        grid = torch.meshgrid(*axes, indexing="ij")
+        return torch.stack([g.reshape(-1) for g in grid], dim=-1)
+
+    def histogram(self, x: torch.Tensor, weights: torch.Tensor | None = None,
+                  normalise: bool = True) -> torch.Tensor:
+        """Histogram ``[B, M]`` of points ``[B, N, D]``.
+
+        Without weights, entries are fractions of the N points (they sum to 1).
+        With ``weights [B, N]`` the weighted counts, divided by N when ``normalise``.
+        """
+        return histogram_of_bins(self.bin_index(x), self.num_bins, weights, normalise, x.dtype)
+
+    def uniform(self, u01: torch.Tensor) -> torch.Tensor:
+        """Map uniforms in [0, 1)^D to points of X."""
+        lo, hi = self.bounds(u01)
+        return lo + (hi - lo) * u01
+
+
+def histogram_of_bins(bins: torch.Tensor, num_bins: int, weights: torch.Tensor | None = None,
+                      normalise: bool = True, dtype=torch.float64) -> torch.Tensor:
+    """Histogram ``[B, M]`` from bin indices ``[B, N]`` (one scatter over the batch)."""
+    B, N = bins.shape
+    offset = torch.arange(B, device=bins.device)[:, None] * num_bins
+    w = torch.ones((B, N), dtype=dtype, device=bins.device) if weights is None else weights.to(dtype)
+    h = torch.zeros(B * num_bins, dtype=dtype, device=bins.device)
+    h.index_add_(0, (bins + offset).reshape(-1), w.reshape(-1))
+    h = h.reshape(B, num_bins)
+    return h / N if normalise and N > 0 else h
+
+
+def project_disk(u: torch.Tensor, radius: float) -> torch.Tensor:
+    """Radial projection of vectors ``[..., D]`` onto the closed disk of ``radius``."""
+    norm = torch.linalg.vector_norm(u, dim=-1, keepdim=True)
+    scale = torch.clamp(radius / torch.clamp(norm, min=1e-300), max=1.0)
+    return u * scale
