@@ -170,3 +170,27 @@ def offending(pos, min_d2, out):
                 bad = True
                 break
         out[b, i] = bad
+
+
+_G = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+
+
+@nb.njit(inline="always", **_OPTS)
+def _mix(z):
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+@nb.njit(**_OPTS)   # serial: it runs between torch ops, and numba's thread pool
+def uniform_bits(keys, out):  # would compete with torch's for the cores
+    """out[b, j] = (mix(keys[b] + (j + 1) G) >> 11) * 2^-53 (the torch path of
+    :func:`drake_mfc.rng.uniform`, fused; uint64 arithmetic wraps by definition)."""
+    B, n = out.shape
+    scale = 2.0 ** -53
+    for b in range(B):
+        for j in range(n):
+            z = _mix(keys[b] + np.uint64(j + 1) * _G)
+            out[b, j] = np.float64(z >> np.uint64(11)) * scale

@@ -55,7 +55,8 @@ class Stream(enum.IntEnum):
     TARGET = 5          # target samples of mu* (formation, moving Gaussian)
     TASK = 6            # task arrivals (count and locations)
     CONTROLLER = 7      # built-in controllers that randomise (``random``)
-    OPEN_LOOP = 8       # the large-swarm rollout that fixes open-loop decision rules
+    TARGET_COMPONENT = 9  # which mixture component each target sample comes from
+    TASK_LOCATION = 10  # where arriving tasks appear
 
 
 def _srl(z: torch.Tensor, k: int) -> torch.Tensor:
@@ -94,9 +95,21 @@ def uniform(seeds: torch.Tensor, stream: int, step, shape: Sequence[int],
             dtype=torch.float64) -> torch.Tensor:
     """Uniform draws in [0, 1), shape ``[B, *shape]``."""
     n = math.prod(shape)
-    b = bits(keys(seeds, stream, step), n)
-    u = _srl(b, 11).to(dtype) * (2.0 ** -53)
+    k = keys(seeds, stream, step)
+    if k.device.type == "cpu":
+        from . import _kernels  # fused kernel, bit-identical to the torch path below
+
+        u = torch.empty((k.shape[0], n), dtype=torch.float64)
+        _kernels.uniform_bits(k.numpy().view("uint64"), u.numpy())
+        u = u.to(dtype)
+    else:
+        u = uniform_from_bits(bits(k, n), dtype)
     return u.reshape(seeds.shape[0], *shape)
+
+
+def uniform_from_bits(b: torch.Tensor, dtype=torch.float64) -> torch.Tensor:
+    """The top 53 bits of each word as a float in [0, 1)."""
+    return _srl(b, 11).to(dtype) * (2.0 ** -53)
 
 
 def normal(seeds: torch.Tensor, stream: int, step, shape: Sequence[int],

@@ -78,7 +78,7 @@ def gaussian_moves(means: torch.Tensor, variances: torch.Tensor, z: torch.Tensor
 
 
 def draw_moves(rules: DecisionRules, positions: torch.Tensor, seeds: torch.Tensor,
-               step, space: Space) -> torch.Tensor:
+               step, space: Space, bins: torch.Tensor | None = None) -> torch.Tensor:
     """Every agent's move drawn from the rule of its bin: ``[B, N, D]``.
 
     The standard normals come from stream MOVE at ``step``, element ``(i, k)``
@@ -87,8 +87,9 @@ def draw_moves(rules: DecisionRules, positions: torch.Tensor, seeds: torch.Tenso
     B, N, D = positions.shape
     bins = space.bin_index(positions)                                     # [B, N]
     idx = bins[..., None].expand(B, N, D)
-    mu = torch.gather(rules.means, 1, idx)
-    var = torch.gather(rules.variances, 1, idx)
+    means, variances = rules.means.expand(B, -1, -1), rules.variances.expand(B, -1, -1)
+    mu = torch.gather(means, 1, idx)
+    var = torch.gather(variances, 1, idx)
     z = rng.normal(seeds, rng.Stream.MOVE, step, (N, D), dtype=positions.dtype)
     return gaussian_moves(mu, var, z, space)
 
@@ -98,6 +99,7 @@ def draw_agent_moves(raw_agents: torch.Tensor, seeds: torch.Tensor, step, space:
     """MARL view: each agent's own raw Gaussian parameters ``[B, N, 2D]`` -> moves
     ``[B, N, D]``, with the same affine map and the same MOVE stream as the MFC view."""
     B, N, _ = raw_agents.shape
+    D = space.dim
     mu, var = raw_to_gaussian(raw_agents, space, v_scale, v_min)
     z = rng.normal(seeds, rng.Stream.MOVE, step, (N, D), dtype=raw_agents.dtype)
     return gaussian_moves(mu, var, z, space)

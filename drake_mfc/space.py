@@ -27,14 +27,18 @@ class Space:
     bins: int = 6
 
     def __post_init__(self):
-        object.__setattr__(self, "low", tuple(float(v) for v in self.low))
-        object.__setattr__(self, "high", tuple(float(v) for v in self.high))
+        for name in ("low", "high"):
+            v = getattr(self, name)
+            if not (isinstance(v, (list, tuple)) and all(
+                    isinstance(e, (int, float)) and not isinstance(e, bool) and math.isfinite(e) for e in v)):
+                raise ConfigError(f"space.{name}", v, "a list of 2 or 3 finite numbers")
+            object.__setattr__(self, name, tuple(float(e) for e in v))
         if len(self.low) not in (2, 3) or len(self.high) != len(self.low):
             raise ConfigError("space.low/high", (self.low, self.high),
                               "two lists of equal length 2 or 3")
         if any(h <= l for l, h in zip(self.low, self.high)):
             raise ConfigError("space.high", self.high, f"each entry greater than space.low {self.low}")
-        if not (isinstance(self.u_max, (int, float)) and self.u_max > 0):
+        if isinstance(self.u_max, bool) or not (isinstance(self.u_max, (int, float)) and self.u_max > 0):
             raise ConfigError("space.u_max", self.u_max, "a number > 0")
         if not (isinstance(self.bins, int) and not isinstance(self.bins, bool) and self.bins >= 1):
             raise ConfigError("space.bins", self.bins, "an integer >= 1")
@@ -60,7 +64,7 @@ class Space:
     def clip(self, x: torch.Tensor) -> torch.Tensor:
         """Positions clipped into X, componentwise."""
         lo, hi = self.bounds(x)
-        return torch.maximum(torch.minimum(x, hi), lo)
+        return torch.clamp(x, min=lo, max=hi)
 
     def project(self, u: torch.Tensor) -> torch.Tensor:
         """Radial projection onto U: ``u * min(1, u_max / |u|)`` (u = 0 stays 0)."""
@@ -71,8 +75,8 @@ class Space:
         clipped first; a point on an upper edge belongs to the last bin."""
         lo, hi = self.bounds(x)
         g = self.bins
-        rel = (self.clip(x) - lo) / (hi - lo) * g
-        idx = torch.clamp(torch.floor(rel).to(torch.int64), 0, g - 1)
+        # clamping the cell index is the same as clipping the point into X first
+        idx = torch.clamp(torch.floor((x - lo) * (g / (hi - lo))), 0, g - 1).to(torch.int64)
         flat = idx[..., 0]
         for k in range(1, self.dim):
             flat = flat * g + idx[..., k]

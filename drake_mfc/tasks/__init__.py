@@ -1,0 +1,5 @@
+"""The four tasks of SPEC, registered by name (see :mod:`.base`)."""
+from .base import StepResult, Task, TaskState, make_task, register, task_names
+from . import aggregation, formation, moving_gaussian, task_allocation  # noqa: F401  (registration)
+
+__all__ = ["StepResult", "Task", "TaskState", "make_task", "register", "task_names"]
