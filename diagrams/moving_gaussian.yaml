@@ -1,0 +1,26 @@
+# drake-mfc scenario: moving_gaussian (SPEC task). Every key is documented in drake_mfc/scenario.py.
+task: moving_gaussian
+agents: 300
+seed: 0
+policy: oracle
+control: closed_loop
+avoidance:
+  enabled: false
+  c_rep: 0.01
+  gain: 1.5
+  range: 1.0
+  substeps: 100
+  dt: 2.0
+  init_min_distance: 0.1
+noise:
+  std: [0.0, 0.0]
+space:
+  low: [-2.0, -2.0]
+  high: [2.0, 2.0]
+  u_max: 0.2
+  bins: 6
+task_params:
+  radius: 1.0
+  variance: 0.05
+  period: 50.0
+  target_samples: 300

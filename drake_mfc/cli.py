@@ -1,0 +1,129 @@
+"""The ``drake-mfc`` command line.
+
+    drake-mfc evaluate diagrams/formation.yaml --policy oracle --episodes 100 --out runs/formation
+
+Each subcommand is a small function over a validated :class:`Scenario`; library
+errors become one line on stderr and exit code 2, never a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import yaml
+
+from .errors import DrakeMfcError
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{v} is not allowed; give an integer >= 1")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{v} is not allowed; give an integer >= 0")
+    return v
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} is not allowed; give a finite number >= 0")
+    return v
+
+
+def _run_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file, e.g. diagrams/formation.yaml")
+    p.add_argument("--policy", metavar="P",
+                   help="built-in controller (zero, random, oracle); default: the scenario's policy")
+    p.add_argument("--agents", type=_positive_int, metavar="N", help="swarm size (default: the scenario's)")
+    p.add_argument("--episodes", type=_positive_int, default=100, metavar="K",
+                   help="number of episodes; episode k uses seed S+k (default: 100)")
+    p.add_argument("--seed", type=_nonneg_int, metavar="S", help="seed of episode 0 (default: the scenario's)")
+    p.add_argument("--c-rep", type=_nonneg_float, metavar="C",
+                   help="switch potential-field collision avoidance on with repulsion coefficient C")
+    p.add_argument("--no-avoidance", action="store_true", help="switch collision avoidance off")
+    p.add_argument("--open-loop", action="store_true",
+                   help="decentralised open-loop control with decision rules fixed by one large-swarm rollout")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _scenario(args):
+    from .scenario import Scenario
+
+    if args.c_rep is not None and args.no_avoidance:
+        raise DrakeMfcError("--c-rep and --no-avoidance contradict each other; give one of them")
+    s = Scenario.load(args.scenario)
+    return s.with_options(agents=args.agents, seed=args.seed, policy=args.policy, c_rep=args.c_rep,
+                          open_loop=True if args.open_loop else None,
+                          avoidance=False if args.no_avoidance else None)
+
+
+def cmd_evaluate(args) -> int:
+    from .evaluate import evaluate
+    from .io import atomic_open, write_figure, write_json, write_npz
+    from .plots import snapshots
+
+    s = _scenario(args)
+    out = Path(args.out or Path("runs") / (s.name or s.task))
+    res = evaluate(s, episodes=args.episodes, progress=not args.quiet)
+    m = res.metrics()
+    write_json(out / "metrics.json", m)
+    write_npz(out / "rollout.npz", res.rollout)
+    with atomic_open(out / "scenario.yaml", "w") as f:
+        yaml.safe_dump(s.to_dict(), f, sort_keys=False)
+    write_figure(out / "snapshots.png", snapshots(
+        res.rollout, s.space, f"{s.name or s.task}: {s.policy}, N = {s.agents}, episode 0 (seed {s.seed})"))
+    r = m["return"]
+    md = m["min_distance"]
+    print(f"{s.name or s.task}: policy {s.policy}, N = {s.agents}, {m['episodes']} episodes, "
+          f"{'open' if s.open_loop else 'closed'} loop, c_rep = {s.c_rep}")
+    print(f"return {r['mean']:.4f} +- {r['ci95']:.4f} (95% CI), std {r['std']:.4f}")
+    print(f"min inter-agent distance: mean {md['mean']:.4f}, min {md['min']:.4f}")
+    print(f"wrote {out}/metrics.json, rollout.npz, snapshots.png, scenario.yaml")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="drake-mfc",
+        description="Learned mean-field control of robot swarms: evaluate controllers on swarm scenarios.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    e = sub.add_parser("evaluate", help="run episodes on the fast batched environment",
+                       description="Run K episodes of a policy on the batched swarm environment and write "
+                                   "DIR/metrics.json, DIR/rollout.npz (episode 0), DIR/snapshots.png and the "
+                                   "resolved DIR/scenario.yaml.")
+    _run_options(e)
+    e.set_defaults(func=cmd_evaluate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except DrakeMfcError as e:
+        print(f"drake-mfc: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("drake-mfc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

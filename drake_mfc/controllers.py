@@ -1,0 +1,215 @@
+"""Built-in controllers, registered by name and usable wherever a policy is.
+
+- ``zero``: every agent stays put (decision rules with zero mean and zero
+  variance, so the moves are exactly 0 and open-loop use works).
+- ``random``: uniformly random raw decision rules, ``a ~ U[-1, 1]^(M*2D)``
+  each epoch, from stream CONTROLLER.
+- ``oracle``: a centralised controller with full information (positions,
+  task state, epoch), the reference that learned policies are scored
+  against. It acts with per-agent moves, so it has no decision rules and
+  cannot run open loop. Per task:
+
+  * aggregation: every agent moves straight towards the current centroid at
+    full speed (stopping on it); at the last epoch nobody moves, since a move
+    then costs 0.3 |u| and its benefit would come after the episode.
+  * formation: a fixed quantisation of mu* (N points: each component gets
+    its share of agents, placed on a sunflower spiral at the radial
+    quantiles of its Gaussian) is assigned to the agents by an exact
+    optimal-transport assignment at t = 0; agents then fly straight at full
+    speed. Straight moves towards assigned targets keep an optimal plan
+    optimal (each matched cost drops by the distance flown, no other pairing
+    can drop more), so the plan is never recomputed.
+  * task allocation: every agent flies at full speed to the nearest active
+    task and sits on it (all placements of agents on distinct tasks process
+    the same total, so the nearest task minimises the time lost travelling);
+    with no task active it flies towards the centre of X, the point closest on
+    average to the next uniformly placed arrival.
+  * moving Gaussian: the quantisation of N(0, variance I) translated to the
+    next centre c_{t+1} is assigned to the agents by an exact assignment
+    (recomputed while some agent is still more than one move away from its
+    target), and every agent flies straight to its target.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import numpy as np
+import torch
+
+from . import rng, transport
+from .env import Action, Moves, SwarmEnv
+from .errors import PolicyError
+from .rules import DecisionRules
+from .space import project_disk
+
+_CONTROLLERS: dict[str, type["Controller"]] = {}
+_ORACLES: dict[str, type["_OraclePart"]] = {}
+
+
+def register(cls):
+    _CONTROLLERS[cls.name] = cls
+    return cls
+
+
+def controller_names() -> list[str]:
+    return sorted(_CONTROLLERS)
+
+
+def make_controller(name: str, env: SwarmEnv) -> "Controller":
+    """Built-in controller ``name`` for the environment's scenario."""
+    if name not in _CONTROLLERS:
+        raise PolicyError(f"unknown controller {name!r}; built-in controllers: {', '.join(controller_names())}")
+    return _CONTROLLERS[name](env)
+
+
+class Controller:
+    """``reset(env)`` at the start of an episode batch, ``act(env)`` once per epoch."""
+
+    name = ""
+    #: whether act() returns DecisionRules (needed for open-loop control)
+    has_decision_rules = True
+
+    def __init__(self, env: SwarmEnv):
+        self.space = env.space
+        self.scenario = env.scenario
+
+    def reset(self, env: SwarmEnv) -> None:
+        pass
+
+    def act(self, env: SwarmEnv) -> Action:
+        raise NotImplementedError
+
+
+@register
+class Zero(Controller):
+    name = "zero"
+
+    def act(self, env):
+        z = torch.zeros((env.batch_size, self.space.num_bins, self.space.dim), dtype=env.dtype)
+        return DecisionRules(z, z.clone())
+
+
+@register
+class Random(Controller):
+    name = "random"
+
+    def act(self, env):
+        n = DecisionRules.raw_size(self.space)
+        u = rng.uniform(env.seeds, rng.Stream.CONTROLLER, env.t, (n,), dtype=env.dtype)
+        return DecisionRules.from_raw(2.0 * u - 1.0, self.space)
+
+
+@register
+class Oracle(Controller):
+    name = "oracle"
+    has_decision_rules = False
+
+    def __init__(self, env):
+        super().__init__(env)
+        if env.space.dim != 2:
+            raise PolicyError("the oracle controllers are written for 2-D spaces")
+        self.part = _ORACLES[env.task.name](env)
+
+    def reset(self, env):
+        self.part.reset(env)
+
+    def act(self, env):
+        return Moves(self.part.act(env))
+
+
+def oracle_for(task: str) -> Callable:
+    def deco(cls):
+        _ORACLES[task] = cls
+        return cls
+    return deco
+
+
+class _OraclePart:
+    def __init__(self, env: SwarmEnv):
+        self.space, self.task = env.space, env.task
+
+    def reset(self, env: SwarmEnv) -> None:
+        pass
+
+    def act(self, env: SwarmEnv) -> torch.Tensor:
+        raise NotImplementedError
+
+
+def towards(positions: torch.Tensor, goals: torch.Tensor, u_max: float) -> torch.Tensor:
+    """Straight moves at full speed towards ``goals``, stopping on them."""
+    return project_disk(goals - positions, u_max)
+
+
+def gaussian_quantisation(n: int, mean, variance: float) -> np.ndarray:
+    """``n`` points representing N(mean, variance I) in 2-D: a sunflower spiral
+    whose k-th point sits at the radial quantile (k + 1/2)/n of the Gaussian."""
+    k = np.arange(n)
+    r = np.sqrt(-2.0 * variance * np.log1p(-(k + 0.5) / n))
+    a = k * math.pi * (3.0 - math.sqrt(5.0))
+    return np.asarray(mean, dtype=np.float64) + np.stack((r * np.cos(a), r * np.sin(a)), axis=1)
+
+
+def mixture_quantisation(n: int, means, weights, variance: float) -> np.ndarray:
+    """``n`` points for a Gaussian mixture: largest-remainder shares per component."""
+    w = np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    share = np.floor(w * n).astype(int)
+    for i in np.argsort(-(w * n - share))[: n - share.sum()]:
+        share[i] += 1
+    return np.concatenate([gaussian_quantisation(s, m, variance) for s, m in zip(share, means) if s > 0])
+
+
+@oracle_for("aggregation")
+class _Aggregation(_OraclePart):
+    def act(self, env):
+        x = env.positions
+        if env.t >= env.horizon - 1:
+            return torch.zeros_like(x)
+        return towards(x, x.mean(dim=1, keepdim=True).expand_as(x), self.space.u_max)
+
+
+@oracle_for("formation")
+class _Formation(_OraclePart):
+    def reset(self, env):
+        q = self.space.clip(torch.from_numpy(mixture_quantisation(
+            env.agents, self.task.means, self.task.weights, self.task.variance)).to(env.dtype))
+        x = env.positions.cpu().numpy()
+        self.goals = torch.stack([q[transport.assignment(x[b], q.numpy())] for b in range(env.batch_size)])
+
+    def act(self, env):
+        return towards(env.positions, self.goals, self.space.u_max)
+
+
+@oracle_for("task_allocation")
+class _TaskAllocation(_OraclePart):
+    def act(self, env):
+        x = env.positions
+        tasks = env.task_state["tasks"]
+        active = tasks[..., 3] > 0                                         # [B, K]
+        d = torch.cdist(x, tasks[..., :2])                                 # [B, N, K]
+        d = d.masked_fill(~active[:, None, :], math.inf)
+        nearest = d.argmin(dim=2)                                          # [B, N]
+        goal = torch.gather(tasks[..., :2], 1, nearest[..., None].expand(-1, -1, 2))
+        lo, hi = self.space.bounds(x)
+        centre = ((lo + hi) / 2).expand_as(x)
+        goal = torch.where(active.any(dim=1)[:, None, None], goal, centre)
+        return towards(x, goal, self.space.u_max)
+
+
+@oracle_for("moving_gaussian")
+class _MovingGaussian(_OraclePart):
+    def reset(self, env):
+        self.shape = torch.from_numpy(gaussian_quantisation(env.agents, (0.0, 0.0), self.task.variance)).to(env.dtype)
+        self.perm: list[np.ndarray | None] = [None] * env.batch_size
+
+    def act(self, env):
+        x = env.positions
+        q = self.space.clip(self.shape + self.task.center(env.t + 1, 2, env.dtype))
+        goals = []
+        for b in range(env.batch_size):
+            p = self.perm[b]
+            if p is None or float(torch.linalg.vector_norm(q[p] - x[b], dim=1).max()) > self.space.u_max:
+                p = self.perm[b] = transport.assignment(x[b].numpy(), q.numpy())
+            goals.append(q[p])
+        return towards(x, torch.stack(goals), self.space.u_max)

@@ -1,0 +1,136 @@
+"""Batched evaluation of a policy or built-in controller on a scenario.
+
+Episode k uses seed ``seed + k``. Episodes run in batches on :class:`SwarmEnv`;
+because every random number is keyed by the episode's seed, the results do not
+depend on the batch size. Episode 0 is recorded as a rollout.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from .controllers import Controller, controller_names, make_controller
+from .env import SwarmEnv
+from .errors import PolicyError
+from .rules import DecisionRules
+from .scenario import Scenario
+
+
+@dataclass
+class EvalResult:
+    scenario: Scenario
+    policy: str
+    returns: np.ndarray                  # [K] undiscounted episode returns
+    min_distances: np.ndarray            # [K] minimal inter-agent distance per episode
+    rollout: dict[str, np.ndarray] = field(default_factory=dict)   # episode 0
+
+    @property
+    def episodes(self) -> int:
+        return int(self.returns.shape[0])
+
+    def metrics(self) -> dict:
+        """The metrics.json document (DESIGN.md). ``std`` is the sample standard
+        deviation (ddof = 1; 0 for one episode), ``ci95 = 1.96 std / sqrt(K)``."""
+        k = self.episodes
+        std = float(np.std(self.returns, ddof=1)) if k > 1 else 0.0
+        md = self.min_distances
+        return {
+            "scenario": self.scenario.name or self.scenario.task,
+            "policy": self.policy,
+            "agents": self.scenario.agents,
+            "episodes": k,
+            "seed": self.scenario.seed,
+            "open_loop": self.scenario.open_loop,
+            "c_rep": self.scenario.c_rep,
+            "return": {"mean": float(np.mean(self.returns)), "ci95": 1.96 * std / math.sqrt(k),
+                       "std": std, "per_episode": [float(r) for r in self.returns]},
+            "min_distance": {"mean": float(np.mean(md)), "min": float(np.min(md))},
+        }
+
+
+class OpenLoop(Controller):
+    """Decentralised open-loop control: the decision rules h_0, h_1, ... fixed
+    beforehand; every agent draws from h_t at its own position only."""
+
+    name = "open_loop"
+
+    def __init__(self, env: SwarmEnv, rules: list[DecisionRules]):
+        super().__init__(env)
+        self.rules = rules
+
+    def act(self, env):
+        return self.rules[env.t]
+
+
+def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
+    """A built-in controller by name (policy files come with the training module)."""
+    if policy in controller_names():
+        return make_controller(policy, env)
+    p = Path(policy)
+    if not p.exists():
+        raise PolicyError(f"policy {policy!r} is neither a built-in controller "
+                          f"({', '.join(controller_names())}) nor an existing file")
+    raise PolicyError(f"policy file {str(p)!r}: loading trained policy files is not supported in this "
+                      f"version; use a built-in controller ({', '.join(controller_names())})")
+
+
+def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:
+    """Roll the policy out once on a large swarm (``scenario.open_loop_agents``,
+    no avoidance, seed ``-(seed + 1)`` so it shares no numbers with the
+    evaluated episodes) and record its decision rules h_0 .. h_{T-1}."""
+    env = SwarmEnv(scenario, agents=scenario.open_loop_agents, avoidance=False)
+    ctl = resolve_controller(policy, env)
+    if not ctl.has_decision_rules:
+        raise PolicyError(f"controller {policy!r} acts with per-agent moves and has no decision rules, "
+                          "so it cannot run open loop; use a policy or the zero/random controllers")
+    env.reset([-(scenario.seed + 1)])
+    ctl.reset(env)
+    rules = []
+    for _ in range(env.horizon):
+        r = ctl.act(env)
+        rules.append(DecisionRules(r.means.clone(), r.variances.clone()))
+        env.step(r, need_reward=False)
+    return rules
+
+
+def evaluate(scenario: Scenario, episodes: int = 10, batch_size: int = 32,
+             progress: bool = True) -> EvalResult:
+    """Run ``episodes`` episodes of ``scenario.policy`` (seeds ``scenario.seed + k``)."""
+    env = SwarmEnv(scenario, track_min_distance=True)
+    rules = open_loop_rules(scenario, scenario.policy) if scenario.open_loop else None
+    ctl = OpenLoop(env, rules) if rules is not None else resolve_controller(scenario.policy, env)
+    T = env.horizon
+    returns, mins = [], []
+    rollout: dict[str, list] = {}
+    bar = tqdm(total=episodes * T, desc=f"evaluate {scenario.name or scenario.task}", unit="epoch",
+               disable=None if progress else True, leave=False, mininterval=1.0)
+    try:
+        for start in range(0, episodes, batch_size):
+            seeds = [scenario.seed + k for k in range(start, min(episodes, start + batch_size))]
+            env.reset(seeds)
+            ctl.reset(env)
+            total = torch.zeros(len(seeds), dtype=torch.float64)
+            first = start == 0
+            if first:
+                rollout = {"positions": [env.positions[0].clone()], "moves": [], "rewards": []}
+            for _ in range(T):
+                out = env.step(ctl.act(env))
+                total += out.reward
+                if first:
+                    rollout["positions"].append(env.positions[0].clone())
+                    rollout["moves"].append(out.moves[0].clone())
+                    rollout["rewards"].append(out.reward[0].clone())
+                    for key, val in out.record.items():
+                        rollout.setdefault(key, []).append(val[0].clone())
+                bar.update(len(seeds))
+            returns.append(total.numpy())
+            mins.append(env.min_distance.numpy())
+    finally:
+        bar.close()
+    arrays = {k: torch.stack(v).numpy() for k, v in rollout.items()}
+    return EvalResult(scenario, scenario.policy, np.concatenate(returns), np.concatenate(mins), arrays)
