@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
 import torch
 
 from .errors import ConfigError
@@ -73,14 +74,22 @@ class Space:
     def bin_index(self, x: torch.Tensor) -> torch.Tensor:
         """Bin of each point, ``[..., D] -> [...]`` int64. Points outside X are
         clipped first; a point on an upper edge belongs to the last bin."""
-        lo, hi = self.bounds(x)
         g = self.bins
-        # clamping the cell index is the same as clipping the point into X first
-        idx = torch.clamp(torch.floor((x - lo) * (g / (hi - lo))), 0, g - 1).to(torch.int64)
+        # numpy.histogram's left-closed bins on numpy.linspace edges; bucketizing on
+        # the inner edges also sends points outside X to the first or last bin
+        idx = torch.stack([torch.bucketize(x[..., k].contiguous(), self._inner_edges(k, x), right=True)
+                           for k in range(self.dim)], dim=-1)
         flat = idx[..., 0]
         for k in range(1, self.dim):
             flat = flat * g + idx[..., k]
         return flat
+
+    def edges(self, axis: int) -> np.ndarray:
+        """Bin edges of one axis, ``numpy.linspace(low, high, bins + 1)``."""
+        return np.linspace(self.low[axis], self.high[axis], self.bins + 1)
+
+    def _inner_edges(self, axis: int, like: torch.Tensor) -> torch.Tensor:
+        return torch.as_tensor(self.edges(axis)[1:-1], dtype=like.dtype, device=like.device)
 
     def bin_centers(self, dtype=torch.float64, device=None) -> torch.Tensor:
         """Centres of the bins in bin order, ``[M, D]``."""

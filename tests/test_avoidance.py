@@ -1,0 +1,96 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from drake_mfc import dynamics, rng
+from drake_mfc.avoidance import (Avoidance, fly_epoch, min_distance, repulsion, resample_initial,
+                                 velocities, velocity_reference)
+from drake_mfc.space import Space
+
+SP = Space()
+
+
+def test_pair_force_formula_antisymmetric_and_zero_beyond_range():
+    xi, xj = torch.tensor([0.3, 0.0]), torch.tensor([0.0, 0.4])
+    d = 0.5
+    expected = (1 / d - 1) * (xi - xj) / d ** 3
+    assert torch.allclose(repulsion(xi, xj), expected)
+    assert torch.allclose(repulsion(xi, xj), -repulsion(xj, xi))
+    assert torch.equal(repulsion(torch.tensor([0.0, 0.0]), torch.tensor([1.01, 0.0])), torch.zeros(2))
+    assert torch.allclose(repulsion(torch.tensor([0.0, 0.0]), torch.tensor([1.0, 0.0])), torch.zeros(2))
+    assert torch.equal(repulsion(xi, xi), torch.zeros(2))
+
+
+def test_velocity_of_a_pair_by_hand():
+    av = Avoidance(c_rep=0.2)
+    x = torch.tensor([[[0.0, 0.0], [0.5, 0.0]]])
+    tgt = torch.tensor([[[0.1, 0.0], [0.5, 0.0]]])
+    v, d2 = velocities(x, tgt, av, SP)
+    rep = (1 / 0.5 - 1) / 0.5 ** 2           # 4
+    assert torch.allclose(v[0, 0], torch.tensor([1.5 * (0.1 - 0.2 * rep), 0.0]))
+    assert torch.allclose(v[0, 1], torch.tensor([1.5 * 0.2 * rep, 0.0]))
+    assert float(d2[0]) == pytest.approx(0.25)
+    # the repulsive parts sum to zero (antisymmetry) when nobody is attracted
+    v, _ = velocities(x, x, av, SP)
+    assert torch.allclose(v.sum(dim=1), torch.zeros(1, 2), atol=1e-12)
+
+
+@pytest.mark.parametrize("search", ["brute", "cells"])
+def test_kernels_match_torch_reference(search):
+    av = Avoidance(c_rep=0.05, neighbor_search=search)
+    x = SP.uniform(rng.uniform(rng.as_seeds([1, 2, 3]), 1, 0, (200, 2)))
+    tgt = x + 0.1
+    v, d2 = velocities(x, tgt, av, SP)
+    vr, dr = velocity_reference(x, tgt, av)
+    assert torch.allclose(v, vr, rtol=1e-9, atol=1e-9)
+    assert torch.allclose(d2, dr)
+
+
+def test_substeps_converge_and_clip():
+    av = Avoidance(c_rep=0.0)
+    x = torch.tensor([[[0.0, 0.0], [1.9, 1.9]]])
+    tgt = torch.tensor([[[0.2, 0.0], [2.0, 2.0]]])
+    y, dmin = fly_epoch(x, tgt, av, SP)
+    gap = (1 - 1.5 * 0.02) ** 100          # closed form of 100 Euler steps
+    assert torch.allclose(y[0, 0], torch.tensor([0.2 * (1 - gap), 0.0]))
+    assert float(y.max()) <= 2.0
+
+
+def test_repulsion_keeps_agents_apart():
+    x = torch.tensor([[[-0.3, 0.0], [0.3, 0.0]]])
+    tgt = torch.tensor([[[0.3, 0.0], [-0.3, 0.0]]])     # head-on swap
+    _, d_free = fly_epoch(x, tgt, Avoidance(c_rep=0.0), SP)
+    _, d_rep = fly_epoch(x, tgt, Avoidance(c_rep=0.05), SP)
+    assert float(d_rep) > float(d_free) + 0.1
+
+
+def test_min_distance_exact():
+    x = torch.tensor([[[0.0, 0.0], [3.0, 4.0], [0.0, 0.5]]])
+    assert float(min_distance(x)[0]) == pytest.approx(0.5)
+    assert math.isinf(float(min_distance(x[:, :1])[0]))
+
+
+def test_resampling_reaches_min_distance_and_is_batch_independent():
+    seeds = rng.as_seeds([0, 1, 2, 3])
+    x = dynamics.initial_positions(seeds, 300, SP, Avoidance())
+    assert float(min_distance(x).min()) > 0.1
+    alone = dynamics.initial_positions(seeds[2:3], 300, SP, Avoidance())
+    assert torch.equal(alone[0], x[2])
+    raw = dynamics.initial_positions(seeds, 300, SP)
+    moved = (x != raw).any(dim=-1).sum(dim=1)
+    assert 0 < int(moved.max()) < 150        # only the offending agents were redrawn
+
+
+def test_resampling_impossible_says_so():
+    from drake_mfc.errors import ResamplingError
+    with pytest.raises(ResamplingError, match="init_min_distance"):
+        resample_initial(SP.uniform(torch.rand(1, 3000, 2)), rng.as_seeds([0]), SP, 0.2, max_rounds=5)
+
+
+def test_large_swarm_memory_is_linear():
+    # 20,000 agents: a dense pair matrix would need 20000^2 * 8 B = 3.2 GB per coordinate
+    x = SP.uniform(rng.uniform(rng.as_seeds([4]), 1, 0, (20000, 2)))
+    v, d2 = velocities(x, x, Avoidance(), SP)
+    assert torch.isfinite(v).all() and float(d2[0]) < 1e-3

@@ -1,0 +1,135 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from drake_mfc.cli import main
+from drake_mfc.controllers import controller_names
+from drake_mfc.tasks import task_names
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def scenario_file(tmp_path, base, **over):
+    data = yaml.safe_load((ROOT / "diagrams" / f"{base}.yaml").read_text())
+    data.update({"agents": 12, "steps": 6}, **over)
+    p = tmp_path / f"{base}.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+@pytest.mark.parametrize("task", task_names())
+def test_shipped_scenarios_load(task):
+    from drake_mfc.scenario import Scenario
+    s = Scenario.load(ROOT / "diagrams" / f"{task}.yaml")
+    assert s.task == task and s.agents == 300
+
+
+@pytest.mark.parametrize("task", task_names())
+@pytest.mark.parametrize("policy", controller_names())
+def test_evaluate_every_task_and_controller(tmp_path, task, policy):
+    out = tmp_path / "out"
+    rc = main(["evaluate", str(scenario_file(tmp_path, task)), "--policy", policy, "--episodes", "3",
+               "--seed", "5", "--out", str(out), "--quiet"])
+    assert rc == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m) == {"scenario", "policy", "agents", "episodes", "seed", "open_loop", "c_rep", "return",
+                      "min_distance"}
+    assert m["policy"] == policy and m["agents"] == 12 and m["episodes"] == 3 and m["seed"] == 5
+    assert m["c_rep"] is None and m["open_loop"] is False
+    r = m["return"]
+    assert len(r["per_episode"]) == 3 and r["mean"] == pytest.approx(np.mean(r["per_episode"]))
+    assert r["ci95"] == pytest.approx(1.96 * r["std"] / np.sqrt(3))
+    z = np.load(out / "rollout.npz")
+    assert z["positions"].shape == (7, 12, 2) and z["moves"].shape == (6, 12, 2) and z["rewards"].shape == (6,)
+    assert z["rewards"].sum() == pytest.approx(r["per_episode"][0])
+    if task in ("formation", "moving_gaussian"):
+        assert z["target_samples"].shape == (6, 300, 2)
+    if task == "task_allocation":
+        assert z["tasks"].shape == (6, 5, 4)
+    assert (out / "snapshots.png").stat().st_size > 1000
+
+
+def test_evaluate_batch_size_does_not_change_results(tmp_path):
+    from drake_mfc.evaluate import evaluate
+    from drake_mfc.scenario import Scenario
+    s = Scenario.load(scenario_file(tmp_path, "formation")).with_options(policy="random")
+    a = evaluate(s, episodes=5, batch_size=5, progress=False)
+    b = evaluate(s, episodes=5, batch_size=2, progress=False)
+    assert np.array_equal(a.returns, b.returns)
+
+
+def test_evaluate_with_avoidance_and_open_loop(tmp_path):
+    out = tmp_path / "o"
+    f = scenario_file(tmp_path, "aggregation", open_loop_agents=500)
+    assert main(["evaluate", str(f), "--policy", "random", "--episodes", "2", "--c-rep", "0.02",
+                 "--open-loop", "--out", str(out), "--quiet"]) == 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["c_rep"] == 0.02 and m["open_loop"] is True and m["min_distance"]["min"] > 0
+
+
+def test_open_loop_refuses_oracle(tmp_path, capsys):
+    rc = main(["evaluate", str(scenario_file(tmp_path, "formation")), "--open-loop", "--out", str(tmp_path / "x"),
+               "--quiet"])
+    assert rc == 2 and "no decision rules" in capsys.readouterr().err
+
+
+BAD = [
+    ({"task": "herding"}, "task: got 'herding'"),
+    ({"agents": 0}, "agents: got 0"),
+    ({"agents": -5}, "agents: got -5"),
+    ({"agents": "many"}, "agents: got 'many'"),
+    ({"steps": 0}, "steps: got 0"),
+    ({"control": "sideways"}, "control: got 'sideways'"),
+    ({"avoidance": {"c_rep": -1}}, "avoidance.c_rep"),
+    ({"avoidance": {"substeps": 0}}, "avoidance.substeps"),
+    ({"avoidance": {"sped": 1}}, "avoidance.sped"),
+    ({"noise": {"std": [0.1]}}, "noise.std"),
+    ({"space": {"bins": 0}}, "space.bins"),
+    ({"colour": "red"}, "colour"),
+    ({"task_params": {"target_samples": 0}}, "task_params.target_samples"),
+]
+
+
+@pytest.mark.parametrize("over,needle", BAD)
+def test_bad_scenario_files_exit_2_with_the_field(tmp_path, over, needle):
+    f = scenario_file(tmp_path, "formation", **over)
+    r = subprocess.run([sys.executable, "-m", "drake_mfc", "evaluate", str(f), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert needle in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def test_task_allocation_open_loop_is_refused(tmp_path, capsys):
+    f = scenario_file(tmp_path, "task_allocation", control="open_loop")
+    assert main(["evaluate", str(f), "--out", str(tmp_path / "o")]) == 2
+    assert "control" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("args,needle", [(["--agents", "0"], "--agents"), (["--episodes", "x"], "--episodes"),
+                                         (["--c-rep", "-1"], "--c-rep"), (["--seed", "-2"], "--seed")])
+def test_bad_options(tmp_path, args, needle):
+    f = scenario_file(tmp_path, "aggregation")
+    r = subprocess.run([sys.executable, "-m", "drake_mfc", "evaluate", str(f), *args], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
+
+
+def test_missing_scenario_and_unknown_policy(tmp_path, capsys):
+    assert main(["evaluate", str(tmp_path / "nope.yaml")]) == 2
+    assert "nope.yaml" in capsys.readouterr().err
+    assert main(["evaluate", str(scenario_file(tmp_path, "aggregation")), "--policy", "genius", "--quiet",
+                 "--out", str(tmp_path / "o")]) == 2
+    assert "genius" in capsys.readouterr().err
+
+
+def test_malformed_yaml(tmp_path, capsys):
+    p = tmp_path / "bad.yaml"
+    p.write_text("task: [unclosed\n")
+    assert main(["evaluate", str(p)]) == 2
+    assert "valid YAML" in capsys.readouterr().err
