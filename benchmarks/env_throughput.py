@@ -1,0 +1,226 @@
+"""Environment throughput: swarm-steps per second of the batched SwarmEnv for
+each task at N = 300 and B in {1, 16, 64, 256}, with and without collision
+avoidance, against a straightforward per-swarm NumPy loop measured in the
+same run; and potential-field pair interactions per second.
+
+    python benchmarks/env_throughput.py            # full table (a few minutes)
+    python benchmarks/env_throughput.py --quick    # fewer sizes, for a smoke run
+
+A swarm-step is one decision epoch of one swarm: drawing every agent's move
+from random decision rules, the task's reward and the move (with avoidance:
+the 100 Euler substeps of the potential field).
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import time
+
+import numpy as np
+import ot
+import torch
+
+from drake_mfc.avoidance import Avoidance, velocities
+from drake_mfc.env import MFCView, SwarmEnv
+from drake_mfc.scenario import Scenario
+from drake_mfc.space import Space
+from drake_mfc.tasks import task_names
+
+N = 300
+
+
+# ---------------------------------------------------------------- baseline
+class NumpySwarm:
+    """The straightforward version: one swarm at a time, NumPy, a Generator."""
+
+    def __init__(self, task: str, seed: int, avoid: bool):
+        self.task, self.g, self.avoid = task, np.random.default_rng(seed), avoid
+        self.x = self.g.uniform(-2, 2, (N, 2))
+        while avoid:                          # redraw agents closer than 0.1 to an earlier one
+            d = np.linalg.norm(self.x[:, None] - self.x[None], axis=-1)
+            bad = np.tril(d <= 0.1, -1).any(axis=1)
+            if not bad.any():
+                break
+            self.x[bad] = self.g.uniform(-2, 2, (int(bad.sum()), 2))
+        self.tasks = np.zeros((5, 4))
+
+    def step(self, raw: np.ndarray) -> float:
+        x, g = self.x, self.g
+        hist, _, _ = np.histogram2d(x[:, 0], x[:, 1], bins=6, range=[[-2, 2], [-2, 2]])
+        _ = hist.ravel() / N                                   # the observation
+        a = np.clip(raw.reshape(36, 4), -1, 1)
+        ix = np.clip(np.floor((x + 2) / (4 / 6)), 0, 5).astype(int)
+        b = ix[:, 0] * 6 + ix[:, 1]
+        mu, var = 0.2 * a[b, :2], np.maximum(0.125 * (a[b, 2:] + 1), 1e-6)
+        u = mu + np.sqrt(var) * g.standard_normal((N, 2))
+        n = np.linalg.norm(u, axis=1, keepdims=True)
+        u = u * np.minimum(1, 0.2 / np.maximum(n, 1e-300))
+        if self.task == "aggregation":
+            r = -np.linalg.norm(x - x.mean(0), axis=1).mean() - 0.3 * np.linalg.norm(u, axis=1).mean()
+        elif self.task in ("formation", "moving_gaussian"):
+            if self.task == "formation":
+                y = np.where(g.uniform(size=(N, 1)) < 0.5, 1.0, -1.0) * np.array([1.0, 0.0])
+            else:
+                y = np.zeros((N, 2))
+            y = y + math.sqrt(0.05) * g.standard_normal((N, 2))
+            r = -ot.emd2(np.full(N, 1 / N), np.full(N, 1 / N), ot.dist(x, y, metric="euclidean"))
+        else:
+            act = self.tasks[:, 3] > 0
+            d = np.linalg.norm(self.tasks[:, None, :2] - x[None], axis=-1)
+            dl = np.minimum(1, np.maximum(0, 1 - 2 * d).mean(1)) * act
+            r = np.minimum(dl, self.tasks[:, 2]).sum()
+            self.tasks[:, 2] -= dl
+            self.tasks[self.tasks[:, 2] <= 0] = 0
+            for _ in range(min(g.poisson(0.4), 5 - int((self.tasks[:, 3] > 0).sum()))):
+                k = int(np.argmin(self.tasks[:, 3]))
+                self.tasks[k] = [*g.uniform(-2, 2, 2), 10.0, 1.0]
+        tgt = np.clip(x + u, -2, 2)
+        if not self.avoid:
+            self.x = tgt
+        else:
+            for _ in range(100):
+                self.x = np.clip(self.x + 0.02 * numpy_velocity(self.x, tgt, 0.01), -2, 2)
+        return r
+
+
+def numpy_velocity(x, tgt, c_rep):
+    """Dense per-swarm potential field (O(N^2) memory)."""
+    diff = x[:, None, :] - x[None, :, :]
+    d = np.linalg.norm(diff, axis=-1)
+    np.fill_diagonal(d, np.inf)
+    ds = np.where(d <= 1.0, d, 1.0)
+    w = np.where(d <= 1.0, (1 / ds - 1) / ds ** 3, 0.0)
+    return 1.5 * ((tgt - x) + c_rep * (w[..., None] * diff).sum(1))
+
+
+def baseline_rate(task: str, avoid: bool, swarms: int, steps: int) -> float:
+    sw = [NumpySwarm(task, s, avoid) for s in range(swarms)]
+    raw = np.random.default_rng(0).uniform(-1, 1, (steps, 144))
+    sw[0].step(raw[0])
+    t0 = time.perf_counter()
+    for k in range(steps):
+        for s in sw:
+            s.step(raw[k])
+    return swarms * steps / (time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------- ours
+def env_rate(task: str, B: int, avoid: bool, steps: int, profile: dict | None = None) -> float:
+    s = Scenario(task=task, agents=N, name=task)
+    if avoid:
+        s = s.with_options(c_rep=0.01)
+    view = MFCView(SwarmEnv(s))
+    view.reset(list(range(B)))
+    g = torch.Generator().manual_seed(0)
+    raws = [torch.rand((B, 144), generator=g, dtype=torch.float64) * 2 - 1 for _ in range(steps + 1)]
+    view.step(raws[0])                       # warm-up (numba compilation, thread pools)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        view.step(raws[k + 1])
+    return B * steps / (time.perf_counter() - t0)
+
+
+def pair_rate(B: int, reps: int) -> tuple[float, float]:
+    sp, av = Space(), Avoidance()
+    x = sp.uniform(torch.rand((B, N, 2), dtype=torch.float64, generator=torch.Generator().manual_seed(1)))
+    velocities(x, x, av, sp)
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        velocities(x, x, av, sp)
+    ours = B * N * (N - 1) * reps / (time.perf_counter() - t0)
+    xn = x.numpy()
+    t0 = time.perf_counter()
+    for b in range(min(B, 8)):
+        numpy_velocity(xn[b], xn[b], 0.01)
+    base = min(B, 8) * N * (N - 1) / (time.perf_counter() - t0)
+    return ours, base
+
+
+def formation_breakdown(B: int, steps: int) -> dict:
+    """Where a formation step's time goes: exact W1 (POT) vs everything else."""
+    from drake_mfc import transport
+    s = Scenario(task="formation", agents=N, name="formation")
+    env = SwarmEnv(s)
+    view = MFCView(env)
+    view.reset(list(range(B)))
+    raw = torch.zeros((B, 144), dtype=torch.float64)
+    view.step(raw)
+    w1_time = 0.0
+    orig = transport.w1
+
+    def timed(x, y):
+        nonlocal w1_time
+        t = time.perf_counter()
+        r = orig(x, y)
+        w1_time += time.perf_counter() - t
+        return r
+
+    import drake_mfc.tasks.formation as fm
+    fm.transport.w1 = timed
+    try:
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            view.step(raw)
+        total = time.perf_counter() - t0
+    finally:
+        fm.transport.w1 = orig
+    return {"total_ms_per_step": 1e3 * total / steps, "w1_ms_per_step": 1e3 * w1_time / steps,
+            "w1_ms_per_swarm": 1e3 * w1_time / steps / B}
+
+
+def cpu_estimate() -> str:
+    mhz = None
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.lower().startswith("cpu mhz"):
+                mhz = float(line.split(":")[1])
+                break
+    except OSError:
+        pass
+    cores = os.cpu_count() or 1
+    if mhz is None:
+        return "unknown"
+    # AVX2 + FMA: 4 doubles x 2 FMA ports x 2 flops = 16 flops/cycle/core. A pair costs
+    # ~20 flops plus one sqrt and one division, whose vector throughput (~4-8 cycles
+    # per 4 lanes) bounds it: ~1.5 cycles/pair/core at best.
+    peak_flops = cores * mhz * 1e6 * 16
+    pair_bound = cores * mhz * 1e6 / 1.5
+    return f"{cores} cores x {mhz:.0f} MHz: {peak_flops / 1e9:.0f} GFLOP/s peak, ~{pair_bound / 1e9:.2f} G pairs/s bound"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="B in {1, 16} only and fewer steps")
+    ap.add_argument("--tasks", nargs="*", default=task_names())
+    args = ap.parse_args()
+    sizes = [1, 16] if args.quick else [1, 16, 64, 256]
+    print(f"# drake_mfc env throughput, N = {N}, torch {torch.__version__}, {platform.processor() or platform.machine()}, "
+          f"{torch.get_num_threads()} torch threads")
+    print(f"# machine: {cpu_estimate()}")
+    print()
+    print("| task | avoidance | per-swarm NumPy loop | " + " | ".join(f"B = {b}" for b in sizes) + " | best / loop |")
+    print("|---|---|---|" + "---|" * len(sizes) + "---|")
+    for task in args.tasks:
+        for avoid in (False, True):
+            base = baseline_rate(task, avoid, swarms=2 if avoid else 8, steps=1 if avoid else 10)
+            rates = []
+            for B in sizes:
+                work = B * (100 if avoid else 1) * (5 if task in ("formation", "moving_gaussian") else 1)
+                steps = max(1, min(20, int(2000 / work)))
+                rates.append(env_rate(task, B, avoid, steps))
+            print(f"| {task} | {'on' if avoid else 'off'} | {base:,.0f} | "
+                  + " | ".join(f"{r:,.0f}" for r in rates) + f" | {max(rates) / base:.1f}x |", flush=True)
+    print()
+    ours, base = pair_rate(64, 3 if args.quick else 20)
+    print(f"potential-field pairs/s, B = 64, N = {N}: drake_mfc {ours / 1e9:.3f} G/s, "
+          f"dense per-swarm NumPy {base / 1e9:.3f} G/s ({ours / base:.1f}x)")
+    fb = formation_breakdown(16 if args.quick else 64, 3)
+    print(f"formation step, B = {16 if args.quick else 64}: {fb['total_ms_per_step']:.1f} ms per step, of which exact W1 "
+          f"{fb['w1_ms_per_step']:.1f} ms ({100 * fb['w1_ms_per_step'] / fb['total_ms_per_step']:.0f}%), "
+          f"{fb['w1_ms_per_swarm']:.2f} ms per swarm (POT network simplex, thread pool over swarms)")
+
+
+if __name__ == "__main__":
+    main()
