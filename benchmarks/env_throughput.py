@@ -90,8 +90,9 @@ def numpy_velocity(x, tgt, c_rep):
     diff = x[:, None, :] - x[None, :, :]
     d = np.linalg.norm(diff, axis=-1)
     np.fill_diagonal(d, np.inf)
-    ds = np.where(d <= 1.0, d, 1.0)
-    w = np.where(d <= 1.0, (1 / ds - 1) / ds ** 3, 0.0)
+    near = (d <= 1.0) & (d > 0)
+    ds = np.where(near, d, 1.0)
+    w = np.where(near, (1 / ds - 1) / ds ** 3, 0.0)
     return 1.5 * ((tgt - x) + c_rep * (w[..., None] * diff).sum(1))
 
 
