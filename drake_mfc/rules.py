@@ -59,9 +59,6 @@ class DecisionRules:
         a = torch.cat((self.means / space.u_max, self.variances / v_scale - 1.0), dim=-1)
         return a.reshape(a.shape[0], -1)
 
-    def select(self, index) -> "DecisionRules":
-        return DecisionRules(self.means[index], self.variances[index])
-
 
 def raw_to_gaussian(raw: torch.Tensor, space: Space, v_scale: float = V_SCALE,
                     v_min: float = V_MIN) -> tuple[torch.Tensor, torch.Tensor]:
