@@ -194,3 +194,116 @@ def uniform_bits(keys, out):  # would compete with torch's for the cores
         for j in range(n):
             z = _mix(keys[b] + np.uint64(j + 1) * _G)
             out[b, j] = np.float64(z >> np.uint64(11)) * scale
+
+
+# Wichura's AS241 (PPND16) inverse normal CDF, ~1e-16 relative accuracy:
+# M. J. Wichura, "Algorithm AS 241: The percentage points of the normal
+# distribution", Applied Statistics 37(3), 1988. Coefficients in ascending powers.
+AS241_A = (3.387132872796366608, 133.14166789178437745, 1971.5909503065514427, 13731.693765509461125,
+           45921.953931549871457, 67265.770927008700853, 33430.575583588128105, 2509.0809287301226727)
+AS241_B = (1.0, 42.313330701600911252, 687.1870074920579083, 5394.1960214247511077,
+           21213.794301586595867, 39307.89580009271061, 28729.085735721942674, 5226.495278852545925)
+AS241_C = (1.42343711074968357734, 4.6303378461565452959, 5.7694972214606914055, 3.64784832476320460504,
+           1.27045825245236838258, 0.24178072517745061177, 0.0227238449892691845833, 7.7454501427834140764e-4)
+AS241_D = (1.0, 2.05319162663775882187, 1.6763848301838038494, 0.68976733498510000455,
+           0.14810397642748007459, 0.0151986665636164571966, 5.475938084995344946e-4, 1.05075007164441684324e-9)
+AS241_E = (6.6579046435011037772, 5.4637849111641143699, 1.7848265399172913358, 0.29656057182850489123,
+           0.026532189526576123093, 0.0012426609473880784386, 2.71155556874348757815e-5, 2.01033439929228813265e-7)
+AS241_F = (1.0, 0.59983220655588793769, 0.13692988092273580531, 0.0148753612908506148525,
+           7.868691311456132591e-4, 1.8463183175100546818e-5, 1.4215117583164458887e-7, 2.04426310338993978564e-15)
+
+
+@nb.njit(inline="always", **_OPTS)
+def _horner(c, r):
+    acc = c[7]
+    for k in range(6, -1, -1):
+        acc = acc * r + c[k]
+    return acc
+
+
+@nb.njit(inline="always", **_OPTS)
+def ndtri(p):
+    """Inverse standard normal CDF for p in (0, 1) (AS241)."""
+    q = p - 0.5
+    if abs(q) <= 0.425:
+        r = 0.180625 - q * q
+        return q * _horner(AS241_A, r) / _horner(AS241_B, r)
+    r = p if q < 0.0 else 1.0 - p
+    r = math.sqrt(-math.log(r))
+    if r <= 5.0:
+        r -= 1.6
+        v = _horner(AS241_C, r) / _horner(AS241_D, r)
+    else:
+        r -= 5.0
+        v = _horner(AS241_E, r) / _horner(AS241_F, r)
+    return -v if q < 0.0 else v
+
+
+@nb.njit(inline="always", **_OPTS)
+def _open_uniform(key, j):
+    """((bits >> 11) + 1/2) * 2^-53: the uniform of element j, strictly inside (0, 1)."""
+    z = _mix(key + np.uint64(j + 1) * _G)
+    return (np.float64(z >> np.uint64(11)) + 0.5) * (2.0 ** -53)
+
+
+@nb.njit(parallel=True, **_OPTS)
+def normal_bits(keys, out):
+    """out[b, j] = ndtri(open uniform of element j of key b)."""
+    B, n = out.shape
+    for f in nb.prange(B * n):
+        b = f // n
+        j = f - b * n
+        out[b, j] = ndtri(_open_uniform(keys[b], j))
+
+
+@nb.njit(parallel=True, **_OPTS)
+def bin_histogram(pos, lo, hi, edges, bins, hist):
+    """bins[b, i]: row-major bin of agent i (numpy.histogram's left-closed bins on
+    ``edges [D, G+1]``, outside points in the first/last bin); hist[b]: counts / N."""
+    B, N, D = pos.shape
+    g = edges.shape[1] - 1
+    M = hist.shape[1]
+    for b in nb.prange(B):
+        for m in range(M):
+            hist[b, m] = 0.0
+        for i in range(N):
+            c = 0
+            for k in range(D):
+                x = pos[b, i, k]
+                t = int(math.floor((x - lo[k]) * (g / (hi[k] - lo[k])))) if x == x else 0
+                t = 0 if t < 0 else (g - 1 if t > g - 1 else t)
+                # the guess is off by at most one near an edge: settle it on the edges themselves
+                if t > 0 and x < edges[k, t]:
+                    t -= 1
+                elif t < g - 1 and x >= edges[k, t + 1]:
+                    t += 1
+                c = c * g + t
+            bins[b, i] = c
+            hist[b, c] += 1.0
+        if N > 0:
+            for m in range(M):
+                hist[b, m] /= N
+
+
+@nb.njit(parallel=True, **_OPTS)
+def draw_gaussian(bins, means, variances, keys, u_max, out):
+    """out[b, i] = project_U(means[bin] + sqrt(variances[bin]) * z), z_k the normal of
+    element i*D + k of key b. ``means``/``variances`` have batch 1 (shared) or B."""
+    B, N, D = out.shape
+    shared = means.shape[0] == 1
+    r2 = u_max * u_max
+    for f in nb.prange(B * N):
+        b = f // N
+        i = f - b * N
+        bm = 0 if shared else b
+        m = bins[b, i]
+        n2 = 0.0
+        for k in range(D):
+            z = ndtri(_open_uniform(keys[b], i * D + k))
+            u = means[bm, m, k] + math.sqrt(variances[bm, m, k]) * z
+            out[b, i, k] = u
+            n2 += u * u
+        if n2 > r2:
+            s = u_max / math.sqrt(n2)
+            for k in range(D):
+                out[b, i, k] *= s

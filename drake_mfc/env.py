@@ -18,7 +18,6 @@ from . import dynamics, rng
 from .avoidance import min_distance
 from .rules import DecisionRules, draw_agent_moves, draw_moves
 from .scenario import Scenario
-from .space import histogram_of_bins
 from .tasks import TaskState
 
 
@@ -66,6 +65,7 @@ class SwarmEnv:
         self.task_state: TaskState = {}
         self.min_distance = torch.zeros(0, dtype=torch.float64)
         self._bins: torch.Tensor | None = None
+        self._hist: torch.Tensor | None = None
 
     # -- episode ---------------------------------------------------------
     @property
@@ -86,7 +86,7 @@ class SwarmEnv:
     def bins(self) -> torch.Tensor:
         """Bin of every agent ``[B, N]`` at the current state (computed once per state)."""
         if self._bins is None:
-            self._bins = self.space.bin_index(self.positions)
+            self._bins, self._hist = self.space.bins_and_histogram(self.positions)
         return self._bins
 
     def moves_of(self, action: Action) -> torch.Tensor:
@@ -119,7 +119,8 @@ class SwarmEnv:
 
     def histogram(self) -> torch.Tensor:
         """Histogram of mu_t ``[B, M]`` (fractions of agents)."""
-        return histogram_of_bins(self.bins, self.space.num_bins, dtype=self.dtype)
+        self.bins
+        return self._hist
 
     def observation(self) -> torch.Tensor:
         """MFC observation ``[B, obs_dim]``: histogram of mu_t, then the task's extras."""

@@ -13,7 +13,11 @@ generators", OOPSLA 2014)::
     key(seed, stream, step) = mix(mix(mix(seed + G) ^ (stream * G)) + step * G)
     bits(key, j)            = mix(key + (j + 1) * G)          j = 0, 1, 2, ...
     uniform                 = (bits >> 11) * 2**-53           in [0, 1)
-    normal pair (2m, 2m+1)  = Box-Muller of (1 - U[2m], U[2m+1])
+    normal                  = ndtri(((bits >> 11) + 1/2) * 2**-53)
+
+where ``ndtri`` is Wichura's AS241 inverse normal CDF (relative error ~1e-16;
+no rejection, one word per normal, and branch-light, so it is several times
+cheaper than Box-Muller's log, sqrt, sin and cos).
 
 with ``G = 0x9E3779B97F4A7C15``. The element index ``j`` runs over the
 flattened per-swarm shape, so a swarm's draws do not depend on the batch.
@@ -29,6 +33,8 @@ import math
 from typing import Sequence
 
 import torch
+
+from . import _kernels
 
 _G = 0x9E3779B97F4A7C15
 _M1 = 0xBF58476D1CE4E5B9
@@ -97,14 +103,18 @@ def uniform(seeds: torch.Tensor, stream: int, step, shape: Sequence[int],
     n = math.prod(shape)
     k = keys(seeds, stream, step)
     if k.device.type == "cpu":
-        from . import _kernels  # fused kernel, bit-identical to the torch path below
-
+        # fused kernel, bit-identical to the torch path below
         u = torch.empty((k.shape[0], n), dtype=torch.float64)
-        _kernels.uniform_bits(k.numpy().view("uint64"), u.numpy())
+        _kernels.uniform_bits(cpu_keys(k), u.numpy())
         u = u.to(dtype)
     else:
         u = uniform_from_bits(bits(k, n), dtype)
     return u.reshape(seeds.shape[0], *shape)
+
+
+def cpu_keys(k: torch.Tensor):
+    """int64 keys as the uint64 array the numba kernels take (same bits)."""
+    return k.contiguous().numpy().view("uint64")
 
 
 def uniform_from_bits(b: torch.Tensor, dtype=torch.float64) -> torch.Tensor:
@@ -114,14 +124,37 @@ def uniform_from_bits(b: torch.Tensor, dtype=torch.float64) -> torch.Tensor:
 
 def normal(seeds: torch.Tensor, stream: int, step, shape: Sequence[int],
            dtype=torch.float64) -> torch.Tensor:
-    """Standard normal draws, shape ``[B, *shape]`` (Box-Muller on pairs of uniforms)."""
+    """Standard normal draws, shape ``[B, *shape]``: element j is ``ndtri`` of the
+    open uniform of word j."""
     n = math.prod(shape)
-    m = (n + 1) // 2
-    u = uniform(seeds, stream, step, (m, 2), dtype=dtype)
-    r = torch.sqrt(-2.0 * torch.log1p(-u[..., 0]))      # 1 - U in (0, 1]
-    a = (2.0 * math.pi) * u[..., 1]
-    z = torch.stack((r * torch.cos(a), r * torch.sin(a)), dim=-1).reshape(seeds.shape[0], 2 * m)
-    return z[:, :n].reshape(seeds.shape[0], *shape)
+    k = keys(seeds, stream, step)
+    if k.device.type == "cpu":
+        z = torch.empty((k.shape[0], n), dtype=torch.float64)
+        _kernels.normal_bits(cpu_keys(k), z.numpy())
+        z = z.to(dtype)
+    else:
+        u = (_srl(bits(k, n), 11).to(torch.float64) + 0.5) * (2.0 ** -53)
+        z = ndtri(u).to(dtype)
+    return z.reshape(seeds.shape[0], *shape)
+
+
+def _horner(c, r: torch.Tensor) -> torch.Tensor:
+    acc = torch.full_like(r, c[-1])
+    for a in reversed(c[:-1]):
+        acc = acc * r + a
+    return acc
+
+
+def ndtri(p: torch.Tensor) -> torch.Tensor:
+    """Inverse standard normal CDF on tensors (AS241, the formula of ``_kernels.ndtri``)."""
+    q = p - 0.5
+    r = 0.180625 - q * q
+    central = q * _horner(_kernels.AS241_A, r) / _horner(_kernels.AS241_B, r)
+    t = torch.sqrt(-torch.log(torch.where(q < 0, p, 1.0 - p).clamp(min=1e-300)))
+    mid = _horner(_kernels.AS241_C, t - 1.6) / _horner(_kernels.AS241_D, t - 1.6)
+    far = _horner(_kernels.AS241_E, t - 5.0) / _horner(_kernels.AS241_F, t - 5.0)
+    tail = torch.where(t <= 5.0, mid, far)
+    return torch.where(q.abs() <= 0.425, central, torch.where(q < 0, -tail, tail))
 
 
 def poisson(u: torch.Tensor, rate: float, kmax: int = 64) -> torch.Tensor:

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-from . import rng
+from . import _kernels, rng
 from .space import Space
 
 V_SCALE = 0.125
@@ -78,17 +78,45 @@ def draw_moves(rules: DecisionRules, positions: torch.Tensor, seeds: torch.Tenso
                step, space: Space, bins: torch.Tensor | None = None) -> torch.Tensor:
     """Every agent's move drawn from the rule of its bin: ``[B, N, D]``.
 
-    The standard normals come from stream MOVE at ``step``, element ``(i, k)``
-    for agent i and axis k, so agent i's draw is the same in any batch.
+    The standard normals come from stream MOVE at ``step``, element ``i * D + k``
+    for agent i and axis k, so agent i's draw is the same in any batch. ``bins
+    [B, N]`` may be passed when the caller has them; rules of batch 1 are shared
+    by every swarm (open loop).
     """
-    B, N, D = positions.shape
-    bins = space.bin_index(positions)                                     # [B, N]
+    if bins is None:
+        bins = space.bin_index(positions)                                 # [B, N]
+    return draw_from_bins(rules, bins, seeds, step, space, positions.dtype)
+
+
+def draw_from_bins(rules: DecisionRules, bins: torch.Tensor, seeds: torch.Tensor, step,
+                   space: Space, dtype=torch.float64) -> torch.Tensor:
+    """Moves ``[B, N, D]`` for agents whose rule index is ``bins [B, N]``."""
+    if bins.device.type != "cpu":
+        return draw_moves_reference(rules, bins, seeds, step, space, dtype)
+    # fused kernel: the normals of rng.normal (to ~1e-15), the gather and the projection
+    B, N = bins.shape
+    out = torch.empty((B, N, space.dim), dtype=torch.float64)
+    k = rng.keys(seeds, rng.Stream.MOVE, step)
+    _kernels.draw_gaussian(bins.contiguous().numpy(), _f64(rules.means), _f64(rules.variances),
+                           rng.cpu_keys(k), float(space.u_max), out.numpy())
+    return out.to(dtype)
+
+
+def draw_moves_reference(rules: DecisionRules, bins: torch.Tensor, seeds: torch.Tensor, step,
+                         space: Space, dtype=torch.float64) -> torch.Tensor:
+    """Plain torch :func:`draw_moves` (any device; the CPU kernel is tested against it)."""
+    B, N = bins.shape
+    D = space.dim
     idx = bins[..., None].expand(B, N, D)
     means, variances = rules.means.expand(B, -1, -1), rules.variances.expand(B, -1, -1)
     mu = torch.gather(means, 1, idx)
     var = torch.gather(variances, 1, idx)
-    z = rng.normal(seeds, rng.Stream.MOVE, step, (N, D), dtype=positions.dtype)
+    z = rng.normal(seeds, rng.Stream.MOVE, step, (N, D), dtype=dtype)
     return gaussian_moves(mu, var, z, space)
+
+
+def _f64(t: torch.Tensor):
+    return t.detach().to(torch.float64).contiguous().numpy()
 
 
 def draw_agent_moves(raw_agents: torch.Tensor, seeds: torch.Tensor, step, space: Space,
@@ -96,7 +124,7 @@ def draw_agent_moves(raw_agents: torch.Tensor, seeds: torch.Tensor, step, space:
     """MARL view: each agent's own raw Gaussian parameters ``[B, N, 2D]`` -> moves
     ``[B, N, D]``, with the same affine map and the same MOVE stream as the MFC view."""
     B, N, _ = raw_agents.shape
-    D = space.dim
     mu, var = raw_to_gaussian(raw_agents, space, v_scale, v_min)
-    z = rng.normal(seeds, rng.Stream.MOVE, step, (N, D), dtype=raw_agents.dtype)
-    return gaussian_moves(mu, var, z, space)
+    # agent i uses "rule" i: the same kernel (and numbers) as the MFC view
+    own = torch.arange(N, device=raw_agents.device).expand(B, N)
+    return draw_from_bins(DecisionRules(mu, var), own, seeds, step, space, raw_agents.dtype)

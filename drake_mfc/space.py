@@ -6,12 +6,14 @@ the order of ``numpy.histogram2d(x, y, ...)[0].ravel()``.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
+from . import _kernels
 from .errors import ConfigError
 
 
@@ -74,15 +76,39 @@ class Space:
     def bin_index(self, x: torch.Tensor) -> torch.Tensor:
         """Bin of each point, ``[..., D] -> [...]`` int64. Points outside X are
         clipped first; a point on an upper edge belongs to the last bin."""
-        g = self.bins
+        if x.device.type == "cpu" and x.dim() == 3:
+            return self.bins_and_histogram(x)[0]
+        return self.bin_index_reference(x)
+
+    def bin_index_reference(self, x: torch.Tensor) -> torch.Tensor:
+        """Plain torch :meth:`bin_index` (any device and shape)."""
         # numpy.histogram's left-closed bins on numpy.linspace edges; bucketizing on
         # the inner edges also sends points outside X to the first or last bin
         idx = torch.stack([torch.bucketize(x[..., k].contiguous(), self._inner_edges(k, x), right=True)
                            for k in range(self.dim)], dim=-1)
         flat = idx[..., 0]
         for k in range(1, self.dim):
-            flat = flat * g + idx[..., k]
+            flat = flat * self.bins + idx[..., k]
         return flat
+
+    def bins_and_histogram(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Bins ``[B, N]`` and histogram ``[B, M]`` (fractions) of points ``[B, N, D]``
+        in one pass (a fused kernel on CPU)."""
+        if x.device.type != "cpu":
+            b = self.bin_index(x)
+            return b, histogram_of_bins(b, self.num_bins, dtype=x.dtype)
+        pos = x.detach().to(torch.float64).contiguous()
+        B, N, _ = pos.shape
+        bins = torch.empty((B, N), dtype=torch.int64)
+        hist = torch.empty((B, self.num_bins), dtype=torch.float64)
+        lo, hi, edges = self._kernel_geometry
+        _kernels.bin_histogram(pos.numpy(), lo, hi, edges, bins.numpy(), hist.numpy())
+        return bins, hist.to(x.dtype)
+
+    @functools.cached_property
+    def _kernel_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return (np.asarray(self.low), np.asarray(self.high),
+                np.stack([self.edges(k) for k in range(self.dim)]))
 
     def edges(self, axis: int) -> np.ndarray:
         """Bin edges of one axis, ``numpy.linspace(low, high, bins + 1)``."""
@@ -105,6 +131,8 @@ class Space:
         Without weights, entries are fractions of the N points (they sum to 1).
         With ``weights [B, N]`` the weighted counts, divided by N when ``normalise``.
         """
+        if weights is None and normalise:
+            return self.bins_and_histogram(x)[1]
         return histogram_of_bins(self.bin_index(x), self.num_bins, weights, normalise, x.dtype)
 
     def uniform(self, u01: torch.Tensor) -> torch.Tensor:

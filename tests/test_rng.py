@@ -56,3 +56,17 @@ def test_normal_and_poisson_moments():
     # inversion: u below P(0) = exp(-0.4) gives 0
     assert int(rng.poisson(torch.tensor([0.5]), 0.4)) == 0
     assert int(rng.poisson(torch.tensor([0.7]), 0.4)) == 1
+
+
+def test_ndtri_kernel_and_torch_match_scipy():
+    from scipy.special import ndtri as scipy_ndtri
+    p = np.concatenate([np.random.default_rng(0).uniform(size=20000), np.logspace(-300, -1, 500),
+                        1 - np.logspace(-16, -1, 500)])
+    ref = scipy_ndtri(p)
+    got = rng.ndtri(torch.tensor(p)).numpy()
+    assert np.max(np.abs(got - ref) / np.maximum(1, np.abs(ref))) < 1e-14
+    seeds = rng.as_seeds([3, 4])
+    z = rng.normal(seeds, rng.Stream.MOVE, 2, (300,))            # CPU kernel
+    k = rng.keys(seeds, rng.Stream.MOVE, 2)
+    u = (rng._srl(rng.bits(k, 300), 11).double() + 0.5) * 2.0 ** -53
+    assert torch.allclose(z, rng.ndtri(u), rtol=0, atol=1e-14)

@@ -70,3 +70,33 @@ def test_moves_follow_the_rule_of_each_bin():
 def test_bad_space(kw):
     with pytest.raises(ConfigError):
         Space(**kw)
+
+
+def test_bin_kernel_matches_torch_reference_and_numpy():
+    g = torch.Generator().manual_seed(3)
+    x = torch.rand((4, 400, 2), generator=g) * 5 - 2.5          # some outside X
+    e = torch.tensor(SP.edges(0))
+    x[0, :7, 0] = e                                             # exactly on every edge
+    x[1, :7, 1] = e
+    bins, hist = SP.bins_and_histogram(x)
+    assert torch.equal(bins, SP.bin_index_reference(x))
+    for b in range(4):
+        c = SP.clip(x[b]).numpy()
+        ref, _, _ = np.histogram2d(c[:, 0], c[:, 1], bins=[SP.edges(0), SP.edges(1)])
+        assert np.allclose(hist[b].numpy(), ref.ravel() / 400)
+
+
+def test_move_kernel_matches_torch_reference():
+    from drake_mfc import rng
+    from drake_mfc.rules import draw_moves_reference
+    g = torch.Generator().manual_seed(4)
+    raw = torch.rand((3, 144), generator=g) * 2.4 - 1.2
+    rules = DecisionRules.from_raw(raw, SP)
+    x = SP.uniform(torch.rand((3, 500, 2), generator=g))
+    seeds = rng.as_seeds([0, 5, 9])
+    fast = draw_moves(rules, x, seeds, 7, SP)
+    ref = draw_moves_reference(rules, SP.bin_index(x), seeds, 7, SP)
+    assert torch.allclose(fast, ref, rtol=0, atol=1e-14)
+    shared = DecisionRules(rules.means[:1], rules.variances[:1])        # batch-1 rules are broadcast
+    ref1 = draw_moves_reference(shared, SP.bin_index(x), seeds, 7, SP)
+    assert torch.allclose(draw_moves(shared, x, seeds, 7, SP), ref1, rtol=0, atol=1e-14)
