@@ -10,8 +10,14 @@ import math
 
 import numba as nb
 import numpy as np
+import torch
 
 _OPTS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
+
+
+def as_array(t) -> np.ndarray:
+    """A torch tensor as a C-contiguous float64 NumPy array (no copy when it already is one)."""
+    return t.detach().to(torch.float64).contiguous().numpy()
 
 
 @nb.njit(inline="always", **_OPTS)
@@ -215,19 +221,19 @@ AS241_F = (1.0, 0.59983220655588793769, 0.13692988092273580531, 0.01487536129085
 
 @nb.njit(inline="always", **_OPTS)
 def _horner(c, r):
-    acc = c[7]
-    for k in range(6, -1, -1):
-        acc = acc * r + c[k]
-    return acc
+    # written out: constant tuple indices compile to constants, a loop index would not
+    return (((((((c[7] * r + c[6]) * r + c[5]) * r + c[4]) * r + c[3]) * r + c[2]) * r + c[1]) * r + c[0])
 
 
 @nb.njit(inline="always", **_OPTS)
-def ndtri(p):
-    """Inverse standard normal CDF for p in (0, 1) (AS241)."""
-    q = p - 0.5
-    if abs(q) <= 0.425:
-        r = 0.180625 - q * q
-        return q * _horner(AS241_A, r) / _horner(AS241_B, r)
+def _ndtri_central(q):
+    """AS241 for |q| = |p - 1/2| <= 0.425 (85% of draws): a rational function."""
+    r = 0.180625 - q * q
+    return q * _horner(AS241_A, r) / _horner(AS241_B, r)
+
+
+@nb.njit(inline="always", **_OPTS)
+def _ndtri_tail(p, q):
     r = p if q < 0.0 else 1.0 - p
     r = math.sqrt(-math.log(r))
     if r <= 5.0:
@@ -240,46 +246,66 @@ def ndtri(p):
 
 
 @nb.njit(inline="always", **_OPTS)
+def ndtri(p):
+    """Inverse standard normal CDF for p in (0, 1) (AS241)."""
+    q = p - 0.5
+    if abs(q) <= 0.425:
+        return _ndtri_central(q)
+    return _ndtri_tail(p, q)
+
+
+@nb.njit(inline="always", **_OPTS)
 def _open_uniform(key, j):
     """((bits >> 11) + 1/2) * 2^-53: the uniform of element j, strictly inside (0, 1)."""
     z = _mix(key + np.uint64(j + 1) * _G)
     return (np.float64(z >> np.uint64(11)) + 0.5) * (2.0 ** -53)
 
 
+@nb.njit(**_OPTS)
+def _normal_row(key, out):
+    """out[j] = ndtri(open uniform j of key). Two passes so the first, branch-free
+    one (hash + central rational function) vectorises; the second mends the tails."""
+    n = out.shape[0]
+    u = np.empty(n)
+    for j in range(n):
+        p = _open_uniform(key, j)
+        u[j] = p
+        out[j] = _ndtri_central(p - 0.5)
+    for j in range(n):
+        q = u[j] - 0.5
+        if abs(q) > 0.425:
+            out[j] = _ndtri_tail(u[j], q)
+
+
 @nb.njit(parallel=True, **_OPTS)
 def normal_bits(keys, out):
     """out[b, j] = ndtri(open uniform of element j of key b)."""
-    B, n = out.shape
-    for f in nb.prange(B * n):
-        b = f // n
-        j = f - b * n
-        out[b, j] = ndtri(_open_uniform(keys[b], j))
+    for b in nb.prange(out.shape[0]):
+        _normal_row(keys[b], out[b])
 
 
 @nb.njit(parallel=True, **_OPTS)
 def bin_histogram(pos, lo, hi, edges, bins, hist):
     """bins[b, i]: row-major bin of agent i (numpy.histogram's left-closed bins on
-    ``edges [D, G+1]``, outside points in the first/last bin); hist[b]: counts / N."""
+    ``edges [D, G+1]``: the number of inner edges <= x, so outside points land in
+    the first/last bin); hist[b]: counts / N."""
     B, N, D = pos.shape
     g = edges.shape[1] - 1
     M = hist.shape[1]
     for b in nb.prange(B):
-        for m in range(M):
-            hist[b, m] = 0.0
-        for i in range(N):
+        for i in range(N):          # branch-free, so it vectorises
             c = 0
             for k in range(D):
                 x = pos[b, i, k]
-                t = int(math.floor((x - lo[k]) * (g / (hi[k] - lo[k])))) if x == x else 0
-                t = 0 if t < 0 else (g - 1 if t > g - 1 else t)
-                # the guess is off by at most one near an edge: settle it on the edges themselves
-                if t > 0 and x < edges[k, t]:
-                    t -= 1
-                elif t < g - 1 and x >= edges[k, t + 1]:
-                    t += 1
+                t = 0
+                for e in range(1, g):
+                    t += x >= edges[k, e]
                 c = c * g + t
             bins[b, i] = c
-            hist[b, c] += 1.0
+        for m in range(M):
+            hist[b, m] = 0.0
+        for i in range(N):
+            hist[b, bins[b, i]] += 1.0
         if N > 0:
             for m in range(M):
                 hist[b, m] /= N
@@ -292,18 +318,59 @@ def draw_gaussian(bins, means, variances, keys, u_max, out):
     B, N, D = out.shape
     shared = means.shape[0] == 1
     r2 = u_max * u_max
-    for f in nb.prange(B * N):
-        b = f // N
-        i = f - b * N
-        bm = 0 if shared else b
-        m = bins[b, i]
-        n2 = 0.0
-        for k in range(D):
-            z = ndtri(_open_uniform(keys[b], i * D + k))
-            u = means[bm, m, k] + math.sqrt(variances[bm, m, k]) * z
-            out[b, i, k] = u
-            n2 += u * u
-        if n2 > r2:
-            s = u_max / math.sqrt(n2)
+    M = means.shape[1]
+    for b in nb.prange(B):
+        bm = b - b if shared else b      # (b - b keeps the prange index type)
+        sd = np.empty((M, D))
+        for m in range(M):
             for k in range(D):
-                out[b, i, k] *= s
+                sd[m, k] = math.sqrt(variances[bm, m, k])
+        z = np.empty(N * D)
+        _normal_row(keys[b], z)
+        for i in range(N):
+            m = bins[b, i]
+            n2 = 0.0
+            for k in range(D):
+                u = means[bm, m, k] + sd[m, k] * z[i * D + k]
+                out[b, i, k] = u
+                n2 += u * u
+            if n2 > r2:
+                s = u_max / math.sqrt(n2)
+                for k in range(D):
+                    out[b, i, k] *= s
+
+
+@nb.njit(parallel=True, **_OPTS)
+def aggregation_reward(pos, moves, move_cost, out):
+    """out[b] = -(1/N) sum_i |x_i - xbar| - move_cost (1/N) sum_i |u_i| (SPEC task 1)."""
+    B, N, D = pos.shape
+    for b in nb.prange(B):
+        c = np.zeros(D)
+        for i in range(N):
+            for k in range(D):
+                c[k] += pos[b, i, k]
+        for k in range(D):
+            c[k] /= N
+        spread = 0.0
+        effort = 0.0
+        for i in range(N):
+            s2 = 0.0
+            m2 = 0.0
+            for k in range(D):
+                t = pos[b, i, k] - c[k]
+                s2 += t * t
+                m2 += moves[b, i, k] * moves[b, i, k]
+            spread += math.sqrt(s2)
+            effort += math.sqrt(m2)
+        out[b] = -(spread + move_cost * effort) / N
+
+
+@nb.njit(parallel=True, **_OPTS)
+def add_clip(x, u, lo, hi, out):
+    """out = clip_X(x + u) componentwise."""
+    B, N, D = x.shape
+    for b in nb.prange(B):
+        for i in range(N):
+            for k in range(D):
+                v = x[b, i, k] + u[b, i, k]
+                out[b, i, k] = lo[k] if v < lo[k] else (hi[k] if v > hi[k] else v)

@@ -97,8 +97,7 @@ def velocity_reference(positions: torch.Tensor, targets: torch.Tensor, av: Avoid
     return out, dmin2
 
 
-def _np(t: torch.Tensor) -> np.ndarray:
-    return t.detach().numpy()
+_np = _kernels.as_array
 
 
 def _use_cells(av: Avoidance, n: int) -> bool:
@@ -117,8 +116,7 @@ def velocities(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
     vel = torch.empty_like(pos)
     dmin2 = torch.empty((B, N), dtype=torch.float64)
     if _use_cells(av, N):
-        lo = np.asarray(space.low)
-        hi = np.asarray(space.high)
+        lo, hi, _ = space.kernel_geometry
         ncell = max(1, int(math.floor(min(h - l for l, h in zip(space.low, space.high)) / av.range)))
         order = np.empty((B, N), dtype=np.int64)
         starts = np.empty((B, ncell ** D + 1), dtype=np.int64)
@@ -137,7 +135,12 @@ def substep(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
     """One explicit Euler substep: ``clip_X(x + h v)``; returns the new positions
     and the squared minimal distance ``[B]`` at the positions before the step."""
     vel, dmin2 = velocities(positions, targets, av, space)
-    return space.clip(positions + av.h * vel), dmin2
+    if positions.device.type != "cpu":
+        return space.clip(positions + av.h * vel), dmin2
+    x = positions.detach().to(torch.float64).clone()
+    lo, hi, _ = space.kernel_geometry
+    _kernels.euler_clip(_np(x), _np(vel), av.h, lo, hi)
+    return x.to(positions.dtype), dmin2
 
 
 def fly_epoch(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,

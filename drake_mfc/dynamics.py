@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import torch
 
-from . import rng
+from . import _kernels, rng
 from .avoidance import Avoidance, fly_epoch, resample_initial
 from .space import Space
 
@@ -30,6 +30,11 @@ def initial_positions(seeds: torch.Tensor, agents: int, space: Space,
 def targets(positions: torch.Tensor, moves: torch.Tensor, seeds: torch.Tensor, t, space: Space,
             noise_std: tuple[float, ...] = ()) -> torch.Tensor:
     """``clip_X(x_t + u_t + eps_t)`` with ``eps`` from stream NOISE at step t (if any std > 0)."""
+    if positions.device.type == "cpu" and not any(s > 0 for s in noise_std):
+        out = torch.empty(positions.shape, dtype=torch.float64)
+        lo, hi, _ = space.kernel_geometry
+        _kernels.add_clip(_kernels.as_array(positions), _kernels.as_array(moves), lo, hi, out.numpy())
+        return out.to(positions.dtype)
     x = positions + moves
     if any(s > 0 for s in noise_std):
         B, N, D = positions.shape

@@ -97,7 +97,7 @@ def draw_from_bins(rules: DecisionRules, bins: torch.Tensor, seeds: torch.Tensor
     B, N = bins.shape
     out = torch.empty((B, N, space.dim), dtype=torch.float64)
     k = rng.keys(seeds, rng.Stream.MOVE, step)
-    _kernels.draw_gaussian(bins.contiguous().numpy(), _f64(rules.means), _f64(rules.variances),
+    _kernels.draw_gaussian(bins.contiguous().numpy(), _kernels.as_array(rules.means), _kernels.as_array(rules.variances),
                            rng.cpu_keys(k), float(space.u_max), out.numpy())
     return out.to(dtype)
 
@@ -113,10 +113,6 @@ def draw_moves_reference(rules: DecisionRules, bins: torch.Tensor, seeds: torch.
     var = torch.gather(variances, 1, idx)
     z = rng.normal(seeds, rng.Stream.MOVE, step, (N, D), dtype=dtype)
     return gaussian_moves(mu, var, z, space)
-
-
-def _f64(t: torch.Tensor):
-    return t.detach().to(torch.float64).contiguous().numpy()
 
 
 def draw_agent_moves(raw_agents: torch.Tensor, seeds: torch.Tensor, step, space: Space,

@@ -101,12 +101,13 @@ class Space:
         B, N, _ = pos.shape
         bins = torch.empty((B, N), dtype=torch.int64)
         hist = torch.empty((B, self.num_bins), dtype=torch.float64)
-        lo, hi, edges = self._kernel_geometry
+        lo, hi, edges = self.kernel_geometry
         _kernels.bin_histogram(pos.numpy(), lo, hi, edges, bins.numpy(), hist.numpy())
         return bins, hist.to(x.dtype)
 
     @functools.cached_property
-    def _kernel_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def kernel_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``low [D]``, ``high [D]`` and ``edges [D, bins+1]`` as arrays for the kernels."""
         return (np.asarray(self.low), np.asarray(self.high),
                 np.stack([self.edges(k) for k in range(self.dim)]))
 

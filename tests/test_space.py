@@ -100,3 +100,10 @@ def test_move_kernel_matches_torch_reference():
     shared = DecisionRules(rules.means[:1], rules.variances[:1])        # batch-1 rules are broadcast
     ref1 = draw_moves_reference(shared, SP.bin_index(x), seeds, 7, SP)
     assert torch.allclose(draw_moves(shared, x, seeds, 7, SP), ref1, rtol=0, atol=1e-14)
+
+
+def test_move_kernel_clip_kernel_match_torch():
+    from drake_mfc import dynamics
+    x = SP.uniform(torch.rand((3, 100, 2)))
+    u = (torch.rand((3, 100, 2)) - 0.5) * 2          # some moves leave X
+    assert torch.equal(dynamics.targets(x, u, torch.tensor([0, 1, 2]), 0, SP), SP.clip(x + u))

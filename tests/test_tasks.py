@@ -122,3 +122,12 @@ def test_bad_task_params(name, params):
     from drake_mfc.errors import ConfigError
     with pytest.raises(ConfigError, match="task_params"):
         make_task(name, params)
+
+
+def test_aggregation_kernel_matches_torch_reference():
+    t = make_task("aggregation")
+    g = torch.Generator().manual_seed(2)
+    x = torch.rand((5, 300, 2), generator=g) * 4 - 2
+    u = (torch.rand((5, 300, 2), generator=g) - 0.5) * 0.3
+    fast = t.step(x, u, 0, rng.as_seeds(range(5)), {}, SP).reward
+    assert torch.allclose(fast, t.reward_reference(x, u), rtol=0, atol=1e-13)
