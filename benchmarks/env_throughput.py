@@ -123,20 +123,25 @@ def env_rate(task: str, B: int, avoid: bool, steps: int, profile: dict | None = 
     return B * steps / (time.perf_counter() - t0)
 
 
-def pair_rate(B: int, reps: int) -> tuple[float, float]:
+def pair_rate(B: int, reps: int) -> tuple[float, float, float]:
+    """Pairs/s of one avoidance substep's velocities: without and with the
+    minimal-distance pass, and of the dense per-swarm NumPy version."""
     sp, av = Space(), Avoidance()
     x = sp.uniform(torch.rand((B, N, 2), dtype=torch.float64, generator=torch.Generator().manual_seed(1)))
-    velocities(x, x, av, sp)
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        velocities(x, x, av, sp)
-    ours = B * N * (N - 1) * reps / (time.perf_counter() - t0)
+    pairs = B * N * (N - 1)
+    rates = []
+    for want_min in (False, True):
+        velocities(x, x, av, sp, want_min)
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            velocities(x, x, av, sp, want_min)
+        rates.append(pairs * reps / (time.perf_counter() - t0))
     xn = x.numpy()
     t0 = time.perf_counter()
     for b in range(min(B, 8)):
         numpy_velocity(xn[b], xn[b], 0.01)
     base = min(B, 8) * N * (N - 1) / (time.perf_counter() - t0)
-    return ours, base
+    return rates[0], rates[1], base
 
 
 def formation_breakdown(B: int, steps: int) -> dict:
@@ -171,7 +176,14 @@ def formation_breakdown(B: int, steps: int) -> dict:
             "w1_ms_per_swarm": 1e3 * w1_time / steps / B}
 
 
-def cpu_estimate() -> str:
+def cpu_estimate() -> tuple[str, float | None]:
+    """The machine's limit for this pair loop, from instruction throughput.
+
+    A pair needs one square root and one division (the rest, ~15 flops, hides
+    behind them). The kernel's inner loop is compiled to 4-lane AVX2 vectors
+    (vsqrtpd/vdivpd on ymm), whose reciprocal throughputs on Skylake-class cores
+    are about 9 and 8 cycles per 4 lanes: ~4.25 cycles per pair per core.
+    """
     mhz = None
     try:
         for line in open("/proc/cpuinfo"):
@@ -182,13 +194,10 @@ def cpu_estimate() -> str:
         pass
     cores = os.cpu_count() or 1
     if mhz is None:
-        return "unknown"
-    # AVX2 + FMA: 4 doubles x 2 FMA ports x 2 flops = 16 flops/cycle/core. A pair costs
-    # ~20 flops plus one sqrt and one division, whose vector throughput (~4-8 cycles
-    # per 4 lanes) bounds it: ~1.5 cycles/pair/core at best.
-    peak_flops = cores * mhz * 1e6 * 16
-    pair_bound = cores * mhz * 1e6 / 1.5
-    return f"{cores} cores x {mhz:.0f} MHz: {peak_flops / 1e9:.0f} GFLOP/s peak, ~{pair_bound / 1e9:.2f} G pairs/s bound"
+        return "unknown", None
+    bound = cores * mhz * 1e6 / 4.25
+    return (f"{cores} cores x {mhz:.0f} MHz; sqrt + division throughput bound ~{bound / 1e9:.2f} G pairs/s "
+            "(4-lane vectors, ~4.25 cycles per pair per core)"), bound
 
 
 def main():
@@ -199,7 +208,8 @@ def main():
     sizes = [1, 16] if args.quick else [1, 16, 64, 256]
     print(f"# drake_mfc env throughput, N = {N}, torch {torch.__version__}, {platform.processor() or platform.machine()}, "
           f"{torch.get_num_threads()} torch threads")
-    print(f"# machine: {cpu_estimate()}")
+    estimate, bound = cpu_estimate()
+    print(f"# machine: {estimate}")
     print()
     print("| task | avoidance | per-swarm NumPy loop | " + " | ".join(f"B = {b}" for b in sizes) + " | best / loop |")
     print("|---|---|---|" + "---|" * len(sizes) + "---|")
@@ -214,9 +224,11 @@ def main():
             print(f"| {task} | {'on' if avoid else 'off'} | {base:,.0f} | "
                   + " | ".join(f"{r:,.0f}" for r in rates) + f" | {max(rates) / base:.1f}x |", flush=True)
     print()
-    ours, base = pair_rate(64, 3 if args.quick else 20)
-    print(f"potential-field pairs/s, B = 64, N = {N}: drake_mfc {ours / 1e9:.3f} G/s, "
-          f"dense per-swarm NumPy {base / 1e9:.3f} G/s ({ours / base:.1f}x)")
+    fast, with_min, base = pair_rate(64, 3 if args.quick else 20)
+    share = f", {100 * fast / bound:.0f}% of the bound" if bound else ""
+    print(f"potential-field pairs/s, one substep, B = 64, N = {N}: drake_mfc {fast / 1e9:.3f} G/s{share} "
+          f"({with_min / 1e9:.3f} G/s with the minimal-distance pass that evaluation adds); "
+          f"dense per-swarm NumPy {base / 1e9:.3f} G/s ({fast / base:.0f}x)")
     fb = formation_breakdown(16 if args.quick else 64, 3)
     print(f"formation step, B = {16 if args.quick else 64}: {fb['total_ms_per_step']:.1f} ms per step, of which exact W1 "
           f"{fb['w1_ms_per_step']:.1f} ms ({100 * fb['w1_ms_per_step'] / fb['total_ms_per_step']:.0f}%), "

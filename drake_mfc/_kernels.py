@@ -57,6 +57,62 @@ def velocity_brute(pos, tgt, gain, c_rep, rng_, vel, dmin2):
         dmin2[b, i] = m
 
 
+# The pair loop vectorises only with reassociation allowed (it is a sum) and only
+# outside the prange body, hence a separate row function. Still deterministic:
+# the order of the sum depends on N alone, not on the batch or the run.
+_VEC = dict(cache=True, nogil=True, error_model="numpy", fastmath={"reassoc", "contract", "arcp"})
+
+
+@nb.njit(inline="never", **_VEC)
+def _repulsion_row_2d(xi, yi, px, py, r2, inv_r):
+    """sum_j (1/d - 1/range) (x_i - x_j) / d^3 over 0 < d <= range, branch-free."""
+    ax = 0.0
+    ay = 0.0
+    for j in range(px.shape[0]):
+        dx = xi - px[j]
+        dy = yi - py[j]
+        d2 = dx * dx + dy * dy
+        w = 1.0 if (d2 <= r2) & (d2 > 0.0) else 0.0
+        inv = 1.0 / math.sqrt(d2 + (1.0 - w))
+        s = w * (inv - inv_r) * (inv * inv * inv)
+        ax += s * dx
+        ay += s * dy
+    return ax, ay
+
+
+@nb.njit(inline="never", **_OPTS)
+def _min_row_2d(i, px, py):
+    """min_{j != i} |x_i - x_j|^2."""
+    xi = px[i]
+    yi = py[i]
+    m = np.inf
+    for j in range(i):
+        dx = xi - px[j]
+        dy = yi - py[j]
+        m = min(m, dx * dx + dy * dy)
+    for j in range(i + 1, px.shape[0]):
+        dx = xi - px[j]
+        dy = yi - py[j]
+        m = min(m, dx * dx + dy * dy)
+    return m
+
+
+@nb.njit(parallel=True, **_OPTS)
+def velocity_2d(px, py, tx, ty, gain, c_rep, rng_, want_min, vx, vy, dmin2):
+    """2-D :func:`velocity_brute` on split coordinates ``px, py [B, N]``; the squared
+    minimal distance only when ``want_min`` (it is a second, scalar pass)."""
+    B, N = px.shape
+    r2 = rng_ * rng_
+    inv_r = 1.0 / rng_
+    for f in nb.prange(B * N):
+        b = f // N
+        i = f - b * N
+        ax, ay = _repulsion_row_2d(px[b, i], py[b, i], px[b], py[b], r2, inv_r)
+        vx[b, i] = gain * ((tx[b, i] - px[b, i]) + c_rep * ax)
+        vy[b, i] = gain * ((ty[b, i] - py[b, i]) + c_rep * ay)
+        dmin2[b, i] = _min_row_2d(i, px[b], py[b]) if want_min else np.inf
+
+
 @nb.njit(parallel=True, **_OPTS)
 def build_cells(pos, lo, hi, ncell, order, starts, cell_of):
     """Counting sort of each swarm's agents into a grid of ``ncell`` cells per axis."""
@@ -374,3 +430,20 @@ def add_clip(x, u, lo, hi, out):
             for k in range(D):
                 v = x[b, i, k] + u[b, i, k]
                 out[b, i, k] = lo[k] if v < lo[k] else (hi[k] if v > hi[k] else v)
+
+
+@nb.njit(parallel=True, **_OPTS)
+def task_processing(tasks, pos, radius, out):
+    """out[b, l] = min(1, (1/N) sum_i max(0, 1 - |x_i - x_l| / radius)) (SPEC task 3)."""
+    B, K, _ = tasks.shape
+    N = pos.shape[1]
+    for b in nb.prange(B):
+        for l in range(K):
+            acc = 0.0
+            for i in range(N):
+                dx = pos[b, i, 0] - tasks[b, l, 0]
+                dy = pos[b, i, 1] - tasks[b, l, 1]
+                w = 1.0 - math.sqrt(dx * dx + dy * dy) / radius
+                acc += w if w > 0.0 else 0.0
+            v = acc / N if N > 0 else 0.0
+            out[b, l] = v if v < 1.0 else 1.0

@@ -105,9 +105,10 @@ def _use_cells(av: Avoidance, n: int) -> bool:
 
 
 def velocities(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
-               space: Space) -> tuple[torch.Tensor, torch.Tensor]:
+               space: Space, want_min: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """Velocities ``[B, N, D]`` and per-swarm squared minimal distance ``[B]``
-    (exact below ``range^2``; with the cell list, +inf when no pair is that close)."""
+    (exact below ``range^2``; with the cell list, +inf when no pair is that close;
+    the 2-D brute-force kernel skips it, returning +inf, unless ``want_min``)."""
     if positions.device.type != "cpu":
         return velocity_reference(positions, targets, av)
     pos = positions.detach().to(torch.float64).contiguous()
@@ -124,6 +125,12 @@ def velocities(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
         _kernels.build_cells(_np(pos), lo, hi, ncell, order, starts, cell_of)
         _kernels.velocity_cells(_np(pos), _np(tgt), av.gain, av.c_rep, av.range, ncell,
                                 order, starts, cell_of, _np(vel), _np(dmin2))
+    elif D == 2:
+        p, t = pos.permute(2, 0, 1).contiguous(), tgt.permute(2, 0, 1).contiguous()   # [2, B, N]
+        v = torch.empty_like(p)
+        _kernels.velocity_2d(_np(p[0]), _np(p[1]), _np(t[0]), _np(t[1]), av.gain, av.c_rep, av.range,
+                             want_min, _np(v[0]), _np(v[1]), _np(dmin2))
+        vel = v.permute(1, 2, 0)
     else:
         _kernels.velocity_brute(_np(pos), _np(tgt), av.gain, av.c_rep, av.range, _np(vel), _np(dmin2))
     dm = dmin2.amin(dim=1) if N > 1 else torch.full((B,), math.inf, dtype=torch.float64)
@@ -131,10 +138,10 @@ def velocities(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
 
 
 def substep(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
-            space: Space) -> tuple[torch.Tensor, torch.Tensor]:
+            space: Space, want_min: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """One explicit Euler substep: ``clip_X(x + h v)``; returns the new positions
     and the squared minimal distance ``[B]`` at the positions before the step."""
-    vel, dmin2 = velocities(positions, targets, av, space)
+    vel, dmin2 = velocities(positions, targets, av, space, want_min)
     if positions.device.type != "cpu":
         return space.clip(positions + av.h * vel), dmin2
     x = positions.detach().to(torch.float64).clone()
@@ -144,13 +151,14 @@ def substep(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
 
 
 def fly_epoch(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
-              space: Space) -> tuple[torch.Tensor, torch.Tensor]:
+              space: Space, want_min: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """All substeps of one epoch. Returns positions ``[B, N, D]`` and the minimal
-    inter-agent distance ``[B]`` seen at the start of any substep."""
+    inter-agent distance ``[B]`` seen at the start of any substep (+inf where not
+    ``want_min`` and the kernel skipped it)."""
     x = positions
     dmin2 = torch.full((x.shape[0],), math.inf, dtype=torch.float64, device=x.device)
     for _ in range(av.substeps):
-        x, d2 = substep(x, targets, av, space)
+        x, d2 = substep(x, targets, av, space, want_min)
         dmin2 = torch.minimum(dmin2, d2.to(dmin2.device))
     return x, torch.sqrt(dmin2)
 

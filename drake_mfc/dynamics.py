@@ -44,11 +44,11 @@ def targets(positions: torch.Tensor, moves: torch.Tensor, seeds: torch.Tensor, t
 
 
 def epoch(positions: torch.Tensor, moves: torch.Tensor, seeds: torch.Tensor, t, space: Space,
-          noise_std: tuple[float, ...] = (), avoidance: Avoidance | None = None
-          ) -> tuple[torch.Tensor, torch.Tensor | None]:
+          noise_std: tuple[float, ...] = (), avoidance: Avoidance | None = None,
+          want_min: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Positions at t+1 ``[B, N, D]`` and, with avoidance, the minimal distance ``[B]``
-    seen during the flight (else None)."""
+    seen during the flight (else None; +inf where ``want_min`` is off)."""
     xhat = targets(positions, moves, seeds, t, space, noise_std)
     if avoidance is None:
         return xhat, None
-    return fly_epoch(positions, xhat, avoidance, space)
+    return fly_epoch(positions, xhat, avoidance, space, want_min)

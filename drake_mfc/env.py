@@ -102,7 +102,7 @@ class SwarmEnv:
         u = self.moves_of(action)
         res = self.task.step(self.positions, u, self.t, self.seeds, self.task_state, self.space, need_reward)
         x, dmin = dynamics.epoch(self.positions, u, self.seeds, self.t, self.space,
-                                 self.scenario.noise.std, self.avoidance)
+                                 self.scenario.noise.std, self.avoidance, self.track_min_distance)
         if self.track_min_distance:
             self.min_distance = torch.minimum(self.min_distance, min_distance(x))
             if dmin is not None:

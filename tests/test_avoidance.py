@@ -46,6 +46,8 @@ def test_kernels_match_torch_reference(search):
     vr, dr = velocity_reference(x, tgt, av)
     assert torch.allclose(v, vr, rtol=1e-9, atol=1e-9)
     assert torch.allclose(d2, dr)
+    v2, _ = velocities(x, tgt, av, SP, want_min=False)
+    assert torch.equal(v2, v)
 
 
 def test_substeps_converge_and_clip():

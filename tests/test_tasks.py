@@ -131,3 +131,11 @@ def test_aggregation_kernel_matches_torch_reference():
     u = (torch.rand((5, 300, 2), generator=g) - 0.5) * 0.3
     fast = t.step(x, u, 0, rng.as_seeds(range(5)), {}, SP).reward
     assert torch.allclose(fast, t.reward_reference(x, u), rtol=0, atol=1e-13)
+
+
+def test_task_processing_kernel_matches_torch_reference():
+    t = make_task("task_allocation")
+    g = torch.Generator().manual_seed(5)
+    x = torch.rand((4, 300, 2), generator=g) * 4 - 2
+    tasks = torch.rand((4, 5, 4), generator=g) * 4 - 2
+    assert torch.allclose(t.processing(x, tasks), t.processing_reference(x, tasks), rtol=0, atol=1e-13)

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .. import rng
+from .. import _kernels, rng
 from ..errors import ConfigError
 from .base import StepResult, Task, positive_int, positive_number, register
 
@@ -63,6 +63,15 @@ class TaskAllocation(Task):
 
     def processing(self, positions: torch.Tensor, tasks: torch.Tensor) -> torch.Tensor:
         """``dL [B, K]`` for every slot (active or not) from ``positions [B, N, 2]``."""
+        if positions.device.type == "cpu":
+            out = torch.empty(tasks.shape[:2], dtype=torch.float64)
+            _kernels.task_processing(_kernels.as_array(tasks), _kernels.as_array(positions),
+                                     float(self.radius), out.numpy())
+            return out.to(positions.dtype)
+        return self.processing_reference(positions, tasks)
+
+    def processing_reference(self, positions: torch.Tensor, tasks: torch.Tensor) -> torch.Tensor:
+        """Plain torch :meth:`processing` (any device; the CPU kernel is tested against it)."""
         d = torch.cdist(tasks[..., :2], positions)                       # [B, K, N]
         return torch.clamp(torch.clamp(1.0 - d / self.radius, min=0.0).mean(dim=2), max=1.0)
 
