@@ -18,6 +18,7 @@ import os
 import platform
 import time
 
+import numba as nb
 import numpy as np
 import ot
 import torch
@@ -94,6 +95,11 @@ def numpy_velocity(x, tgt, c_rep):
     ds = np.where(near, d, 1.0)
     w = np.where(near, (1 / ds - 1) / ds ** 3, 0.0)
     return 1.5 * ((tgt - x) + c_rep * (w[..., None] * diff).sum(1))
+
+
+def best_of(repeats: int, f, *args) -> float:
+    """The best of a few runs: other tenants of the machine only ever slow a run down."""
+    return max(f(*args) for _ in range(repeats))
 
 
 def baseline_rate(task: str, avoid: bool, swarms: int, steps: int) -> float:
@@ -176,28 +182,38 @@ def formation_breakdown(B: int, steps: int) -> dict:
             "w1_ms_per_swarm": 1e3 * w1_time / steps / B}
 
 
-def cpu_estimate() -> tuple[str, float | None]:
-    """The machine's limit for this pair loop, from instruction throughput.
+@nb.njit(fastmath={"reassoc", "contract", "arcp"}, error_model="numpy")
+def _sqrt_div_row(x, c):
+    acc = 0.0
+    for j in range(x.shape[0]):
+        acc += 1.0 / math.sqrt(x[j] + c)
+    return acc
 
-    A pair needs one square root and one division (the rest, ~15 flops, hides
-    behind them). The kernel's inner loop is compiled to 4-lane AVX2 vectors
-    (vsqrtpd/vdivpd on ymm), whose reciprocal throughputs on Skylake-class cores
-    are about 9 and 8 cycles per 4 lanes: ~4.25 cycles per pair per core.
-    """
-    mhz = None
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.lower().startswith("cpu mhz"):
-                mhz = float(line.split(":")[1])
-                break
-    except OSError:
-        pass
-    cores = os.cpu_count() or 1
-    if mhz is None:
-        return "unknown", None
-    bound = cores * mhz * 1e6 / 4.25
-    return (f"{cores} cores x {mhz:.0f} MHz; sqrt + division throughput bound ~{bound / 1e9:.2f} G pairs/s "
-            "(4-lane vectors, ~4.25 cycles per pair per core)"), bound
+
+@nb.njit(parallel=True)
+def _sqrt_div_peak(x, reps, out):
+    for t in nb.prange(out.shape[0]):
+        acc = 0.0
+        for r in range(reps):
+            acc += _sqrt_div_row(x, 1.0 + r * 1e-9 + t)
+        out[t] = acc
+
+
+def machine_bound() -> float:
+    """Measured limit of this pair loop: a pair needs one square root and one
+    division (the ~15 other flops hide behind them), so time a vectorised loop
+    of nothing but ``1 / sqrt(.)`` on L1-resident data on every core."""
+    x = np.random.default_rng(0).uniform(0.1, 1.0, N)
+    threads = nb.get_num_threads()
+    out = np.empty(threads)
+    _sqrt_div_peak(x, 10, out)
+    reps = 20000
+    best = 0.0
+    for _ in range(3):
+        t0 = time.perf_counter()
+        _sqrt_div_peak(x, reps, out)
+        best = max(best, threads * reps * x.shape[0] / (time.perf_counter() - t0))
+    return best
 
 
 def main():
@@ -208,19 +224,21 @@ def main():
     sizes = [1, 16] if args.quick else [1, 16, 64, 256]
     print(f"# drake_mfc env throughput, N = {N}, torch {torch.__version__}, {platform.processor() or platform.machine()}, "
           f"{torch.get_num_threads()} torch threads")
-    estimate, bound = cpu_estimate()
-    print(f"# machine: {estimate}")
+    bound = machine_bound()
+    print(f"# machine limit for the pair loop (one sqrt + one division per pair, vectorised, "
+          f"{nb.get_num_threads()} threads): {bound / 1e9:.2f} G pairs/s")
     print()
     print("| task | avoidance | per-swarm NumPy loop | " + " | ".join(f"B = {b}" for b in sizes) + " | best / loop |")
     print("|---|---|---|" + "---|" * len(sizes) + "---|")
     for task in args.tasks:
         for avoid in (False, True):
-            base = baseline_rate(task, avoid, swarms=2 if avoid else 8, steps=1 if avoid else 10)
+            reps = 1 if avoid else 3
+            base = best_of(reps, baseline_rate, task, avoid, 2 if avoid else 8, 1 if avoid else 10)
             rates = []
             for B in sizes:
                 work = B * (100 if avoid else 1) * (5 if task in ("formation", "moving_gaussian") else 1)
                 steps = max(1, min(20, int(2000 / work)))
-                rates.append(env_rate(task, B, avoid, steps))
+                rates.append(best_of(reps, env_rate, task, B, avoid, steps))
             print(f"| {task} | {'on' if avoid else 'off'} | {base:,.0f} | "
                   + " | ".join(f"{r:,.0f}" for r in rates) + f" | {max(rates) / base:.1f}x |", flush=True)
     print()

@@ -319,18 +319,35 @@ def _open_uniform(key, j):
 
 @nb.njit(**_OPTS)
 def _normal_row(key, out):
-    """out[j] = ndtri(open uniform j of key). Two passes so the first, branch-free
-    one (hash + central rational function) vectorises; the second mends the tails."""
+    """out[j] = ndtri(open uniform j of key), in passes that vectorise: the hash and
+    the central rational function for all j; then, for the ~15% in the tails, the
+    scalar sqrt(-log p) gathered into a compact list, the tail rational function
+    on that list, and the scatter back."""
     n = out.shape[0]
     u = np.empty(n)
     for j in range(n):
         p = _open_uniform(key, j)
         u[j] = p
         out[j] = _ndtri_central(p - 0.5)
+    idx = np.empty(n, dtype=np.int64)
+    r = np.empty(n)
+    nt = 0
     for j in range(n):
         q = u[j] - 0.5
         if abs(q) > 0.425:
-            out[j] = _ndtri_tail(u[j], q)
+            idx[nt] = j
+            r[nt] = math.sqrt(-math.log(u[j] if q < 0.0 else 1.0 - u[j]))
+            nt += 1
+    v = np.empty(nt)
+    for t in range(nt):
+        x = r[t] - 1.6
+        v[t] = _horner(AS241_C, x) / _horner(AS241_D, x)
+    for t in range(nt):
+        j = idx[t]
+        if r[t] > 5.0:      # p < 1.4e-11: the far tail
+            x = r[t] - 5.0
+            v[t] = _horner(AS241_E, x) / _horner(AS241_F, x)
+        out[j] = -v[t] if u[j] < 0.5 else v[t]
 
 
 @nb.njit(parallel=True, **_OPTS)
@@ -447,3 +464,11 @@ def task_processing(tasks, pos, radius, out):
                 acc += w if w > 0.0 else 0.0
             v = acc / N if N > 0 else 0.0
             out[b, l] = v if v < 1.0 else 1.0
+
+
+@nb.njit(**_OPTS)
+def stream_keys(seeds, stream_term, step_g, out):
+    """out[b] = mix(mix(mix(seed_b + G) ^ stream_term) + step_g[b]) — the keys of
+    :func:`drake_mfc.rng.keys` with ``stream_term = stream * G`` and ``step_g = step * G``."""
+    for b in range(seeds.shape[0]):
+        out[b] = _mix(_mix(_mix(seeds[b] + _G) ^ stream_term) + step_g[b])

@@ -32,6 +32,7 @@ import enum
 import math
 from typing import Sequence
 
+import numpy as np
 import torch
 
 from . import _kernels
@@ -86,6 +87,17 @@ def as_seeds(seeds: int | Sequence[int] | torch.Tensor, device=None) -> torch.Te
 def keys(seeds: torch.Tensor, stream: int, step: int | torch.Tensor) -> torch.Tensor:
     """Per-swarm stream keys ``[B]`` for ``(seed_b, stream, step_b)``."""
     step = torch.as_tensor(step, dtype=torch.int64, device=seeds.device)
+    if seeds.device.type == "cpu":  # one fused call instead of ~30 tiny tensor ops
+        out = torch.empty(seeds.shape, dtype=torch.int64)
+        step_g = (step.expand(seeds.shape) * G).contiguous()
+        _kernels.stream_keys(cpu_keys(seeds), np.uint64((int(stream) * _G) % (1 << 64)),
+                             cpu_keys(step_g), cpu_keys(out))
+        return out
+    return keys_reference(seeds, stream, step)
+
+
+def keys_reference(seeds: torch.Tensor, stream: int, step: torch.Tensor) -> torch.Tensor:
+    """Plain torch :func:`keys` (any device)."""
     k = mix(seeds + G)
     k = mix(k ^ _s64(int(stream) * _G))
     return mix(k + step * G)

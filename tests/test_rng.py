@@ -70,3 +70,10 @@ def test_ndtri_kernel_and_torch_match_scipy():
     k = rng.keys(seeds, rng.Stream.MOVE, 2)
     u = (rng._srl(rng.bits(k, 300), 11).double() + 0.5) * 2.0 ** -53
     assert torch.allclose(z, rng.ndtri(u), rtol=0, atol=1e-14)
+
+
+def test_key_kernel_matches_torch_reference():
+    seeds = rng.as_seeds([0, 1, -7, 2**62])
+    for stream, step in [(1, 0), (9, 123456), (3, torch.tensor([0, 1, 2, 3]))]:
+        st = torch.as_tensor(step, dtype=torch.int64)
+        assert torch.equal(rng.keys(seeds, stream, step), rng.keys_reference(seeds, stream, st))
