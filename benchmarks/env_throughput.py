@@ -239,8 +239,9 @@ def main():
                 work = B * (100 if avoid else 1) * (5 if task in ("formation", "moving_gaussian") else 1)
                 steps = max(1, min(20, int(2000 / work)))
                 rates.append(best_of(reps, env_rate, task, B, avoid, steps))
-            print(f"| {task} | {'on' if avoid else 'off'} | {base:,.0f} | "
-                  + " | ".join(f"{r:,.0f}" for r in rates) + f" | {max(rates) / base:.1f}x |", flush=True)
+            fmt = lambda r: f"{r:,.0f}" if r >= 100 else f"{r:.2f}"  # noqa: E731
+            print(f"| {task} | {'on' if avoid else 'off'} | {fmt(base)} | "
+                  + " | ".join(fmt(r) for r in rates) + f" | {max(rates) / base:.1f}x |", flush=True)
     print()
     fast, with_min, base = pair_rate(64, 3 if args.quick else 20)
     share = f", {100 * fast / bound:.0f}% of the bound" if bound else ""

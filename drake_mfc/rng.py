@@ -109,19 +109,31 @@ def bits(key: torch.Tensor, n: int) -> torch.Tensor:
     return mix(key[:, None] + j[None, :] * G)
 
 
-def uniform(seeds: torch.Tensor, stream: int, step, shape: Sequence[int],
-            dtype=torch.float64) -> torch.Tensor:
-    """Uniform draws in [0, 1), shape ``[B, *shape]``."""
+def _draw(seeds: torch.Tensor, stream: int, step, shape: Sequence[int], dtype, kernel,
+          from_bits) -> torch.Tensor:
+    """Draws ``[B, *shape]``: a fused numba kernel on CPU, else ``from_bits`` on the words."""
     n = math.prod(shape)
     k = keys(seeds, stream, step)
     if k.device.type == "cpu":
-        # fused kernel, bit-identical to the torch path below
-        u = torch.empty((k.shape[0], n), dtype=torch.float64)
-        _kernels.uniform_bits(cpu_keys(k), u.numpy())
-        u = u.to(dtype)
+        out = torch.empty((k.shape[0], n), dtype=torch.float64)
+        kernel(cpu_keys(k), out.numpy())
     else:
-        u = uniform_from_bits(bits(k, n), dtype)
-    return u.reshape(seeds.shape[0], *shape)
+        out = from_bits(bits(k, n))
+    return out.to(dtype).reshape(seeds.shape[0], *shape)
+
+
+def uniform(seeds: torch.Tensor, stream: int, step, shape: Sequence[int],
+            dtype=torch.float64) -> torch.Tensor:
+    """Uniform draws in [0, 1), shape ``[B, *shape]`` (the kernel is bit-identical)."""
+    return _draw(seeds, stream, step, shape, dtype, _kernels.uniform_bits, uniform_from_bits)
+
+
+def normal(seeds: torch.Tensor, stream: int, step, shape: Sequence[int],
+           dtype=torch.float64) -> torch.Tensor:
+    """Standard normal draws, shape ``[B, *shape]``: element j is ``ndtri`` of the
+    open uniform of word j (the kernel agrees to ~1e-15)."""
+    return _draw(seeds, stream, step, shape, dtype, _kernels.normal_bits,
+                 lambda b: ndtri(open_uniform_from_bits(b)))
 
 
 def cpu_keys(k: torch.Tensor):
@@ -134,20 +146,9 @@ def uniform_from_bits(b: torch.Tensor, dtype=torch.float64) -> torch.Tensor:
     return _srl(b, 11).to(dtype) * (2.0 ** -53)
 
 
-def normal(seeds: torch.Tensor, stream: int, step, shape: Sequence[int],
-           dtype=torch.float64) -> torch.Tensor:
-    """Standard normal draws, shape ``[B, *shape]``: element j is ``ndtri`` of the
-    open uniform of word j."""
-    n = math.prod(shape)
-    k = keys(seeds, stream, step)
-    if k.device.type == "cpu":
-        z = torch.empty((k.shape[0], n), dtype=torch.float64)
-        _kernels.normal_bits(cpu_keys(k), z.numpy())
-        z = z.to(dtype)
-    else:
-        u = (_srl(bits(k, n), 11).to(torch.float64) + 0.5) * (2.0 ** -53)
-        z = ndtri(u).to(dtype)
-    return z.reshape(seeds.shape[0], *shape)
+def open_uniform_from_bits(b: torch.Tensor) -> torch.Tensor:
+    """``((bits >> 11) + 1/2) 2^-53``: strictly inside (0, 1), for the inverse CDF."""
+    return (_srl(b, 11).to(torch.float64) + 0.5) * (2.0 ** -53)
 
 
 def _horner(c, r: torch.Tensor) -> torch.Tensor:

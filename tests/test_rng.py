@@ -68,7 +68,7 @@ def test_ndtri_kernel_and_torch_match_scipy():
     seeds = rng.as_seeds([3, 4])
     z = rng.normal(seeds, rng.Stream.MOVE, 2, (300,))            # CPU kernel
     k = rng.keys(seeds, rng.Stream.MOVE, 2)
-    u = (rng._srl(rng.bits(k, 300), 11).double() + 0.5) * 2.0 ** -53
+    u = rng.open_uniform_from_bits(rng.bits(k, 300))
     assert torch.allclose(z, rng.ndtri(u), rtol=0, atol=1e-14)
 
 
