@@ -1,8 +1,10 @@
-"""Numba kernels for the pairwise parts of the core (CPU tensors).
+"""Numba kernels for the core's hot paths on CPU tensors.
 
-They implement exactly the formulas documented in :mod:`drake_mfc.avoidance`
-and are checked against the plain torch reference there
-(``tests/test_avoidance.py``). Memory is O(B N): no pair matrix is formed.
+Each implements a formula documented beside its torch version (random
+streams in :mod:`drake_mfc.rng`, binning in :mod:`drake_mfc.space`, moves in
+:mod:`drake_mfc.rules`, the potential field in :mod:`drake_mfc.avoidance`,
+rewards in :mod:`drake_mfc.tasks`), and the tests check each against that
+torch reference. Pair kernels use O(B N) memory: no pair matrix is formed.
 """
 from __future__ import annotations
 
@@ -246,8 +248,8 @@ def _mix(z):
     return z ^ (z >> np.uint64(31))
 
 
-@nb.njit(**_OPTS)   # serial: it runs between torch ops, and numba's thread pool
-def uniform_bits(keys, out):  # would compete with torch's for the cores
+@nb.njit(**_OPTS)   # serial: the loop vectorises and is ~0.1 ms for 150k words
+def uniform_bits(keys, out):
     """out[b, j] = (mix(keys[b] + (j + 1) G) >> 11) * 2^-53 (the torch path of
     :func:`drake_mfc.rng.uniform`, fused; uint64 arithmetic wraps by definition)."""
     B, n = out.shape
