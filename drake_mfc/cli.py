@@ -95,6 +95,71 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def _positive_float(text: str) -> float:
+    v = _nonneg_float(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text} is not allowed; give a number > 0")
+    return v
+
+
+def _unit_float(text: str) -> float:
+    v = _nonneg_float(text)
+    if v > 1:
+        raise argparse.ArgumentTypeError(f"{text} is not allowed; give a number in [0, 1]")
+    return v
+
+
+def _widths(text: str) -> tuple[int, ...]:
+    try:
+        w = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated layer widths, e.g. 256,256") from None
+    if not w or min(w) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: layer widths must be >= 1")
+    return w
+
+
+#: (option, PPOConfig field, argparse type, help) for every hyperparameter
+_PPO_OPTIONS = [
+    ("--lr", "lr", _positive_float, "Adam learning rate (Table I: 5e-5; the shipped policies use 3e-4)"),
+    ("--gamma", "gamma", _unit_float, "discount factor"),
+    ("--lambda", "lam", _unit_float, "GAE lambda"),
+    ("--kl-coeff", "kl_coeff", _nonneg_float, "initial KL penalty coefficient"),
+    ("--kl-target", "kl_target", _nonneg_float, "KL target of the coefficient adaptation"),
+    ("--clip", "clip", _positive_float, "surrogate ratio clip"),
+    ("--vf-clip", "vf_clip", _positive_float, "clamp of the squared value error"),
+    ("--vf-coeff", "vf_coeff", _nonneg_float, "value loss coefficient"),
+    ("--entropy-coeff", "entropy_coeff", _nonneg_float, "entropy bonus coefficient"),
+    ("--train-batch", "train_batch", _positive_int, "environment steps per train batch"),
+    ("--minibatch", "minibatch", _positive_int, "samples per SGD minibatch"),
+    ("--sgd-iters", "sgd_iters", _positive_int, "SGD passes per train batch"),
+    ("--hidden", "hidden", _widths, "hidden layer widths of both networks"),
+    ("--num-envs", "num_envs", _positive_int, "swarms stepped together"),
+    ("--train-target-samples", "target_samples", _positive_int,
+     "formation / moving Gaussian: target samples of the training reward (evaluation keeps the scenario's)"),
+    ("--checkpoint-every", "checkpoint_every", _nonneg_int, "train batches between checkpoints (0: only at the end)"),
+]
+
+
+def cmd_train(args) -> int:
+    from .learn import PPOConfig, train
+    from .learn.run import read_progress
+    from .scenario import Scenario
+
+    s = Scenario.load(args.scenario).with_options(agents=args.agents)
+    kw = {field: getattr(args, field) for _, field, _, _ in _PPO_OPTIONS if getattr(args, field) is not None}
+    cfg = PPOConfig(mode=args.mode, steps=args.steps, seed=args.seed, **kw)
+    out = Path(args.out)
+    command = "drake-mfc " + " ".join(sys.argv[1:] if args.argv is None else args.argv)
+    t = train(s, cfg, out, resume=args.resume, progress=not args.quiet, command=command)
+    rows = [r for r in read_progress(out / "progress.csv") if r["mean_return"] == r["mean_return"]]
+    last = rows[-1]["mean_return"] if rows else float("nan")
+    print(f"{s.name or s.task}: PPO {cfg.mode}, N = {s.agents}, {t.steps} steps, {t.iteration} train batches, "
+          f"last mean return {last:.3f}")
+    print(f"wrote {out}/policy.safetensors, progress.csv, curve.png, config.yaml, checkpoint.safetensors")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="drake-mfc",
@@ -106,6 +171,31 @@ def build_parser() -> argparse.ArgumentParser:
                                    "resolved DIR/scenario.yaml.")
     _run_options(e)
     e.set_defaults(func=cmd_evaluate)
+
+    t = sub.add_parser("train", help="learn a policy with PPO (MFC or MARL)",
+                       description="Train a PPO policy on a scenario's batched environment and write "
+                                   "DIR/policy.safetensors, DIR/progress.csv, DIR/curve.png, DIR/config.yaml "
+                                   "and DIR/checkpoint.safetensors (every --checkpoint-every batches; continue "
+                                   "with --resume). Deterministic for a seed on one machine.")
+    t.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file, e.g. diagrams/aggregation.yaml")
+    t.add_argument("--mode", choices=("mfc", "marl"), default="mfc",
+                   help="mfc: one agent acting with per-bin decision rules; marl: N agents sharing a policy "
+                        "(default: mfc)")
+    t.add_argument("--agents", type=_positive_int, metavar="N", help="swarm size (default: the scenario's)")
+    t.add_argument("--steps", type=_positive_int, default=1_000_000, metavar="S",
+                   help="environment steps (default: 1000000)")
+    t.add_argument("--seed", type=_nonneg_int, default=0, metavar="S", help="seed of the run (default: 0)")
+    t.add_argument("--out", required=True, metavar="DIR", help="run folder")
+    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.safetensors")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    ppo = t.add_argument_group("PPO hyperparameters (defaults: the paper's Table I)")
+    d = __import__("drake_mfc.learn.config", fromlist=["PPOConfig"]).PPOConfig()
+    for opt, field, typ, hlp in _PPO_OPTIONS:
+        default = getattr(d, field)
+        shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
+        ppo.add_argument(opt, dest=field, type=typ, default=None, metavar="X",
+                         help=f"{hlp} (default: {shown})")
+    t.set_defaults(func=cmd_train, argv=None)
     return p
 
 

@@ -68,15 +68,16 @@ class OpenLoop(Controller):
 
 
 def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
-    """A built-in controller by name (policy files come with the training module)."""
+    """A built-in controller by name, or a trained policy file (checked to fit the scenario)."""
     if policy in controller_names():
         return make_controller(policy, env)
     p = Path(policy)
     if not p.exists():
         raise PolicyError(f"policy {policy!r} is neither a built-in controller "
                           f"({', '.join(controller_names())}) nor an existing file")
-    raise PolicyError(f"policy file {str(p)!r}: loading trained policy files is not supported in this "
-                      f"version; use a built-in controller ({', '.join(controller_names())})")
+    from .learn.policy import LearnedPolicy, load_policy
+
+    return LearnedPolicy(env, load_policy(p))
 
 
 def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:

@@ -1,0 +1,110 @@
+"""PPO settings (SPEC "Learning", the paper's Table I) as one validated dataclass.
+
+Every field is a named option of ``drake-mfc train`` (``--lr`` for ``lr``, and so
+on) and is written into the run folder's ``config.yaml``.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+from ..errors import ConfigError
+
+MODES = ("mfc", "marl")
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    #: ``mfc``: one agent observing histograms, acting with the M*2D decision rule;
+    #: ``marl``: the N agents of each swarm share one policy (SPEC "MARL baseline")
+    mode: str = "mfc"
+    #: total environment steps (swarm epochs; in MARL one step moves all N agents)
+    steps: int = 1_000_000
+    seed: int = 0
+    #: Adam learning rate. Table I says 5e-5; at that rate PPO learns nothing
+    #: within 1M steps on these tasks (FACTS), the shipped policies use 3e-4
+    lr: float = 5e-5
+    gamma: float = 0.99
+    #: GAE lambda (1: Monte-Carlo returns with value bootstrapping at cuts)
+    lam: float = 1.0
+    #: initial KL coefficient, adapted once per train batch towards ``kl_target``
+    kl_coeff: float = 0.03
+    kl_target: float = 0.01
+    clip: float = 0.2
+    #: the squared value error is clamped at this value (RLlib's vf_clip_param)
+    vf_clip: float = 10.0
+    vf_coeff: float = 1.0
+    entropy_coeff: float = 0.0
+    #: environment steps per train batch (MARL: each step gives N agent samples)
+    train_batch: int = 4000
+    #: samples per SGD minibatch (agent samples in MARL)
+    minibatch: int = 1000
+    #: passes over each train batch
+    sgd_iters: int = 5
+    hidden: tuple[int, ...] = (256, 256)
+    #: swarms stepped together; train_batch / num_envs steps each per batch
+    num_envs: int = 20
+    #: training-only override of the formation / moving-Gaussian target sample
+    #: count (None: the scenario's). Evaluation always uses the scenario's
+    #: exact W1; see README "Training formation fast"
+    target_samples: int | None = None
+    #: write DIR/checkpoint.safetensors every this many train batches (0: never)
+    checkpoint_every: int = 10
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ConfigError("mode", self.mode, ", ".join(MODES))
+        for name, low in (("steps", 1), ("seed", 0), ("train_batch", 1), ("minibatch", 1),
+                          ("sgd_iters", 1), ("num_envs", 1), ("checkpoint_every", 0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                raise ConfigError(name, v, f"an integer >= {low}")
+        for name in ("lr", "clip", "vf_clip"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not 0 < v < float("inf"):
+                raise ConfigError(name, v, "a finite number > 0")
+        for name in ("kl_coeff", "kl_target", "vf_coeff", "entropy_coeff"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not 0 <= v < float("inf"):
+                raise ConfigError(name, v, "a finite number >= 0")
+        for name in ("gamma", "lam"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not 0 <= v <= 1:
+                raise ConfigError(name, v, "a number in [0, 1]")
+        if (not isinstance(self.hidden, (tuple, list)) or not self.hidden
+                or not all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in self.hidden)):
+            raise ConfigError("hidden", self.hidden, "a non-empty list of layer widths >= 1, e.g. 256,256")
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+        if self.train_batch < self.num_envs:
+            raise ConfigError("train_batch", self.train_batch, f"at least num_envs = {self.num_envs}")
+        if self.target_samples is not None and (isinstance(self.target_samples, bool)
+                                                or not isinstance(self.target_samples, int)
+                                                or self.target_samples < 1):
+            raise ConfigError("target_samples", self.target_samples, "an integer >= 1 or null")
+
+    @property
+    def fragment(self) -> int:
+        """Steps each swarm contributes to a train batch."""
+        return max(1, self.train_batch // self.num_envs)
+
+    def replace(self, **changes) -> "PPOConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "PPOConfig":
+        if not isinstance(data, dict):
+            raise ConfigError("config", type(data).__name__, "a mapping")
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(unknown[0], data[unknown[0]], "one of " + ", ".join(sorted(known)))
+        kw = dict(data)
+        if "hidden" in kw and isinstance(kw["hidden"], list):
+            kw["hidden"] = tuple(kw["hidden"])
+        return cls(**kw)

@@ -1,0 +1,276 @@
+"""PPO over the batched swarm environment, with the loss of RLlib 1.13's PPO
+(the paper's), in plain torch.
+
+Per train batch (``train_batch`` environment steps from ``num_envs`` swarms):
+
+1. roll out ``fragment = train_batch / num_envs`` steps of every swarm with the
+   current policy, sampling raw actions from its diagonal Gaussian;
+2. generalised advantage estimation (:func:`gae`): ``delta_t = r_t + gamma
+   V(s_{t+1}) - V(s_t)``; an episode cut by its time limit, and a fragment cut
+   by the batch, bootstrap from the value of the state after the cut;
+   ``value_target = advantage + V(s_t)``;
+3. advantages standardised over the batch (:func:`standardize`);
+4. ``sgd_iters`` passes of shuffled minibatches minimising :func:`ppo_loss`:
+   ``mean(-min(A ratio, A clip(ratio, 1 - clip, 1 + clip)) + kl_coeff KL(old || new)
+   + vf_coeff min((V - value_target)^2, vf_clip) - entropy_coeff H)``;
+5. :func:`update_kl_coeff` once with the batch's mean KL (mean over every
+   minibatch of every pass, as RLlib averages its learner statistics).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ..env import MARLView, MFCView, SwarmEnv
+from ..scenario import Scenario
+from .config import PPOConfig
+from .networks import DTYPE, GaussianPolicy, ValueNet, entropy, kl_divergence, log_prob
+
+
+# -- the pieces (tested one by one) ---------------------------------------
+def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, cuts: torch.Tensor,
+        gamma: float, lam: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Advantages and value targets ``[L, B]`` of a fragment.
+
+    ``values[t] = V(s_t)``; ``next_values[t] = V(s_{t+1})``, the value of the
+    state reached by step t (for a step that ended an episode: the last state of
+    that episode, since every episode end here is a time-limit truncation);
+    ``cuts[t]`` is True where an episode ended at step t (the recursion does not
+    run across it). The last step of the fragment always bootstraps.
+    """
+    L = rewards.shape[0]
+    delta = rewards + gamma * next_values - values
+    adv = torch.zeros_like(delta)
+    running = torch.zeros_like(delta[0])
+    keep = (~cuts).to(delta.dtype)
+    for t in range(L - 1, -1, -1):
+        running = delta[t] + gamma * lam * keep[t] * running
+        adv[t] = running
+    return adv, adv + values
+
+
+def standardize(x: torch.Tensor) -> torch.Tensor:
+    """RLlib's per-batch standardisation: ``(x - mean) / max(1e-4, std)`` (population std)."""
+    return (x - x.mean()) / max(1e-4, float(x.std(unbiased=False)))
+
+
+@dataclass
+class LossTerms:
+    total: torch.Tensor
+    policy: torch.Tensor
+    value: torch.Tensor
+    kl: torch.Tensor
+    entropy: torch.Tensor
+
+
+def ppo_loss(mean, log_std, old_mean, old_log_std, actions, old_logp, advantages, values, value_targets,
+             kl_coeff: float, clip: float, vf_clip: float, vf_coeff: float = 1.0,
+             entropy_coeff: float = 0.0) -> LossTerms:
+    """RLlib 1.13 PPO loss (torch policy) for one minibatch."""
+    logp = log_prob(mean, log_std, actions)
+    ratio = torch.exp(logp - old_logp)
+    surrogate = torch.minimum(advantages * ratio, advantages * torch.clamp(ratio, 1.0 - clip, 1.0 + clip))
+    kl = kl_divergence(old_mean, old_log_std, mean, log_std)
+    ent = entropy(log_std)
+    vf = torch.clamp((values - value_targets) ** 2, 0.0, vf_clip)
+    total = (-surrogate + kl_coeff * kl + vf_coeff * vf - entropy_coeff * ent).mean()
+    return LossTerms(total, (-surrogate).mean(), vf.mean(), kl.mean(), ent.mean())
+
+
+def update_kl_coeff(kl_coeff: float, kl: float, kl_target: float) -> float:
+    """x1.5 when the batch KL exceeds twice the target, x0.5 below half of it."""
+    if kl > 2.0 * kl_target:
+        return kl_coeff * 1.5
+    if kl < 0.5 * kl_target:
+        return kl_coeff * 0.5
+    return kl_coeff
+
+
+# -- the trainer ------------------------------------------------------------
+@dataclass
+class BatchStats:
+    iteration: int
+    steps: int
+    episodes: int
+    mean_return: float           # mean return of the episodes finished in this batch (nan if none)
+    kl: float
+    kl_coeff: float              # the coefficient after this batch's update
+    entropy: float
+    value_loss: float
+    policy_loss: float
+    steps_per_s: float
+    wall_s: float
+
+
+class Trainer:
+    """PPO on ``scenario`` (mode and hyperparameters from ``config``).
+
+    Deterministic for a seed on one machine: network initialisation, action
+    sampling and minibatch shuffling draw from one torch generator seeded with
+    ``config.seed``; the episodes use seeds ``((seed + 1) << 32) + k`` (episode
+    k of the run), disjoint from evaluation seeds.
+    """
+
+    def __init__(self, scenario: Scenario, config: PPOConfig):
+        self.config = config
+        train_scn = scenario
+        if config.target_samples is not None and "target_samples" in scenario.to_dict()["task_params"]:
+            tp = dict(scenario.to_dict()["task_params"], target_samples=config.target_samples)
+            train_scn = scenario.replace(task_params=tp)
+        self.scenario = scenario
+        self.env = SwarmEnv(train_scn)
+        self.view = MFCView(self.env) if config.mode == "mfc" else MARLView(self.env)
+        self.gen = torch.Generator().manual_seed(config.seed)
+        self.policy = GaussianPolicy(self.view.obs_dim, self.view.act_dim, config.hidden, self.gen)
+        self.value = ValueNet(self.view.obs_dim, config.hidden, self.gen)
+        self.optim = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()),
+                                      lr=config.lr)
+        self.kl_coeff = float(config.kl_coeff)
+        self.iteration = 0
+        self.steps = 0
+        self.episodes_started = 0
+        self.episodes_done = 0
+        self.obs: torch.Tensor | None = None
+        self.running_return = torch.zeros(config.num_envs, dtype=torch.float64)
+
+    # -- episodes ---------------------------------------------------------
+    def _new_episodes(self) -> torch.Tensor:
+        B = self.config.num_envs
+        base = (self.config.seed + 1) << 32
+        seeds = torch.arange(self.episodes_started, self.episodes_started + B, dtype=torch.int64) + base
+        self.episodes_started += B
+        self.running_return.zero_()
+        return self.view.reset(seeds)
+
+    def _flat(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs.to(DTYPE).reshape(-1, self.view.obs_dim)
+
+    # -- one train batch ----------------------------------------------------
+    @torch.no_grad()
+    def rollout(self):
+        cfg = self.config
+        L = cfg.fragment
+        if self.obs is None:
+            self.obs = self._new_episodes()
+        obs_l, act_l, logp_l, mean_l, lstd_l, val_l, nval_l, rew_l, cut_l = ([] for _ in range(9))
+        finished: list[float] = []
+        marl = cfg.mode == "marl"
+        for _ in range(L):
+            o = self._flat(self.obs)
+            mean, log_std = self.policy(o)
+            a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen, dtype=DTYPE)
+            v = self.value(o)
+            act = a.reshape(self.env.batch_size, self.env.agents, -1) if marl else a
+            nxt, r, done, _ = self.view.step(act.to(torch.float64))
+            self.running_return += r
+            nv = self.value(self._flat(nxt))
+            per = r.repeat_interleave(self.env.agents) if marl else r
+            obs_l.append(o); act_l.append(a); mean_l.append(mean); lstd_l.append(log_std)
+            logp_l.append(log_prob(mean, log_std, a)); val_l.append(v); nval_l.append(nv)
+            rew_l.append(per.to(DTYPE)); cut_l.append(torch.full_like(v, bool(done), dtype=torch.bool))
+            if done:
+                finished.extend(self.running_return.tolist())
+                self.episodes_done += self.env.batch_size
+                nxt = self._new_episodes()
+            self.obs = nxt
+        self.steps += L * cfg.num_envs
+        st = torch.stack
+        adv, targets = gae(st(rew_l), st(val_l), st(nval_l), st(cut_l), cfg.gamma, cfg.lam)
+        batch = {"obs": st(obs_l), "actions": st(act_l), "logp": st(logp_l), "mean": st(mean_l),
+                 "log_std": st(lstd_l), "values": st(val_l), "adv": adv, "targets": targets}
+        batch = {k: v.reshape(-1, *v.shape[2:]) for k, v in batch.items()}
+        batch["adv"] = standardize(batch["adv"])
+        return batch, finished
+
+    def update(self, batch) -> dict[str, float]:
+        cfg = self.config
+        n = batch["obs"].shape[0]
+        mb = min(cfg.minibatch, n)
+        sums = {"kl": 0.0, "entropy": 0.0, "value_loss": 0.0, "policy_loss": 0.0}
+        count = 0
+        for _ in range(cfg.sgd_iters):
+            perm = torch.randperm(n, generator=self.gen)
+            for start in range(0, n - mb + 1, mb):
+                idx = perm[start:start + mb]
+                mean, log_std = self.policy(batch["obs"][idx])
+                values = self.value(batch["obs"][idx])
+                t = ppo_loss(mean, log_std, batch["mean"][idx], batch["log_std"][idx], batch["actions"][idx],
+                             batch["logp"][idx], batch["adv"][idx], values, batch["targets"][idx],
+                             self.kl_coeff, cfg.clip, cfg.vf_clip, cfg.vf_coeff, cfg.entropy_coeff)
+                self.optim.zero_grad(set_to_none=True)
+                t.total.backward()
+                self.optim.step()
+                sums["kl"] += float(t.kl.detach()); sums["entropy"] += float(t.entropy.detach())
+                sums["value_loss"] += float(t.value.detach()); sums["policy_loss"] += float(t.policy.detach())
+                count += 1
+        stats = {k: v / max(1, count) for k, v in sums.items()}
+        self.kl_coeff = update_kl_coeff(self.kl_coeff, stats["kl"], cfg.kl_target)
+        return stats
+
+    def train_batch(self) -> BatchStats:
+        import time
+
+        t0 = time.perf_counter()
+        batch, finished = self.rollout()
+        s = self.update(batch)
+        self.iteration += 1
+        wall = time.perf_counter() - t0
+        steps = self.config.fragment * self.config.num_envs
+        return BatchStats(self.iteration, self.steps, self.episodes_done,
+                          float(np.mean(finished)) if finished else math.nan, s["kl"], self.kl_coeff,
+                          s["entropy"], s["value_loss"], s["policy_loss"], steps / wall, wall)
+
+    # -- checkpoints ------------------------------------------------------
+    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict]:
+        """Everything needed to continue exactly: weights, Adam, generator, the
+        swarms mid-episode, counters."""
+        t: dict[str, torch.Tensor] = {}
+        for k, v in self.policy.state_dict().items():
+            t[f"policy.{k}"] = v
+        for k, v in self.value.state_dict().items():
+            t[f"value.{k}"] = v
+        opt = self.optim.state_dict()
+        for pid, st in opt["state"].items():
+            for k, v in st.items():
+                t[f"adam.{pid}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+        t["generator"] = self.gen.get_state()
+        t["running_return"] = self.running_return
+        if self.obs is not None:
+            e = self.env
+            t["env.positions"] = e.positions
+            t["env.seeds"] = e.seeds
+            for k, v in e.task_state.items():
+                t[f"env.task.{k}"] = v
+        meta = {"iteration": self.iteration, "steps": self.steps, "episodes_started": self.episodes_started,
+                "episodes_done": self.episodes_done, "kl_coeff": self.kl_coeff,
+                "env_t": self.env.t if self.obs is not None else None,
+                "config": self.config.to_dict()}
+        return {k: v.detach().contiguous().clone() for k, v in t.items()}, meta
+
+    def load_state(self, t: dict[str, torch.Tensor], meta: dict) -> None:
+        self.policy.load_state_dict({k[7:]: v for k, v in t.items() if k.startswith("policy.")})
+        self.value.load_state_dict({k[6:]: v for k, v in t.items() if k.startswith("value.")})
+        opt = self.optim.state_dict()
+        state: dict[int, dict] = {}
+        for k, v in t.items():
+            if k.startswith("adam."):
+                _, pid, name = k.split(".", 2)
+                state.setdefault(int(pid), {})[name] = v
+        opt["state"] = state
+        self.optim.load_state_dict(opt)
+        self.gen.set_state(t["generator"])
+        self.running_return = t["running_return"].clone()
+        self.iteration, self.steps = int(meta["iteration"]), int(meta["steps"])
+        self.episodes_started, self.episodes_done = int(meta["episodes_started"]), int(meta["episodes_done"])
+        self.kl_coeff = float(meta["kl_coeff"])
+        if meta.get("env_t") is not None:
+            e = self.env
+            e.seeds = t["env.seeds"].clone()
+            e.positions = t["env.positions"].clone()
+            e.task_state = {k[9:]: v.clone() for k, v in t.items() if k.startswith("env.task.")}
+            e.t = int(meta["env_t"])
+            e._bins = None
+            self.obs = e.observation() if self.config.mode == "mfc" else e.agent_observation()

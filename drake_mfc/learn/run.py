@@ -1,0 +1,144 @@
+"""A training run in a folder: what ``drake-mfc train`` does.
+
+``DIR/config.yaml`` (resolved scenario + PPO config + the command),
+``DIR/progress.csv`` (one row per train batch), ``DIR/curve.png``,
+``DIR/policy.safetensors`` (the latest policy, with its JSON header) and
+``DIR/checkpoint.safetensors`` (everything needed to resume exactly) are all
+written atomically, so an interrupted run leaves only complete files.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from pathlib import Path
+
+import yaml
+from tqdm.auto import tqdm
+
+from ..errors import ConfigError, DrakeMfcError
+from ..io import atomic_open, write_figure
+from ..scenario import Scenario
+from .config import PPOConfig
+from .policy import save_policy, space_header
+from .ppo import BatchStats, Trainer
+
+COLUMNS = ("iteration", "steps", "episodes", "mean_return", "kl", "kl_coeff", "entropy", "value_loss",
+           "policy_loss", "steps_per_s", "wall_s")
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=COLUMNS)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: r[k] for k in COLUMNS})
+    with atomic_open(path, "w") as f:
+        f.write(buf.getvalue())
+
+
+def read_progress(path: str | Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return [{k: (float(v) if k not in ("iteration", "steps", "episodes") else int(v)) for k, v in r.items()}
+                for r in csv.DictReader(f)]
+
+
+def curve_figure(rows: list[dict], title: str):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    pts = [(r["steps"], r["mean_return"]) for r in rows if not math.isnan(r["mean_return"])]
+    if pts:
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], lw=1.2)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode return")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    return fig
+
+
+def _save_checkpoint(path: Path, trainer: Trainer) -> None:
+    from safetensors.torch import save
+
+    tensors, meta = trainer.state_tensors()
+    data = save(tensors, metadata={"drake_mfc_checkpoint": json.dumps(meta)})
+    with atomic_open(path, "wb") as f:
+        f.write(data)
+
+
+def _load_checkpoint(path: Path) -> tuple[dict, dict]:
+    from safetensors import SafetensorError
+    from safetensors.torch import load
+
+    raw = path.read_bytes()
+    try:
+        tensors = load(raw)
+        n = int.from_bytes(raw[:8], "little")
+        meta = json.loads(json.loads(raw[8:8 + n])["__metadata__"]["drake_mfc_checkpoint"])
+    except (SafetensorError, ValueError, KeyError, TypeError) as e:
+        raise DrakeMfcError(f"checkpoint {str(path)!r} is not readable ({e}); start without --resume") from None
+    return tensors, meta
+
+
+def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool = False,
+          progress: bool = True, command: str = "", eval_every: int = 0) -> Trainer:
+    """Train (or continue with ``resume``) and write the run folder."""
+    out = Path(out)
+    ckpt = out / "checkpoint.safetensors"
+    rows: list[dict] = []
+    if resume:
+        if not ckpt.is_file():
+            raise DrakeMfcError(f"--resume: no checkpoint at {str(ckpt)!r}")
+        tensors, meta = _load_checkpoint(ckpt)
+        saved = PPOConfig.from_dict(meta["config"])
+        if saved.replace(steps=config.steps, checkpoint_every=config.checkpoint_every) != config:
+            diff = {k: (v, getattr(config, k)) for k, v in saved.to_dict().items()
+                    if k not in ("steps", "checkpoint_every") and config.to_dict()[k] != v}
+            raise ConfigError("--resume", sorted(diff), f"the checkpoint's settings {diff} (only --steps and "
+                              "--checkpoint-every may change on resume)")
+        trainer = Trainer(scenario, config)
+        trainer.load_state(tensors, meta)
+        if (out / "progress.csv").is_file():
+            rows = [r for r in read_progress(out / "progress.csv") if r["iteration"] <= trainer.iteration]
+        if trainer.steps >= config.steps:
+            raise DrakeMfcError(f"nothing to do: the checkpoint already has {trainer.steps} steps >= "
+                                f"--steps {config.steps}; give a larger --steps to continue")
+    else:
+        trainer = Trainer(scenario, config)
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_open(out / "config.yaml", "w") as f:
+        yaml.safe_dump({"command": command, "scenario": scenario.to_dict(), "ppo": config.to_dict()}, f,
+                       sort_keys=False)
+    header = {"mode": config.mode, "task": scenario.task, "space": space_header(scenario.space),
+              "agents": scenario.agents, "scenario": scenario.name or scenario.task, "command": command,
+              "seed": config.seed}
+    title = f"{scenario.name or scenario.task}: PPO {config.mode}, N = {scenario.agents}, seed {config.seed}"
+    bar = tqdm(total=config.steps, initial=min(trainer.steps, config.steps), unit="step", unit_scale=True,
+               desc=f"train {scenario.name or scenario.task}", disable=None if progress else True,
+               mininterval=1.0, dynamic_ncols=True)
+    last = None
+    try:
+        while trainer.steps < config.steps:
+            s: BatchStats = trainer.train_batch()
+            row = dict(s.__dict__)
+            rows.append(row)
+            if not math.isnan(s.mean_return):
+                last = s.mean_return
+            bar.update(min(s.steps, config.steps) - bar.n)
+            bar.set_postfix_str(f"return {last:.2f}" if last is not None else "return -", refresh=False)
+            done = trainer.steps >= config.steps
+            if done or (config.checkpoint_every and s.iteration % config.checkpoint_every == 0):
+                _write_csv(out / "progress.csv", rows)
+                save_policy(out / "policy.safetensors", trainer.policy, {**header, "steps": trainer.steps})
+                _save_checkpoint(ckpt, trainer)
+                fig = curve_figure(rows, title)
+                write_figure(out / "curve.png", fig)
+                import matplotlib.pyplot as plt
+                plt.close(fig)
+    finally:
+        bar.close()
+    return trainer
