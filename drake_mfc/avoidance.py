@@ -137,17 +137,22 @@ def velocities(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
     return vel.to(positions.dtype), dm
 
 
+def euler(positions: torch.Tensor, vel: torch.Tensor, av: Avoidance, space: Space) -> torch.Tensor:
+    """One explicit Euler step of length ``av.h``: ``clip_X(x + h v)`` (a new tensor)."""
+    if positions.device.type != "cpu":
+        return space.clip(positions + av.h * vel)
+    x = positions.detach().to(torch.float64).clone()
+    lo, hi, _ = space.kernel_geometry
+    _kernels.euler_clip(_np(x), _np(vel.detach().to(torch.float64).contiguous()), av.h, lo, hi)
+    return x.to(positions.dtype)
+
+
 def substep(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
             space: Space, want_min: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """One explicit Euler substep: ``clip_X(x + h v)``; returns the new positions
     and the squared minimal distance ``[B]`` at the positions before the step."""
     vel, dmin2 = velocities(positions, targets, av, space, want_min)
-    if positions.device.type != "cpu":
-        return space.clip(positions + av.h * vel), dmin2
-    x = positions.detach().to(torch.float64).clone()
-    lo, hi, _ = space.kernel_geometry
-    _kernels.euler_clip(_np(x), _np(vel), av.h, lo, hi)
-    return x.to(positions.dtype), dmin2
+    return euler(positions, vel, av, space), dmin2
 
 
 def fly_epoch(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,

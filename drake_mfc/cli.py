@@ -42,13 +42,14 @@ def _nonneg_float(text: str) -> float:
     return v
 
 
-def _run_options(p: argparse.ArgumentParser) -> None:
+def _run_options(p: argparse.ArgumentParser, default_episodes: int = 100) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file, e.g. diagrams/formation.yaml")
     p.add_argument("--policy", metavar="P",
-                   help="built-in controller (zero, random, oracle); default: the scenario's policy")
+                   help="policy file (.safetensors) or built-in controller (zero, random, oracle); "
+                        "default: the scenario's policy")
     p.add_argument("--agents", type=_positive_int, metavar="N", help="swarm size (default: the scenario's)")
-    p.add_argument("--episodes", type=_positive_int, default=100, metavar="K",
-                   help="number of episodes; episode k uses seed S+k (default: 100)")
+    p.add_argument("--episodes", type=_positive_int, default=default_episodes, metavar="K",
+                   help=f"number of episodes; episode k uses seed S+k (default: {default_episodes})")
     p.add_argument("--seed", type=_nonneg_int, metavar="S", help="seed of episode 0 (default: the scenario's)")
     p.add_argument("--c-rep", type=_nonneg_float, metavar="C",
                    help="switch potential-field collision avoidance on with repulsion coefficient C")
@@ -72,26 +73,108 @@ def _scenario(args):
 
 def cmd_evaluate(args) -> int:
     from .evaluate import evaluate
-    from .io import atomic_open, write_figure, write_json, write_npz
-    from .plots import snapshots
 
     s = _scenario(args)
     out = Path(args.out or Path("runs") / (s.name or s.task))
     res = evaluate(s, episodes=args.episodes, progress=not args.quiet)
     m = res.metrics()
-    write_json(out / "metrics.json", m)
-    write_npz(out / "rollout.npz", res.rollout)
+    _write_run(out, s, m, res.rollout, f"{s.name or s.task}: {s.policy}, N = {s.agents}, episode 0 (seed {s.seed})")
+    _print_metrics(s, m)
+    print(f"wrote {out}/metrics.json, rollout.npz, snapshots.png, scenario.yaml")
+    return 0
+
+
+def _write_run(out: Path, s, metrics: dict, rollout: dict, title: str) -> None:
+    """metrics.json, rollout.npz, snapshots.png and the resolved scenario.yaml (each atomically)."""
+    from .io import atomic_open, write_figure, write_json, write_npz
+    from .plots import snapshots
+
+    write_json(out / "metrics.json", metrics)
+    write_npz(out / "rollout.npz", rollout)
     with atomic_open(out / "scenario.yaml", "w") as f:
         yaml.safe_dump(s.to_dict(), f, sort_keys=False)
-    write_figure(out / "snapshots.png", snapshots(
-        res.rollout, s.space, f"{s.name or s.task}: {s.policy}, N = {s.agents}, episode 0 (seed {s.seed})"))
-    r = m["return"]
-    md = m["min_distance"]
-    print(f"{s.name or s.task}: policy {s.policy}, N = {s.agents}, {m['episodes']} episodes, "
+    fig = snapshots(rollout, s.space, title)
+    write_figure(out / "snapshots.png", fig)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+
+
+def _print_metrics(s, m: dict) -> None:
+    r, md = m["return"], m["min_distance"]
+    print(f"{s.name or s.task}: policy {s.policy}, N = {s.agents}, {m['episodes']} episode(s), "
           f"{'open' if s.open_loop else 'closed'} loop, c_rep = {s.c_rep}")
     print(f"return {r['mean']:.4f} +- {r['ci95']:.4f} (95% CI), std {r['std']:.4f}")
     print(f"min inter-agent distance: mean {md['mean']:.4f}, min {md['min']:.4f}")
-    print(f"wrote {out}/metrics.json, rollout.npz, snapshots.png, scenario.yaml")
+
+
+def cmd_simulate(args) -> int:
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    from .diagram import build_diagram
+    from .evaluate import EvalResult
+    from .export import meshcat_html, write_trajectories_mcap
+    from .io import atomic_open
+
+    s = _scenario(args)
+    out = Path(args.out or Path("runs") / f"{s.name or s.task}-diagram")
+    sd = build_diagram(s)
+    rollouts = []
+    for k in tqdm(range(args.episodes), desc=f"simulate {s.name or s.task}", unit="episode",
+                  disable=None if not args.quiet else True, leave=False):
+        rollouts.append(sd.simulate(s.seed + k))
+    first = rollouts[0]
+    res = EvalResult(s, s.policy, np.array([r.episode_return for r in rollouts]),
+                     np.array([r.min_distance for r in rollouts]), first.arrays())
+    m = res.metrics()
+    _write_run(out, s, m, first.arrays(),
+               f"{s.name or s.task} (Drake diagram): {s.policy}, N = {s.agents}, episode 0 (seed {s.seed})")
+    write_trajectories_mcap(out / "trajectories.mcap", first.positions, s, s.seed)
+    written = "metrics.json, rollout.npz, trajectories.mcap, snapshots.png, scenario.yaml"
+    if args.html:
+        with atomic_open(out / "replay.html", "w") as f:
+            f.write(meshcat_html(first.positions, s))
+        written += ", replay.html"
+    _print_metrics(s, m)
+    print(f"wrote {out}/{{{written}}}")
+    return 0
+
+
+_GRAPH_FORMATS = (".dot", ".svg", ".png")
+
+
+def cmd_graph(args) -> int:
+    import shutil
+    import subprocess
+
+    from .diagram import build_diagram
+    from .io import atomic_open
+
+    out = Path(args.output)
+    if out.suffix not in _GRAPH_FORMATS:
+        raise DrakeMfcError(f"-o {out}: unknown format {out.suffix or '(none)'!r}; "
+                            f"allowed: {', '.join(_GRAPH_FORMATS)}")
+    s = _scenario(args)
+    dot_text = build_diagram(s).graphviz(max_depth=1)
+    if out.suffix == ".dot":
+        with atomic_open(out, "w") as f:
+            f.write(dot_text)
+    else:
+        exe = shutil.which("dot")
+        if exe is None:
+            raise DrakeMfcError("Graphviz's 'dot' program is not installed, so only -o FILE.dot works; "
+                                "install it with 'apt-get install graphviz' (Debian/Ubuntu), "
+                                "'brew install graphviz' (macOS) or 'conda install graphviz'")
+        try:
+            p = subprocess.run([exe, f"-T{out.suffix[1:]}"], input=dot_text.encode(), capture_output=True,
+                               timeout=120)
+        except subprocess.TimeoutExpired:
+            raise DrakeMfcError("Graphviz's dot took more than 120 s") from None
+        if p.returncode != 0:
+            raise DrakeMfcError(f"Graphviz's dot failed: {p.stderr.decode(errors='replace').strip()}")
+        with atomic_open(out, "wb") as f:
+            f.write(p.stdout)
+    print(f"wrote {out}")
     return 0
 
 
@@ -163,7 +246,8 @@ def cmd_train(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="drake-mfc",
-        description="Learned mean-field control of robot swarms: evaluate controllers on swarm scenarios.")
+        description="Learned mean-field control of robot swarms: train policies, evaluate them on the "
+                    "batched environment, simulate and draw the Drake diagram.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     e = sub.add_parser("evaluate", help="run episodes on the fast batched environment",
                        description="Run K episodes of a policy on the batched swarm environment and write "
@@ -171,6 +255,28 @@ def build_parser() -> argparse.ArgumentParser:
                                    "resolved DIR/scenario.yaml.")
     _run_options(e)
     e.set_defaults(func=cmd_evaluate)
+
+    sm = sub.add_parser("simulate", help="run the Drake diagram and export the run",
+                        description="Simulate K episodes of the scenario's Drake diagram (plant, controller, "
+                                    "zero-order hold, potential-field avoidance, task source, reward meter) and "
+                                    "write DIR/metrics.json, DIR/rollout.npz, DIR/trajectories.mcap (episode 0, "
+                                    "ROS 2 PoseStamped per agent), DIR/snapshots.png, DIR/scenario.yaml and, "
+                                    "with --html, DIR/replay.html (a self-contained Meshcat replay).")
+    _run_options(sm, default_episodes=1)
+    sm.add_argument("--html", action="store_true", help="also write a self-contained Meshcat replay page")
+    sm.set_defaults(func=cmd_simulate)
+
+    g = sub.add_parser("graph", help="draw the scenario's Drake diagram (Graphviz)",
+                       description="Draw the Drake diagram of a scenario with its named systems and ports as "
+                                   "Graphviz .dot, .svg or .png (the last two need Graphviz's dot).")
+    g.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file, e.g. diagrams/formation.yaml")
+    g.add_argument("-o", "--output", required=True, metavar="FILE", help="output file: .dot, .svg or .png")
+    g.add_argument("--policy", metavar="P", help="policy or built-in controller (default: the scenario's)")
+    g.add_argument("--agents", type=_positive_int, metavar="N", help="swarm size (default: the scenario's)")
+    g.add_argument("--c-rep", type=_nonneg_float, metavar="C", help="draw with collision avoidance on")
+    g.add_argument("--no-avoidance", action="store_true", help="draw with collision avoidance off")
+    g.add_argument("--open-loop", action="store_true", help="draw the open-loop controller")
+    g.set_defaults(func=cmd_graph, seed=None)
 
     t = sub.add_parser("train", help="learn a policy with PPO (MFC or MARL)",
                        description="Train a PPO policy on a scenario's batched environment and write "

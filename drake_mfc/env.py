@@ -78,9 +78,21 @@ class SwarmEnv:
         self.t = 0
         self.positions = dynamics.initial_positions(self.seeds, self.agents, self.space, self.avoidance, self.dtype)
         self.task_state = self.task.reset(self.seeds, self.space, self.dtype)
-        self._bins = None
+        self._bins = self._hist = None
         self.min_distance = (min_distance(self.positions) if self.track_min_distance
                              else torch.full((self.batch_size,), math.inf, dtype=torch.float64))
+
+    def set_state(self, seeds, t: int, positions: torch.Tensor, task_state: TaskState,
+                  histogram: torch.Tensor | None = None) -> None:
+        """Put the environment into a given state (the Drake systems use this to
+        run the core's controllers on the diagram's values). ``histogram``, when
+        given, is the histogram of ``positions`` computed elsewhere."""
+        self.seeds = rng.as_seeds(seeds, self.device)
+        self.t = int(t)
+        self.positions = positions
+        self.task_state = task_state
+        self._bins = None
+        self._hist = histogram
 
     @property
     def bins(self) -> torch.Tensor:
@@ -107,7 +119,7 @@ class SwarmEnv:
             self.min_distance = torch.minimum(self.min_distance, min_distance(x))
             if dmin is not None:
                 self.min_distance = torch.minimum(self.min_distance, dmin)
-        self.positions, self.task_state, self._bins = x, res.state, None
+        self.positions, self.task_state, self._bins, self._hist = x, res.state, None, None
         self.t += 1
         return StepOutput(res.reward, self.t >= self.horizon, u, res.record)
 
@@ -119,7 +131,8 @@ class SwarmEnv:
 
     def histogram(self) -> torch.Tensor:
         """Histogram of mu_t ``[B, M]`` (fractions of agents)."""
-        self.bins
+        if self._hist is None:
+            self.bins
         return self._hist
 
     def observation(self) -> torch.Tensor:

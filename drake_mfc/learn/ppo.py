@@ -268,9 +268,6 @@ class Trainer:
         self.kl_coeff = float(meta["kl_coeff"])
         if meta.get("env_t") is not None:
             e = self.env
-            e.seeds = t["env.seeds"].clone()
-            e.positions = t["env.positions"].clone()
-            e.task_state = {k[9:]: v.clone() for k, v in t.items() if k.startswith("env.task.")}
-            e.t = int(meta["env_t"])
-            e._bins = None
+            e.set_state(t["env.seeds"].clone(), int(meta["env_t"]), t["env.positions"].clone(),
+                        {k[9:]: v.clone() for k, v in t.items() if k.startswith("env.task.")})
             self.obs = e.observation() if self.config.mode == "mfc" else e.agent_observation()

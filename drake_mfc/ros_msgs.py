@@ -1,0 +1,40 @@
+"""ROS 2 message definitions (concatenated, as rosbag2 stores them) for the MCAP
+files drake-mfc writes; the schema name is the ROS type ``pkg/msg/Type``."""
+from __future__ import annotations
+
+SEP = "=" * 80
+
+_TIME = "int32 sec\nuint32 nanosec\n"
+_HEADER = "builtin_interfaces/Time stamp\nstring frame_id\n"
+_POINT = "float64 x\nfloat64 y\nfloat64 z\n"
+_QUAT = "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n"
+_POSE = "geometry_msgs/Point position\ngeometry_msgs/Quaternion orientation\n"
+
+
+def _concat(top: str, deps: list[tuple[str, str]]) -> str:
+    parts = [top.rstrip("\n")]
+    for name, text in deps:
+        parts.append(f"{SEP}\nMSG: {name}\n{text.rstrip(chr(10))}")
+    return "\n".join(parts) + "\n"
+
+
+POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+POSE_STAMPED_DEF = _concat("std_msgs/Header header\ngeometry_msgs/Pose pose\n", [
+    ("std_msgs/Header", _HEADER), ("builtin_interfaces/Time", _TIME), ("geometry_msgs/Pose", _POSE),
+    ("geometry_msgs/Point", _POINT), ("geometry_msgs/Quaternion", _QUAT)])
+
+PATH = "nav_msgs/msg/Path"
+PATH_DEF = _concat("std_msgs/Header header\ngeometry_msgs/PoseStamped[] poses\n", [
+    ("std_msgs/Header", _HEADER), ("builtin_interfaces/Time", _TIME),
+    ("geometry_msgs/PoseStamped", "std_msgs/Header header\ngeometry_msgs/Pose pose\n"),
+    ("geometry_msgs/Pose", _POSE), ("geometry_msgs/Point", _POINT), ("geometry_msgs/Quaternion", _QUAT)])
+
+
+def stamp(ns: int) -> dict:
+    return {"sec": int(ns // 1_000_000_000), "nanosec": int(ns % 1_000_000_000)}
+
+
+def pose_stamped(ns: int, frame: str, x: float, y: float, z: float) -> dict:
+    return {"header": {"stamp": stamp(ns), "frame_id": frame},
+            "pose": {"position": {"x": float(x), "y": float(y), "z": float(z)},
+                     "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}

@@ -1,0 +1,66 @@
+"""PotentialFieldAvoidance: the artificial-potential-field velocities of SPEC."""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import torch
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
+
+from ..avoidance import Avoidance, velocities
+from ..space import Space
+
+
+class PotentialFieldAvoidance(LeafSystem):
+    """Velocities from ``positions`` and held ``targets`` (both N*D)::
+
+        v^i = gain [ (xhat^i - x^i) + c_rep sum_{j != i, d_ij <= range} (1/d_ij - 1/range) (x^i - x^j) / d_ij^3 ]
+
+    computed by :func:`drake_mfc.avoidance.velocities`. ``c_rep``, ``gain`` and
+    ``range`` are numeric parameters (in the context, so a user can change them
+    per simulation); outputs ``velocities`` (N*D) and ``min_distance`` (the
+    minimal inter-agent distance at these positions), computed together once
+    per substep in one cache entry.
+    """
+
+    def __init__(self, agents: int, space: Space, avoidance: Avoidance):
+        LeafSystem.__init__(self)
+        self.set_name("potential_field_avoidance")
+        self.N, self.D, self.space, self.avoidance = agents, space.dim, space, avoidance
+        n = agents * space.dim
+        self._pos = self.DeclareVectorInputPort("positions", n)
+        self._tgt = self.DeclareVectorInputPort("targets", n)
+        self._params = self.DeclareNumericParameter(BasicVector([avoidance.c_rep, avoidance.gain, avoidance.range]))
+        self._cache = self.DeclareCacheEntry(
+            "velocities and minimal distance",
+            ValueProducer(allocate=AbstractValue.Make((np.zeros(n), math.inf)).Clone, calc=self._calc),
+            prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
+        self.DeclareVectorOutputPort("velocities", n, self._velocities,
+                                     prerequisites_of_calc={self._cache.ticket()})
+        self.DeclareVectorOutputPort("min_distance", 1, self._min_distance,
+                                     prerequisites_of_calc={self._cache.ticket()})
+
+    def parameters(self, context) -> Avoidance:
+        c, g, r = context.get_numeric_parameter(self._params).value()
+        return dataclasses.replace(self.avoidance, c_rep=float(c), gain=float(g), range=float(r))
+
+    def set_parameters(self, context, c_rep=None, gain=None, range=None) -> None:
+        """Change the potential field in ``context`` (validated like a scenario's)."""
+        av = self.parameters(context)
+        av = dataclasses.replace(av, **{k: v for k, v in (("c_rep", c_rep), ("gain", gain), ("range", range))
+                                        if v is not None})
+        context.get_mutable_numeric_parameter(self._params).SetFromVector([av.c_rep, av.gain, av.range])
+
+    def _calc(self, context, value):
+        x = torch.from_numpy(self._pos.Eval(context).reshape(1, self.N, self.D))
+        t = torch.from_numpy(self._tgt.Eval(context).reshape(1, self.N, self.D))
+        v, dmin2 = velocities(x, t, self.parameters(context), self.space, want_min=True)
+        value.set_value((v.reshape(-1).numpy(), math.sqrt(float(dmin2[0]))))
+
+    def _velocities(self, context, output):
+        output.SetFromVector(self._cache.Eval(context)[0])
+
+    def _min_distance(self, context, output):
+        output.SetAtIndex(0, self._cache.Eval(context)[1])
