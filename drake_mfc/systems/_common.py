@@ -66,7 +66,7 @@ class TaskStateLayout:
 
     def unflatten(self, vec) -> TaskState:
         out, i = {}, 0
-        v = torch.as_tensor(np.asarray(vec, dtype=np.float64))
+        v = torch.from_numpy(np.array(vec, dtype=np.float64))
         for k in self.keys:
             n = self.sizes[k]
             out[k] = v[i:i + n].reshape((1, *self.shapes[k])).clone()
