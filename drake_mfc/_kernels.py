@@ -474,3 +474,49 @@ def stream_keys(seeds, stream_term, step_g, out):
     :func:`drake_mfc.rng.keys` with ``stream_term = stream * G`` and ``step_g = step * G``."""
     for b in range(seeds.shape[0]):
         out[b] = _mix(_mix(_mix(seeds[b] + _G) ^ stream_term) + step_g[b])
+
+
+# -- small inputs run serially ---------------------------------------------
+# A parallel kernel pays for waking its worker threads on every call (tens of
+# microseconds, far more when other processes hold the cores). One swarm of a
+# few hundred agents is less work than that (the Drake diagram calls the
+# potential field 100 times per epoch at B = 1), so below SERIAL_BELOW work
+# units (pairs or elements) each kernel runs a serial compilation of the same
+# function: identical arithmetic, no thread hand-off.
+SERIAL_BELOW = 50_000
+
+
+def _serial_twin(kernel):
+    import types
+
+    f = kernel.py_func
+    g = types.FunctionType(f.__code__, f.__globals__, f.__name__ + "_serial", f.__defaults__, f.__closure__)
+    g.__qualname__ = f.__qualname__ + "_serial"      # its own numba cache file
+    return nb.njit(**_OPTS)(g)
+
+
+class _Dispatch:
+    """Calls the parallel kernel, or its serial twin when ``work(*args) < SERIAL_BELOW``."""
+
+    def __init__(self, kernel, work):
+        self.parallel, self.serial, self.work = kernel, _serial_twin(kernel), work
+        self.__doc__, self.__name__ = kernel.__doc__, kernel.__name__
+        self.py_func = kernel.py_func
+
+    def __call__(self, *args):
+        return (self.serial if self.work(*args) < SERIAL_BELOW else self.parallel)(*args)
+
+
+_pairs = lambda a, *_: a.shape[0] * a.shape[1] * a.shape[1]          # noqa: E731  [B, N(, D)] -> B N^2
+_size = lambda a, *_: a.size                                           # noqa: E731
+velocity_2d = _Dispatch(velocity_2d, _pairs)
+velocity_brute = _Dispatch(velocity_brute, _pairs)
+min_dist2 = _Dispatch(min_dist2, _pairs)
+offending = _Dispatch(offending, _pairs)
+euler_clip = _Dispatch(euler_clip, _size)
+add_clip = _Dispatch(add_clip, _size)
+aggregation_reward = _Dispatch(aggregation_reward, _size)
+bin_histogram = _Dispatch(bin_histogram, _size)
+draw_gaussian = _Dispatch(draw_gaussian, _size)
+normal_bits = _Dispatch(normal_bits, lambda keys, out: out.size)
+task_processing = _Dispatch(task_processing, lambda tasks, pos, *_: pos.size * tasks.shape[1])

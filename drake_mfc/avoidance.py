@@ -111,40 +111,50 @@ def velocities(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
     the 2-D brute-force kernel skips it, returning +inf, unless ``want_min``)."""
     if positions.device.type != "cpu":
         return velocity_reference(positions, targets, av)
-    pos = positions.detach().to(torch.float64).contiguous()
-    tgt = targets.detach().to(torch.float64).contiguous()
+    vel, dm = velocities_array(_np(positions), _np(targets), av, space, want_min)
+    return torch.from_numpy(vel).to(positions.dtype), torch.from_numpy(dm)
+
+
+def velocities_array(pos: np.ndarray, tgt: np.ndarray, av: Avoidance, space: Space,
+                     want_min: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`velocities` on float64 NumPy arrays ``[B, N, D]`` (the CPU kernels;
+    callers holding arrays, like the Drake systems, skip the tensor round trip)."""
     B, N, D = pos.shape
-    vel = torch.empty_like(pos)
-    dmin2 = torch.empty((B, N), dtype=torch.float64)
+    dmin2 = np.empty((B, N))
     if _use_cells(av, N):
+        vel = np.empty_like(pos)
         lo, hi, _ = space.kernel_geometry
         ncell = max(1, int(math.floor(min(h - l for l, h in zip(space.low, space.high)) / av.range)))
         order = np.empty((B, N), dtype=np.int64)
         starts = np.empty((B, ncell ** D + 1), dtype=np.int64)
         cell_of = np.empty((B, N), dtype=np.int64)
-        _kernels.build_cells(_np(pos), lo, hi, ncell, order, starts, cell_of)
-        _kernels.velocity_cells(_np(pos), _np(tgt), av.gain, av.c_rep, av.range, ncell,
-                                order, starts, cell_of, _np(vel), _np(dmin2))
+        _kernels.build_cells(pos, lo, hi, ncell, order, starts, cell_of)
+        _kernels.velocity_cells(pos, tgt, av.gain, av.c_rep, av.range, ncell, order, starts, cell_of, vel, dmin2)
     elif D == 2:
-        p, t = pos.permute(2, 0, 1).contiguous(), tgt.permute(2, 0, 1).contiguous()   # [2, B, N]
-        v = torch.empty_like(p)
-        _kernels.velocity_2d(_np(p[0]), _np(p[1]), _np(t[0]), _np(t[1]), av.gain, av.c_rep, av.range,
-                             want_min, _np(v[0]), _np(v[1]), _np(dmin2))
-        vel = v.permute(1, 2, 0)
+        p, t = np.ascontiguousarray(pos.transpose(2, 0, 1)), np.ascontiguousarray(tgt.transpose(2, 0, 1))
+        v = np.empty_like(p)                                                     # [2, B, N]
+        _kernels.velocity_2d(p[0], p[1], t[0], t[1], av.gain, av.c_rep, av.range, want_min, v[0], v[1], dmin2)
+        vel = np.ascontiguousarray(v.transpose(1, 2, 0))
     else:
-        _kernels.velocity_brute(_np(pos), _np(tgt), av.gain, av.c_rep, av.range, _np(vel), _np(dmin2))
-    dm = dmin2.amin(dim=1) if N > 1 else torch.full((B,), math.inf, dtype=torch.float64)
-    return vel.to(positions.dtype), dm
+        vel = np.empty_like(pos)
+        _kernels.velocity_brute(pos, tgt, av.gain, av.c_rep, av.range, vel, dmin2)
+    dm = dmin2.min(axis=1) if N > 1 else np.full(B, math.inf)
+    return vel, dm
 
 
 def euler(positions: torch.Tensor, vel: torch.Tensor, av: Avoidance, space: Space) -> torch.Tensor:
     """One explicit Euler step of length ``av.h``: ``clip_X(x + h v)`` (a new tensor)."""
     if positions.device.type != "cpu":
         return space.clip(positions + av.h * vel)
-    x = positions.detach().to(torch.float64).clone()
+    x = _np(positions).copy()
+    euler_array(x, _np(vel), av, space)
+    return torch.from_numpy(x).to(positions.dtype)
+
+
+def euler_array(x: np.ndarray, vel: np.ndarray, av: Avoidance, space: Space) -> None:
+    """:func:`euler` in place on float64 NumPy arrays ``[B, N, D]``."""
     lo, hi, _ = space.kernel_geometry
-    _kernels.euler_clip(_np(x), _np(vel.detach().to(torch.float64).contiguous()), av.h, lo, hi)
-    return x.to(positions.dtype)
+    _kernels.euler_clip(x, vel, av.h, lo, hi)
 
 
 def substep(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,

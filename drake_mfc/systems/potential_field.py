@@ -5,11 +5,10 @@ import dataclasses
 import math
 
 import numpy as np
-import torch
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from ..avoidance import Avoidance, velocities
+from ..avoidance import Avoidance, velocities_array
 from ..space import Space
 
 
@@ -43,8 +42,11 @@ class PotentialFieldAvoidance(LeafSystem):
                                      prerequisites_of_calc={self._cache.ticket()})
 
     def parameters(self, context) -> Avoidance:
-        c, g, r = context.get_numeric_parameter(self._params).value()
-        return dataclasses.replace(self.avoidance, c_rep=float(c), gain=float(g), range=float(r))
+        c, g, r = (float(v) for v in context.get_numeric_parameter(self._params).value())
+        last = getattr(self, "_last", None)
+        if last is None or last[0] != (c, g, r):          # validated once per parameter change
+            self._last = last = ((c, g, r), dataclasses.replace(self.avoidance, c_rep=c, gain=g, range=r))
+        return last[1]
 
     def set_parameters(self, context, c_rep=None, gain=None, range=None) -> None:
         """Change the potential field in ``context`` (validated like a scenario's)."""
@@ -54,10 +56,10 @@ class PotentialFieldAvoidance(LeafSystem):
         context.get_mutable_numeric_parameter(self._params).SetFromVector([av.c_rep, av.gain, av.range])
 
     def _calc(self, context, value):
-        x = torch.from_numpy(self._pos.Eval(context).reshape(1, self.N, self.D))
-        t = torch.from_numpy(self._tgt.Eval(context).reshape(1, self.N, self.D))
-        v, dmin2 = velocities(x, t, self.parameters(context), self.space, want_min=True)
-        value.set_value((v.reshape(-1).numpy(), math.sqrt(float(dmin2[0]))))
+        x = self._pos.Eval(context).reshape(1, self.N, self.D)
+        t = self._tgt.Eval(context).reshape(1, self.N, self.D)
+        v, dmin2 = velocities_array(x, t, self.parameters(context), self.space, want_min=True)
+        value.set_value((v.reshape(-1), math.sqrt(float(dmin2[0]))))
 
     def _velocities(self, context, output):
         output.SetFromVector(self._cache.Eval(context)[0])

@@ -8,7 +8,7 @@ import torch
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from .. import dynamics
-from ..avoidance import euler
+from ..avoidance import euler_array
 from ..scenario import Scenario
 from ._common import PLANT_OFFSET, Seeded
 
@@ -68,13 +68,13 @@ class SwarmPlant(LeafSystem, Seeded):
 
     # -- events ------------------------------------------------------------
     def _substep(self, context, discrete_state):
-        x = self.positions(context)
-        v = torch.from_numpy(self._vel.Eval(context).reshape(1, self.N, self.D))
-        discrete_state.get_mutable_vector(int(self._x)).SetFromVector(
-            euler(x, v, self.avoidance, self.space).reshape(-1).numpy())
-        d = float(self._md.Eval(context)[0])
-        if d < self.min_distance(context):
-            discrete_state.get_mutable_vector(int(self._dmin)).SetAtIndex(0, d)
+        # the next-state buffer starts as a copy of the state: update it in place
+        x = discrete_state.get_mutable_value(int(self._x)).reshape(1, self.N, self.D)
+        euler_array(x, self._vel.Eval(context).reshape(1, self.N, self.D), self.avoidance, self.space)
+        d = self._md.Eval(context)[0]
+        dm = discrete_state.get_mutable_value(int(self._dmin))
+        if d < dm[0]:
+            dm[0] = d
 
     def _epoch(self, context, discrete_state):
         discrete_state.get_mutable_vector(int(self._x)).SetFromVector(self._tgt.Eval(context))
