@@ -2,7 +2,7 @@
 task: aggregation
 agents: 300
 seed: 0
-policy: oracle
+policy: policies/aggregation   # the shipped MFC policy (drake_mfc/policies/aggregation)
 control: closed_loop
 avoidance:
   enabled: false

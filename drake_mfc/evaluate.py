@@ -67,17 +67,41 @@ class OpenLoop(Controller):
         return self.rules[env.t]
 
 
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def policy_path(policy: str) -> Path | None:
+    """The file a policy name refers to: an existing path, or a shipped policy
+    named ``policies/<task>`` (or a file under it) inside the package."""
+    p = Path(policy)
+    if p.exists():
+        return p
+    if p.parts and p.parts[0] == "policies":
+        q = PACKAGE_DIR / p
+        if q.is_dir():
+            q = q / "policy.safetensors"
+        if q.exists():
+            return q
+    return None
+
+
 def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
     """A built-in controller by name, or a trained policy file (checked to fit the scenario)."""
     if policy in controller_names():
         return make_controller(policy, env)
-    p = Path(policy)
-    if not p.exists():
+    p = policy_path(policy)
+    if p is None:
         raise PolicyError(f"policy {policy!r} is neither a built-in controller "
-                          f"({', '.join(controller_names())}) nor an existing file")
+                          f"({', '.join(controller_names())}), an existing file, nor a shipped policy "
+                          f"(policies/<task>: {', '.join(shipped_policies()) or 'none'})")
     from .learn.policy import LearnedPolicy, load_policy
 
     return LearnedPolicy(env, load_policy(p))
+
+
+def shipped_policies() -> list[str]:
+    d = PACKAGE_DIR / "policies"
+    return sorted(f"policies/{q.name}" for q in d.iterdir() if (q / "policy.safetensors").is_file()) if d.is_dir() else []
 
 
 def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:

@@ -3,8 +3,11 @@
 # Usage: bash scripts/setup.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if ! command -v dot >/dev/null 2>&1; then
-    (apt-get update -qq && apt-get install -y -qq graphviz >/dev/null) \
-        || echo "warning: could not install graphviz (needed only by 'drake-mfc graph')" >&2
+need=()
+command -v dot >/dev/null 2>&1 || need+=(graphviz)           # drake-mfc graph -o .svg/.png
+command -v chromium >/dev/null 2>&1 || need+=(chromium)      # the test that renders replay.html headless
+if [ ${#need[@]} -gt 0 ]; then
+    (apt-get update -qq && apt-get install -y -qq "${need[@]}" >/dev/null) \
+        || echo "warning: could not install ${need[*]} (graph drawing / the headless replay test)" >&2
 fi
 python3 -m pip install -q --disable-pip-version-check -c constraints.txt -e ".[test]"

@@ -1,10 +1,11 @@
-command: drake-mfc train diagrams/task_allocation.yaml --mode mfc --seed 0 --lr 3e-4
-  --checkpoint-every 25 --steps 3000000 --out drake_mfc/policies/task_allocation --quiet
+command: drake-mfc train diagrams/formation.yaml --mode mfc --seed 0 --lr 3e-4 --checkpoint-every
+  25 --steps 2000000 --train-target-samples 50 --out drake_mfc/policies/formation
+  --quiet
 scenario:
-  name: task_allocation
-  task: task_allocation
+  name: formation
+  task: formation
   agents: 300
-  steps: 200
+  steps: 100
   seed: 0
   policy: oracle
   control: closed_loop
@@ -33,13 +34,19 @@ scenario:
     u_max: 0.2
     bins: 6
   task_params:
-    rate: 0.4
-    max_tasks: 5
-    length: 10.0
-    radius: 0.5
+    target_samples: 300
+    means:
+    - - 1.0
+      - 0.0
+    - - -1.0
+      - 0.0
+    weights:
+    - 0.5
+    - 0.5
+    variance: 0.05
 ppo:
   mode: mfc
-  steps: 3000000
+  steps: 2000000
   seed: 0
   lr: 0.0003
   gamma: 0.99
@@ -57,5 +64,5 @@ ppo:
   - 256
   - 256
   num_envs: 20
-  target_samples: null
+  target_samples: 50
   checkpoint_every: 25
