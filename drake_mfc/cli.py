@@ -220,6 +220,7 @@ _PPO_OPTIONS = [
     ("--num-envs", "num_envs", _positive_int, "swarms stepped together"),
     ("--train-target-samples", "target_samples", _positive_int,
      "formation / moving Gaussian: target samples of the training reward (evaluation keeps the scenario's)"),
+    ("--obs-scale", "obs_scale", _positive_float, "constant factor on observations inside the networks"),
     ("--checkpoint-every", "checkpoint_every", _nonneg_int, "train batches between checkpoints (0: only at the end)"),
 ]
 

@@ -49,6 +49,9 @@ class PPOConfig:
     #: count (None: the scenario's). Evaluation always uses the scenario's
     #: exact W1; see README "Training formation fast"
     target_samples: int | None = None
+    #: constant factor on the observation inside both networks (1: the paper's
+    #: raw histogram fractions; the bin count M makes a uniform histogram all ones)
+    obs_scale: float = 1.0
     #: write DIR/checkpoint.safetensors every this many train batches (0: never)
     checkpoint_every: int = 10
 
@@ -60,7 +63,7 @@ class PPOConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ConfigError(name, v, f"an integer >= {low}")
-        for name in ("lr", "clip", "vf_clip"):
+        for name in ("lr", "clip", "vf_clip", "obs_scale"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 < v < float("inf"):
                 raise ConfigError(name, v, "a finite number > 0")

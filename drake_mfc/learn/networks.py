@@ -38,25 +38,29 @@ def mlp(sizes: list[int], out_std: float, generator: torch.Generator) -> nn.Sequ
 
 
 class GaussianPolicy(nn.Module):
-    """``obs [..., obs_dim] -> (mean, log_std)`` each ``[..., act_dim]``."""
+    """``obs [..., obs_dim] -> (mean, log_std)`` each ``[..., act_dim]``; the
+    observation is multiplied by the constant ``obs_scale`` first (1: as is)."""
 
-    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generator: torch.Generator):
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generator: torch.Generator,
+                 obs_scale: float = 1.0):
         super().__init__()
         self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
+        self.obs_scale = float(obs_scale)
         self.net = mlp([obs_dim, *hidden, 2 * act_dim], 0.01, generator)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        out = self.net(obs)
+        out = self.net(obs * self.obs_scale if self.obs_scale != 1.0 else obs)
         return out[..., : self.act_dim], out[..., self.act_dim:]
 
 
 class ValueNet(nn.Module):
-    def __init__(self, obs_dim: int, hidden: tuple[int, ...], generator: torch.Generator):
+    def __init__(self, obs_dim: int, hidden: tuple[int, ...], generator: torch.Generator, obs_scale: float = 1.0):
         super().__init__()
+        self.obs_scale = float(obs_scale)
         self.net = mlp([obs_dim, *hidden, 1], 0.01, generator)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(obs)[..., 0]
+        return self.net(obs * self.obs_scale if self.obs_scale != 1.0 else obs)[..., 0]
 
 
 LOG_2PI = math.log(2.0 * math.pi)

@@ -75,7 +75,7 @@ def save_policy(path: str | Path, net: GaussianPolicy, header: dict[str, Any]) -
     from safetensors.torch import save
 
     h = {"format": FORMAT, "version": VERSION, "obs_dim": net.obs_dim, "act_dim": net.act_dim,
-         "hidden": list(net.hidden), "activation": "tanh", **header}
+         "hidden": list(net.hidden), "activation": "tanh", "obs_scale": net.obs_scale, **header}
     tensors = {k: v.detach().to(DTYPE).contiguous().clone() for k, v in net.state_dict().items()}
     data = save(tensors, metadata={"drake_mfc": json.dumps(h, sort_keys=True)})
     with atomic_open(path, "wb") as f:
@@ -124,7 +124,10 @@ def load_policy(path: str | Path) -> PolicyFile:
     hidden = _need(h, "hidden", list, str(p))
     if not hidden or not all(isinstance(x, int) and x > 0 for x in hidden) or obs < 1 or act < 1:
         raise PolicyError(f"policy file {str(p)!r}: bad sizes obs_dim={obs}, act_dim={act}, hidden={hidden}")
-    net = GaussianPolicy(obs, act, tuple(hidden), torch.Generator().manual_seed(0))
+    scale = h.get("obs_scale", 1.0)
+    if not isinstance(scale, (int, float)) or isinstance(scale, bool) or not 0 < scale < float("inf"):
+        raise PolicyError(f"policy file {str(p)!r}: obs_scale {scale!r}; expected a finite number > 0")
+    net = GaussianPolicy(obs, act, tuple(hidden), torch.Generator().manual_seed(0), float(scale))
     want = {k: tuple(v.shape) for k, v in net.state_dict().items()}
     got = {k: tuple(v.shape) for k, v in tensors.items()}
     if want != got:

@@ -124,8 +124,9 @@ class Trainer:
         self.env = SwarmEnv(train_scn)
         self.view = MFCView(self.env) if config.mode == "mfc" else MARLView(self.env)
         self.gen = torch.Generator().manual_seed(config.seed)
-        self.policy = GaussianPolicy(self.view.obs_dim, self.view.act_dim, config.hidden, self.gen)
-        self.value = ValueNet(self.view.obs_dim, config.hidden, self.gen)
+        self.policy = GaussianPolicy(self.view.obs_dim, self.view.act_dim, config.hidden, self.gen,
+                                     config.obs_scale)
+        self.value = ValueNet(self.view.obs_dim, config.hidden, self.gen, config.obs_scale)
         self.optim = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()),
                                       lr=config.lr)
         self.kl_coeff = float(config.kl_coeff)

@@ -1,0 +1,51 @@
+"""Normalised scores of the shipped policies: (J - J_zero) / (J_oracle - J_zero)
+over the same episodes (seeds 0..K-1, N = 300, closed loop, no avoidance), with
+a 95% interval from a paired bootstrap over episodes.
+
+    python benchmarks/policy_scores.py [--episodes 100] [--tasks ...]
+
+The policy acts with the mean of its Gaussian (deterministic decision rules;
+the agents' moves are still drawn from them). Prints a Markdown table.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from drake_mfc.evaluate import evaluate, shipped_policies
+from drake_mfc.scenario import Scenario
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--tasks", nargs="+", default=None)
+    p.add_argument("--bootstrap", type=int, default=2000)
+    a = p.parse_args()
+    have = {q.split("/")[1] for q in shipped_policies()}
+    tasks = a.tasks or sorted(have)
+    rng = np.random.default_rng(0)
+    print(f"# Shipped policies, N = 300, {a.episodes} episodes (seeds 0..{a.episodes - 1}), mean +- 95% CI\n")
+    print("| task | zero | oracle | policy | score (95% CI) | policy wall time |")
+    print("|---|---|---|---|---|---|")
+    for task in tasks:
+        s = Scenario.load(f"diagrams/{task}.yaml").with_options(avoidance=False)
+        res = {}
+        for pol in ("zero", "oracle", f"policies/{task}"):
+            t0 = time.perf_counter()
+            r = evaluate(s.replace(policy=pol, seed=0), episodes=a.episodes, progress=False)
+            res[pol] = (r.returns, time.perf_counter() - t0, r.metrics()["return"]["ci95"])
+        z, o, j = res["zero"][0], res["oracle"][0], res[f"policies/{task}"][0]
+        score = (j.mean() - z.mean()) / (o.mean() - z.mean())
+        idx = rng.integers(0, len(j), (a.bootstrap, len(j)))
+        boot = (j[idx].mean(1) - z[idx].mean(1)) / (o[idx].mean(1) - z[idx].mean(1))
+        lo, hi = np.percentile(boot, [2.5, 97.5])
+        fmt = lambda k: f"{res[k][0].mean():.2f} +- {res[k][2]:.2f}"          # noqa: E731
+        print(f"| {task} | {fmt('zero')} | {fmt('oracle')} | {fmt(f'policies/{task}')} | "
+              f"{score:.3f} ({lo:.3f} .. {hi:.3f}) | {res[f'policies/{task}'][1]:.0f} s |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

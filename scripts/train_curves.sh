@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Extra training runs for the learning curves (benchmarks/learning_curves.py):
+# MFC with seeds 1 and 2 (seed 0 is the shipped policy) and MARL for several N,
+# with the shipped policies' settings; each run's progress.csv is copied to
+# benchmarks/results/curves/<task>/ (the logs are committed, not the policies).
+# Runs resume from their checkpoints under runs/curves/.
+# Usage: bash scripts/train_curves.sh mfc TASK...      |   bash scripts/train_curves.sh marl STEPS TASK N...
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/shipped_args.sh
+what=$1; shift
+run() {   # run OUT CSV ARGS...
+  local out=$1 csv=$2; shift 2
+  local resume=""
+  [ -f "$out/checkpoint.safetensors" ] && resume="--resume"
+  if [ ! -f "$csv" ]; then
+    drake-mfc train "$@" --out "$out" $resume --quiet --checkpoint-every 25
+    mkdir -p "$(dirname "$csv")" && cp "$out/progress.csv" "$csv"
+  fi
+}
+if [ "$what" = mfc ]; then
+  for t in "$@"; do
+    mkdir -p "benchmarks/results/curves/$t"
+    [ -f "drake_mfc/policies/$t/progress.csv" ] && cp "drake_mfc/policies/$t/progress.csv" "benchmarks/results/curves/$t/mfc_seed0.csv"
+    for seed in 1 2; do
+      run "runs/curves/$t/mfc_seed$seed" "benchmarks/results/curves/$t/mfc_seed$seed.csv" \
+          "diagrams/$t.yaml" --mode mfc --seed $seed $(shipped_args "$t")
+    done
+  done
+else
+  steps=$1 task=$2; shift 2
+  for n in "$@"; do
+    run "runs/curves/$task/marl_N$n" "benchmarks/results/curves/$task/marl_N${n}_seed0.csv" \
+        "diagrams/$task.yaml" --mode marl --agents "$n" --seed 0 $(shipped_args "$task" | sed "s/--steps [0-9]*/--steps $steps/")
+  done
+fi
