@@ -53,7 +53,7 @@ def test_unclipped_ratio_passes_the_advantage_gradient():
                  torch.tensor([0.0]), kl_coeff=0.0, clip=0.2, vf_clip=10.0)
     t.total.backward()
     ratio = math.exp(-0.5 * 0.95 ** 2 + 0.5)
-    assert float(t.policy) == pytest.approx(-2 * ratio)
+    assert float(t.policy.detach()) == pytest.approx(-2 * ratio)
     assert float(mean.grad) == pytest.approx(-2 * ratio * 0.95)      # d ratio / dm = ratio (a - m)
 
 

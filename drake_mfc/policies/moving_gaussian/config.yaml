@@ -1,0 +1,63 @@
+command: drake-mfc train diagrams/moving_gaussian.yaml --mode mfc --seed 0 --lr 3e-4
+  --steps 2000000 --train-target-samples 50 --checkpoint-every 25 --out drake_mfc/policies/moving_gaussian
+  --quiet
+scenario:
+  name: moving_gaussian
+  task: moving_gaussian
+  agents: 300
+  steps: 100
+  seed: 0
+  policy: oracle
+  control: closed_loop
+  open_loop_agents: 10000
+  avoidance:
+    enabled: false
+    c_rep: 0.01
+    gain: 1.5
+    range: 1.0
+    substeps: 100
+    dt: 2.0
+    init_min_distance: 0.1
+    max_resample_rounds: 2000
+    neighbor_search: auto
+  noise:
+    std:
+    - 0.0
+    - 0.0
+  space:
+    low:
+    - -2.0
+    - -2.0
+    high:
+    - 2.0
+    - 2.0
+    u_max: 0.2
+    bins: 6
+  task_params:
+    radius: 1.0
+    variance: 0.05
+    period: 50.0
+    target_samples: 300
+ppo:
+  mode: mfc
+  steps: 2000000
+  seed: 0
+  lr: 0.0003
+  gamma: 0.99
+  lam: 1.0
+  kl_coeff: 0.03
+  kl_target: 0.01
+  clip: 0.2
+  vf_clip: 10.0
+  vf_coeff: 1.0
+  entropy_coeff: 0.0
+  train_batch: 4000
+  minibatch: 1000
+  sgd_iters: 5
+  hidden:
+  - 256
+  - 256
+  num_envs: 20
+  target_samples: 50
+  obs_scale: 1.0
+  checkpoint_every: 25
