@@ -2,7 +2,7 @@
 task: formation
 agents: 300
 seed: 0
-policy: oracle
+policy: policies/formation   # the shipped MFC policy (drake_mfc/policies/formation)
 control: closed_loop
 avoidance:
   enabled: false
