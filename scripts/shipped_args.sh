@@ -4,7 +4,7 @@ shipped_args() {
     aggregation)     echo "--lr 3e-4 --steps 3000000" ;;
     task_allocation) echo "--lr 3e-4 --lambda 0.95 --steps 10000000" ;;
     formation)       echo "--lr 3e-4 --steps 2000000 --train-target-samples 50" ;;
-    moving_gaussian) echo "--lr 3e-4 --steps 2000000 --train-target-samples 50" ;;
+    moving_gaussian) echo "--lr 3e-4 --steps 3000000 --train-target-samples 50" ;;
     *) echo "unknown task $1" >&2; return 1 ;;
   esac
 }

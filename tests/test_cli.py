@@ -73,7 +73,7 @@ def test_evaluate_with_avoidance_and_open_loop(tmp_path):
 
 
 def test_open_loop_refuses_oracle(tmp_path, capsys):
-    rc = main(["evaluate", str(scenario_file(tmp_path, "formation")), "--open-loop", "--out", str(tmp_path / "x"),
+    rc = main(["evaluate", str(scenario_file(tmp_path, "formation")), "--open-loop", "--policy", "oracle", "--out", str(tmp_path / "x"),
                "--quiet"])
     assert rc == 2 and "no decision rules" in capsys.readouterr().err
 

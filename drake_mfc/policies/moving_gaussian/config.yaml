@@ -1,6 +1,6 @@
 command: drake-mfc train diagrams/moving_gaussian.yaml --mode mfc --seed 0 --lr 3e-4
-  --steps 2000000 --train-target-samples 50 --checkpoint-every 25 --out drake_mfc/policies/moving_gaussian
-  --quiet
+  --steps 3000000 --train-target-samples 50 --checkpoint-every 25 --out drake_mfc/policies/moving_gaussian
+  --resume --quiet
 scenario:
   name: moving_gaussian
   task: moving_gaussian
@@ -40,7 +40,7 @@ scenario:
     target_samples: 300
 ppo:
   mode: mfc
-  steps: 2000000
+  steps: 3000000
   seed: 0
   lr: 0.0003
   gamma: 0.99
