@@ -2,7 +2,7 @@
 task: moving_gaussian
 agents: 300
 seed: 0
-policy: oracle
+policy: policies/moving_gaussian   # the shipped MFC policy (drake_mfc/policies/moving_gaussian)
 control: closed_loop
 avoidance:
   enabled: false
