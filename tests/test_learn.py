@@ -230,9 +230,9 @@ def test_short_training_improves_aggregation(tmp_path):
     from drake_mfc.scenario import Scenario
 
     s = Scenario.load("diagrams/aggregation.yaml")
-    train(s, PPOConfig(lr=3e-4, steps=200_000, checkpoint_every=0), tmp_path / "run", progress=False)
+    train(s, PPOConfig(lr=3e-4, steps=400_000, checkpoint_every=0), tmp_path / "run", progress=False)
     rows = read_progress(tmp_path / "run" / "progress.csv")
-    assert rows[-1]["mean_return"] > rows[0]["mean_return"] + 3.0
+    assert rows[-1]["mean_return"] > rows[0]["mean_return"] + 8.0      # about +16 measured
 
 
 def test_training_reward_approximation_tracks_exact_w1():
