@@ -32,7 +32,6 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink, ZeroOrderHold
 
 from .avoidance import min_distance
-from .errors import PolicyError
 from .evaluate import open_loop_rules, resolve_controller
 from .scenario import Scenario
 from .systems import (OpenLoopController, PolicyController, PotentialFieldAvoidance, RewardMeter, SwarmPlant,
@@ -220,4 +219,4 @@ def simulate(scenario: Scenario, seed: int | None = None, avoidance: bool | None
     return build_diagram(scenario, avoidance).simulate(seed)
 
 
-__all__ = ["Rollout", "SwarmDiagram", "build_diagram", "simulate", "PolicyError"]
+__all__ = ["Rollout", "SwarmDiagram", "build_diagram", "simulate"]

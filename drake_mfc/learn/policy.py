@@ -82,6 +82,16 @@ def save_policy(path: str | Path, net: GaussianPolicy, header: dict[str, Any]) -
         f.write(data)
 
 
+def read_safetensors(raw: bytes) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """Tensors and the string metadata of safetensors bytes (only tensors and
+    JSON are read). Raises SafetensorError / ValueError on malformed input."""
+    from safetensors.torch import load
+
+    tensors = load(raw)
+    n = int.from_bytes(raw[:8], "little")
+    return tensors, json.loads(raw[8:8 + n]).get("__metadata__") or {}
+
+
 def _need(h: dict, key: str, kind, path: str):
     v = h.get(key)
     if not isinstance(v, kind) or isinstance(v, bool):
@@ -92,16 +102,12 @@ def _need(h: dict, key: str, kind, path: str):
 def load_policy(path: str | Path) -> PolicyFile:
     """Read and check a policy file (never unpickles)."""
     from safetensors import SafetensorError
-    from safetensors.torch import load
 
     p = Path(path)
     if not p.is_file():
         raise PolicyError(f"policy file {str(p)!r} does not exist")
-    raw = p.read_bytes()
     try:
-        tensors = load(raw)
-        n = int.from_bytes(raw[:8], "little")
-        meta = json.loads(raw[8:8 + n]).get("__metadata__") or {}
+        tensors, meta = read_safetensors(p.read_bytes())
     except (SafetensorError, ValueError, json.JSONDecodeError, UnicodeDecodeError, OverflowError) as e:
         raise PolicyError(f"policy file {str(p)!r} is not a readable safetensors file ({e})") from None
     if "drake_mfc" not in meta:

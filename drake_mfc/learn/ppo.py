@@ -159,11 +159,13 @@ class Trainer:
         obs_l, act_l, logp_l, mean_l, lstd_l, val_l, nval_l, rew_l, cut_l = ([] for _ in range(9))
         finished: list[float] = []
         marl = cfg.mode == "marl"
+        v = None                      # V(s_t), carried over from the previous step's V(s_{t+1})
         for _ in range(L):
             o = self._flat(self.obs)
             mean, log_std = self.policy(o)
             a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen, dtype=DTYPE)
-            v = self.value(o)
+            if v is None:
+                v = self.value(o)
             act = a.reshape(self.env.batch_size, self.env.agents, -1) if marl else a
             nxt, r, done, _ = self.view.step(act.to(torch.float64))
             self.running_return += r
@@ -172,10 +174,12 @@ class Trainer:
             obs_l.append(o); act_l.append(a); mean_l.append(mean); lstd_l.append(log_std)
             logp_l.append(log_prob(mean, log_std, a)); val_l.append(v); nval_l.append(nv)
             rew_l.append(per.to(DTYPE)); cut_l.append(torch.full_like(v, bool(done), dtype=torch.bool))
+            v = nv                    # the state reached is the next step's state
             if done:
                 finished.extend(self.running_return.tolist())
                 self.episodes_done += self.env.batch_size
                 nxt = self._new_episodes()
+                v = None
             self.obs = nxt
         self.steps += L * cfg.num_envs
         st = torch.stack

@@ -21,7 +21,7 @@ from ..errors import ConfigError, DrakeMfcError
 from ..io import atomic_open, write_figure
 from ..scenario import Scenario
 from .config import PPOConfig
-from .policy import save_policy, space_header
+from .policy import read_safetensors, save_policy, space_header
 from .ppo import BatchStats, Trainer
 
 COLUMNS = ("iteration", "steps", "episodes", "mean_return", "kl", "kl_coeff", "entropy", "value_loss",
@@ -72,13 +72,10 @@ def _save_checkpoint(path: Path, trainer: Trainer) -> None:
 
 def _load_checkpoint(path: Path) -> tuple[dict, dict]:
     from safetensors import SafetensorError
-    from safetensors.torch import load
 
-    raw = path.read_bytes()
     try:
-        tensors = load(raw)
-        n = int.from_bytes(raw[:8], "little")
-        meta = json.loads(json.loads(raw[8:8 + n])["__metadata__"]["drake_mfc_checkpoint"])
+        tensors, meta = read_safetensors(path.read_bytes())
+        meta = json.loads(meta["drake_mfc_checkpoint"])
     except (SafetensorError, ValueError, KeyError, TypeError) as e:
         raise DrakeMfcError(f"checkpoint {str(path)!r} is not readable ({e}); start without --resume") from None
     return tensors, meta
