@@ -3,6 +3,12 @@
 W1 uses the Euclidean ground cost (not squared) and uniform weights, as SPEC
 requires for the formation and moving-Gaussian rewards. POT's solver releases
 the GIL, so a batch is spread over a small thread pool.
+
+``w1_single`` calls POT's C++ network simplex (``emd_c``, the solver behind
+``ot.emd2``) directly with the same inputs ``ot.emd2`` would pass it, which
+gives the same value bit for bit without ``ot.emd2``'s backend dispatch
+(5-50% depending on size, 11% for 300 x 50; ``benchmarks/w1_solver.py``).
+POT is pinned in constraints.txt; a test checks the value against ``ot.emd2``.
 """
 from __future__ import annotations
 
@@ -12,6 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import ot
 import torch
+from ot.lp.emd_wrap import check_result, emd_c
 
 _POOL: ThreadPoolExecutor | None = None
 NUM_ITER_MAX = 10_000_000
@@ -28,8 +35,11 @@ def w1_single(x: np.ndarray, y: np.ndarray) -> float:
     """Exact W1 between uniform empirical measures on ``x [N, D]`` and ``y [S, D]``."""
     a = np.full(x.shape[0], 1.0 / x.shape[0])
     b = np.full(y.shape[0], 1.0 / y.shape[0])
-    cost = ot.dist(x, y, metric="euclidean")
-    return float(ot.emd2(a, b, cost, numItermax=NUM_ITER_MAX))
+    b = b * a.sum(0) / b.sum(0, keepdims=True)       # ot.emd2's mass equalisation
+    cost = np.asarray(ot.dist(x, y, metric="euclidean"), dtype=np.float64, order="C")
+    _, value, _, _, code = emd_c(a, b, cost, NUM_ITER_MAX, 1, None, None)
+    check_result(code)                                # raises/warns exactly as ot.emd2 does
+    return float(value)
 
 
 def w1(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:

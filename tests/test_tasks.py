@@ -38,6 +38,18 @@ def test_w1_unequal_sizes():
     assert transport.w1_single(x, y) == pytest.approx(1.0)
 
 
+def test_w1_direct_solver_call_equals_ot_emd2():
+    # w1_single calls POT's C++ simplex directly; it must give ot.emd2's value bit for bit
+    import ot
+
+    g = np.random.default_rng(3)
+    for n, s in [(1, 1), (1, 7), (300, 50), (300, 300), (37, 113)]:
+        x, y = g.uniform(-2, 2, (n, 2)), g.normal(0, 0.5, (s, 2))
+        ref = ot.emd2(np.full(n, 1 / n), np.full(s, 1 / s), ot.dist(x, y, metric="euclidean"),
+                      numItermax=transport.NUM_ITER_MAX)
+        assert transport.w1_single(x, y) == ref
+
+
 def test_formation_reward_uses_the_recorded_samples():
     t = make_task("formation", {"target_samples": 50})
     x = SP.uniform(rng.uniform(S0, 1, 0, (50, 2)))
