@@ -2,15 +2,22 @@
 over the same episodes (seeds 0..K-1, N = 300, closed loop, no avoidance), with
 a 95% interval from a paired bootstrap over episodes.
 
-    python benchmarks/policy_scores.py [--episodes 100] [--tasks ...]
+    python benchmarks/policy_scores.py [--episodes 100] [--tasks ...] [--marl runs/curves]
 
 The policy acts with the mean of its Gaussian (deterministic decision rules;
 the agents' moves are still drawn from them). Prints a Markdown table.
+
+``--marl DIR`` also scores, on the same N = 300 episodes, every MARL policy
+``DIR/<task>/marl_N<n>/policy.safetensors`` (written by scripts/train_curves.sh):
+a MARL policy is one per-agent network, so it runs at any N, and this compares
+MFC and MARL on the swarm size of interest rather than each on its own N.
 """
 from __future__ import annotations
 
 import argparse
+import re
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -23,6 +30,8 @@ def main():
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--tasks", nargs="+", default=None)
     p.add_argument("--bootstrap", type=int, default=2000)
+    p.add_argument("--marl", default=None, metavar="DIR",
+                   help="also score the MARL policies DIR/<task>/marl_N<n>/policy.safetensors")
     a = p.parse_args()
     have = {q.split("/")[1] for q in shipped_policies()}
     tasks = a.tasks or sorted(have)
@@ -33,18 +42,25 @@ def main():
     for task in tasks:
         s = Scenario.load(f"diagrams/{task}.yaml").with_options(avoidance=False)
         res = {}
-        for pol in ("zero", "oracle", f"policies/{task}"):
+        policies = [(f"policies/{task}", "")]
+        if a.marl:
+            runs = Path(a.marl, task).glob("marl_N*/policy.safetensors")
+            for n, f in sorted((int(re.search(r"marl_N(\d+)", str(f)).group(1)), f) for f in runs):
+                policies.append((str(f), f" MARL (trained at N = {n})"))
+        for pol in ["zero", "oracle"] + [q for q, _ in policies]:
             t0 = time.perf_counter()
             r = evaluate(s.replace(policy=pol, seed=0), episodes=a.episodes, progress=False)
             res[pol] = (r.returns, time.perf_counter() - t0, r.metrics()["return"]["ci95"])
-        z, o, j = res["zero"][0], res["oracle"][0], res[f"policies/{task}"][0]
-        score = (j.mean() - z.mean()) / (o.mean() - z.mean())
-        idx = rng.integers(0, len(j), (a.bootstrap, len(j)))
-        boot = (j[idx].mean(1) - z[idx].mean(1)) / (o[idx].mean(1) - z[idx].mean(1))
-        lo, hi = np.percentile(boot, [2.5, 97.5])
+        z, o = res["zero"][0], res["oracle"][0]
         fmt = lambda k: f"{res[k][0].mean():.2f} +- {res[k][2]:.2f}"          # noqa: E731
-        print(f"| {task} | {fmt('zero')} | {fmt('oracle')} | {fmt(f'policies/{task}')} | "
-              f"{score:.3f} ({lo:.3f} .. {hi:.3f}) | {res[f'policies/{task}'][1]:.0f} s |", flush=True)
+        for pol, label in policies:
+            j = res[pol][0]
+            score = (j.mean() - z.mean()) / (o.mean() - z.mean())
+            idx = rng.integers(0, len(j), (a.bootstrap, len(j)))
+            boot = (j[idx].mean(1) - z[idx].mean(1)) / (o[idx].mean(1) - z[idx].mean(1))
+            lo, hi = np.percentile(boot, [2.5, 97.5])
+            print(f"| {task}{label} | {fmt('zero')} | {fmt('oracle')} | {fmt(pol)} | "
+                  f"{score:.3f} ({lo:.3f} .. {hi:.3f}) | {res[pol][1]:.0f} s |", flush=True)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@
 # with the shipped policies' settings; each run's progress.csv is copied to
 # benchmarks/results/curves/<task>/ (the logs are committed, not the policies).
 # Runs resume from their checkpoints under runs/curves/.
-# Usage: bash scripts/train_curves.sh mfc TASK...      |   bash scripts/train_curves.sh marl STEPS TASK N...
+# Usage: [SEEDS="1 2"] bash scripts/train_curves.sh mfc TASK...      |   bash scripts/train_curves.sh marl STEPS TASK N...
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/shipped_args.sh
@@ -22,7 +22,7 @@ if [ "$what" = mfc ]; then
   for t in "$@"; do
     mkdir -p "benchmarks/results/curves/$t"
     [ -f "drake_mfc/policies/$t/progress.csv" ] && cp "drake_mfc/policies/$t/progress.csv" "benchmarks/results/curves/$t/mfc_seed0.csv"
-    for seed in 1 2; do
+    for seed in ${SEEDS:-1 2}; do
       run "runs/curves/$t/mfc_seed$seed" "benchmarks/results/curves/$t/mfc_seed$seed.csv" \
           "diagrams/$t.yaml" --mode mfc --seed $seed $(shipped_args "$t")
     done
