@@ -41,16 +41,24 @@ def main():
     import matplotlib.pyplot as plt
 
     tasks = sorted(d.name for d in Path(a.logs).iterdir() if d.is_dir())
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.4), squeeze=False)
+    # top row: the whole runs; bottom row: the first steps, where the MARL runs live
+    fig, axes = plt.subplots(2, len(tasks), figsize=(4.2 * len(tasks), 6.4), squeeze=False)
     print("| task | run | seeds | steps | final mean return (mean +- std over seeds) |")
     print("|---|---|---|---|---|")
-    for ax, task in zip(axes[0], tasks):
-        groups: dict[str, list] = defaultdict(list)
+    logs = {task: defaultdict(list) for task in tasks}
+    for task in tasks:
         for f in sorted(Path(a.logs, task).glob("*.csv")):
             m = re.match(r"(mfc|marl_N\d+)_seed(\d+)\.csv", f.name)
             if m:
-                groups[m.group(1)].append(read_progress(f))
-        for name in sorted(groups, key=lambda g: (g != "mfc", int(g[6:]) if g != "mfc" else 0)):
+                logs[task][m.group(1)].append(read_progress(f))
+    order = lambda g: (g != "mfc", int(g[6:]) if g != "mfc" else 0)        # noqa: E731
+    names = sorted({g for groups in logs.values() for g in groups}, key=order)
+    colour = {g: f"C{i}" for i, g in enumerate(names)}                     # one colour per run group
+    for col, task in enumerate(tasks):
+        ax, zoom = axes[0][col], axes[1][col]
+        groups = logs[task]
+        short = max((min(r[-1]["steps"] for r in runs) for g, runs in groups.items() if g != "mfc"), default=0)
+        for name in sorted(groups, key=order):
             runs = groups[name]
             steps = min(r[-1]["steps"] for r in runs)
             grid = np.linspace(0, steps, 200)
@@ -61,16 +69,36 @@ def main():
                 ys.append(np.interp(grid, x, y))
             ys = np.array(ys)
             mean, std = ys.mean(0), ys.std(0)
-            label = "MFC (PPO)" if name == "mfc" else f"MARL N = {name[6:]}"
-            ax.plot(grid, mean, lw=1.4 if name == "mfc" else 1.0, label=label)
-            ax.fill_between(grid, mean - std, mean + std, alpha=0.2)
+            label = "MFC (PPO, N = 300)" if name == "mfc" else f"MARL N = {name[6:]}"
+            lw = 1.4 if name == "mfc" else 1.0
+            ax.plot(grid, mean, lw=lw, label=label, color=colour[name])
+            ax.fill_between(grid, mean - std, mean + std, alpha=0.2, color=colour[name])
+            if short:      # the bottom row shows every run over the MARL runs' length
+                zgrid = np.linspace(0, min(short, steps), 200)
+                zm, zs = np.interp(zgrid, grid, mean), np.interp(zgrid, grid, std)
+                zoom.plot(zgrid, zm, lw=lw, label=label, color=colour[name])
+                zoom.fill_between(zgrid, zm - zs, zm + zs, alpha=0.2, color=colour[name])
             print(f"| {task} | {label} | {len(runs)} | {steps:,} | {mean[-1]:.2f} +- {std[-1]:.2f} |")
-        ax.set_title(task, fontsize=10)
+        ax.set_title(f"{task} (mean +- std over seeds)", fontsize=10)
+        if short:
+            zoom.set_title(f"{task}: first {short:,} steps", fontsize=9)
+            zoom.set_xlim(0, short)
+            zoom.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+        else:
+            zoom.set_title(f"{task}: no MARL runs yet", fontsize=9)
+            zoom.axis("off")
+        zoom.set_xlabel("environment steps")
+        for a_ in (ax, zoom):
+            a_.grid(alpha=0.3)
         ax.set_xlabel("environment steps")
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("episode return (training, sampled actions)")
-    axes[0][-1].legend(fontsize=7)
-    fig.tight_layout()
+    for row in axes:
+        row[0].set_ylabel("training return (sampled actions)")
+    handles = {}
+    for a_ in axes.ravel():
+        for h, lab in zip(*a_.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=len(handles), fontsize=8)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
     fig.savefig(a.out, dpi=110)
     print(f"\nwrote {a.out}")
 
