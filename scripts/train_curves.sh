@@ -3,22 +3,41 @@
 # MFC with seeds 1 and 2 (seed 0 is the shipped policy) and MARL for several N,
 # with the shipped policies' settings; each run's progress.csv is copied to
 # benchmarks/results/curves/<task>/ (the logs are committed, not the policies).
-# Runs resume from their checkpoints under runs/curves/.
-# Usage: [SEEDS="1 2"] bash scripts/train_curves.sh mfc TASK...      |   bash scripts/train_curves.sh marl STEPS TASK N...
+# Runs resume from their checkpoints under runs/curves/, or, on a fresh clone,
+# from a run parked by `bash scripts/train_curves.sh park` (checkpoint and log
+# committed under benchmarks/results/curves/<task>/inprogress/<run>/).
+# Usage: [SEEDS="1 2"] bash scripts/train_curves.sh mfc TASK...
+#        bash scripts/train_curves.sh marl STEPS TASK N...
+#        bash scripts/train_curves.sh park      (park every unfinished run for the next session)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/shipped_args.sh
 what=$1; shift
 run() {   # run OUT CSV ARGS...
   local out=$1 csv=$2; shift 2
-  local resume=""
+  local resume="" parked
+  parked="$(dirname "$csv")/inprogress/$(basename "$out")"
+  if [ ! -f "$out/checkpoint.safetensors" ] && [ -f "$parked/checkpoint.safetensors" ]; then
+    mkdir -p "$out" && cp "$parked/checkpoint.safetensors" "$parked/progress.csv" "$out/"
+  fi
   [ -f "$out/checkpoint.safetensors" ] && resume="--resume"
   if [ ! -f "$csv" ]; then
     drake-mfc train "$@" --out "$out" $resume --quiet --checkpoint-every 25
     mkdir -p "$(dirname "$csv")" && cp "$out/progress.csv" "$csv"
+    rm -rf "$parked"
   fi
 }
-if [ "$what" = mfc ]; then
+if [ "$what" = park ]; then
+  for ck in runs/curves/*/*/checkpoint.safetensors; do
+    [ -f "$ck" ] || continue
+    d=$(dirname "$ck"); task=$(basename "$(dirname "$d")"); name=$(basename "$d")
+    if [ ! -f "benchmarks/results/curves/$task/${name}.csv" ] && [ ! -f "benchmarks/results/curves/$task/${name}_seed0.csv" ]; then
+      dest="benchmarks/results/curves/$task/inprogress/$name"
+      mkdir -p "$dest" && cp "$ck" "$d/progress.csv" "$dest/"
+      echo "parked $d ($(tail -1 "$d/progress.csv" | cut -d, -f2) steps) in $dest"
+    fi
+  done
+elif [ "$what" = mfc ]; then
   for t in "$@"; do
     mkdir -p "benchmarks/results/curves/$t"
     [ -f "drake_mfc/policies/$t/progress.csv" ] && cp "drake_mfc/policies/$t/progress.csv" "benchmarks/results/curves/$t/mfc_seed0.csv"
