@@ -8,6 +8,9 @@ Reads ``benchmarks/results/curves/<task>/mfc_seed<k>.csv`` and
 ``benchmarks/results/curves/<task>/marl_N<n>_seed<k>.csv`` (copies of
 ``progress.csv`` of ``drake-mfc train`` runs; see scripts/train_curves.sh) and
 prints, per run group, the final mean return (mean +- std over seeds).
+``marl_N<n>_steps<S>_seed<k>.csv`` are longer MARL runs (e.g. as many steps as
+the MFC runs: the same-budget comparison); they are drawn in the top row and
+the bottom row shows the first steps of the short (200k-step) MARL runs.
 """
 from __future__ import annotations
 
@@ -48,16 +51,26 @@ def main():
     logs = {task: defaultdict(list) for task in tasks}
     for task in tasks:
         for f in sorted(Path(a.logs, task).glob("*.csv")):
-            m = re.match(r"(mfc|marl_N\d+)_seed(\d+)\.csv", f.name)
+            m = re.match(r"(mfc|marl_N\d+(?:_steps\d+)?)_seed(\d+)\.csv", f.name)
             if m:
                 logs[task][m.group(1)].append(read_progress(f))
-    order = lambda g: (g != "mfc", int(g[6:]) if g != "mfc" else 0)        # noqa: E731
+    def order(g):        # MFC first, then MARL by N, a longer run after the short one
+        m = re.match(r"marl_N(\d+)(?:_steps(\d+))?", g)
+        return (0, 0, 0) if g == "mfc" else (1, int(m.group(1)), int(m.group(2) or 0))
+
+    def label(g):
+        if g == "mfc":
+            return "MFC (PPO, N = 300)"
+        _, n, long_ = order(g)
+        return f"MARL N = {n}" + (f" ({long_ / 1e6:g}M steps)" if long_ else "")
+
     names = sorted({g for groups in logs.values() for g in groups}, key=order)
     colour = {g: f"C{i}" for i, g in enumerate(names)}                     # one colour per run group
     for col, task in enumerate(tasks):
         ax, zoom = axes[0][col], axes[1][col]
         groups = logs[task]
-        short = max((min(r[-1]["steps"] for r in runs) for g, runs in groups.items() if g != "mfc"), default=0)
+        short = max((min(r[-1]["steps"] for r in runs) for g, runs in groups.items()
+                     if g.startswith("marl") and "_steps" not in g), default=0)
         for name in sorted(groups, key=order):
             runs = groups[name]
             steps = min(r[-1]["steps"] for r in runs)
@@ -69,16 +82,16 @@ def main():
                 ys.append(np.interp(grid, x, y))
             ys = np.array(ys)
             mean, std = ys.mean(0), ys.std(0)
-            label = "MFC (PPO, N = 300)" if name == "mfc" else f"MARL N = {name[6:]}"
             lw = 1.4 if name == "mfc" else 1.0
-            ax.plot(grid, mean, lw=lw, label=label, color=colour[name])
+            ls = "--" if "_steps" in name else "-"
+            ax.plot(grid, mean, lw=lw, ls=ls, label=label(name), color=colour[name])
             ax.fill_between(grid, mean - std, mean + std, alpha=0.2, color=colour[name])
             if short:      # the bottom row shows every run over the MARL runs' length
                 zgrid = np.linspace(0, min(short, steps), 200)
                 zm, zs = np.interp(zgrid, grid, mean), np.interp(zgrid, grid, std)
-                zoom.plot(zgrid, zm, lw=lw, label=label, color=colour[name])
+                zoom.plot(zgrid, zm, lw=lw, ls=ls, label=label(name), color=colour[name])
                 zoom.fill_between(zgrid, zm - zs, zm + zs, alpha=0.2, color=colour[name])
-            print(f"| {task} | {label} | {len(runs)} | {steps:,} | {mean[-1]:.2f} +- {std[-1]:.2f} |")
+            print(f"| {task} | {label(name)} | {len(runs)} | {steps:,} | {mean[-1]:.2f} +- {std[-1]:.2f} |")
         ax.set_title(f"{task} (mean +- std over seeds)", fontsize=10)
         if short:
             zoom.set_title(f"{task}: first {short:,} steps", fontsize=9)

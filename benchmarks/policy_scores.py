@@ -8,7 +8,7 @@ The policy acts with the mean of its Gaussian (deterministic decision rules;
 the agents' moves are still drawn from them). Prints a Markdown table.
 
 ``--marl DIR`` also scores, on the same N = 300 episodes, every MARL policy
-``DIR/<task>/marl_N<n>/policy.safetensors`` (written by scripts/train_curves.sh):
+``DIR/<task>/marl_N<n>[_steps<S>]/policy.safetensors`` (written by scripts/train_curves.sh):
 a MARL policy is one per-agent network, so it runs at any N, and this compares
 MFC and MARL on the swarm size of interest rather than each on its own N.
 """
@@ -45,8 +45,14 @@ def main():
         policies = [(f"policies/{task}", "")]
         if a.marl:
             runs = Path(a.marl, task).glob("marl_N*/policy.safetensors")
-            for n, f in sorted((int(re.search(r"marl_N(\d+)", str(f)).group(1)), f) for f in runs):
-                policies.append((str(f), f" MARL (trained at N = {n})"))
+            found = []
+            for f in runs:
+                m = re.fullmatch(r"marl_N(\d+)(?:_steps(\d+))?", f.parent.name)
+                if m:
+                    found.append((int(m.group(1)), int(m.group(2) or 0), f))
+            for n, steps, f in sorted(found):
+                more = f", {steps / 1e6:g}M steps" if steps else ""
+                policies.append((str(f), f" MARL (trained at N = {n}{more})"))
         for pol in ["zero", "oracle"] + [q for q, _ in policies]:
             t0 = time.perf_counter()
             r = evaluate(s.replace(policy=pol, seed=0), episodes=a.episodes, progress=False)

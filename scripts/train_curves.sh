@@ -8,6 +8,8 @@
 # committed under benchmarks/results/curves/<task>/inprogress/<run>/).
 # Usage: [SEEDS="1 2"] bash scripts/train_curves.sh mfc TASK...
 #        bash scripts/train_curves.sh marl STEPS TASK N...
+#          (run marl_N<n>; with STEPS other than the curves' 200000, marl_N<n>_steps<STEPS>,
+#           e.g. the same-budget comparison: marl 3000000 aggregation 2)
 #        bash scripts/train_curves.sh park      (park every unfinished run for the next session)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -49,7 +51,8 @@ elif [ "$what" = mfc ]; then
 else
   steps=$1 task=$2; shift 2
   for n in "$@"; do
-    run "runs/curves/$task/marl_N$n" "benchmarks/results/curves/$task/marl_N${n}_seed0.csv" \
+    name=marl_N$n; [ "$steps" = 200000 ] || name=marl_N${n}_steps$steps
+    run "runs/curves/$task/$name" "benchmarks/results/curves/$task/${name}_seed0.csv" \
         "diagrams/$task.yaml" --mode marl --agents "$n" --seed 0 $(shipped_args "$task" | sed "s/--steps [0-9]*/--steps $steps/")
   done
 fi
