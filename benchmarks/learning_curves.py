@@ -91,7 +91,7 @@ def main():
                 zm, zs = np.interp(zgrid, grid, mean), np.interp(zgrid, grid, std)
                 zoom.plot(zgrid, zm, lw=lw, ls=ls, label=label(name), color=colour[name])
                 zoom.fill_between(zgrid, zm - zs, zm + zs, alpha=0.2, color=colour[name])
-            print(f"| {task} | {label(name)} | {len(runs)} | {steps:,} | {mean[-1]:.2f} +- {std[-1]:.2f} |")
+            print(f"| {task} | {label(name)} | {len(runs)} | {steps:,} | {mean[-1]:.2f}{f' +- {std[-1]:.2f}' if len(runs) > 1 else ' (one seed)'} |")
         ax.set_title(f"{task} (mean +- std over seeds)", fontsize=10)
         if short:
             zoom.set_title(f"{task}: first {short:,} steps", fontsize=9)
