@@ -65,7 +65,10 @@ def main():
         return f"MARL N = {n}" + (f" ({long_ / 1e6:g}M steps)" if long_ else "")
 
     names = sorted({g for groups in logs.values() for g in groups}, key=order)
-    colour = {g: f"C{i}" for i, g in enumerate(names)}                     # one colour per run group
+    # one colour per N (MFC, MARL N = n); a longer run of the same N is drawn dashed in its colour
+    base = lambda g: g.split("_steps")[0]                                   # noqa: E731
+    bases = list(dict.fromkeys(base(g) for g in names))
+    colour = {g: f"C{bases.index(base(g))}" for g in names}
     for col, task in enumerate(tasks):
         ax, zoom = axes[0][col], axes[1][col]
         groups = logs[task]
