@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from curve_runs import RUN, parse_run, run_label
 from drake_mfc.learn.run import read_progress
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -51,29 +52,20 @@ def main():
     logs = {task: defaultdict(list) for task in tasks}
     for task in tasks:
         for f in sorted(Path(a.logs, task).glob("*.csv")):
-            m = re.match(r"(mfc|marl_N\d+(?:_steps\d+)?)_seed(\d+)\.csv", f.name)
+            m = re.fullmatch(rf"({RUN})_seed\d+\.csv", f.name)
             if m:
                 logs[task][m.group(1)].append(read_progress(f))
-    def order(g):        # MFC first, then MARL by N, a longer run after the short one
-        m = re.match(r"marl_N(\d+)(?:_steps(\d+))?", g)
-        return (0, 0, 0) if g == "mfc" else (1, int(m.group(1)), int(m.group(2) or 0))
-
-    def label(g):
-        if g == "mfc":
-            return "MFC (PPO, N = 300)"
-        _, n, long_ = order(g)
-        return f"MARL N = {n}" + (f" ({long_ / 1e6:g}M steps)" if long_ else "")
-
+    order = parse_run            # MFC first, then MARL by N, a longer run after the short one
+    longer = lambda g: parse_run(g)[1] > 0                                  # noqa: E731
     names = sorted({g for groups in logs.values() for g in groups}, key=order)
     # one colour per N (MFC, MARL N = n); a longer run of the same N is drawn dashed in its colour
-    base = lambda g: g.split("_steps")[0]                                   # noqa: E731
-    bases = list(dict.fromkeys(base(g) for g in names))
-    colour = {g: f"C{bases.index(base(g))}" for g in names}
+    ns = list(dict.fromkeys(parse_run(g)[0] for g in names))
+    colour = {g: f"C{ns.index(parse_run(g)[0])}" for g in names}
     for col, task in enumerate(tasks):
         ax, zoom = axes[0][col], axes[1][col]
         groups = logs[task]
         short = max((min(r[-1]["steps"] for r in runs) for g, runs in groups.items()
-                     if g.startswith("marl") and "_steps" not in g), default=0)
+                     if g != "mfc" and not longer(g)), default=0)
         for name in sorted(groups, key=order):
             runs = groups[name]
             steps = min(r[-1]["steps"] for r in runs)
@@ -86,15 +78,16 @@ def main():
             ys = np.array(ys)
             mean, std = ys.mean(0), ys.std(0)
             lw = 1.4 if name == "mfc" else 1.0
-            ls = "--" if "_steps" in name else "-"
-            ax.plot(grid, mean, lw=lw, ls=ls, label=label(name), color=colour[name])
+            ls = "--" if longer(name) else "-"
+            ax.plot(grid, mean, lw=lw, ls=ls, label=run_label(name), color=colour[name])
             ax.fill_between(grid, mean - std, mean + std, alpha=0.2, color=colour[name])
             if short:      # the bottom row shows every run over the MARL runs' length
                 zgrid = np.linspace(0, min(short, steps), 200)
                 zm, zs = np.interp(zgrid, grid, mean), np.interp(zgrid, grid, std)
-                zoom.plot(zgrid, zm, lw=lw, ls=ls, label=label(name), color=colour[name])
+                zoom.plot(zgrid, zm, lw=lw, ls=ls, label=run_label(name), color=colour[name])
                 zoom.fill_between(zgrid, zm - zs, zm + zs, alpha=0.2, color=colour[name])
-            print(f"| {task} | {label(name)} | {len(runs)} | {steps:,} | {mean[-1]:.2f}{f' +- {std[-1]:.2f}' if len(runs) > 1 else ' (one seed)'} |")
+            spread = f"+- {std[-1]:.2f}" if len(runs) > 1 else "(one seed)"
+            print(f"| {task} | {run_label(name)} | {len(runs)} | {steps:,} | {mean[-1]:.2f} {spread} |")
         ax.set_title(f"{task} (mean +- std over seeds)", fontsize=10)
         if short:
             zoom.set_title(f"{task}: first {short:,} steps", fontsize=9)

@@ -15,11 +15,11 @@ MFC and MARL on the swarm size of interest rather than each on its own N.
 from __future__ import annotations
 
 import argparse
-import re
 import time
 from pathlib import Path
 
 import numpy as np
+from curve_runs import parse_run
 
 from drake_mfc.evaluate import evaluate, shipped_policies
 from drake_mfc.scenario import Scenario
@@ -44,13 +44,9 @@ def main():
         res = {}
         policies = [(f"policies/{task}", "")]
         if a.marl:
-            runs = Path(a.marl, task).glob("marl_N*/policy.safetensors")
-            found = []
-            for f in runs:
-                m = re.fullmatch(r"marl_N(\d+)(?:_steps(\d+))?", f.parent.name)
-                if m:
-                    found.append((int(m.group(1)), int(m.group(2) or 0), f))
-            for n, steps, f in sorted(found):
+            runs = [f for f in Path(a.marl, task).glob("marl_N*/policy.safetensors") if parse_run(f.parent.name)]
+            for f in sorted(runs, key=lambda f: parse_run(f.parent.name)):
+                n, steps = parse_run(f.parent.name)
                 more = f", {steps / 1e6:g}M steps" if steps else ""
                 policies.append((str(f), f" MARL (trained at N = {n}{more})"))
         for pol in ["zero", "oracle"] + [q for q, _ in policies]:
