@@ -8,7 +8,9 @@ towards its target ``xhat^i = x_t^i + u_t^i`` with velocity::
 
 (gain 1.5, range 1: the paper's formula), integrated with ``substeps``
 explicit Euler steps of ``dt / substeps`` (100 of 0.02), positions clipped to
-X after each. Pairs at exactly zero distance exert no force **[choice]**:
+X after each. With ``max_speed`` V (default None: the formula exactly) the
+velocity's norm is saturated at V before each substep, as a real drone's
+would be. Pairs at exactly zero distance exert no force **[choice]**:
 their direction is undefined. Initial positions are redrawn until the minimal
 inter-agent distance exceeds ``init_min_distance`` (0.1), redrawing only the
 later agent of each offending pair.
@@ -17,6 +19,13 @@ CPU tensors run fused numba kernels (``_kernels``) with O(B N) memory; for
 large N (``neighbor_search="auto"`` and N >= ``CELL_THRESHOLD``) a cell list
 with cell size >= range visits only neighbouring cells. Other devices use the
 chunked torch reference :func:`velocity_reference`.
+
+Stability **[choice]**: the repulsion grows like 1/d^2 while the substep is
+fixed, so strong repulsion makes the explicit Euler step jump further than the
+distances it should resolve. Every substep's largest *step ratio*
+``h |v^i| / min(range, d_i)`` (d_i: agent i's nearest-neighbour distance) is
+tracked; a run whose ratio exceeds ``stable_fraction`` (0.5) is unstable
+(:class:`StepStats`).
 """
 from __future__ import annotations
 
@@ -46,6 +55,8 @@ class Avoidance:
     init_min_distance: float = 0.1
     max_resample_rounds: int = 2000
     neighbor_search: str = "auto"
+    max_speed: float | None = None
+    stable_fraction: float = 0.5
 
     def __post_init__(self):
         def num(name, ok, allowed):
@@ -57,6 +68,9 @@ class Avoidance:
         num("range", lambda v: v > 0, "a number > 0")
         num("dt", lambda v: v > 0, "a number > 0")
         num("init_min_distance", lambda v: v >= 0, "a number >= 0 (0: no resampling)")
+        num("stable_fraction", lambda v: v > 0, "a number > 0 (largest safe substep / min(range, neighbour distance))")
+        if self.max_speed is not None:
+            num("max_speed", lambda v: v > 0, "null (no limit) or a number > 0 (swarm units per unit time)")
         for name in ("substeps", "max_resample_rounds"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -104,21 +118,61 @@ def _use_cells(av: Avoidance, n: int) -> bool:
     return av.neighbor_search == "cells" or (av.neighbor_search == "auto" and n >= CELL_THRESHOLD)
 
 
+def saturate(vel, max_speed: float | None):
+    """Scale every velocity ``[..., D]`` whose norm exceeds ``max_speed`` down to it
+    (in place for NumPy arrays; a new tensor for torch). None: unchanged."""
+    if max_speed is None:
+        return vel
+    if isinstance(vel, torch.Tensor):
+        n = torch.linalg.vector_norm(vel, dim=-1, keepdim=True)
+        return vel * torch.clamp(max_speed / torch.clamp(n, min=1e-300), max=1.0)
+    n = np.linalg.norm(vel, axis=-1, keepdims=True)
+    np.multiply(vel, np.minimum(1.0, max_speed / np.maximum(n, 1e-300)), out=vel)
+    return vel
+
+
+class StepStats:
+    """Running maxima per swarm over substeps: the largest substep length
+    ``h |v^i|`` and the largest step ratio ``h |v^i| / min(range, d_i)``."""
+
+    def __init__(self, batch: int):
+        self.max_step = np.zeros(batch)
+        self.max_ratio = np.zeros(batch)
+
+    def update(self, vel: np.ndarray, dmin2_agent: np.ndarray, av: Avoidance) -> None:
+        step, ratio = step_stats(vel, dmin2_agent, av)
+        np.maximum(self.max_step, step, out=self.max_step)
+        np.maximum(self.max_ratio, ratio, out=self.max_ratio)
+
+
+def step_stats(vel: np.ndarray, dmin2_agent: np.ndarray, av: Avoidance) -> tuple[np.ndarray, np.ndarray]:
+    """Largest substep length ``[B]`` and step ratio ``[B]`` of one substep with
+    velocities ``vel [B, N, D]`` and squared nearest-neighbour distances ``[B, N]``."""
+    step = av.h * np.sqrt(np.einsum("bnd,bnd->bn", vel, vel))
+    scale = np.minimum(av.range, np.sqrt(dmin2_agent))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(step > 0, step / scale, 0.0)
+    return step.max(axis=1), ratio.max(axis=1)
+
+
 def velocities(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
                space: Space, want_min: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
-    """Velocities ``[B, N, D]`` and per-swarm squared minimal distance ``[B]``
-    (exact below ``range^2``; with the cell list, +inf when no pair is that close;
-    the 2-D brute-force kernel skips it, returning +inf, unless ``want_min``)."""
+    """Velocities ``[B, N, D]`` (saturated at ``max_speed``) and per-swarm squared
+    minimal distance ``[B]`` (exact below ``range^2``; with the cell list, +inf when
+    no pair is that close; the 2-D brute-force kernel skips it, returning +inf,
+    unless ``want_min``)."""
     if positions.device.type != "cpu":
-        return velocity_reference(positions, targets, av)
+        v, dm = velocity_reference(positions, targets, av)
+        return saturate(v, av.max_speed), dm
     vel, dm = velocities_array(_np(positions), _np(targets), av, space, want_min)
     return torch.from_numpy(vel).to(positions.dtype), torch.from_numpy(dm)
 
 
 def velocities_array(pos: np.ndarray, tgt: np.ndarray, av: Avoidance, space: Space,
-                     want_min: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                     want_min: bool = True, stats: StepStats | None = None) -> tuple[np.ndarray, np.ndarray]:
     """:func:`velocities` on float64 NumPy arrays ``[B, N, D]`` (the CPU kernels;
-    callers holding arrays, like the Drake systems, skip the tensor round trip)."""
+    callers holding arrays, like the Drake systems, skip the tensor round trip).
+    ``stats`` (with ``want_min``) is updated with this substep's step lengths."""
     B, N, D = pos.shape
     dmin2 = np.empty((B, N))
     if _use_cells(av, N):
@@ -138,6 +192,9 @@ def velocities_array(pos: np.ndarray, tgt: np.ndarray, av: Avoidance, space: Spa
     else:
         vel = np.empty_like(pos)
         _kernels.velocity_brute(pos, tgt, av.gain, av.c_rep, av.range, vel, dmin2)
+    saturate(vel, av.max_speed)
+    if stats is not None and want_min:
+        stats.update(vel, dmin2 if N > 1 else np.full((B, N), math.inf), av)
     dm = dmin2.min(axis=1) if N > 1 else np.full(B, math.inf)
     return vel, dm
 
@@ -158,23 +215,33 @@ def euler_array(x: np.ndarray, vel: np.ndarray, av: Avoidance, space: Space) -> 
 
 
 def substep(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
-            space: Space, want_min: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+            space: Space, want_min: bool = True, stats: StepStats | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
     """One explicit Euler substep: ``clip_X(x + h v)``; returns the new positions
-    and the squared minimal distance ``[B]`` at the positions before the step."""
-    vel, dmin2 = velocities(positions, targets, av, space, want_min)
+    and the squared minimal distance ``[B]`` at the positions before the step.
+    ``stats`` (CPU, with ``want_min``) takes this substep's step lengths."""
+    if stats is not None and want_min and positions.device.type == "cpu":
+        vel, dm = velocities_array(_np(positions), _np(targets), av, space, want_min, stats)
+        vel, dmin2 = torch.from_numpy(vel).to(positions.dtype), torch.from_numpy(dm)
+    else:
+        vel, dmin2 = velocities(positions, targets, av, space, want_min)
     return euler(positions, vel, av, space), dmin2
 
 
 def fly_epoch(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
-              space: Space, want_min: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+              space: Space, want_min: bool = True, stats: StepStats | None = None,
+              trace: list | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """All substeps of one epoch. Returns positions ``[B, N, D]`` and the minimal
     inter-agent distance ``[B]`` seen at the start of any substep (+inf where not
-    ``want_min`` and the kernel skipped it)."""
+    ``want_min`` and the kernel skipped it). ``stats`` collects the step lengths;
+    ``trace``, when given, receives the positions after every substep."""
     x = positions
     dmin2 = torch.full((x.shape[0],), math.inf, dtype=torch.float64, device=x.device)
     for _ in range(av.substeps):
-        x, d2 = substep(x, targets, av, space, want_min)
+        x, d2 = substep(x, targets, av, space, want_min, stats)
         dmin2 = torch.minimum(dmin2, d2.to(dmin2.device))
+        if trace is not None:
+            trace.append(x.clone())
     return x, torch.sqrt(dmin2)
 
 

@@ -54,6 +54,9 @@ def _run_options(p: argparse.ArgumentParser, default_episodes: int = 100) -> Non
     p.add_argument("--c-rep", type=_nonneg_float, metavar="C",
                    help="switch potential-field collision avoidance on with repulsion coefficient C")
     p.add_argument("--no-avoidance", action="store_true", help="switch collision avoidance off")
+    p.add_argument("--max-speed", type=_positive_float, metavar="V",
+                   help="avoidance speed limit: saturate each agent's velocity norm at V (swarm units per unit "
+                        "time) before every Euler substep (default: the scenario's avoidance.max_speed, null = none)")
     p.add_argument("--open-loop", action="store_true",
                    help="decentralised open-loop control with decision rules fixed by one large-swarm rollout")
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>)")
@@ -68,7 +71,8 @@ def _scenario(args):
     s = Scenario.load(args.scenario)
     return s.with_options(agents=args.agents, seed=args.seed, policy=args.policy, c_rep=args.c_rep,
                           open_loop=True if args.open_loop else None,
-                          avoidance=False if args.no_avoidance else None)
+                          avoidance=False if args.no_avoidance else None,
+                          max_speed=getattr(args, "max_speed", None))
 
 
 def cmd_evaluate(args) -> int:
@@ -82,6 +86,14 @@ def cmd_evaluate(args) -> int:
     _print_metrics(s, m)
     print(f"wrote {out}/metrics.json, rollout.npz, snapshots.png, scenario.yaml")
     return 0
+
+
+def _warn_unstable(m: dict) -> None:
+    from .evaluate import stability_warning
+
+    w = stability_warning(m["avoidance"])
+    if w:
+        print(w, file=sys.stderr)
 
 
 def _write_run(out: Path, s, metrics: dict, rollout: dict, title: str) -> None:
@@ -101,10 +113,17 @@ def _write_run(out: Path, s, metrics: dict, rollout: dict, title: str) -> None:
 
 def _print_metrics(s, m: dict) -> None:
     r, md = m["return"], m["min_distance"]
+    av = ("avoidance off" if s.c_rep is None else f"c_rep = {s.c_rep:g}" + (
+        f", max_speed = {s.avoidance.max_speed:g}" if s.avoidance.max_speed is not None else ""))
     print(f"{s.name or s.task}: policy {s.policy}, N = {s.agents}, {m['episodes']} episode(s), "
-          f"{'open' if s.open_loop else 'closed'} loop, c_rep = {s.c_rep}")
+          f"{'open' if s.open_loop else 'closed'} loop, {av}")
     print(f"return {r['mean']:.4f} +- {r['ci95']:.4f} (95% CI), std {r['std']:.4f}")
     print(f"min inter-agent distance: mean {md['mean']:.4f}, min {md['min']:.4f}")
+    a = m.get("avoidance", {})
+    if a.get("enabled") and a.get("max_step_ratio") is not None:
+        print(f"avoidance {'stable' if a['stable'] else 'UNSTABLE'}: largest substep {a['max_step']:.4g}, "
+              f"step ratio {a['max_step_ratio']:.3g} (safe <= {a['stable_fraction']:g})")
+    _warn_unstable(m)
 
 
 def cmd_simulate(args) -> int:
@@ -124,8 +143,11 @@ def cmd_simulate(args) -> int:
                   disable=None if not args.quiet else True, leave=False):
         rollouts.append(sd.simulate(s.seed + k))
     first = rollouts[0]
+    av_on = first.max_step is not None
     res = EvalResult(s, s.policy, np.array([r.episode_return for r in rollouts]),
-                     np.array([r.min_distance for r in rollouts]), first.arrays())
+                     np.array([r.min_distance for r in rollouts]), first.arrays(),
+                     np.array([r.max_step for r in rollouts]) if av_on else None,
+                     np.array([r.max_step_ratio for r in rollouts]) if av_on else None)
     m = res.metrics()
     _write_run(out, s, m, first.arrays(),
                f"{s.name or s.task} (Drake diagram): {s.policy}, N = {s.agents}, episode 0 (seed {s.seed})")

@@ -49,6 +49,10 @@ class Rollout:
     min_distance: float                    # minimal inter-agent distance over the episode
     record: dict[str, np.ndarray] = field(default_factory=dict)   # target_samples [T,S,D] or tasks [T,K,4]
     seed: int = 0
+    max_step: float | None = None          # largest Euler substep length (avoidance on)
+    max_step_ratio: float | None = None    # largest step / min(range, neighbour distance)
+    substep_times: np.ndarray | None = None       # [S] with substep logging: swarm time of each sample
+    substep_positions: np.ndarray | None = None   # [S, N, D] positions after every substep
 
     @property
     def episode_return(self) -> float:
@@ -87,8 +91,10 @@ class SwarmDiagram:
             elif hasattr(sys_, "set_seed"):
                 sys_.set_seed(sub, seed)
 
-    def simulate(self, seed: int | None = None, context=None) -> Rollout:
-        """Run one episode of ``scenario.horizon`` epochs with episode seed ``seed``."""
+    def simulate(self, seed: int | None = None, context=None, initial_positions=None) -> Rollout:
+        """Run one episode of ``scenario.horizon`` epochs with episode seed ``seed``;
+        ``initial_positions [N, D]`` replace the drawn initial state (e.g. where
+        real drones stand)."""
         s = self.scenario
         seed = s.seed if seed is None else int(seed)
         T, dt = s.horizon, s.avoidance.dt
@@ -96,6 +102,8 @@ class SwarmDiagram:
         ctx = sim.get_mutable_context()
         ctx.SetTime(0.0)
         self.set_seed(ctx, seed)
+        if initial_positions is not None:
+            self.plant.set_positions(self.plant.GetMyMutableContextFromRoot(ctx), initial_positions)
         for lg in self.loggers.values():
             lg.FindMutableLog(ctx).Clear()
         sim.Initialize()
@@ -129,8 +137,16 @@ class SwarmDiagram:
                 record[key] = flat[:, i:i + n].reshape(T, *shape)
                 i += n
         dmin = float(min_distance(torch.from_numpy(positions)).min()) if N > 1 else math.inf
-        dmin = min(dmin, self.plant.min_distance(self.plant.GetMyContextFromRoot(ctx)))
-        return Rollout(positions, moves, rewards, dmin, record, seed)
+        pctx = self.plant.GetMyContextFromRoot(ctx)
+        dmin = min(dmin, self.plant.min_distance(pctx))
+        out = Rollout(positions, moves, rewards, dmin, record, seed)
+        if self.plant.avoidance is not None:
+            out.max_step, out.max_step_ratio = self.plant.step_stats(pctx)
+        if "substeps" in self.loggers:
+            log = self.loggers["substeps"].FindLog(ctx)
+            out.substep_times = np.asarray(log.sample_times()).copy()
+            out.substep_positions = log.data().T.reshape(-1, N, D).copy()
+        return out
 
     def graphviz(self, max_depth: int = 1) -> str:
         """The diagram as Graphviz DOT (systems and their named ports)."""
@@ -138,11 +154,13 @@ class SwarmDiagram:
 
 
 def build_diagram(scenario: Scenario, avoidance: bool | None = None,
-                  avoidance_system=None) -> SwarmDiagram:
+                  avoidance_system=None, log_substeps: bool = False) -> SwarmDiagram:
     """Compose the diagram of ``scenario`` (its policy, control mode and collision
     avoidance). ``avoidance_system``, a LeafSystem with inputs ``positions`` and
-    ``targets`` and outputs ``velocities`` and ``min_distance``, replaces the
-    potential field (it implies avoidance on)."""
+    ``targets`` and outputs ``velocities`` and ``min_distance`` (and optionally
+    ``step_stats``), replaces the potential field (it implies avoidance on).
+    ``log_substeps`` also logs the positions after every Euler substep (logger
+    ``substeps``; flight plans fit these)."""
     s = scenario
     on = s.avoidance_enabled if avoidance is None else avoidance
     on = on or avoidance_system is not None
@@ -183,6 +201,8 @@ def build_diagram(scenario: Scenario, avoidance: bool | None = None,
         b.Connect(hold.get_output_port(), av.GetInputPort("targets"))
         b.Connect(av.GetOutputPort("velocities"), plant.GetInputPort("velocities"))
         b.Connect(av.GetOutputPort("min_distance"), plant.GetInputPort("min_distance"))
+        if av.HasOutputPort("step_stats"):
+            b.Connect(av.GetOutputPort("step_stats"), plant.GetInputPort("step_stats"))
     else:
         b.Connect(hold.get_output_port(), plant.GetInputPort("targets"))
 
@@ -207,6 +227,11 @@ def build_diagram(scenario: Scenario, avoidance: bool | None = None,
     }
     if meter.record_size:
         loggers["record"] = LogVectorOutput(meter.GetOutputPort("record"), b, dt)
+    if log_substeps:
+        if not on:
+            raise ValueError("log_substeps needs collision avoidance on (without it an epoch is one jump)")
+        # publishes at 2k + 0.02 j see the state after substep j - 1 (offset 0.01): x after j substeps
+        loggers["substeps"] = LogVectorOutput(plant.GetOutputPort("positions"), b, s.avoidance.h)
     for name, lg in loggers.items():
         lg.set_name(f"{name}_logger")
     diagram = b.Build()

@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 
 from . import _kernels, rng
-from .avoidance import Avoidance, fly_epoch, resample_initial
+from .avoidance import Avoidance, StepStats, fly_epoch, resample_initial
 from .space import Space
 
 
@@ -45,10 +45,12 @@ def targets(positions: torch.Tensor, moves: torch.Tensor, seeds: torch.Tensor, t
 
 def epoch(positions: torch.Tensor, moves: torch.Tensor, seeds: torch.Tensor, t, space: Space,
           noise_std: tuple[float, ...] = (), avoidance: Avoidance | None = None,
-          want_min: bool = True) -> tuple[torch.Tensor, torch.Tensor | None]:
+          want_min: bool = True, stats: StepStats | None = None,
+          trace: list | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Positions at t+1 ``[B, N, D]`` and, with avoidance, the minimal distance ``[B]``
-    seen during the flight (else None; +inf where ``want_min`` is off)."""
+    seen during the flight (else None; +inf where ``want_min`` is off). ``stats``
+    and ``trace`` go to :func:`~drake_mfc.avoidance.fly_epoch`."""
     xhat = targets(positions, moves, seeds, t, space, noise_std)
     if avoidance is None:
         return xhat, None
-    return fly_epoch(positions, xhat, avoidance, space, want_min)
+    return fly_epoch(positions, xhat, avoidance, space, want_min, stats, trace)

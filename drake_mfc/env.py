@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import torch
 
 from . import dynamics, rng
-from .avoidance import min_distance
+from .avoidance import StepStats, min_distance
 from .rules import DecisionRules, draw_agent_moves, draw_moves
 from .scenario import Scenario
 from .tasks import TaskState
@@ -44,7 +44,8 @@ class SwarmEnv:
 
     ``track_min_distance`` keeps ``min_distance [B]``: the minimal inter-agent
     distance over the episode, at every epoch and, with avoidance, at the start
-    of every Euler substep.
+    of every Euler substep; with avoidance it also keeps ``step_stats``, the
+    largest substep length and step ratio of each swarm (stability).
     """
 
     def __init__(self, scenario: Scenario, agents: int | None = None, device="cpu",
@@ -64,6 +65,7 @@ class SwarmEnv:
         self.positions = torch.zeros((0, self.agents, self.space.dim), dtype=dtype)
         self.task_state: TaskState = {}
         self.min_distance = torch.zeros(0, dtype=torch.float64)
+        self.step_stats: StepStats | None = None
         self._bins: torch.Tensor | None = None
         self._hist: torch.Tensor | None = None
 
@@ -81,6 +83,8 @@ class SwarmEnv:
         self._bins = self._hist = None
         self.min_distance = (min_distance(self.positions) if self.track_min_distance
                              else torch.full((self.batch_size,), math.inf, dtype=torch.float64))
+        self.step_stats = (StepStats(self.batch_size) if self.track_min_distance and self.avoidance is not None
+                           else None)
 
     def set_state(self, seeds, t: int, positions: torch.Tensor, task_state: TaskState,
                   histogram: torch.Tensor | None = None) -> None:
@@ -114,7 +118,8 @@ class SwarmEnv:
         u = self.moves_of(action)
         res = self.task.step(self.positions, u, self.t, self.seeds, self.task_state, self.space, need_reward)
         x, dmin = dynamics.epoch(self.positions, u, self.seeds, self.t, self.space,
-                                 self.scenario.noise.std, self.avoidance, self.track_min_distance)
+                                 self.scenario.noise.std, self.avoidance, self.track_min_distance,
+                                 self.step_stats)
         if self.track_min_distance:
             self.min_distance = torch.minimum(self.min_distance, min_distance(x))
             if dmin is not None:

@@ -21,3 +21,21 @@ class PolicyError(DrakeMfcError, ValueError):
 
 class ResamplingError(DrakeMfcError, RuntimeError):
     """Initial positions with the requested minimum distance could not be found."""
+
+
+class PlanError(DrakeMfcError, ValueError):
+    """A flight plan failed its checks or cannot be made; ``report`` lists every
+    violation (which drone or pair, when, by how much)."""
+
+    def __init__(self, message: str, report: list[str] | None = None):
+        self.report = list(report or [])
+        super().__init__(message + ("".join(f"\n  - {r}" for r in self.report) if self.report else ""))
+
+
+class UploadError(DrakeMfcError, RuntimeError):
+    """An upload failed for one or more drones; ``failures`` maps each failed
+    drone to why. No drone was told to take off."""
+
+    def __init__(self, message: str, failures: dict[str, str] | None = None):
+        self.failures = dict(failures or {})
+        super().__init__(message + "".join(f"\n  - {k}: {v}" for k, v in self.failures.items()))

@@ -28,10 +28,17 @@ class EvalResult:
     returns: np.ndarray                  # [K] undiscounted episode returns
     min_distances: np.ndarray            # [K] minimal inter-agent distance per episode
     rollout: dict[str, np.ndarray] = field(default_factory=dict)   # episode 0
+    max_steps: np.ndarray | None = None  # [K] largest Euler substep length (avoidance on)
+    max_ratios: np.ndarray | None = None  # [K] largest step / min(range, neighbour distance)
 
     @property
     def episodes(self) -> int:
         return int(self.returns.shape[0])
+
+    def avoidance_report(self) -> dict:
+        """The ``avoidance`` section of metrics.json: whether every Euler substep
+        stayed within the safe fraction of min(range, nearest-neighbour distance)."""
+        return avoidance_report(self.scenario, self.max_steps, self.max_ratios)
 
     def metrics(self) -> dict:
         """The metrics.json document (DESIGN.md). ``std`` is the sample standard
@@ -50,7 +57,37 @@ class EvalResult:
             "return": {"mean": float(np.mean(self.returns)), "ci95": 1.96 * std / math.sqrt(k),
                        "std": std, "per_episode": [float(r) for r in self.returns]},
             "min_distance": {"mean": float(np.mean(md)), "min": float(np.min(md))},
+            "avoidance": self.avoidance_report(),
         }
+
+
+def avoidance_report(scenario: Scenario, max_steps, max_ratios) -> dict:
+    """``{"enabled", "c_rep", "max_speed", "stable", "max_step", "max_step_ratio",
+    "stable_fraction", "unstable_episodes"}`` (just ``enabled: false, stable: true``
+    when avoidance is off)."""
+    if not scenario.avoidance_enabled:
+        return {"enabled": False, "stable": True}
+    av = scenario.avoidance
+    rep = {"enabled": True, "c_rep": av.c_rep, "max_speed": av.max_speed, "stable_fraction": av.stable_fraction}
+    if max_ratios is None or len(max_ratios) == 0:
+        return {**rep, "stable": None}
+    ratios, steps = np.asarray(max_ratios, float), np.asarray(max_steps, float)
+    bad = ratios > av.stable_fraction
+    return {**rep, "stable": bool(not bad.any()), "max_step": float(steps.max()),
+            "max_step_ratio": float(ratios.max()), "unstable_episodes": int(bad.sum())}
+
+
+def stability_warning(report: dict) -> str | None:
+    """The stderr warning for an unstable run (None when stable or off)."""
+    if report.get("stable") is not False:
+        return None
+    limit = ("no speed limit" if report["max_speed"] is None else f"max_speed = {report['max_speed']:g}")
+    return (f"warning: collision avoidance is numerically unstable at c_rep = {report['c_rep']:g} ({limit}): "
+            f"an Euler substep moved an agent {report['max_step']:.4g} swarm units, "
+            f"{report['max_step_ratio']:.3g} times min(range, its nearest-neighbour distance) "
+            f"(safe: <= {report['stable_fraction']:g}) in {report['unstable_episodes']} episode(s); "
+            "agents may be thrown apart or onto the walls. Use a smaller --c-rep or a speed limit "
+            "(--max-speed V, scenario key avoidance.max_speed)")
 
 
 class OpenLoop(Controller):
@@ -130,7 +167,7 @@ def evaluate(scenario: Scenario, episodes: int = 10, batch_size: int = 32,
     rules = open_loop_rules(scenario, scenario.policy) if scenario.open_loop else None
     ctl = OpenLoop(env, rules) if rules is not None else resolve_controller(scenario.policy, env)
     T = env.horizon
-    returns, mins = [], []
+    returns, mins, steps, ratios = [], [], [], []
     rollout: dict[str, list] = {}
     bar = tqdm(total=episodes * T, desc=f"evaluate {scenario.name or scenario.task}", unit="epoch",
                disable=None if progress else True, leave=False, mininterval=1.0)
@@ -155,7 +192,11 @@ def evaluate(scenario: Scenario, episodes: int = 10, batch_size: int = 32,
                 bar.update(len(seeds))
             returns.append(total.numpy())
             mins.append(env.min_distance.numpy())
+            if env.step_stats is not None:
+                steps.append(env.step_stats.max_step.copy())
+                ratios.append(env.step_stats.max_ratio.copy())
     finally:
         bar.close()
     arrays = {k: torch.stack(v).numpy() for k, v in rollout.items()}
-    return EvalResult(scenario, scenario.policy, np.concatenate(returns), np.concatenate(mins), arrays)
+    return EvalResult(scenario, scenario.policy, np.concatenate(returns), np.concatenate(mins), arrays,
+                      np.concatenate(steps) if steps else None, np.concatenate(ratios) if ratios else None)

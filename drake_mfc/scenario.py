@@ -17,6 +17,8 @@ Example (every key but ``task`` is optional; values shown are the defaults)::
       substeps: 100
       dt: 2.0
       init_min_distance: 0.1
+      max_speed: null          # speed limit before each Euler substep (null: SPEC's formula exactly)
+      stable_fraction: 0.5     # a substep longer than this x min(range, neighbour distance) is unstable
     noise: {std: [0.0, 0.0]}
     space: {low: [-2, -2], high: [2, 2], u_max: 0.2, bins: 6}
     task_params: {}            # the task's own parameters (see drake_mfc.tasks)
@@ -121,9 +123,10 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
     def with_options(self, agents=None, seed=None, policy=None, c_rep=None,
-                     open_loop=None, avoidance=None) -> "Scenario":
+                     open_loop=None, avoidance=None, max_speed=None) -> "Scenario":
         """Apply command-line overrides. ``c_rep`` switches avoidance on with that
-        coefficient; ``avoidance=False`` switches it off."""
+        coefficient; ``avoidance=False`` switches it off; ``max_speed`` sets the
+        avoidance speed limit."""
         s = self
         if agents is not None:
             s = s.replace(agents=agents)
@@ -133,6 +136,8 @@ class Scenario:
             s = s.replace(policy=policy)
         if c_rep is not None:
             s = s.replace(avoidance_enabled=True, avoidance=dataclasses.replace(s.avoidance, c_rep=c_rep))
+        if max_speed is not None:
+            s = s.replace(avoidance=dataclasses.replace(s.avoidance, max_speed=max_speed))
         if avoidance is not None:
             s = s.replace(avoidance_enabled=bool(avoidance))
         if open_loop is not None:

@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
-from ..avoidance import Avoidance, velocities_array
+from ..avoidance import Avoidance, StepStats, velocities_array
 from ..space import Space
 
 
@@ -19,9 +19,11 @@ class PotentialFieldAvoidance(LeafSystem):
 
     computed by :func:`drake_mfc.avoidance.velocities`. ``c_rep``, ``gain`` and
     ``range`` are numeric parameters (in the context, so a user can change them
-    per simulation); outputs ``velocities`` (N*D) and ``min_distance`` (the
-    minimal inter-agent distance at these positions), computed together once
-    per substep in one cache entry.
+    per simulation); outputs ``velocities`` (N*D, saturated at the scenario's
+    ``max_speed``), ``min_distance`` (the minimal inter-agent distance at these
+    positions) and ``step_stats`` (this substep's largest step ``h |v|`` and step
+    ratio ``h |v^i| / min(range, d_i)``, for the stability check), computed
+    together once per substep in one cache entry.
     """
 
     def __init__(self, agents: int, space: Space, avoidance: Avoidance):
@@ -34,11 +36,13 @@ class PotentialFieldAvoidance(LeafSystem):
         self._params = self.DeclareNumericParameter(BasicVector([avoidance.c_rep, avoidance.gain, avoidance.range]))
         self._cache = self.DeclareCacheEntry(
             "velocities and minimal distance",
-            ValueProducer(allocate=AbstractValue.Make((np.zeros(n), math.inf)).Clone, calc=self._calc),
+            ValueProducer(allocate=AbstractValue.Make((np.zeros(n), math.inf, np.zeros(2))).Clone, calc=self._calc),
             prerequisites_of_calc={self.all_input_ports_ticket(), self.all_parameters_ticket()})
         self.DeclareVectorOutputPort("velocities", n, self._velocities,
                                      prerequisites_of_calc={self._cache.ticket()})
         self.DeclareVectorOutputPort("min_distance", 1, self._min_distance,
+                                     prerequisites_of_calc={self._cache.ticket()})
+        self.DeclareVectorOutputPort("step_stats", 2, self._step_stats,
                                      prerequisites_of_calc={self._cache.ticket()})
 
     def parameters(self, context) -> Avoidance:
@@ -58,11 +62,15 @@ class PotentialFieldAvoidance(LeafSystem):
     def _calc(self, context, value):
         x = self._pos.Eval(context).reshape(1, self.N, self.D)
         t = self._tgt.Eval(context).reshape(1, self.N, self.D)
-        v, dmin2 = velocities_array(x, t, self.parameters(context), self.space, want_min=True)
-        value.set_value((v.reshape(-1), math.sqrt(float(dmin2[0]))))
+        st = StepStats(1)
+        v, dmin2 = velocities_array(x, t, self.parameters(context), self.space, want_min=True, stats=st)
+        value.set_value((v.reshape(-1), math.sqrt(float(dmin2[0])), np.array([st.max_step[0], st.max_ratio[0]])))
 
     def _velocities(self, context, output):
         output.SetFromVector(self._cache.Eval(context)[0])
 
     def _min_distance(self, context, output):
         output.SetAtIndex(0, self._cache.Eval(context)[1])
+
+    def _step_stats(self, context, output):
+        output.SetFromVector(self._cache.Eval(context)[2])

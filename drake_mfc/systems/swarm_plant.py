@@ -20,7 +20,8 @@ class SwarmPlant(LeafSystem, Seeded):
     0.01) is one explicit Euler substep ``x <- clip_X(x + h v)`` with the
     velocities from the ``velocities`` input, and it keeps the minimal
     inter-agent distance seen at the start of the substeps (input
-    ``min_distance``); without avoidance its update (every epoch, offset 0.01)
+    ``min_distance``) and the largest substep length and step ratio (input
+    ``step_stats``, optional: a replacement avoidance system may lack it); without avoidance its update (every epoch, offset 0.01)
     moves every agent to its held target ``clip_X(x + u + eps)`` (input
     ``targets``), which is the finite-swarm epoch of SPEC.
 
@@ -40,9 +41,11 @@ class SwarmPlant(LeafSystem, Seeded):
         self._declare_seed()
         self._x = self.DeclareDiscreteState(n)
         self._dmin = self.DeclareDiscreteState(1)       # running minimal distance (substeps)
+        self._stats = self.DeclareDiscreteState(2)      # running max substep length and step ratio
         if self.avoidance is not None:
             self._vel = self.DeclareVectorInputPort("velocities", n)
             self._md = self.DeclareVectorInputPort("min_distance", 1)
+            self._ss = self.DeclareVectorInputPort("step_stats", 2)
             self.DeclarePeriodicDiscreteUpdateEvent(self.avoidance.h, PLANT_OFFSET, self._substep)
         else:
             self._tgt = self.DeclareVectorInputPort("targets", n)
@@ -61,7 +64,19 @@ class SwarmPlant(LeafSystem, Seeded):
         x0 = dynamics.initial_positions(self.seed(context), self.N, self.space, self.avoidance)
         context.SetDiscreteState(int(self._x), x0.reshape(-1).numpy())
         context.SetDiscreteState(int(self._dmin), np.array([math.inf]))
+        context.SetDiscreteState(int(self._stats), np.zeros(2))
 
+    def set_positions(self, context, positions) -> None:
+        """Replace the state with given positions ``[N, D]`` (e.g. where real drones stand)."""
+        x = np.asarray(positions, dtype=np.float64).reshape(-1)
+        if x.shape != (self.N * self.D,):
+            raise ValueError(f"positions: {self.N} x {self.D} values expected, got {np.shape(positions)}")
+        context.SetDiscreteState(int(self._x), x)
+
+    def step_stats(self, context) -> tuple[float, float]:
+        """Largest substep length and step ratio so far (0, 0 without avoidance or statistics)."""
+        v = context.get_discrete_state(self._stats).value()
+        return float(v[0]), float(v[1])
     def min_distance(self, context) -> float:
         """Minimal inter-agent distance at the start of every substep so far (+inf without avoidance)."""
         return float(context.get_discrete_state(self._dmin).GetAtIndex(0))
@@ -75,6 +90,9 @@ class SwarmPlant(LeafSystem, Seeded):
         dm = discrete_state.get_mutable_value(int(self._dmin))
         if d < dm[0]:
             dm[0] = d
+        if self._ss.HasValue(context):
+            st = discrete_state.get_mutable_value(int(self._stats))
+            np.maximum(st, self._ss.Eval(context), out=st)
 
     def _epoch(self, context, discrete_state):
         discrete_state.get_mutable_vector(int(self._x)).SetFromVector(self._tgt.Eval(context))

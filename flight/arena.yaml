@@ -1,0 +1,21 @@
+# drake-mfc arena: how the swarm's box and clock map to the flight arena, and the
+# limits every plan is checked against (drake_mfc/flight/config.py documents each key).
+metres_per_unit: 1.0        # a swarm position p flies at origin + metres_per_unit * p (the 4 x 4 box -> 4 m x 4 m)
+origin: [0.0, 0.0]          # arena x, y (m) of the swarm point (0, 0)
+altitude: 1.0               # flight height (m); the trajectory is flown there
+seconds_per_unit: 0.5       # seconds of flight per unit of swarm time (an epoch of 2 units = 1 s)
+bounds:                     # the plan must stay inside (m)
+  low: [-2.3, -2.3, 0.0]
+  high: [2.3, 2.3, 2.0]
+v_max: 1.0                  # m/s, checked on the fitted polynomials (community limit about 1 m/s)
+a_max: 2.0                  # m/s^2
+min_separation: 0.25        # m, every pair at every instant (at least 0.25: Crazyflies disturb each other closer)
+takeoff: {height: 1.0, duration: 3.0}   # height = altitude; seconds
+landing: {height: 0.0, duration: 3.0}
+epochs_per_piece: 2         # decision epochs per Poly4D piece (60 epochs -> 30 pieces; at most 31 fit the memory)
+fit_tolerance: 0.08         # m, largest allowed distance between the flown polynomials and the simulation
+fit_smoothing: 0.001        # weight of the integrated squared acceleration in the fit (0: plain least squares)
+speed_margin: 0.3           # the potential field's speed limit is speed_margin * v_max (0.3 m/s): the
+                            # open-loop drones start at that speed from hover, which a trajectory starting at
+                            # rest follows within the fit tolerance only for a gentle limit
+check_rate: 100             # Hz at which the pieces are checked (>= 100)
