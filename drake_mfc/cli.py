@@ -266,6 +266,61 @@ def cmd_train(args) -> int:
     return 0
 
 
+DEFAULT_FLIGHT_SCENARIO = "diagrams/moving_gaussian_flight.yaml"
+DEFAULT_ARENA = "flight/arena.yaml"
+DEFAULT_FLEET = "flight/crazyflies.yaml"
+
+
+def _check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
+    """Refuse a bad output path before any work starts."""
+    if path.suffix not in suffixes:
+        raise DrakeMfcError(f"{option} {path}: give a file ending in {' or '.join(suffixes)}")
+    if path.is_dir():
+        raise DrakeMfcError(f"{option} {path}: is a folder; give a file name")
+    parent = path.parent if str(path.parent) else Path(".")
+    probe = parent
+    while not probe.exists():
+        probe = probe.parent
+    import os
+    if not os.access(probe, os.W_OK):
+        raise DrakeMfcError(f"{option} {path}: {probe} is not writable")
+
+
+def cmd_plan(args) -> int:
+    import time
+
+    from .flight.config import Arena, Fleet
+    from .flight.plan import make_plan
+    from .flight.planfile import write_plan
+    from .io import write_figure
+    from .plots import plan_figure
+    from .scenario import Scenario
+
+    arena, fleet = Arena.load(args.arena), Fleet.load(args.fleet)
+    s = Scenario.load(args.scenario).with_options(seed=args.seed, policy=args.policy, c_rep=args.c_rep)
+    out = Path(args.out or Path("flight/plans") / f"{s.name or s.task}.mcap")
+    _check_output(out, (".mcap",), "--out")
+    png = out.with_suffix(".png")
+    t0 = time.perf_counter()
+    if not args.quiet:
+        print(f"planning {s.name or s.task}: {len(fleet)} drones ({', '.join(fleet.names)}), policy {s.policy}, "
+              f"open loop, c_rep = {s.avoidance.c_rep:g}, speed limit {arena.speed_margin:g} x v_max", file=sys.stderr)
+    plan = make_plan(s, arena, fleet, epochs=args.epochs)
+    write_plan(plan, out)
+    import matplotlib.pyplot as plt
+    fig = plan_figure(plan)
+    write_figure(png, fig)
+    plt.close(fig)
+    m = plan.margins
+    print(f"plan {out}: {len(plan.names)} drones, {plan.epochs} epochs = {plan.duration:.1f} s, "
+          f"{m['pieces_per_drone']} pieces per drone ({m['pieces_per_drone'] * 132} of 4096 bytes); "
+          f"return {plan.episode_return:.3f} (swarm units); {time.perf_counter() - t0:.1f} s")
+    for c in plan.checks:
+        print("  " + c.describe())
+    print(f"wrote {out} and {png}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="drake-mfc",
@@ -300,6 +355,28 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--no-avoidance", action="store_true", help="draw with collision avoidance off")
     g.add_argument("--open-loop", action="store_true", help="draw the open-loop controller")
     g.set_defaults(func=cmd_graph, seed=None)
+
+    pl = sub.add_parser("plan", help="make a checked Crazyflie flight plan (MCAP) from the Drake diagram",
+                        description="Simulate the scenario's Drake diagram open loop with collision avoidance "
+                                    "(one agent per enabled drone of the fleet, starting where the drones stand, "
+                                    "the arena's speed limit), fit each drone Poly4D pieces (C2 joints, at most 31), "
+                                    "check them at the arena's check rate (fit error, speed, acceleration, bounds, "
+                                    "separation of every pair) and, only if every check passes, write PLAN.mcap "
+                                    "and PLAN.png. A failing plan is refused with a report and no file.")
+    pl.add_argument("scenario", metavar="SCENARIO", nargs="?", default=DEFAULT_FLIGHT_SCENARIO,
+                    help=f"scenario YAML (default: {DEFAULT_FLIGHT_SCENARIO}, the moving Gaussian with its shipped policy)")
+    pl.add_argument("--arena", default=DEFAULT_ARENA, metavar="FILE", help=f"arena file (default: {DEFAULT_ARENA})")
+    pl.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE",
+                    help=f"Crazyswarm2 crazyflies.yaml (default: {DEFAULT_FLEET})")
+    pl.add_argument("--out", metavar="PLAN.mcap", help="plan file (default: flight/plans/<scenario>.mcap); "
+                                                        "PLAN.png is written beside it")
+    pl.add_argument("--epochs", type=_positive_int, metavar="T", help="decision epochs to plan (default: the "
+                                                                      "scenario's steps)")
+    pl.add_argument("--seed", type=_nonneg_int, metavar="S", help="episode seed (default: the scenario's)")
+    pl.add_argument("--policy", metavar="P", help="policy file or shipped policy (default: the scenario's)")
+    pl.add_argument("--c-rep", type=_nonneg_float, metavar="C", help="repulsion coefficient (default: the scenario's)")
+    pl.add_argument("--quiet", action="store_true", help="no progress messages")
+    pl.set_defaults(func=cmd_plan)
 
     t = sub.add_parser("train", help="learn a policy with PPO (MFC or MARL)",
                        description="Train a PPO policy on a scenario's batched environment and write "

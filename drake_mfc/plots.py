@@ -45,3 +45,52 @@ def snapshots(rollout: dict[str, np.ndarray], space: Space, title: str = "", epo
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def plan_figure(plan):
+    """A flight plan at a glance: the top view of every drone's path in the arena,
+    and the closest pair's separation, the peak speed and the peak acceleration
+    over time against their limits (the pieces as flown, at the check rate)."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from .flight.plan import check_grid, separation_series
+
+    a = plan.arena
+    fig = plt.figure(figsize=(12, 6.5))
+    gs = fig.add_gridspec(3, 2, width_ratios=(1.1, 1.4))
+    top = fig.add_subplot(gs[:, 0])
+    lo, hi = a.bounds_low, a.bounds_high
+    top.add_patch(plt.Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, ls="--", color="0.5",
+                                label="arena bounds"))
+    tg = check_grid(plan.duration, a.check_rate)
+    cmap = plt.get_cmap("tab10")
+    for i, (name, poly) in enumerate(zip(plan.names, plan.polys)):
+        p = poly.evaluate(tg)
+        c = cmap(i % 10)
+        top.plot(p[:, 0], p[:, 1], lw=1, color=c, label=name)
+        top.plot(p[0, 0], p[0, 1], "o", color=c, ms=5)
+        top.plot(p[-1, 0], p[-1, 1], "s", color=c, ms=4)
+    top.set_aspect("equal")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.set_title(f"top view ({len(plan.names)} drones, {plan.duration:.0f} s; o start, s end)")
+    top.legend(fontsize=7, ncol=2, loc="upper left")
+    ts, sep = separation_series(plan.polys, a.check_rate)
+    speed = np.max([np.linalg.norm(p.evaluate(tg, 1)[:, :3], axis=1) for p in plan.polys], axis=0)
+    acc = np.max([np.linalg.norm(p.evaluate(tg, 2)[:, :3], axis=1) for p in plan.polys], axis=0)
+    for row, (y, lim, label, unit) in enumerate(((sep, a.min_separation, "closest pair", "m"),
+                                                (speed, a.v_max, "peak speed", "m/s"),
+                                                (acc, a.a_max, "peak acceleration", "m/s²"))):
+        ax = fig.add_subplot(gs[row, 1])
+        ax.plot(ts if row == 0 else tg, y, lw=1, color="C0", label=label)
+        ax.axhline(lim, color="C3", ls="--", lw=1, label=("minimum " if row == 0 else "limit ") + f"{lim:g} {unit}")
+        ax.set_ylabel(unit)
+        ax.legend(fontsize=8, loc="upper right")
+        ax.grid(alpha=0.3)
+        if row == 2:
+            ax.set_xlabel("time from trajectory start (s)")
+    fig.suptitle(f"flight plan: {plan.scenario.name or plan.scenario.task}, seed {plan.seed}, "
+                 f"{plan.polys[0].n_pieces} pieces per drone")
+    fig.tight_layout()
+    return fig

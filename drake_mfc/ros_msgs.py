@@ -30,6 +30,13 @@ PATH_DEF = _concat("std_msgs/Header header\ngeometry_msgs/PoseStamped[] poses\n"
     ("geometry_msgs/Pose", _POSE), ("geometry_msgs/Point", _POINT), ("geometry_msgs/Quaternion", _QUAT)])
 
 
+TRAJECTORY_PIECE = "crazyflie_interfaces/msg/TrajectoryPolynomialPiece"
+TRAJECTORY_PIECE_DEF = _concat(
+    "float32[] poly_x\nfloat32[] poly_y\nfloat32[] poly_z\nfloat32[] poly_yaw\n"
+    "builtin_interfaces/Duration duration\n",
+    [("builtin_interfaces/Duration", "int32 sec\nuint32 nanosec\n")])
+
+
 def stamp(ns: int) -> dict:
     return {"sec": int(ns // 1_000_000_000), "nanosec": int(ns % 1_000_000_000)}
 
@@ -38,3 +45,15 @@ def pose_stamped(ns: int, frame: str, x: float, y: float, z: float) -> dict:
     return {"header": {"stamp": stamp(ns), "frame_id": frame},
             "pose": {"position": {"x": float(x), "y": float(y), "z": float(z)},
                      "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+
+
+def duration_msg(seconds: float) -> dict:
+    """``builtin_interfaces/Duration`` of a float32 duration, rounded to the nanosecond."""
+    ns = int(round(float(seconds) * 1e9))
+    return {"sec": ns // 1_000_000_000, "nanosec": ns % 1_000_000_000}
+
+
+def path_msg(ns: int, frame: str, points) -> dict:
+    """``nav_msgs/Path`` of ``(t_ns, x, y, z)`` rows."""
+    return {"header": {"stamp": stamp(ns), "frame_id": frame},
+            "poses": [pose_stamped(int(t), frame, x, y, z) for t, x, y, z in points]}

@@ -1,0 +1,177 @@
+"""Plan files: MCAP (ROS 2 CDR) written atomically, read back with CRC checks.
+
+Per drone ``<name>`` (the fleet's robot name):
+
+- ``/<name>/pose``: ``geometry_msgs/msg/PoseStamped`` in arena metres, frame
+  ``world``, at ``POSE_RATE`` Hz, evaluated from the pieces the drone flies;
+- ``/<name>/path``: one ``nav_msgs/msg/Path`` (log time 0) with the whole path at 10 Hz;
+- ``/<name>/trajectory``: ``crazyflie_interfaces/msg/TrajectoryPolynomialPiece``
+  (Crazyswarm2), one message per piece, log time = the piece's start;
+- attachment ``<name>.csv``: the pieces in Crazyswarm's ``uav_trajectories`` CSV.
+
+Metadata ``drake_mfc_plan``: scenario (YAML), seed, epochs, arena and fleet
+(YAML), versions, the checks' margins (JSON), the robots in order and a
+SHA-256 of each drone's trajectory-memory image. Log times are integer
+nanoseconds from the plan's start.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import struct
+from dataclasses import dataclass
+from importlib import metadata as _md
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..errors import DrakeMfcError
+from ..io import atomic_open
+from ..ros_msgs import (PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, TRAJECTORY_PIECE, TRAJECTORY_PIECE_DEF,
+                        duration_msg, path_msg, pose_stamped)
+from .plan import Plan
+from .poly import NCOEF, PiecewisePoly
+
+FRAME = "world"
+POSE_RATE = 20.0
+PATH_RATE = 10.0
+META = "drake_mfc_plan"
+
+
+class PlanFileError(DrakeMfcError, ValueError):
+    """A plan file is missing, corrupt, truncated or not a drake-mfc plan."""
+
+
+def _versions() -> dict:
+    out = {}
+    for pkg in ("drake-mfc", "drake", "cflib", "mcap", "mcap-ros2-support", "numpy", "torch"):
+        try:
+            out[pkg] = _md.version(pkg)
+        except _md.PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def _sha(poly: PiecewisePoly) -> str:
+    return hashlib.sha256(poly.pack()).hexdigest()
+
+
+def write_plan(plan: Plan, path: str | Path) -> None:
+    """Write the plan's MCAP atomically (a temporary file renamed into place)."""
+    from mcap_ros2.writer import Writer
+
+    metadata = {
+        "scenario": yaml.safe_dump(plan.scenario.to_dict(), sort_keys=False),
+        "scenario_name": plan.scenario.name or plan.scenario.task, "seed": str(plan.seed),
+        "epochs": str(plan.epochs), "duration_s": repr(plan.duration),
+        "arena": yaml.safe_dump(plan.arena.to_dict(), sort_keys=False),
+        "arena_file": plan.arena.source, "fleet": yaml.safe_dump(plan.fleet.to_dict(), sort_keys=False),
+        "fleet_file": plan.fleet.source, "robots": json.dumps(plan.names),
+        "versions": json.dumps(_versions()), "margins": json.dumps(plan.margins),
+        "episode_return": repr(plan.episode_return), "frame_id": FRAME,
+        "pieces_sha256": json.dumps({n: _sha(p) for n, p in zip(plan.names, plan.polys)}),
+    }
+    with atomic_open(path, "wb") as f:
+        w = Writer(f)
+        s_pose = w.register_msgdef(POSE_STAMPED, POSE_STAMPED_DEF)
+        s_path = w.register_msgdef(PATH, PATH_DEF)
+        s_traj = w.register_msgdef(TRAJECTORY_PIECE, TRAJECTORY_PIECE_DEF)
+        w.add_metadata(META, metadata)
+        dur = plan.duration
+        tp = np.linspace(0.0, dur, int(np.ceil(dur * POSE_RATE)) + 1)
+        tpath = np.linspace(0.0, dur, int(np.ceil(dur * PATH_RATE)) + 1)
+        for name, poly in zip(plan.names, plan.polys):
+            pts = poly.evaluate(tpath)[:, :3]
+            w.write_message(f"/{name}/path", s_path,
+                            path_msg(0, FRAME, [(int(round(t * 1e9)), *p) for t, p in zip(tpath, pts)]),
+                            log_time=0, publish_time=0)
+            for k, (start, d) in enumerate(zip(poly.starts, poly.durations)):
+                ns = int(round(start * 1e9))
+                c = poly.coeffs[k]
+                w.write_message(f"/{name}/trajectory", s_traj,
+                                {"poly_x": [float(v) for v in c[0]], "poly_y": [float(v) for v in c[1]],
+                                 "poly_z": [float(v) for v in c[2]], "poly_yaw": [float(v) for v in c[3]],
+                                 "duration": duration_msg(d)}, log_time=ns, publish_time=ns, sequence=k)
+            for k, (t, p) in enumerate(zip(tp, poly.evaluate(tp)[:, :3])):
+                ns = int(round(t * 1e9))
+                w.write_message(f"/{name}/pose", s_pose, pose_stamped(ns, FRAME, *p), log_time=ns,
+                                publish_time=ns, sequence=k)
+        for name, poly in zip(plan.names, plan.polys):
+            w.add_attachment(0, 0, f"{name}.csv", "text/csv", poly.to_csv().encode())
+        w.finish()
+
+
+@dataclass
+class PlanFile:
+    """What ``upload`` needs from a plan: the robots in order, their pieces, metadata."""
+
+    names: list[str]
+    polys: dict[str, PiecewisePoly]
+    metadata: dict[str, str]
+    poses: dict[str, np.ndarray]          # [K, 4]: t (s), x, y, z
+
+    @property
+    def margins(self) -> dict:
+        return json.loads(self.metadata.get("margins", "{}"))
+
+
+def read_plan(path: str | Path, with_poses: bool = True) -> PlanFile:
+    """Read a plan with CRC checks; a corrupt, truncated or foreign file raises
+    :class:`PlanFileError` naming the file and what is wrong."""
+    import zstandard
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    p = Path(path)
+    if not p.is_file():
+        raise PlanFileError(f"{p}: no such plan file (make one with 'drake-mfc plan')")
+    try:
+        with open(p, "rb") as f:
+            r = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+            meta = {}
+            for m in r.iter_metadata():
+                if m.name == META:
+                    meta = dict(m.metadata)
+            if not meta:
+                raise PlanFileError(f"{p}: not a drake-mfc plan (no '{META}' metadata)")
+            pieces: dict[str, list] = {}
+            poses: dict[str, list] = {}
+            topics = ["/" + n + "/trajectory" for n in json.loads(meta["robots"])]
+            if with_poses:
+                topics += ["/" + n + "/pose" for n in json.loads(meta["robots"])]
+            for schema, channel, message, msg in r.iter_decoded_messages(topics=topics):
+                name, kind = channel.topic.strip("/").split("/")
+                if kind == "trajectory":
+                    d = msg.duration.sec + msg.duration.nanosec * 1e-9
+                    pieces.setdefault(name, []).append(
+                        (message.sequence, d, [list(msg.poly_x), list(msg.poly_y), list(msg.poly_z),
+                                               list(msg.poly_yaw)]))
+                else:
+                    q = msg.pose.position
+                    poses.setdefault(name, []).append((message.log_time * 1e-9, q.x, q.y, q.z))
+            attachments = {a.name: a.data for a in r.iter_attachments()}
+    except PlanFileError:
+        raise
+    except (McapError, ValueError, struct.error, zstandard.ZstdError, KeyError, EOFError, OSError) as e:
+        raise PlanFileError(f"{p}: corrupt or truncated plan file ({type(e).__name__}: {e})") from None
+    names = json.loads(meta["robots"])
+    sha = json.loads(meta.get("pieces_sha256", "{}"))
+    polys = {}
+    for n in names:
+        rows = sorted(pieces.get(n, []))
+        if not rows:
+            raise PlanFileError(f"{p}: no /{n}/trajectory pieces")
+        if any(len(c) != NCOEF for _, _, cs in rows for c in cs):
+            raise PlanFileError(f"{p}: /{n}/trajectory: every polynomial needs {NCOEF} coefficients")
+        poly = PiecewisePoly(np.array([d for _, d, _ in rows], dtype=np.float32),
+                             np.array([cs for _, _, cs in rows], dtype=np.float32))
+        poly = poly.as_float32()
+        if n in sha and _sha(poly) != sha[n]:
+            raise PlanFileError(f"{p}: {n}'s pieces do not match their recorded SHA-256 (the file was altered)")
+        csv = attachments.get(f"{n}.csv")
+        if csv is not None and PiecewisePoly.from_csv(csv.decode()).as_float32().pack() != poly.pack():
+            raise PlanFileError(f"{p}: {n}.csv attachment and /{n}/trajectory disagree")
+        polys[n] = poly
+    return PlanFile(names, polys, meta, {k: np.array(sorted(v)) for k, v in poses.items()})
