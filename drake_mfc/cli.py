@@ -321,6 +321,105 @@ def cmd_plan(args) -> int:
     return 0
 
 
+def _print_emulated(emu) -> None:
+    for name, d in emu.drones.items():
+        sm = d.summary()
+        ev = ", ".join(f"{k} {v}" for k, v in sm["events"].items()) or "nothing"
+        err = f"; errors: {'; '.join(sm['errors'])}" if sm["errors"] else ""
+        print(f"  emulated {name} ({sm['uri']}): {sm['packets']} packets; {ev}; state {sm['state']}{err}")
+
+
+def cmd_upload(args) -> int:
+    import contextlib
+
+    from .errors import UploadError
+    from .flight.config import Fleet
+    from .flight.emulator import EmulatedFleet
+    from .flight.planfile import read_plan
+    from .flight.upload import fly, upload
+
+    plan = read_plan(args.plan)
+    fleet = Fleet.load(args.fleet)
+    missing = [n for n in plan.names if n not in fleet.names]
+    if missing:
+        raise DrakeMfcError(f"the plan's drones {', '.join(missing)} are not enabled robots of {args.fleet} "
+                            f"(it enables {', '.join(fleet.names)})")
+    emu_ctx = contextlib.nullcontext(None)
+    if args.emulate:
+        robots = [(n, fleet.robot(n).uri) for n in plan.names]
+        emu_ctx = EmulatedFleet(robots)
+    with emu_ctx as emu:
+        if emu is not None:
+            print(f"emulating {len(emu.drones)} Crazyflies on 127.0.0.1 (a dry run: nothing leaves this machine)")
+        report, links = upload(plan, fleet, connect_timeout=args.connect_timeout, op_timeout=args.timeout,
+                               retries=args.retries, parallel=not args.sequential, progress=not args.quiet,
+                               keep_links=args.start)
+        for r in report.results.values():
+            print("  " + r.describe())
+        if not report.ok:
+            for link in links.values():
+                link.close()
+            print(f"drake-mfc: upload failed for {len(report.failures)} of {len(report.results)} drone(s): "
+                  f"{', '.join(report.failures)}; no drone was told to take off", file=sys.stderr)
+            if emu is not None:
+                _print_emulated(emu)
+            return 1
+        print(f"uploaded {len(report.results)} drones in {report.seconds:.2f} s "
+              f"({'parallel' if not args.sequential else 'sequential'}); every plan verified on board")
+        if args.start:
+            try:
+                fly(plan, links)
+            except UploadError as e:
+                print(f"drake-mfc: flight aborted, every drone told to land and stop: {e}", file=sys.stderr)
+                return 1
+            except KeyboardInterrupt:
+                print("drake-mfc: interrupted in flight: every drone told to land and stop", file=sys.stderr)
+                return 130
+            print("flight done: every drone landed and stopped")
+        if emu is not None:
+            _print_emulated(emu)
+    return 0
+
+
+def cmd_emulate(args) -> int:
+    import json
+    import time as _time
+
+    from .flight.config import Fleet
+    from .flight.emulator import EmulatedFleet, Faults
+    from .io import write_json
+
+    if args.drones is not None:
+        robots = [(f"cf{i + 1:02d}", f"udp://127.0.0.1:{args.base_port + i}") for i in range(args.drones)]
+    else:
+        fleet = Fleet.load(args.fleet)
+        robots = [(r.name, r.uri) for r in fleet.robots]
+    names = [n for n, _ in robots]
+    faulty = args.faulty or names
+    unknown = sorted(set(faulty) - set(names))
+    if unknown:
+        raise DrakeMfcError(f"--faulty {unknown[0]}: not an emulated drone ({', '.join(names)})")
+    f = Faults(loss=args.loss, delay=args.delay, silent_after=args.silent_after, memory_size=args.memory_size,
+               corrupt_readback=args.corrupt_readback)
+    faults = {n: f for n in faulty} if f != Faults() else {}
+    with EmulatedFleet(robots, faults) as emu:
+        print(f"emulating {len(robots)} Crazyflies: " + ", ".join(f"{n} {u}" for n, u in robots))
+        print("Ctrl-C to stop" + (f" (or after {args.duration:g} s)" if args.duration else ""), flush=True)
+        t_end = _time.monotonic() + args.duration if args.duration else None
+        try:
+            while t_end is None or _time.monotonic() < t_end:
+                _time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        _print_emulated(emu)
+        if args.record:
+            write_json(args.record, {n: {**d.summary(), "log": [{"t": e.t, "kind": e.kind, **e.data}
+                                                                 for e in d.events]}
+                                     for n, d in emu.drones.items()})
+            print(f"wrote {args.record}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="drake-mfc",
@@ -377,6 +476,51 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--c-rep", type=_nonneg_float, metavar="C", help="repulsion coefficient (default: the scenario's)")
     pl.add_argument("--quiet", action="store_true", help="no progress messages")
     pl.set_defaults(func=cmd_plan)
+
+    up = sub.add_parser("upload", help="upload a plan to the fleet with cflib (all or nothing), optionally fly it",
+                        description="Read PLAN.mcap (CRC-checked) and, for every drone in parallel, connect "
+                                    "(bounded), set commander.enHighLevel, write the Poly4D pieces, read them back "
+                                    "and compare byte for byte, and define the trajectory. If any drone fails, no "
+                                    "drone takes off, the exit code is 1 and the report names every failed drone "
+                                    "and why. --start then takes off together, starts every trajectory at once "
+                                    "and lands; Ctrl-C or an error in flight sends land and stop to every drone.")
+    up.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
+    up.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE",
+                    help=f"Crazyswarm2 crazyflies.yaml with the drones' URIs (default: {DEFAULT_FLEET})")
+    up.add_argument("--start", action="store_true", help="after a verified upload: take off, fly, land")
+    up.add_argument("--emulate", action="store_true",
+                    help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
+    up.add_argument("--connect-timeout", type=_positive_float, default=5.0, metavar="S",
+                    help="seconds to wait for each connection (default: 5)")
+    up.add_argument("--timeout", type=_positive_float, default=20.0, metavar="S",
+                    help="seconds to wait for each step (parameter, write, read-back) (default: 20)")
+    up.add_argument("--retries", type=_nonneg_int, default=2, metavar="R",
+                    help="extra attempts per drone after a timeout, lost link or read-back mismatch (default: 2)")
+    up.add_argument("--sequential", action="store_true", help="one drone after another (default: in parallel)")
+    up.add_argument("--quiet", action="store_true", help="no progress bar")
+    up.set_defaults(func=cmd_upload)
+
+    em = sub.add_parser("emulate", help="emulated Crazyflies on loopback UDP (for dry runs and tests)",
+                        description="Serve emulated Crazyflies on 127.0.0.1 UDP ports, speaking enough CRTP for "
+                                    "stock cflib to connect, set parameters, read and write the trajectory memory "
+                                    "and send high-level commands. Each records what it received; fault options "
+                                    "apply to --faulty drones (default: all).")
+    src = em.add_mutually_exclusive_group()
+    src.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE",
+                     help=f"emulate the robots of this crazyflies.yaml (default: {DEFAULT_FLEET})")
+    src.add_argument("--drones", type=_positive_int, metavar="K", help="emulate K drones cf01.. instead")
+    em.add_argument("--base-port", type=_int_at_least(1024), default=19850, metavar="P",
+                    help="with --drones: the first UDP port (default: 19850)")
+    em.add_argument("--loss", type=_unit_float, default=0.0, metavar="P", help="drop received packets with probability P")
+    em.add_argument("--delay", type=_nonneg_float, default=0.0, metavar="S", help="delay every reply by S seconds")
+    em.add_argument("--silent-after", type=_nonneg_int, metavar="N", help="stop answering after N packets")
+    em.add_argument("--memory-size", type=_positive_int, default=4096, metavar="B",
+                    help="trajectory memory in bytes (default: 4096)")
+    em.add_argument("--corrupt-readback", action="store_true", help="flip a bit in memory read-backs")
+    em.add_argument("--faulty", nargs="+", metavar="NAME", help="drones the faults apply to (default: all)")
+    em.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    em.add_argument("--record", metavar="FILE.json", help="write what every drone received")
+    em.set_defaults(func=cmd_emulate)
 
     t = sub.add_parser("train", help="learn a policy with PPO (MFC or MARL)",
                        description="Train a PPO policy on a scenario's batched environment and write "

@@ -4,8 +4,8 @@ Each :class:`EmulatedCrazyflie` answers cflib's ``udp://`` driver (one CRTP
 packet a datagram: header byte ``port << 4 | 0x0C | channel``, up to 30 payload
 bytes) the way the firmware does for what the flight tools use:
 
-- link service and platform: the ``Bitcraze Crazyflie`` source string and the
-  protocol version (10);
+- link service and platform: echo, the ``Bitcraze Crazyflie`` source string
+  and the protocol version (10);
 - log (port 5): reset and an empty table of contents (TOC v2);
 - parameters (port 2): a TOC v2 of a few flight parameters
   (``commander.enHighLevel``, ``stabilizer.estimator``, ``stabilizer.controller``,
@@ -121,7 +121,8 @@ class EmulatedCrazyflie:
         return f"udp://{LOOPBACK}:{self.port}"
 
     def start(self) -> "EmulatedCrazyflie":
-        self._thread.start()
+        if not self._thread.is_alive() and not self._stop.is_set():
+            self._thread.start()
         return self
 
     def close(self) -> None:
@@ -187,6 +188,8 @@ class EmulatedCrazyflie:
         if header == 0xFF:                                   # null packet (cflib's scan probe)
             return [b"\xff"]
         port, ch = (header >> 4) & 0x0F, header & 0x03
+        if port == PORT_LINK and ch == 0:                    # echo (cflib's latency pings)
+            return [self._pk(PORT_LINK, 0, d)]
         if port == PORT_LINK and ch == 1:
             return [self._pk(PORT_LINK, 1, b"Bitcraze Crazyflie")]
         if port == PORT_LINK:

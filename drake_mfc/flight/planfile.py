@@ -17,8 +17,10 @@ nanoseconds from the plan's start.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import struct
+import zlib
 from dataclasses import dataclass
 from importlib import metadata as _md
 from pathlib import Path
@@ -57,9 +59,44 @@ def _sha(poly: PiecewisePoly) -> str:
     return hashlib.sha256(poly.pack()).hexdigest()
 
 
+def _ros2_writer(f):
+    """mcap-ros2-support's Writer, with the data-section CRC on (its constructor
+    leaves it off), so a reader can check every byte of the file."""
+    from mcap.writer import CompressionType
+    from mcap.writer import Writer as McapWriter
+    from mcap_ros2.writer import Writer, _library_identifier
+
+    class _Writer(Writer):
+        def __init__(self, output):
+            self._writer = McapWriter(output=output, chunk_size=1024 * 1024, compression=CompressionType.ZSTD,
+                                      enable_crcs=True, enable_data_crcs=True)
+            self._encoders = {}
+            self._channel_ids = {}
+            self._writer.start(profile="ros2", library=_library_identifier())
+            self._finished = False
+
+    return _Writer(f)
+
+
+def check_crcs(data: bytes, name: str = "plan") -> None:
+    """The MCAP's magic, footer and data-section CRC (every byte before the
+    summary); raises :class:`PlanFileError` on a truncated or altered file."""
+    magic = b"\x89MCAP0\r\n"
+    if len(data) < 2 * len(magic) + 29 + 13 or not data.startswith(magic) or not data.endswith(magic):
+        raise PlanFileError(f"{name}: truncated or not an MCAP file (magic bytes missing)")
+    op, length, summary_start, _, _ = struct.unpack("<BQQQI", data[-len(magic) - 29:-len(magic)])
+    if op != 0x02 or length != 20 or not 0 < summary_start < len(data):
+        raise PlanFileError(f"{name}: corrupt MCAP footer")
+    de = summary_start - 13
+    if de < 0 or data[de] != 0x0F:
+        raise PlanFileError(f"{name}: corrupt MCAP (no data-end record before the summary)")
+    (crc,) = struct.unpack("<I", data[de + 9:de + 13])
+    if crc and zlib.crc32(data[:de]) != crc:
+        raise PlanFileError(f"{name}: corrupt plan file (data-section CRC mismatch)")
+
+
 def write_plan(plan: Plan, path: str | Path) -> None:
     """Write the plan's MCAP atomically (a temporary file renamed into place)."""
-    from mcap_ros2.writer import Writer
 
     metadata = {
         "scenario": yaml.safe_dump(plan.scenario.to_dict(), sort_keys=False),
@@ -73,7 +110,7 @@ def write_plan(plan: Plan, path: str | Path) -> None:
         "pieces_sha256": json.dumps({n: _sha(p) for n, p in zip(plan.names, plan.polys)}),
     }
     with atomic_open(path, "wb") as f:
-        w = Writer(f)
+        w = _ros2_writer(f)
         s_pose = w.register_msgdef(POSE_STAMPED, POSE_STAMPED_DEF)
         s_path = w.register_msgdef(PATH, PATH_DEF)
         s_traj = w.register_msgdef(TRAJECTORY_PIECE, TRAJECTORY_PIECE_DEF)
@@ -127,8 +164,10 @@ def read_plan(path: str | Path, with_poses: bool = True) -> PlanFile:
     p = Path(path)
     if not p.is_file():
         raise PlanFileError(f"{p}: no such plan file (make one with 'drake-mfc plan')")
+    data = p.read_bytes()
+    check_crcs(data, str(p))
     try:
-        with open(p, "rb") as f:
+        with io.BytesIO(data) as f:
             r = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
             meta = {}
             for m in r.iter_metadata():
@@ -138,17 +177,17 @@ def read_plan(path: str | Path, with_poses: bool = True) -> PlanFile:
                 raise PlanFileError(f"{p}: not a drake-mfc plan (no '{META}' metadata)")
             pieces: dict[str, list] = {}
             poses: dict[str, list] = {}
-            topics = ["/" + n + "/trajectory" for n in json.loads(meta["robots"])]
-            if with_poses:
-                topics += ["/" + n + "/pose" for n in json.loads(meta["robots"])]
-            for schema, channel, message, msg in r.iter_decoded_messages(topics=topics):
+            # every message is read (and its chunk's CRC checked), not only the ones upload needs
+            for schema, channel, message, msg in r.iter_decoded_messages():
                 name, kind = channel.topic.strip("/").split("/")
+                if kind == "path":
+                    continue
                 if kind == "trajectory":
                     d = msg.duration.sec + msg.duration.nanosec * 1e-9
                     pieces.setdefault(name, []).append(
                         (message.sequence, d, [list(msg.poly_x), list(msg.poly_y), list(msg.poly_z),
                                                list(msg.poly_yaw)]))
-                else:
+                elif with_poses:
                     q = msg.pose.position
                     poses.setdefault(name, []).append((message.log_time * 1e-9, q.x, q.y, q.z))
             attachments = {a.name: a.data for a in r.iter_attachments()}

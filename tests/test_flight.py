@@ -1,0 +1,341 @@
+"""Flight: Poly4D fit and checks, plans, MCAP round trip, emulator and upload."""
+import dataclasses
+import math
+import struct
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from drake_mfc.cli import main
+from drake_mfc.errors import ConfigError, PlanError
+from drake_mfc.flight.config import Arena, Fleet
+from drake_mfc.flight.emulator import EmulatedCrazyflie, EmulatedFleet, Faults
+from drake_mfc.flight.plan import check_plan, make_plan, piece_layout
+from drake_mfc.flight.planfile import PlanFileError, read_plan, write_plan
+from drake_mfc.flight.poly import PIECE_BYTES, PiecewisePoly, fit_piecewise
+from drake_mfc.flight.upload import upload
+from drake_mfc.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+ARENA = Arena.load(ROOT / "flight/arena.yaml")
+FLEET = Fleet.load(ROOT / "flight/crazyflies.yaml")
+FLIGHT = ROOT / "diagrams/moving_gaussian_flight.yaml"
+
+
+def poly_of(fn, durations, axes=2, **kw):
+    durations = np.asarray(durations, float)
+    t = np.linspace(0, durations.sum(), 2001)
+    c = fit_piecewise(t, fn(t), durations, **kw)
+    full = np.zeros((len(durations), 4, 8))
+    full[:, :axes] = c
+    return PiecewisePoly(durations, full), t
+
+
+# -- fit ---------------------------------------------------------------------
+def test_fit_reproduces_a_known_polynomial_across_pieces_with_rest_ends():
+    T = 6.0
+    f = lambda t: np.stack([1e-2 * t ** 3 * (T - t) ** 3, 0.5 + 2e-3 * t ** 3 * (T - t) ** 3], axis=1)
+    pp, t = poly_of(f, [2.0, 2.0, 2.0], start_rest=True, end_rest=True)
+    assert np.abs(pp.evaluate(t)[:, :2] - f(t)).max() < 1e-8
+    # every piece is the same global polynomial: C2 at the joints
+    for k in range(3):
+        for j in (2.0, 4.0):
+            assert np.allclose(pp.evaluate([j - 1e-9], k), pp.evaluate([j], k), atol=1e-6)
+
+
+def test_fit_joints_are_c2_and_ends_at_rest_on_rough_data():
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 8, 801)
+    y = np.cumsum(rng.normal(0, 0.02, size=(801, 2)), axis=0)
+    c = fit_piecewise(t, y, np.full(4, 2.0), start_rest=True, end_rest=True)
+    full = np.zeros((4, 4, 8))
+    full[:, :2] = c
+    pp = PiecewisePoly(np.full(4, 2.0), full)
+    for k in range(3):
+        for j in (2.0, 4.0, 6.0):
+            a, b = pp.evaluate([j - 1e-10], k), pp.evaluate([j], k)
+            assert np.abs(a - b).max() < 1e-6 * max(1, np.abs(b).max())
+    assert np.allclose(pp.evaluate([0.0])[0, :2], y[0], atol=1e-9)          # starts exactly at the first sample
+    for k in (1, 2):
+        assert np.abs(pp.evaluate([0.0, 8.0], k)).max() < 1e-8
+
+
+def test_poly4d_bytes_and_csv_round_trip():
+    pp, _ = poly_of(lambda t: np.stack([np.sin(t), np.cos(t)], 1), [1.5, 2.5], start_rest=False, end_rest=False)
+    pp = pp.as_float32()
+    b = pp.pack()
+    assert len(b) == 2 * PIECE_BYTES == 264
+    vals = struct.unpack("<33f", b[:132])
+    assert vals[-1] == 1.5 and np.allclose(vals[:8], pp.coeffs[0, 0])   # x^0..x^7, then y, z, yaw, duration
+    assert PiecewisePoly.unpack(b).pack() == b
+    csv = pp.to_csv()
+    assert csv.splitlines()[0].startswith("Duration,x^0,x^1") and csv.splitlines()[0].endswith("yaw^7")
+    assert PiecewisePoly.from_csv(csv).as_float32().pack() == b
+
+
+# -- checks --------------------------------------------------------------------
+def const(x, y, z=1.0, dur=2.0, pieces=1):
+    c = np.zeros((pieces, 4, 8))
+    c[:, 0, 0], c[:, 1, 0], c[:, 2, 0] = x, y, z
+    return PiecewisePoly(np.full(pieces, dur), c)
+
+
+def failing(checks):
+    return {c.name: c for c in checks if not c.ok}
+
+
+def test_checks_pass_a_good_plan_and_name_each_violation():
+    a = ARENA
+    assert failing(check_plan([const(0, 0), const(1, 0)], ["a", "b"], a)) == {}
+    bad = failing(check_plan([const(0, 0), const(0.2, 0)], ["a", "b"], a))
+    assert set(bad) == {"separation"} and bad["separation"].where == "a-b"
+    assert abs(bad["separation"].value - 0.2) < 1e-9
+    fast = const(0, 0)
+    fast.coeffs[0, 0, 1] = 2.0                                  # 2 m/s along x
+    bad = failing(check_plan([fast, const(0, 1.5)], ["f", "s"], a))
+    assert "speed" in bad and bad["speed"].where == "f" and abs(bad["speed"].value - 2.0) < 1e-9
+    acc = const(0, 0)
+    acc.coeffs[0, 0, 2] = 1.5                                   # x = 1.5 t^2: 3 m/s^2
+    bad = failing(check_plan([acc], ["a"], a))
+    assert "acceleration" in bad and abs(bad["acceleration"].value - 3.0) < 1e-9
+    bad = failing(check_plan([const(2.5, 0)], ["out"], a))
+    assert set(bad) == {"bounds"} and abs(bad["bounds"].value - 0.2) < 1e-9
+    bad = failing(check_plan([const(0, 0, pieces=32)], ["long"], a))
+    assert set(bad) == {"pieces"}
+    ref_t = np.linspace(0, 2, 201)
+    ref = np.zeros((201, 1, 3))
+    ref[:, 0, 2] = 1.0
+    ref[100, 0, 0] = 0.3
+    bad = failing(check_plan([const(0, 0)], ["fit"], a, ref_t, ref))
+    assert set(bad) == {"fit_error"} and abs(bad["fit_error"].when - 1.0) < 1e-9
+
+
+def test_a_plan_that_cannot_fit_the_memory_is_refused_with_the_count():
+    with pytest.raises(PlanError, match="needs 50 Poly4D pieces"):
+        piece_layout(ARENA, 100, 2.0)
+    assert len(piece_layout(ARENA, 62, 2.0)) == 31
+
+
+# -- plans ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def plan():
+    return make_plan(Scenario.load(FLIGHT), ARENA, FLEET)
+
+
+def test_default_plan_passes_and_starts_where_each_drone_stands(plan):
+    assert plan.ok and len(plan.polys) == 10 and plan.polys[0].n_pieces == 30
+    start = np.array([p.evaluate([0.0])[0, :3] for p in plan.polys])
+    want = FLEET.initial_positions.copy()
+    want[:, 2] = ARENA.altitude
+    assert np.abs(start - want).max() < 1e-6
+    m = plan.margins
+    assert m["separation"]["value"] >= ARENA.min_separation
+    assert m["speed"]["value"] <= ARENA.v_max and m["acceleration"]["value"] <= ARENA.a_max
+    assert m["fit_error"]["value"] <= ARENA.fit_tolerance
+    # the simulation is the Drake diagram with the arena's speed limit: it never exceeds it
+    v = np.linalg.norm(np.diff(plan.positions, axis=0), axis=2) / np.diff(plan.times)[:, None]
+    assert v.max() <= ARENA.speed_margin * ARENA.v_max + 1e-9
+
+
+def test_failing_plan_is_refused_with_a_report_and_no_file(tmp_path):
+    arena = tmp_path / "arena.yaml"
+    d = ARENA.to_dict()
+    d["min_separation"] = 0.45
+    arena.write_text(yaml.safe_dump(d))
+    out = tmp_path / "p.mcap"
+    assert main(["plan", str(FLIGHT), "--arena", str(arena), "--fleet", str(ROOT / "flight/crazyflies.yaml"),
+                 "--out", str(out), "--quiet"]) == 2
+    assert not out.exists() and not out.with_suffix(".png").exists()
+    with pytest.raises(PlanError) as e:
+        make_plan(Scenario.load(FLIGHT), Arena.from_dict(d), FLEET)
+    assert any("separation: cf" in r and "violated by" in r for r in e.value.report) or \
+        "standing" in str(e.value)
+
+
+def test_plan_refuses_an_unstable_simulation():
+    s = Scenario.load(FLIGHT)
+    s = s.replace(avoidance=dataclasses.replace(s.avoidance, c_rep=5.0))
+    arena = dataclasses.replace(ARENA, speed_margin=1.0, seconds_per_unit=20.0)   # a lax limit: 40 units/s
+    with pytest.raises(PlanError, match="numerically unstable"):
+        make_plan(s, arena, FLEET, epochs=2)
+
+
+def test_mcap_round_trip(plan, tmp_path):
+    out = tmp_path / "plan.mcap"
+    write_plan(plan, out)
+    pf = read_plan(out)
+    assert pf.names == FLEET.names
+    for name, poly in zip(plan.names, plan.polys):
+        assert pf.polys[name].pack() == poly.pack()
+        poses = pf.poses[name]
+        assert np.diff(poses[:, 0]).max() <= 0.1 + 1e-9                 # 10 Hz or finer
+        assert np.abs(poly.evaluate(poses[:, 0])[:, :3] - poses[:, 1:]).max() < 1e-9
+        i = plan.names.index(name)
+        idx = np.rint(poses[:, 0] / (plan.times[1] - plan.times[0])).astype(int)
+        assert np.abs(plan.positions[idx, i] - poses[:, 1:]).max() <= ARENA.fit_tolerance
+    assert pf.margins["pieces_per_drone"] == 30
+    from mcap.reader import make_reader
+    with open(out, "rb") as f:
+        r = make_reader(f)
+        topics = {c.topic: r.get_summary().schemas[c.schema_id].name for c in r.get_summary().channels.values()}
+        names = [a.name for a in r.iter_attachments()]
+    assert topics["/cf01/trajectory"] == "crazyflie_interfaces/msg/TrajectoryPolynomialPiece"
+    assert topics["/cf01/pose"] == "geometry_msgs/msg/PoseStamped" and topics["/cf01/path"] == "nav_msgs/msg/Path"
+    assert "cf10.csv" in names
+
+
+@pytest.mark.parametrize("where", [0.3, 0.5, 0.7, "truncate"])
+def test_corrupt_or_truncated_mcap_is_a_clear_error(plan, tmp_path, where):
+    out = tmp_path / "plan.mcap"
+    write_plan(plan, out)
+    data = bytearray(out.read_bytes())
+    if where == "truncate":
+        data = data[: len(data) // 2]
+    else:
+        k = int(len(data) * where)
+        data[k:k + 8] = bytes(b ^ 0xA5 for b in data[k:k + 8])
+    out.write_bytes(bytes(data))
+    with pytest.raises(PlanFileError, match="plan"):
+        read_plan(out)
+    assert main(["upload", str(out), "--quiet"]) == 2
+
+
+# -- fleet and arena files ---------------------------------------------------------
+def test_fleet_file_is_crazyswarm2_format(tmp_path):
+    f = tmp_path / "crazyflies.yaml"
+    f.write_text(yaml.safe_dump({
+        "robots": {"cf1": {"enabled": True, "uri": "radio://0/80/2M/E7E7E7E701", "initial_position": [0, 0, 0],
+                           "type": "cf21"},
+                   "cf2": {"enabled": False, "uri": "radio://0/80/2M/E7E7E7E702", "initial_position": [1, 0, 0],
+                           "type": "cf21"}},
+        "robot_types": {"cf21": {"motors": "default"}}, "all": {"firmware_params": {}}}))
+    fl = Fleet.load(f)
+    assert fl.names == ["cf1"]
+    with pytest.raises(ConfigError, match="robots.cf1.initial_position"):
+        Fleet.from_dict({"robots": {"cf1": {"enabled": True, "uri": "udp://127.0.0.1:1", "initial_position": [0, 0]}}})
+    with pytest.raises(ConfigError, match="robots.b.uri"):
+        Fleet.from_dict({"robots": {n: {"uri": "udp://127.0.0.1:1", "initial_position": [0, 0, 0]} for n in "ab"}})
+
+
+def test_arena_validation_names_the_field():
+    with pytest.raises(ConfigError, match="min_separation"):
+        Arena.from_dict({"min_separation": 0.1})
+    with pytest.raises(ConfigError, match="v_max"):
+        Arena.from_dict({"v_max": -1})
+    with pytest.raises(ConfigError, match="one of the keys"):
+        Arena.from_dict({"vmax": 1})
+    assert Arena.from_dict(ARENA.to_dict()) == ARENA
+
+
+# -- emulator and upload ---------------------------------------------------------
+def fleet_file(tmp_path, base_port: int, n: int) -> Path:
+    f = tmp_path / f"fleet{base_port}_{n}.yaml"
+    f.write_text(yaml.safe_dump({"robots": {
+        f"cf{i + 1:02d}": {"enabled": True, "uri": f"udp://127.0.0.1:{base_port + i}",
+                           "initial_position": [-0.6 + 0.3 * (i % 5), -0.15 + 0.3 * (i // 5), 0.0], "type": "cf21"}
+        for i in range(n)}}))
+    return f
+
+
+@pytest.fixture(scope="module")
+def short_plans(tmp_path_factory):
+    """4-epoch plans (2 pieces, 264 bytes) for fleets of n drones cf01..: ``plans(n) -> path``."""
+    folder, made = tmp_path_factory.mktemp("plans"), {}
+
+    def get(n: int) -> Path:
+        if n not in made:
+            fleet = Fleet.load(fleet_file(folder, 29000, n))
+            made[n] = folder / f"short{n}.mcap"
+            write_plan(make_plan(Scenario.load(FLIGHT), ARENA, fleet, epochs=4), made[n])
+        return made[n]
+    return get
+
+
+def test_upload_to_ten_emulated_drones_in_parallel_is_byte_exact(short_plans, tmp_path):
+    fleet = Fleet.load(fleet_file(tmp_path, 29850, 10))
+    pf = read_plan(short_plans(10))
+    with EmulatedFleet.for_fleet(fleet) as emu:
+        t0 = time.monotonic()
+        rep, _ = upload(pf, fleet, connect_timeout=3, op_timeout=5, retries=1, progress=False)
+        assert time.monotonic() - t0 < 30
+        assert rep.ok, rep.failures
+        for name in fleet.names:
+            image = pf.polys[name].pack()
+            d = emu[name]
+            assert bytes(d.memory[:len(image)]) == image
+            assert d.trajectories[1] == {"offset": 0, "n_pieces": 2, "type": 0, "location": 1}
+            assert d.params["commander.enHighLevel"] == 1
+            assert "takeoff" not in d.kinds()
+
+
+def test_failures_are_named_and_nothing_takes_off(short_plans, tmp_path):
+    short_plan = short_plans(5)
+    ff = fleet_file(tmp_path, 29870, 5)
+    fleet = Fleet.load(ff)
+    faults = {"cf02": Faults(silent_after=0), "cf03": Faults(memory_size=200),
+              "cf04": Faults(corrupt_readback=True), "cf05": Faults(silent_after=30)}
+    with EmulatedFleet.for_fleet(fleet, faults) as emu:
+        t0 = time.monotonic()
+        rc = main(["upload", str(short_plan), "--fleet", str(ff), "--start", "--connect-timeout", "1.5",
+                   "--timeout", "2", "--retries", "1", "--quiet"])
+        assert time.monotonic() - t0 < 40
+        assert rc == 1
+        for d in emu.drones.values():
+            assert not {"takeoff", "start_trajectory"} & set(d.kinds())
+    pf = read_plan(short_plan)
+    with EmulatedFleet.for_fleet(fleet, faults):
+        rep, _ = upload(pf, fleet, connect_timeout=1.5, op_timeout=2, retries=1, progress=False)
+    f = rep.failures
+    assert set(f) == {"cf02", "cf03", "cf04", "cf05"}
+    assert "no answer" in f["cf02"] and "connecting" in f["cf02"]
+    assert "memory too small" in f["cf03"] and "264" in f["cf03"] and "200" in f["cf03"]
+    assert "read-back mismatch at byte 100" in f["cf04"] and rep.results["cf04"].retries
+    assert "no answer" in f["cf05"] and rep.results["cf05"].retries
+    assert rep.results["cf01"].ok
+
+
+def test_packet_loss_is_retried_and_reported(short_plans, tmp_path):
+    fleet = Fleet.load(fleet_file(tmp_path, 29890, 4))
+    pf = read_plan(short_plans(4))
+    faults = {n: Faults(loss=0.05, seed=i) for i, n in enumerate(fleet.names)}
+    with EmulatedFleet.for_fleet(fleet, faults) as emu:
+        rep, _ = upload(pf, fleet, connect_timeout=1.0, op_timeout=8, retries=4, progress=False)
+        assert rep.ok, rep.failures
+        for n in fleet.names:
+            assert bytes(emu[n].memory[:264]) == pf.polys[n].pack()
+
+
+def test_start_flies_every_drone_together(short_plans, tmp_path):
+    short_plan = short_plans(3)
+    ff = fleet_file(tmp_path, 29900, 3)
+    fleet = Fleet.load(ff)
+    with EmulatedFleet.for_fleet(fleet) as emu:
+        rc = main(["upload", str(short_plan), "--fleet", str(ff), "--start", "--quiet"])
+        assert rc == 0
+        for d in emu.drones.values():
+            k = d.kinds()
+            order = [k.index(x) for x in ("define_trajectory", "takeoff", "start_trajectory", "land", "stop")]
+            assert order == sorted(order) and not d.errors
+            start = next(e for e in d.events if e.kind == "start_trajectory")
+            assert start.data["id"] == 1 and not start.data["relative"]
+        starts = [next(e.t for e in d.events if e.kind == "start_trajectory") for d in emu.drones.values()]
+        assert max(starts) - min(starts) < 0.5
+
+
+def test_emulator_binds_loopback_only():
+    with pytest.raises(ConfigError, match="loopback"):
+        EmulatedFleet([("cf01", "udp://0.0.0.0:29920")])
+    d = EmulatedCrazyflie("x", 29921)
+    try:
+        assert d._sock.getsockname()[0] == "127.0.0.1"
+    finally:
+        d.close()
+
+
+def test_emulate_command_runs_and_records(tmp_path):
+    rec = tmp_path / "rec.json"
+    assert main(["emulate", "--drones", "2", "--base-port", "29930", "--duration", "0.3", "--record", str(rec)]) == 0
+    assert rec.exists()
