@@ -6,7 +6,8 @@ policy: policies/aggregation   # the shipped MFC policy (drake_mfc/policies/aggr
 control: closed_loop
 avoidance:
   enabled: false
-  c_rep: 0.01
+  c_rep: 0.001            # stable without a speed limit up to about 1e-3 at N = 100..300 (benchmarks/results/avoidance_stability*.md)
+  max_speed: null          # speed limit before each Euler substep; null: the paper's formula exactly
   gain: 1.5
   range: 1.0
   substeps: 100

@@ -47,7 +47,7 @@ NEIGHBOR_SEARCH = ("auto", "brute", "cells")
 class Avoidance:
     """Potential-field parameters (paper values as defaults; see module docstring)."""
 
-    c_rep: float = 0.01
+    c_rep: float = 0.001
     gain: float = 1.5
     range: float = 1.0
     substeps: int = 100

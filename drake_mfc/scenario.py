@@ -11,7 +11,7 @@ Example (every key but ``task`` is optional; values shown are the defaults)::
     open_loop_agents: 10000    # swarm size of the rollout that fixes open-loop rules
     avoidance:
       enabled: false
-      c_rep: 0.01
+      c_rep: 0.001
       gain: 1.5
       range: 1.0
       substeps: 100

@@ -96,3 +96,52 @@ def test_large_swarm_memory_is_linear():
     x = SP.uniform(rng.uniform(rng.as_seeds([4]), 1, 0, (20000, 2)))
     v, d2 = velocities(x, x, Avoidance(), SP)
     assert torch.isfinite(v).all() and float(d2[0]) < 1e-3
+
+
+def test_speed_limit_saturates_the_norm_by_hand():
+    from drake_mfc.avoidance import saturate
+    v = np.array([[[3.0, 4.0], [0.3, 0.0]]])
+    out = saturate(v.copy(), 1.0)
+    np.testing.assert_allclose(out, [[[0.6, 0.8], [0.3, 0.0]]])
+    assert saturate(v.copy(), None) is not None and np.array_equal(saturate(v.copy(), None), v)
+    t = saturate(torch.tensor(v), 1.0)
+    assert torch.allclose(t, torch.tensor(out))
+    # through the field: a pair 0.1 apart under strong repulsion moves at exactly the limit
+    av = Avoidance(c_rep=1.0, max_speed=0.5)
+    x = torch.tensor([[[0.0, 0.0], [0.1, 0.0]]])
+    vel, _ = velocities(x, x, av, SP)
+    assert torch.allclose(torch.linalg.vector_norm(vel, dim=-1), torch.tensor([[0.5, 0.5]]))
+    assert float(vel[0, 0, 0]) < 0 < float(vel[0, 1, 0])
+
+
+def test_step_stats_by_hand():
+    from drake_mfc.avoidance import StepStats, velocities_array
+    av = Avoidance(c_rep=0.2)                                  # h = 0.02, range 1
+    x = np.array([[[0.0, 0.0], [0.5, 0.0]]])
+    st = StepStats(1)
+    vel, _ = velocities_array(x, x, av, SP, want_min=True, stats=st)
+    speed = 1.5 * 0.2 * (1 / 0.5 - 1) / 0.5 ** 2              # 1.2 for each agent
+    assert np.allclose(np.linalg.norm(vel[0], axis=1), speed)
+    assert st.max_step[0] == pytest.approx(0.02 * speed)
+    assert st.max_ratio[0] == pytest.approx(0.02 * speed / 0.5)
+
+
+def test_instability_is_detected_and_the_speed_limit_keeps_strong_repulsion_apart(capsys, tmp_path):
+    from drake_mfc.cli import main
+    from drake_mfc.evaluate import evaluate
+    from drake_mfc.scenario import Scenario
+    base = Scenario.load("diagrams/formation.yaml").with_options(agents=100, seed=3, policy="oracle")
+    gentle = evaluate(base.with_options(c_rep=1e-4), episodes=1, progress=False).metrics()
+    assert gentle["avoidance"]["stable"] is True
+    strong = evaluate(base.with_options(c_rep=0.03), episodes=1, progress=False).metrics()
+    assert strong["avoidance"]["stable"] is False and strong["avoidance"]["unstable_episodes"] == 1
+    limited = evaluate(base.with_options(c_rep=0.3, max_speed=0.5), episodes=1, progress=False).metrics()
+    assert limited["avoidance"]["stable"] is True
+    assert limited["min_distance"]["min"] >= gentle["min_distance"]["min"]
+    assert main(["evaluate", "diagrams/formation.yaml", "--policy", "oracle", "--agents", "100", "--seed", "3",
+                 "--episodes", "1", "--c-rep", "0.03", "--out", str(tmp_path), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "unstable at c_rep = 0.03" in err and "--max-speed" in err
+    import json
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["avoidance"]["stable"] is False and m["avoidance"]["max_step"] > 0.1

@@ -218,3 +218,29 @@ def test_example_script_runs(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "return" in p.stdout and (tmp_path / "formation.dot").is_file()
     assert (tmp_path / "formation.svg").is_file() == bool(shutil.which("dot"))
+
+
+@pytest.mark.parametrize("task", ["aggregation", "formation"])
+def test_diagram_agrees_with_environment_with_speed_limit(small, task):
+    scn = small(task, agents=15, steps=3).with_options(c_rep=0.05, max_speed=0.2)
+    _check_agreement(scn.replace(policy="oracle"), seed=1)
+    ev = evaluate(scn.replace(policy="oracle", seed=1), episodes=1, progress=False)
+    r = build_diagram(scn.replace(policy="oracle")).simulate(1)
+    assert r.max_step == pytest.approx(ev.max_steps[0], rel=1e-12)
+    assert r.max_step_ratio == pytest.approx(ev.max_ratios[0], rel=1e-12)
+    assert r.max_step <= scn.avoidance.h * 0.2 + 1e-12
+
+
+def test_substep_logging_and_initial_positions(small):
+    scn = small("aggregation", agents=4, steps=2).with_options(c_rep=0.01)
+    x0 = np.array([[0.0, 0.0], [0.5, 0.0], [0.0, 0.5], [-0.5, -0.5]])
+    r = build_diagram(scn, log_substeps=True).simulate(0, initial_positions=x0)
+    h = scn.avoidance.h
+    assert r.substep_positions.shape[1:] == (4, 2)
+    np.testing.assert_allclose(r.positions[0], x0)
+    np.testing.assert_allclose(r.substep_positions[0], x0)
+    j = np.rint(r.substep_times / h).astype(int)
+    assert set(range(0, 2 * scn.avoidance.substeps + 1)) <= set(j.tolist())
+    last = {int(k): i for i, k in enumerate(j)}
+    for k in range(3):                 # the substep log at epoch boundaries is the epoch log
+        np.testing.assert_allclose(r.substep_positions[last[k * scn.avoidance.substeps]], r.positions[k], atol=1e-12)

@@ -71,6 +71,7 @@ class Plan:
     episode_return: float = math.nan
     min_distance_swarm: float = math.nan
     max_step_ratio: float | None = None
+    timings: dict = field(default_factory=dict)    # seconds: simulation, fit, checks
 
     @property
     def names(self) -> list[str]:
@@ -149,8 +150,11 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
               seed: int | None = None) -> Plan:
     """Simulate, fit and check; raises :class:`PlanError` with the full report when
     the simulation is unstable or any check fails (nothing is written)."""
+    import time
+
     from ..diagram import build_diagram
 
+    t0 = time.perf_counter()
     s = plan_scenario(scenario, arena, fleet, epochs)
     T, dt = s.horizon, s.avoidance.dt
     durations = piece_layout(arena, T, dt)
@@ -164,6 +168,7 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
             f"(max_speed {s.avoidance.max_speed:g}): an Euler substep moved a drone {ro.max_step:.4g} swarm units, "
             f"{ro.max_step_ratio:.3g} x min(range, its neighbour distance) (safe <= "
             f"{s.avoidance.stable_fraction:g}); lower c_rep or speed_margin")
+    t1 = time.perf_counter()
     j = np.rint(ro.substep_times / s.avoidance.h).astype(int)
     keep = np.unique(j, return_index=False)
     last = {int(k): i for i, k in enumerate(j)}                # the last sample at each substep time
@@ -177,9 +182,11 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
         full[:, :2] = c
         full[:, 2, 0] = arena.altitude
         polys.append(PiecewisePoly(durations, full).as_float32())
+    t2 = time.perf_counter()
     plan = Plan(s, arena, fleet, seed, T, polys, times, pos, episode_return=ro.episode_return,
                 min_distance_swarm=ro.min_distance, max_step_ratio=ro.max_step_ratio)
     plan.checks = check_plan(plan.polys, fleet.names, arena, times, pos)
+    plan.timings = {"simulation": t1 - t0, "fit": t2 - t1, "checks": time.perf_counter() - t2}
     failed = [c for c in plan.checks if not c.ok]
     if failed:
         raise PlanError(f"the plan failed {len(failed)} check(s); nothing was written",
