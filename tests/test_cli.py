@@ -38,7 +38,8 @@ def test_evaluate_every_task_and_controller(tmp_path, task, policy):
     assert rc == 0
     m = json.loads((out / "metrics.json").read_text())
     assert set(m) == {"scenario", "policy", "agents", "episodes", "seed", "open_loop", "c_rep", "return",
-                      "min_distance"}
+                      "min_distance", "avoidance"}
+    assert m["avoidance"] == {"enabled": False, "stable": True}
     assert m["policy"] == policy and m["agents"] == 12 and m["episodes"] == 3 and m["seed"] == 5
     assert m["c_rep"] is None and m["open_loop"] is False
     r = m["return"]
