@@ -226,7 +226,7 @@ def _widths(text: str) -> tuple[int, ...]:
 
 #: (option, PPOConfig field, argparse type, help) for every hyperparameter
 _PPO_OPTIONS = [
-    ("--lr", "lr", _positive_float, "Adam learning rate (Table I: 5e-5; the shipped policies use 3e-4)"),
+    ("--lr", "lr", _positive_float, "Adam learning rate (preset shipped: 3e-4; paper, Table I: 5e-5)"),
     ("--gamma", "gamma", _unit_float, "discount factor"),
     ("--lambda", "lam", _unit_float, "GAE lambda"),
     ("--kl-coeff", "kl_coeff", _nonneg_float, "initial KL penalty coefficient"),
@@ -249,15 +249,46 @@ _PPO_OPTIONS = [
 
 def cmd_train(args) -> int:
     from .learn import PPOConfig, train
-    from .learn.run import read_progress
+    from .learn.config import preset_settings
+    from .learn.run import existing_run, read_progress, resume_settings
     from .scenario import Scenario
 
-    s = Scenario.load(args.scenario).with_options(agents=args.agents)
-    kw = {field: getattr(args, field) for _, field, _, _ in _PPO_OPTIONS if getattr(args, field) is not None}
-    cfg = PPOConfig(mode=args.mode, steps=args.steps, seed=args.seed, **kw)
     out = Path(args.out)
     command = "drake-mfc " + " ".join(sys.argv[1:] if args.argv is None else args.argv)
-    t = train(s, cfg, out, resume=args.resume, progress=not args.quiet, command=command)
+    given = [opt for opt, field, _, _ in _PPO_OPTIONS if getattr(args, field) is not None and field != "checkpoint_every"]
+    given += [o for o, v in (("--mode", args.mode), ("--seed", args.seed), ("--agents", args.agents),
+                             ("--preset", args.preset), ("--overwrite", args.overwrite or None)) if v is not None]
+    if args.resume:
+        if given:
+            raise DrakeMfcError(f"--resume takes every setting from {out}/checkpoint.safetensors; only --steps and "
+                                f"--checkpoint-every may be given (got {', '.join(given)})")
+        s, saved = resume_settings(out)
+        asked = Scenario.load(args.scenario)
+        if {**asked.to_dict(), "name": ""} != {**s.to_dict(), "name": ""}:
+            raise DrakeMfcError(f"--resume: {args.scenario} is not the scenario the run in {out} was trained on "
+                                f"(see {out}/config.yaml)")
+        cfg = saved.replace(**{k: v for k, v in (("steps", args.steps), ("checkpoint_every", args.checkpoint_every))
+                               if v is not None})
+        if args.steps is None:
+            raise DrakeMfcError(f"--resume: give --steps larger than the run's {saved.steps} to continue it")
+        print(f"resuming {out}: {cfg.mode}, seed {cfg.seed}, every setting from the checkpoint; "
+              f"--steps {cfg.steps}", file=sys.stderr)
+    else:
+        s = Scenario.load(args.scenario).with_options(agents=args.agents)
+        preset = args.preset or "shipped"
+        kw = preset_settings(preset, s.task)
+        kw.update({field: getattr(args, field) for _, field, _, _ in _PPO_OPTIONS if getattr(args, field) is not None})
+        cfg = PPOConfig(mode=args.mode or "mfc", steps=args.steps if args.steps is not None else 1_000_000,
+                        seed=args.seed if args.seed is not None else 0, **kw)
+        cfg.check_for(s)
+        if existing_run(out) and not args.overwrite:
+            raise DrakeMfcError(f"--out {out} already holds a training run ({', '.join(existing_run(out))}); "
+                                "continue it with --resume, replace it with --overwrite, or give another --out")
+        if not args.quiet:
+            shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_settings(preset, s.task).items()))
+            print(f"train {s.name or s.task}: preset {preset}" + (f" ({shown})" if shown else " (Table I)")
+                  + f", {cfg.steps} steps, batch {cfg.train_batch}, lr {cfg.lr:g}", file=sys.stderr)
+    t = train(s, cfg, out, resume=args.resume, progress=not args.quiet, command=command, overwrite=args.overwrite)
     rows = [r for r in read_progress(out / "progress.csv") if r["mean_return"] == r["mean_return"]]
     last = rows[-1]["mean_return"] if rows else float("nan")
     print(f"{s.name or s.task}: PPO {cfg.mode}, N = {s.agents}, {t.steps} steps, {t.iteration} train batches, "
@@ -528,15 +559,22 @@ def build_parser() -> argparse.ArgumentParser:
                                    "and DIR/checkpoint.safetensors (every --checkpoint-every batches; continue "
                                    "with --resume). Deterministic for a seed on one machine.")
     t.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file, e.g. diagrams/aggregation.yaml")
-    t.add_argument("--mode", choices=("mfc", "marl"), default="mfc",
+    t.add_argument("--mode", choices=("mfc", "marl"),
                    help="mfc: one agent acting with per-bin decision rules; marl: N agents sharing a policy "
                         "(default: mfc)")
+    t.add_argument("--preset", choices=("shipped", "paper"),
+                   help="shipped (default): the settings that trained the shipped policies (lr 3e-4; task "
+                        "allocation lambda 0.95; formation and moving Gaussian 50 training target samples); "
+                        "paper: Table I exactly (lr 5e-5). Options given explicitly override the preset")
     t.add_argument("--agents", type=_positive_int, metavar="N", help="swarm size (default: the scenario's)")
-    t.add_argument("--steps", type=_positive_int, default=1_000_000, metavar="S",
-                   help="environment steps (default: 1000000)")
-    t.add_argument("--seed", type=_nonneg_int, default=0, metavar="S", help="seed of the run (default: 0)")
+    t.add_argument("--steps", type=_positive_int, metavar="S",
+                   help="environment steps, at least one train batch (default: 1000000)")
+    t.add_argument("--seed", type=_nonneg_int, metavar="S", help="seed of the run (default: 0)")
     t.add_argument("--out", required=True, metavar="DIR", help="run folder")
-    t.add_argument("--resume", action="store_true", help="continue from DIR/checkpoint.safetensors")
+    t.add_argument("--resume", action="store_true",
+                   help="continue from DIR/checkpoint.safetensors with every setting it holds (only --steps and "
+                        "--checkpoint-every may be given)")
+    t.add_argument("--overwrite", action="store_true", help="replace a run already in DIR")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     ppo = t.add_argument_group("PPO hyperparameters (defaults: the paper's Table I)")
     d = __import__("drake_mfc.learn.config", fromlist=["PPOConfig"]).PPOConfig()

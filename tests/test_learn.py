@@ -1,3 +1,4 @@
+from pathlib import Path
 """PPO pieces against hand-computed values, policy files, training runs."""
 import math
 import os
@@ -221,8 +222,48 @@ def test_train_cli_writes_run_and_errors_cleanly(tmp_path):
     assert p.returncode == 0, p.stderr
     p = subprocess.run(cmd[:-2] + ["--lr", "-1", "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert p.returncode == 2 and "--lr" in p.stderr and "Traceback" not in p.stderr
-    p = subprocess.run(cmd + ["--resume", "--steps", "100"], capture_output=True, text=True, timeout=300)
+    resume = [sys.executable, "-m", "drake_mfc", "train", str(scn), "--out", str(tmp_path / "run"), "--quiet",
+              "--resume"]
+    p = subprocess.run(resume + ["--steps", "100"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 2 and "nothing to do" in p.stderr
+    # --resume takes the settings from the checkpoint; retyping them is refused, naming them
+    p = subprocess.run(resume + ["--steps", "300", "--lr", "1e-3"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "only --steps and --checkpoint-every" in p.stderr and "--lr" in p.stderr
+    p = subprocess.run(resume + ["--steps", "300"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert [r["steps"] for r in read_progress(tmp_path / "run" / "progress.csv")] == [100, 200, 300]
+    # a second run into the same folder is refused (nothing lost) unless --overwrite
+    before = (tmp_path / "run" / "policy.safetensors").read_bytes()
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 2 and "already holds a training run" in p.stderr and "Traceback" not in p.stderr
+    assert (tmp_path / "run" / "policy.safetensors").read_bytes() == before
+    p = subprocess.run(cmd + ["--overwrite"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert [r["steps"] for r in read_progress(tmp_path / "run" / "progress.csv")] == [100, 200]
+
+
+def test_train_refuses_what_it_would_change_silently(tmp_path):
+    scn = tmp_path / "agg.yaml"
+    scn.write_text("task: aggregation\nagents: 10\nsteps: 20\n")
+    base = [sys.executable, "-m", "drake_mfc", "train", str(scn), "--quiet", "--out", str(tmp_path / "r")]
+    for extra, words in ((["--steps", "100"], "at least one train batch (4000"),
+                         (["--steps", "8000", "--minibatch", "5000"], "minibatch"),
+                         (["--steps", "8000", "--train-target-samples", "50"], "only formation and moving_gaussian")):
+        p = subprocess.run(base + extra, capture_output=True, text=True, timeout=300)
+        assert p.returncode == 2 and words in p.stderr and "Traceback" not in p.stderr, (extra, p.stderr)
+        assert not (tmp_path / "r").exists()
+
+
+def test_presets():
+    from drake_mfc.learn.config import preset_settings
+    assert preset_settings("paper", "aggregation") == {} and PPOConfig().lr == 5e-5       # Table I
+    assert preset_settings("shipped", "aggregation") == {"lr": 3e-4}
+    assert preset_settings("shipped", "formation") == {"lr": 3e-4, "target_samples": 50}
+    assert preset_settings("shipped", "task_allocation") == {"lr": 3e-4, "lam": 0.95}
+    import re
+    shipped = (Path(__file__).resolve().parents[1] / "scripts/shipped_args.sh").read_text()
+    assert re.search(r"task_allocation\)\s+echo \"--lr 3e-4 --lambda 0.95", shipped)
+    assert re.search(r"formation\)\s+echo \"--lr 3e-4 --steps \d+ --train-target-samples 50", shipped)
 
 
 @pytest.mark.slow

@@ -13,6 +13,23 @@ from ..errors import ConfigError
 
 MODES = ("mfc", "marl")
 
+#: ``paper``: Table I exactly (the dataclass defaults). ``shipped``: the settings
+#: that trained the shipped policies (scripts/shipped_args.sh), per task; the
+#: default of ``drake-mfc train`` (Table I's learning rate learns nothing in
+#: 400k steps here).
+PRESETS = ("shipped", "paper")
+_SHIPPED = {"aggregation": {"lr": 3e-4}, "task_allocation": {"lr": 3e-4, "lam": 0.95},
+            "formation": {"lr": 3e-4, "target_samples": 50}, "moving_gaussian": {"lr": 3e-4, "target_samples": 50}}
+
+
+def preset_settings(name: str, task: str) -> dict:
+    """The PPO fields a preset sets for a task (explicit options override them)."""
+    if name not in PRESETS:
+        raise ConfigError("preset", name, ", ".join(PRESETS))
+    if name == "paper":
+        return {}
+    return dict(_SHIPPED.get(task, {"lr": 3e-4}))
+
 
 @dataclass(frozen=True)
 class PPOConfig:
@@ -81,10 +98,25 @@ class PPOConfig:
         object.__setattr__(self, "hidden", tuple(self.hidden))
         if self.train_batch < self.num_envs:
             raise ConfigError("train_batch", self.train_batch, f"at least num_envs = {self.num_envs}")
+        if self.steps < self.train_batch:
+            raise ConfigError("steps", self.steps, f"at least one train batch ({self.train_batch} steps; "
+                                                   "or give a smaller train_batch)")
         if self.target_samples is not None and (isinstance(self.target_samples, bool)
                                                 or not isinstance(self.target_samples, int)
                                                 or self.target_samples < 1):
             raise ConfigError("target_samples", self.target_samples, "an integer >= 1 or null")
+
+    def check_for(self, scenario) -> None:
+        """Settings that do not fit this scenario: a minibatch larger than the batch
+        (agent samples in MARL), target samples on a task without targets."""
+        samples = self.train_batch * (scenario.agents if self.mode == "marl" else 1)
+        if self.minibatch > samples:
+            what = f"{self.train_batch} steps x {scenario.agents} agents" if self.mode == "marl" else \
+                f"{self.train_batch} steps"
+            raise ConfigError("minibatch", self.minibatch, f"at most the train batch ({samples} samples: {what})")
+        if self.target_samples is not None and not hasattr(scenario.task_obj, "target_samples"):
+            raise ConfigError("train_target_samples", self.target_samples,
+                              f"null for {scenario.task} (only formation and moving_gaussian have target samples)")
 
     @property
     def fragment(self) -> int:

@@ -81,12 +81,44 @@ def _load_checkpoint(path: Path) -> tuple[dict, dict]:
     return tensors, meta
 
 
+RUN_FILES = ("policy.safetensors", "progress.csv", "checkpoint.safetensors", "config.yaml")
+
+
+def existing_run(out: str | Path) -> list[str]:
+    """The run files already in ``out`` (empty: nothing to lose)."""
+    out = Path(out)
+    return [n for n in RUN_FILES if (out / n).exists()]
+
+
+def resume_settings(out: str | Path) -> tuple[Scenario, PPOConfig]:
+    """The scenario and PPO settings a run folder's checkpoint was made with."""
+    out = Path(out)
+    ckpt = out / "checkpoint.safetensors"
+    if not ckpt.is_file():
+        raise DrakeMfcError(f"--resume: no checkpoint at {str(ckpt)!r}")
+    _, meta = _load_checkpoint(ckpt)
+    cfg = PPOConfig.from_dict(meta["config"])
+    try:
+        saved = yaml.safe_load((out / "config.yaml").read_text())["scenario"]
+        scn = Scenario.from_dict({k: v for k, v in saved.items()}, name=saved.get("name") or "")
+    except (OSError, KeyError, TypeError, yaml.YAMLError) as e:
+        raise DrakeMfcError(f"--resume: {out / 'config.yaml'} is missing or unreadable ({e})") from None
+    return scn, cfg
+
+
 def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool = False,
-          progress: bool = True, command: str = "", eval_every: int = 0) -> Trainer:
-    """Train (or continue with ``resume``) and write the run folder."""
+          progress: bool = True, command: str = "", eval_every: int = 0, overwrite: bool = False) -> Trainer:
+    """Train (or continue with ``resume``) and write the run folder. A folder that
+    already holds a run is refused unless ``resume`` or ``overwrite``."""
     out = Path(out)
     ckpt = out / "checkpoint.safetensors"
     rows: list[dict] = []
+    if out.exists() and not out.is_dir():
+        raise DrakeMfcError(f"--out {out}: is a file; give a folder for the run")
+    found = existing_run(out)
+    if found and not resume and not overwrite:
+        raise DrakeMfcError(f"--out {out} already holds a training run ({', '.join(found)}); continue it with "
+                            "--resume, replace it with --overwrite, or give another --out")
     if resume:
         if not ckpt.is_file():
             raise DrakeMfcError(f"--resume: no checkpoint at {str(ckpt)!r}")
