@@ -35,7 +35,11 @@ def ours(scn: Scenario, cfg: PPOConfig, batches: int) -> float:
 
 
 def sb3(scn: Scenario, cfg: PPOConfig, batches: int) -> float:
-    from stable_baselines3 import PPO
+    try:
+        from stable_baselines3 import PPO
+    except ImportError:
+        raise SystemExit("benchmarks/train_throughput.py compares with stable-baselines3, which is not installed: "
+                         "pip install -c constraints.txt -e \".[bench]\"") from None
     from torch import nn
 
     from drake_mfc.gym_env import MFCEnv

@@ -69,6 +69,9 @@ def _scenario(args):
     if args.c_rep is not None and args.no_avoidance:
         raise DrakeMfcError("--c-rep and --no-avoidance contradict each other; give one of them")
     s = Scenario.load(args.scenario)
+    if args.policy is None and getattr(s, "policy_defaulted", False) and not getattr(args, "quiet", False):
+        print(f"notice: {args.scenario} has no 'policy:' key; using the default controller {s.policy!r} "
+              "(give --policy or add policy: to the file)", file=sys.stderr)
     return s.with_options(agents=args.agents, seed=args.seed, policy=args.policy, c_rep=args.c_rep,
                           open_loop=True if args.open_loop else None,
                           avoidance=False if args.no_avoidance else None,
@@ -80,6 +83,7 @@ def cmd_evaluate(args) -> int:
 
     s = _scenario(args)
     out = Path(args.out or Path("runs") / (s.name or s.task))
+    _check_out_dir(out)
     res = evaluate(s, episodes=args.episodes, progress=not args.quiet)
     m = res.metrics()
     _write_run(out, s, m, res.rollout, f"{s.name or s.task}: {s.policy}, N = {s.agents}, episode 0 (seed {s.seed})")
@@ -94,6 +98,19 @@ def _warn_unstable(m: dict) -> None:
     w = stability_warning(m["avoidance"])
     if w:
         print(w, file=sys.stderr)
+
+
+def _check_out_dir(out: Path) -> None:
+    """Refuse an output folder that cannot be one, before any work starts."""
+    import os
+
+    if out.exists() and not out.is_dir():
+        raise DrakeMfcError(f"--out {out}: is a file; give a folder for the outputs")
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise DrakeMfcError(f"--out {out}: {probe} is not a writable folder")
 
 
 def _write_run(out: Path, s, metrics: dict, rollout: dict, title: str) -> None:
@@ -117,8 +134,14 @@ def _print_metrics(s, m: dict) -> None:
         f", max_speed = {s.avoidance.max_speed:g}" if s.avoidance.max_speed is not None else ""))
     print(f"{s.name or s.task}: policy {s.policy}, N = {s.agents}, {m['episodes']} episode(s), "
           f"{'open' if s.open_loop else 'closed'} loop, {av}")
-    print(f"return {r['mean']:.4f} +- {r['ci95']:.4f} (95% CI), std {r['std']:.4f}")
-    print(f"min inter-agent distance: mean {md['mean']:.4f}, min {md['min']:.4f}")
+    if m["episodes"] == 1:
+        print(f"return {r['mean']:.4f} (one episode: no confidence interval)")
+    else:
+        print(f"return {r['mean']:.4f} +- {r['ci95']:.4f} (95% CI), std {r['std']:.4f}")
+    if md["min"] is None or md["min"] == float("inf"):
+        print("min inter-agent distance: none (one agent)")
+    else:
+        print(f"min inter-agent distance: mean {md['mean']:.4f}, min {md['min']:.4f}")
     a = m.get("avoidance", {})
     if a.get("enabled") and a.get("max_step_ratio") is not None:
         print(f"avoidance {'stable' if a['stable'] else 'UNSTABLE'}: largest substep {a['max_step']:.4g}, "
@@ -137,6 +160,7 @@ def cmd_simulate(args) -> int:
 
     s = _scenario(args)
     out = Path(args.out or Path("runs") / f"{s.name or s.task}-diagram")
+    _check_out_dir(out)
     sd = build_diagram(s)
     rollouts = []
     for k in tqdm(range(args.episodes), desc=f"simulate {s.name or s.task}", unit="episode",
@@ -196,7 +220,29 @@ def cmd_graph(args) -> int:
             raise DrakeMfcError(f"Graphviz's dot failed: {p.stderr.decode(errors='replace').strip()}")
         with atomic_open(out, "wb") as f:
             f.write(p.stdout)
-    print(f"wrote {out}")
+    if not args.quiet:
+        print(f"wrote {out}")
+    return 0
+
+
+def cmd_info(args) -> int:
+    import json
+
+    from .learn.policy import load_policy_named
+
+    pol = load_policy_named(args.policy)
+    h = dict(pol.header)
+    if args.json:
+        print(json.dumps({"path": pol.path, **h}, indent=2, default=str))
+        return 0
+    print(f"{pol.path}")
+    for k in ("format", "version", "mode", "task", "obs_dim", "act_dim", "hidden", "activation", "obs_scale",
+              "space", "agents", "scenario", "seed", "steps", "command"):
+        if k in h:
+            print(f"  {k}: {h[k]}")
+    for k in sorted(set(h) - {"format", "version", "mode", "task", "obs_dim", "act_dim", "hidden", "activation",
+                               "obs_scale", "space", "agents", "scenario", "seed", "steps", "command"}):
+        print(f"  {k}: {h[k]}")
     return 0
 
 
@@ -452,10 +498,14 @@ def cmd_emulate(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     p = argparse.ArgumentParser(
         prog="drake-mfc",
         description="Learned mean-field control of robot swarms: train policies, evaluate them on the "
-                    "batched environment, simulate and draw the Drake diagram.")
+                    "batched environment, simulate and draw the Drake diagram, plan and upload Crazyflie "
+                    "flights.")
+    p.add_argument("--version", action="version", version=f"drake-mfc {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     e = sub.add_parser("evaluate", help="run episodes on the fast batched environment",
                        description="Run K episodes of a policy on the batched swarm environment and write "
@@ -484,7 +534,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--c-rep", type=_nonneg_float, metavar="C", help="draw with collision avoidance on")
     g.add_argument("--no-avoidance", action="store_true", help="draw with collision avoidance off")
     g.add_argument("--open-loop", action="store_true", help="draw the open-loop controller")
+    g.add_argument("--quiet", action="store_true", help="print nothing but errors")
     g.set_defaults(func=cmd_graph, seed=None)
+
+    inf = sub.add_parser("info", help="print a policy file's header (task, sizes, training command)",
+                         description="Print the JSON header of a policy file (or a shipped policy policies/<task>) "
+                                     "without loading anything but tensors and JSON.")
+    inf.add_argument("policy", metavar="POLICY", help="policy.safetensors or a shipped name, e.g. policies/formation")
+    inf.add_argument("--json", action="store_true", help="print the header as JSON")
+    inf.set_defaults(func=cmd_info)
 
     pl = sub.add_parser("plan", help="make a checked Crazyflie flight plan (MCAP) from the Drake diagram",
                         description="Simulate the scenario's Drake diagram open loop with collision avoidance "

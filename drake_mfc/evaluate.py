@@ -133,7 +133,18 @@ def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
                           f"(policies/<task>: {', '.join(shipped_policies()) or 'none'})")
     from .learn.policy import LearnedPolicy, load_policy
 
-    return LearnedPolicy(env, load_policy(p))
+    pol = load_policy(p)
+    trained_n = pol.header.get("agents")
+    if pol.mode == "marl" and trained_n is not None and int(trained_n) != env.agents and not _NOTICED.get(str(p)):
+        _NOTICED[str(p)] = True
+        import sys
+        print(f"notice: MARL policy {policy} was trained with N = {trained_n} agents; it runs here with "
+              f"N = {env.agents} (one per-agent network, so it applies, but it learned another swarm)",
+              file=sys.stderr)
+    return LearnedPolicy(env, pol)
+
+
+_NOTICED: dict[str, bool] = {}
 
 
 def shipped_policies() -> list[str]:

@@ -73,8 +73,16 @@ def meshcat_html(positions: np.ndarray, scenario: Scenario, epochs_per_s: float 
     from pydrake.geometry import Box, Meshcat, MeshcatParams, Rgba, Sphere
     from pydrake.math import RigidTransform
 
+    import logging
+
     T1, N, D = positions.shape
-    mc = Meshcat(MeshcatParams(host="localhost"))
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(logging.WARNING)          # no "Meshcat listening ..." line: nobody is served
+    try:
+        mc = Meshcat(MeshcatParams(host="localhost"))
+    finally:
+        drake_log.setLevel(level)
     lo, hi = np.array(scenario.space.low, float), np.array(scenario.space.high, float)
     size, centre = hi - lo, (hi + lo) / 2
     if D == 2:

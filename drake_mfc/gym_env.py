@@ -50,16 +50,55 @@ def _spaces(view: MFCView):
 
 
 class MFCEnv(gym.Env):
-    """One swarm of the MFC MDP as a ``gymnasium.Env``."""
+    """One swarm of the MFC MDP as a ``gymnasium.Env``.
 
-    metadata = {"render_modes": []}
+    ``info`` carries ``episode_seed`` (at reset), ``min_distance`` (the minimal
+    inter-agent distance so far in the episode) and, with ``info_positions=True``,
+    ``positions [N, D]``. ``render_mode="rgb_array"``: ``render()`` draws the swarm
+    in its box (an ``[H, W, 3]`` uint8 array).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
     def __init__(self, task: str = "formation", scenario: Scenario | str | None = None,
-                 agents: int | None = None, c_rep: float | None = None):
+                 agents: int | None = None, c_rep: float | None = None, render_mode: str | None = None,
+                 info_positions: bool = False):
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode {render_mode!r}: allowed None or 'rgb_array'")
+        self.render_mode = render_mode
+        self.info_positions = bool(info_positions)
         self.scenario = _scenario(task, scenario, agents=agents, c_rep=c_rep)
-        self.view = MFCView(SwarmEnv(self.scenario))
+        self.view = MFCView(SwarmEnv(self.scenario, track_min_distance=True))
         self.observation_space, self.action_space = _spaces(self.view)
         self._next_seed: int | None = None
+
+    def _info(self, **extra) -> dict:
+        e = self.view.env
+        info = {**extra, "min_distance": float(e.min_distance[0])}
+        if self.info_positions:
+            info["positions"] = e.positions[0].numpy().copy()
+        return info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        e = self.view.env
+        sp = e.space
+        fig, ax = plt.subplots(figsize=(4, 4), dpi=80)
+        x = e.positions[0].numpy()
+        ax.scatter(x[:, 0], x[:, 1], s=6, color="C0")
+        ax.set_xlim(sp.low[0], sp.high[0])
+        ax.set_ylim(sp.low[1], sp.high[1])
+        ax.set_aspect("equal")
+        ax.set_title(f"{self.scenario.task}, t = {e.t}", fontsize=9)
+        fig.canvas.draw()
+        img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+        plt.close(fig)
+        return img
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
@@ -69,12 +108,12 @@ class MFCEnv(gym.Env):
             self._next_seed = int(self.np_random.integers(0, 2**31 - 1))
         s, self._next_seed = self._next_seed, self._next_seed + 1
         obs = self.view.reset([s])
-        return obs[0].numpy().astype(np.float32), {"episode_seed": s}
+        return obs[0].numpy().astype(np.float32), self._info(episode_seed=s)
 
     def step(self, action):
         a = torch.as_tensor(np.asarray(action, dtype=np.float64)).reshape(1, -1)
         obs, r, done, _ = self.view.step(a)
-        return obs[0].numpy().astype(np.float32), float(r[0]), False, bool(done), {}
+        return obs[0].numpy().astype(np.float32), float(r[0]), False, bool(done), self._info()
 
 
 class MFCVectorEnv(VectorEnv):
@@ -85,7 +124,10 @@ class MFCVectorEnv(VectorEnv):
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
 
     def __init__(self, num_envs: int = 1, task: str = "formation", scenario: Scenario | str | None = None,
-                 agents: int | None = None, c_rep: float | None = None, **_ignored):
+                 agents: int | None = None, c_rep: float | None = None, **unknown):
+        if unknown:
+            raise TypeError(f"drake_mfc vector env: unknown keyword argument(s) {', '.join(sorted(unknown))}; "
+                            "allowed: num_envs, task, scenario, agents, c_rep")
         self.num_envs = int(num_envs)
         self.scenario = _scenario(task, scenario, agents=agents, c_rep=c_rep)
         self.view = MFCView(SwarmEnv(self.scenario))
@@ -124,11 +166,9 @@ class MFCVectorEnv(VectorEnv):
 
 
 def register_all() -> None:
-    for task, camel in IDS.items():
-        env_id = f"drake_mfc/{camel}-v0"
-        if env_id not in gym.registry:
-            gym.register(env_id, entry_point=MFCEnv, vector_entry_point=MFCVectorEnv,
-                         kwargs={"task": task}, disable_env_checker=True)
+    from . import register_gym_envs
+
+    register_gym_envs()
 
 
 register_all()

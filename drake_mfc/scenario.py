@@ -182,7 +182,9 @@ class Scenario:
         if not isinstance(tp, dict):
             raise ConfigError("task_params", tp, "a mapping of the task's parameters")
         kw["task_params"] = tp
-        return cls(**kw)
+        out = cls(**kw)
+        object.__setattr__(out, "policy_defaulted", "policy" not in data)
+        return out
 
     @classmethod
     def load(cls, path: str | Path) -> "Scenario":

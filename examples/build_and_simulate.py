@@ -26,7 +26,8 @@ scn = scn.replace(steps=20)
 
 # 2. one call: build the diagram and simulate an episode
 r = simulate(scn, seed=0)
-print(f"formation, oracle, N = {scn.agents}: return {r.episode_return:.3f}, min distance {r.min_distance:.3f}")
+print(f"formation, policy {scn.policy}, N = {scn.agents}: return {r.episode_return:.3f}, "
+      f"min distance {r.min_distance:.3f}, avoidance {'stable' if r.max_step_ratio <= scn.avoidance.stable_fraction else 'UNSTABLE'}")
 
 # 3. build it yourself and swap the avoidance subsystem for a stronger field
 stronger = PotentialFieldAvoidance(scn.agents, scn.space, scn.avoidance)
@@ -34,7 +35,9 @@ sd = build_diagram(scn, avoidance_system=stronger)
 ctx = sd.diagram.CreateDefaultContext()
 stronger.set_parameters(stronger.GetMyMutableContextFromRoot(ctx), c_rep=0.05)
 r2 = sd.simulate(seed=0, context=ctx)
-print(f"with c_rep = 0.05: return {r2.episode_return:.3f}, min distance {r2.min_distance:.3f}")
+print(f"with c_rep = 0.05: return {r2.episode_return:.3f}, min distance {r2.min_distance:.3f}, largest Euler "
+      f"step {r2.max_step:.3f} = {r2.max_step_ratio:.2f} x the neighbour distance "
+      f"({'stable' if r2.max_step_ratio <= scn.avoidance.stable_fraction else 'UNSTABLE: use a speed limit'})")
 print("systems:", ", ".join(sd.systems))
 
 # 4. draw it (DOT always; SVG when Graphviz is installed)

@@ -1,5 +1,5 @@
-from pathlib import Path
 """PPO pieces against hand-computed values, policy files, training runs."""
+from pathlib import Path
 import math
 import os
 import pickle

@@ -55,6 +55,10 @@ class PolicyFile:
     def mode(self) -> str:
         return self.header["mode"]
 
+    def controller(self, env: SwarmEnv) -> "LearnedPolicy":
+        """This policy as a controller of ``env`` (checked to fit it)."""
+        return LearnedPolicy(env, self)
+
     def check_fits(self, env: SwarmEnv) -> None:
         """Refuse a policy made for another task, observation or action size."""
         h = self.header
@@ -175,3 +179,14 @@ class LearnedPolicy(Controller):
             return DecisionRules.from_raw(self.raw(env.observation()).to(env.dtype), env.space)
         mean = self.raw(env.agent_observation())
         return Moves(draw_agent_moves(mean.to(env.dtype), env.seeds, env.t, env.space))
+
+
+def load_policy_named(path_or_name: str) -> "PolicyFile":
+    """:func:`load_policy` of a file path or a shipped policy name (``policies/<task>``)."""
+    from ..evaluate import policy_path, shipped_policies
+
+    p = policy_path(str(path_or_name))
+    if p is None:
+        raise PolicyError(f"policy {str(path_or_name)!r} is neither an existing file nor a shipped policy "
+                          f"({', '.join(shipped_policies()) or 'none'})")
+    return load_policy(p)
