@@ -202,10 +202,15 @@ def velocities_array(pos: np.ndarray, tgt: np.ndarray, av: Avoidance, space: Spa
 def euler(positions: torch.Tensor, vel: torch.Tensor, av: Avoidance, space: Space) -> torch.Tensor:
     """One explicit Euler step of length ``av.h``: ``clip_X(x + h v)`` (a new tensor)."""
     if positions.device.type != "cpu":
-        return space.clip(positions + av.h * vel)
+        return euler_reference(positions, vel, av, space)
     x = _np(positions).copy()
     euler_array(x, _np(vel), av, space)
     return torch.from_numpy(x).to(positions.dtype)
+
+
+def euler_reference(positions: torch.Tensor, vel: torch.Tensor, av: Avoidance, space: Space) -> torch.Tensor:
+    """Plain torch :func:`euler` (any device; the CPU kernel is tested against it)."""
+    return space.clip(positions + av.h * vel)
 
 
 def euler_array(x: np.ndarray, vel: np.ndarray, av: Avoidance, space: Space) -> None:

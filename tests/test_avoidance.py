@@ -91,8 +91,8 @@ def test_resampling_impossible_says_so():
         resample_initial(SP.uniform(torch.rand(1, 3000, 2)), rng.as_seeds([0]), SP, 0.2, max_rounds=5)
 
 
-def test_large_swarm_memory_is_linear():
-    # 20,000 agents: a dense pair matrix would need 20000^2 * 8 B = 3.2 GB per coordinate
+def test_large_swarm_velocities_are_finite():
+    # 20,000 agents through the cell list (memory: tests/test_model_pins.py measures it)
     x = SP.uniform(rng.uniform(rng.as_seeds([4]), 1, 0, (20000, 2)))
     v, d2 = velocities(x, x, Avoidance(), SP)
     assert torch.isfinite(v).all() and float(d2[0]) < 1e-3
