@@ -1,4 +1,4 @@
-# drake-mfc scenario: aggregation (SPEC task). Every key is documented in drake_mfc/scenario.py.
+# drake-mfc scenario: aggregation (the model: docs/model.md). Every key: drake_mfc/scenario.py.
 task: aggregation
 agents: 300
 seed: 0

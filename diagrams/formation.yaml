@@ -1,4 +1,4 @@
-# drake-mfc scenario: formation (SPEC task). Every key is documented in drake_mfc/scenario.py.
+# drake-mfc scenario: formation (the model: docs/model.md). Every key: drake_mfc/scenario.py.
 task: formation
 agents: 300
 seed: 0

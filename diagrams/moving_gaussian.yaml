@@ -1,4 +1,4 @@
-# drake-mfc scenario: moving_gaussian (SPEC task). Every key is documented in drake_mfc/scenario.py.
+# drake-mfc scenario: moving_gaussian (the model: docs/model.md). Every key: drake_mfc/scenario.py.
 task: moving_gaussian
 agents: 300
 seed: 0

@@ -2,7 +2,7 @@
 # MFC policy, decentralised open loop (every drone draws its own moves from the decision
 # rules of one large-swarm rollout) and potential-field collision avoidance. `drake-mfc plan`
 # uses it by default; it sets agents to the fleet's enabled drones and the avoidance speed
-# limit from the arena (flight/arena.yaml). Every key: drake_mfc/scenario.py.
+# limit from the arena (flight/arena.yaml). Every key: drake_mfc/scenario.py. The model: docs/model.md.
 task: moving_gaussian
 agents: 10
 steps: 60                  # 60 epochs (1.2 turns of the Gaussian) = 30 Poly4D pieces of 2 epochs

@@ -1,4 +1,4 @@
-# drake-mfc scenario: task_allocation (SPEC task). Every key is documented in drake_mfc/scenario.py.
+# drake-mfc scenario: task_allocation (the model: docs/model.md). Every key: drake_mfc/scenario.py.
 task: task_allocation
 agents: 300
 seed: 0
