@@ -248,10 +248,14 @@ def main():
     print(f"potential-field pairs/s, one substep, B = 64, N = {N}: drake_mfc {fast / 1e9:.3f} G/s{share} "
           f"({with_min / 1e9:.3f} G/s with the minimal-distance pass that evaluation adds); "
           f"dense per-swarm NumPy {base / 1e9:.3f} G/s ({fast / base:.0f}x)")
-    fb = formation_breakdown(16 if args.quick else 64, 3)
-    print(f"formation step, B = {16 if args.quick else 64}: {fb['total_ms_per_step']:.1f} ms per step, of which exact W1 "
-          f"{fb['w1_ms_per_step']:.1f} ms ({100 * fb['w1_ms_per_step'] / fb['total_ms_per_step']:.0f}%), "
-          f"{fb['w1_ms_per_swarm']:.2f} ms per swarm (POT network simplex, thread pool over swarms)")
+    Bf = 16 if args.quick else 64
+    runs = [formation_breakdown(Bf, 3) for _ in range(3)]
+    fb = min(runs, key=lambda r: r["total_ms_per_step"])            # best of 3, like the table
+    print(f"formation step, B = {Bf} (best of 3, its own run; zero decision rules, W1 timed): "
+          f"{fb['total_ms_per_step']:.1f} ms per step = {1e3 * Bf / fb['total_ms_per_step']:,.0f} swarm-steps/s, "
+          f"of which exact W1 {fb['w1_ms_per_step']:.1f} ms ({100 * fb['w1_ms_per_step'] / fb['total_ms_per_step']:.0f}%), "
+          f"{fb['w1_ms_per_swarm']:.2f} ms per swarm (POT network simplex, thread pool over swarms); the spread of "
+          f"the 3 runs: {min(r['total_ms_per_step'] for r in runs):.1f} .. {max(r['total_ms_per_step'] for r in runs):.1f} ms")
 
 
 if __name__ == "__main__":
