@@ -84,10 +84,21 @@ def cmd_evaluate(args) -> int:
     s = _scenario(args)
     out = Path(args.out or Path("runs") / (s.name or s.task))
     _check_out_dir(out)
+    if args.limit:
+        from .limit import check_memory
+        check_memory(args.limit_agents, 1, s.space.dim, False, "mean-field limit swarm")
     res = evaluate(s, episodes=args.episodes, progress=not args.quiet)
     m = res.metrics()
+    if args.limit:
+        from .limit import limit_return
+        lim = limit_return(s, agents=args.limit_agents, progress=not args.quiet)
+        m["limit"] = lim.to_dict()
     _write_run(out, s, m, res.rollout, f"{s.name or s.task}: {s.policy}, N = {s.agents}, episode 0 (seed {s.seed})")
     _print_metrics(s, m)
+    if "limit" in m:
+        li = m["limit"]
+        print(f"mean-field limit ({li['method']}, {li['agents']:,} particles x {li['replicas']}): return "
+              f"{li['return']:.4f} +- {li['error_estimate']:.4f} (error estimate)")
     print(f"wrote {out}/metrics.json, rollout.npz, snapshots.png, scenario.yaml")
     return 0
 
@@ -512,6 +523,11 @@ def build_parser() -> argparse.ArgumentParser:
                                    "DIR/metrics.json, DIR/rollout.npz (episode 0), DIR/snapshots.png and the "
                                    "resolved DIR/scenario.yaml.")
     _run_options(e)
+    e.add_argument("--limit", action="store_true",
+                   help="also compute the mean-field limit J(pi) (deterministic tasks; 100,000 particles x 3, "
+                        "W1 tasks on a 48 x 48 grid against the exact target) into metrics.json 'limit'")
+    e.add_argument("--limit-agents", type=_positive_int, default=100_000, metavar="M",
+                   help="particles per replica of the limit (default: 100000)")
     e.set_defaults(func=cmd_evaluate)
 
     sm = sub.add_parser("simulate", help="run the Drake diagram and export the run",

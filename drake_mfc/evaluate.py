@@ -174,6 +174,11 @@ def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:
 def evaluate(scenario: Scenario, episodes: int = 10, batch_size: int = 32,
              progress: bool = True) -> EvalResult:
     """Run ``episodes`` episodes of ``scenario.policy`` (seeds ``scenario.seed + k``)."""
+    from .limit import check_memory
+
+    check_memory(scenario.agents, min(batch_size, episodes), scenario.space.dim, scenario.avoidance_enabled)
+    if scenario.open_loop:
+        check_memory(scenario.open_loop_agents, 1, scenario.space.dim, False, "open-loop rollout")
     env = SwarmEnv(scenario, track_min_distance=True)
     rules = open_loop_rules(scenario, scenario.policy) if scenario.open_loop else None
     ctl = OpenLoop(env, rules) if rules is not None else resolve_controller(scenario.policy, env)

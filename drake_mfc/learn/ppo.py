@@ -115,7 +115,6 @@ class Trainer:
     """
 
     def __init__(self, scenario: Scenario, config: PPOConfig):
-        config.check_for(scenario)
         self.config = config
         train_scn = scenario
         if config.target_samples is not None and "target_samples" in scenario.to_dict()["task_params"]:

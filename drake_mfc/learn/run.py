@@ -113,6 +113,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
     out = Path(out)
     ckpt = out / "checkpoint.safetensors"
     rows: list[dict] = []
+    config.check_for(scenario)
     if out.exists() and not out.is_dir():
         raise DrakeMfcError(f"--out {out}: is a file; give a folder for the run")
     found = existing_run(out)
