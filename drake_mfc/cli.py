@@ -508,6 +508,25 @@ def cmd_emulate(args) -> int:
     return 0
 
 
+def cmd_sweep(args) -> int:
+    from .sweep import SweepSpec, run_sweep
+
+    spec = SweepSpec.load(args.sweep)
+    out = Path(args.out or Path("runs/sweeps") / Path(args.sweep).stem)
+    _check_out_dir(out)
+    n = len(spec.cells())
+    if not args.quiet:
+        print(f"sweep {args.sweep}: {n} {spec.kind} cells, backend {args.backend}"
+              + (f" at {args.address}" if args.address else "") + f", out {out}", file=sys.stderr)
+    rep = run_sweep(spec, out, backend=args.backend, workers=args.workers, address=args.address,
+                    progress=not args.quiet)
+    print(f"{rep.total} cells: {rep.skipped} already done, {rep.ran} run, {len(rep.failures)} failed; "
+          f"{rep.seconds:.1f} s; wrote {rep.results_csv}")
+    for cid, why in rep.failures.items():
+        print(f"  cell {cid} failed: {why}", file=sys.stderr)
+    return 1 if rep.failures else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -581,6 +600,21 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--c-rep", type=_nonneg_float, metavar="C", help="repulsion coefficient (default: the scenario's)")
     pl.add_argument("--quiet", action="store_true", help="no progress messages")
     pl.set_defaults(func=cmd_plan)
+
+    sw = sub.add_parser("sweep", help="run a grid of evaluations or training runs (local processes or Ray)",
+                        description="Run every cell of a sweep file (a scenario, a grid and shared settings; see "
+                                    "drake_mfc/sweep.py) as its own evaluation or training run, each stored in "
+                                    "DIR/cells/<id>.json; a rerun skips finished cells and redoes missing or broken "
+                                    "ones; DIR/results.csv has one row per cell.")
+    sw.add_argument("sweep", metavar="SWEEP.yaml", help="sweep file")
+    sw.add_argument("--backend", choices=("local", "ray"), default="local",
+                    help="local: processes on this machine (default); ray: Ray tasks (a local Ray on 127.0.0.1, "
+                         "or an existing cluster with --address)")
+    sw.add_argument("--address", metavar="ADDR", help="an existing Ray cluster, e.g. 10.0.0.5:6379 or ray://host:10001")
+    sw.add_argument("--workers", type=_positive_int, metavar="K", help="parallel cells (default: the cores)")
+    sw.add_argument("--out", metavar="DIR", help="sweep folder (default: runs/sweeps/<sweep file name>)")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
+    sw.set_defaults(func=cmd_sweep)
 
     up = sub.add_parser("upload", help="upload a plan to the fleet with cflib (all or nothing), optionally fly it",
                         description="Read PLAN.mcap (CRC-checked) and, for every drone in parallel, connect "
