@@ -543,7 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "resolved DIR/scenario.yaml.")
     _run_options(e)
     e.add_argument("--limit", action="store_true",
-                   help="also compute the mean-field limit J(pi) (deterministic tasks; 100,000 particles x 3, "
+                   help="also compute the mean-field limit J(pi) (deterministic tasks; 100,000 particles x 4, "
                         "W1 tasks on a 48 x 48 grid against the exact target) into metrics.json 'limit'")
     e.add_argument("--limit-agents", type=_positive_int, default=100_000, metavar="M",
                    help="particles per replica of the limit (default: 100000)")

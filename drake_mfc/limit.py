@@ -30,7 +30,7 @@ from .errors import ConfigError
 from .scenario import Scenario
 
 DEFAULT_AGENTS = 100_000
-DEFAULT_REPLICAS = 3
+DEFAULT_REPLICAS = 4
 DEFAULT_GRID = 48
 
 

@@ -133,9 +133,9 @@ def test_limit_of_the_zero_policy_is_the_closed_form():
     from drake_mfc.limit import limit_return
     s = Scenario.load(ROOT / "diagrams/aggregation.yaml").with_options(policy="zero")
     exact = -50 * 2 * (math.sqrt(2) + math.log(1 + math.sqrt(2))) / 3
-    r = limit_return(s, agents=200_000, replicas=4)
-    assert abs(r.ret - exact) <= max(r.error_estimate, 0.02)
-    assert r.error_estimate < 0.25 and r.method == "particles"
+    r = limit_return(s, agents=200_000, replicas=8)
+    assert abs(r.ret - exact) <= r.error_estimate                 # measured: 0.053 <= 0.068
+    assert r.error_estimate < 0.15 and r.method == "particles" and len(r.per_replica) == 8
 
 
 def test_grid_w1_of_the_target_against_itself_and_a_shift():
