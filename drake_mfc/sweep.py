@@ -127,9 +127,20 @@ class SweepSpec:
 # -- one cell (runs in a worker) -----------------------------------------------------
 def run_cell(payload: dict) -> dict:
     """Run one cell from plain data (picklable for processes and Ray) and return its record."""
+    import numba
     import torch
 
-    torch.set_num_threads(1)
+    threads = (torch.get_num_threads(), numba.get_num_threads())
+    torch.set_num_threads(1)                 # one core per cell: parallelism is across cells
+    numba.set_num_threads(1)
+    try:
+        return _run_cell(payload)
+    finally:
+        torch.set_num_threads(threads[0])
+        numba.set_num_threads(threads[1])
+
+
+def _run_cell(payload: dict) -> dict:
     from .scenario import Scenario
 
     t0 = time.perf_counter()
