@@ -527,6 +527,20 @@ def cmd_sweep(args) -> int:
     return 1 if rep.failures else 0
 
 
+def cmd_reproduce(args) -> int:
+    import time
+
+    from .reproduce import reproduce
+
+    out = Path(args.out)
+    _check_out_dir(out)
+    t0 = time.perf_counter()
+    reproduce(out, full=args.full, episodes=args.episodes, only=args.only, backend=args.backend,
+              workers=args.workers, address=args.address, progress=not args.quiet, quick=args.quick)
+    print(f"wrote {out}/*.png and *.csv in {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from . import __version__
 
@@ -615,6 +629,24 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--out", metavar="DIR", help="sweep folder (default: runs/sweeps/<sweep file name>)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
+
+    rp = sub.add_parser("reproduce", help="regenerate the paper's figures (PNG + CSV) through the sweep engine",
+                        description="Write the paper's experiments as figures with the numbers behind each "
+                                    "(see drake_mfc/reproduce.py): training curves, formation snapshots, J_N against "
+                                    "N with the mean-field limit, closed against open loop, collision avoidance, "
+                                    "the flight scenario. Evaluations run as sweeps under DIR/sweeps, so a rerun "
+                                    "resumes. Default: 10 episodes per cell; --full: the paper's 100.")
+    rp.add_argument("--out", default="runs/reproduce", metavar="DIR", help="output folder (default: runs/reproduce)")
+    rp.add_argument("--full", action="store_true", help="100 episodes per cell (the paper's); default 10")
+    rp.add_argument("--episodes", type=_positive_int, metavar="K", help="episodes per cell (overrides --full)")
+    rp.add_argument("--only", nargs="+", metavar="FIGURE",
+                    help="curves, snapshots, objective_vs_n, open_loop, avoidance, flight (default: all)")
+    rp.add_argument("--quick", action="store_true", help="a smoke run: two small N per figure, small limits")
+    rp.add_argument("--backend", choices=("local", "ray"), default="local", help="sweep backend (default: local)")
+    rp.add_argument("--address", metavar="ADDR", help="an existing Ray cluster")
+    rp.add_argument("--workers", type=_positive_int, metavar="K", help="parallel cells (default: the cores)")
+    rp.add_argument("--quiet", action="store_true", help="no progress bars")
+    rp.set_defaults(func=cmd_reproduce)
 
     up = sub.add_parser("upload", help="upload a plan to the fleet with cflib (all or nothing), optionally fly it",
                         description="Read PLAN.mcap (CRC-checked) and, for every drone in parallel, connect "

@@ -46,7 +46,7 @@ EVAL_KEYS = ("policy", "agents", "c_rep", "max_speed", "control", "seed", "limit
 TRAIN_KEYS = ("seed", "mode", "agents", "steps", "preset", "lr", "gamma", "lam", "kl_coeff", "kl_target", "clip",
               "vf_clip", "vf_coeff", "entropy_coeff", "train_batch", "minibatch", "sgd_iters", "num_envs",
               "target_samples", "obs_scale")
-EVAL_SETTINGS = ("limit_agents", "batch_size")
+EVAL_SETTINGS = ("limit_agents", "limit_replicas", "limit_grid", "batch_size")
 RECORD_VERSION = 1
 
 
@@ -167,7 +167,10 @@ def _run_cell(payload: dict) -> dict:
         metrics = res.metrics()
         if cell.get("limit"):
             from .limit import limit_return
-            metrics["limit"] = limit_return(s, agents=int(payload["settings"].get("limit_agents", 100_000))).to_dict()
+            st = payload["settings"]
+            metrics["limit"] = limit_return(s, agents=int(st.get("limit_agents", 100_000)),
+                                            replicas=int(st.get("limit_replicas", 4)),
+                                            grid=int(st.get("limit_grid", 48))).to_dict()
         out = {"metrics": metrics}
     else:
         import tempfile

@@ -159,3 +159,18 @@ def test_evaluate_limit_in_metrics_and_memory_refusal(tmp_path, capsys):
     assert "GiB" in capsys.readouterr().err
     assert main(["evaluate", str(ROOT / "diagrams/task_allocation.yaml"), "--limit", "--episodes", "1",
                  "--agents", "5", "--quiet", "--out", str(tmp_path / "ta")]) == 2
+
+
+def test_reproduce_smoke(tmp_path):
+    """A reduced reproduce: every figure, two small N, 1 episode per cell."""
+    assert main(["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1",
+                 "--quiet"]) == 0
+    for name in ("curves", "snapshots", "objective_vs_n", "open_loop", "avoidance", "flight"):
+        assert (tmp_path / f"{name}.png").stat().st_size > 1000, name
+        assert len((tmp_path / f"{name}.csv").read_text().splitlines()) >= 2, name
+    rows = list(csv.DictReader(open(tmp_path / "objective_vs_n.csv")))
+    assert {r["task"] for r in rows} == {"aggregation", "formation", "moving_gaussian"}
+    assert all(r["limit_return"] not in ("", "nan") for r in rows)
+    # a rerun resumes: every sweep cell is already there
+    assert main(["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1", "--quiet",
+                 "--only", "open_loop"]) == 0
