@@ -71,7 +71,8 @@ def _sweep(out: Path, name: str, scenario: Path, grid: dict, episodes: int, ctx:
                     progress=ctx["progress"])
     if rep.failures:
         raise ConfigError(f"sweep {name}", list(rep.failures.values())[0], "cells that run")
-    return list(csv.DictReader(open(rep.results_csv)))
+    with open(rep.results_csv, newline="") as f:
+        return list(csv.DictReader(f))
 
 
 def _num(v):
