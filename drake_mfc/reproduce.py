@@ -214,6 +214,7 @@ def fig_avoidance(out: Path, ctx: dict) -> str:
                {"max_speed": [None, 0.5], "c_rep": c_reps, "agents": [10, 50, 100, 300]}, ctx["episodes"], ctx)
     fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
     rows = []
+    colour = {c: f"C{i}" for i, c in enumerate(c_reps)}        # one colour per c_rep in both panels
     for col, v in enumerate(("", "0.5")):
         for c in c_reps:
             ckey = "" if c is None else f"{c}"
@@ -226,8 +227,8 @@ def fig_avoidance(out: Path, ctx: dict) -> str:
             dm = [_num(x["min_distance_min"]) for x in sub]
             st = [x["stable"] for x in sub]
             lab = "no avoidance" if c is None else f"c_rep {c:g}" + ("" if all(s == "True" for s in st) else " (unstable)")
-            axes[0, col].errorbar(n, m, yerr=ci, fmt="o-", ms=3, capsize=2, label=lab)
-            axes[1, col].plot(n, dm, "o-", ms=3, label=lab)
+            axes[0, col].errorbar(n, m, yerr=ci, fmt="o-", ms=3, capsize=2, label=lab, color=colour[c])
+            axes[1, col].plot(n, dm, "o-", ms=3, label=lab, color=colour[c])
             rows += [[v or "none", "off" if c is None else c, a, b, e, d, s] for a, b, e, d, s in zip(n, m, ci, dm, st)]
         axes[0, col].set_title(f"aggregation, shipped policy, speed limit {v or 'none'}", fontsize=9)
         axes[1, col].set_xlabel("N")
