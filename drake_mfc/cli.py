@@ -470,7 +470,6 @@ def cmd_upload(args) -> int:
 
 
 def cmd_emulate(args) -> int:
-    import json
     import time as _time
 
     from .flight.config import Fleet

@@ -24,7 +24,6 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
 from .errors import ConfigError
 from .scenario import Scenario

@@ -98,14 +98,10 @@ def parallel_env(task: str = "formation", agents: int = 10, scenario: Scenario |
     if unknown:
         raise TypeError(f"parallel_env: unknown option(s) {', '.join(unknown)}; allowed: agents, scenario, "
                         + ", ".join(SCENARIO_OPTIONS))
-    if isinstance(scenario, Scenario):
-        s = scenario
-    elif scenario is not None:
-        s = Scenario.load(scenario)
-    else:
-        s = Scenario(task=task, name=task)
+    from .gym_env import _scenario
+
     steps = scenario_options.pop("steps", None)
-    s = s.with_options(agents=agents, **{k: v for k, v in scenario_options.items() if v is not None})
+    s = _scenario(task, scenario, agents=agents, **scenario_options)
     if steps is not None:
         s = s.replace(steps=int(steps))
     return SwarmParallelEnv(s)

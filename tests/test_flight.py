@@ -1,6 +1,5 @@
 """Flight: Poly4D fit and checks, plans, MCAP round trip, emulator and upload."""
 import dataclasses
-import math
 import struct
 import time
 from pathlib import Path

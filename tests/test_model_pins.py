@@ -1,7 +1,6 @@
 """Tests that would catch a wrong model: each checks a formula against an
 independent hand computation, on the fast (numba) path and the torch reference
 path where both exist."""
-import math
 import tracemalloc
 
 import numpy as np
