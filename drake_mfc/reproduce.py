@@ -8,9 +8,9 @@ Figures (``--only`` picks some):
   task and the MARL runs, against the final MFC return (from the committed
   training logs in ``benchmarks/results/curves``);
 - ``snapshots``: formation, shipped policy, N = 100, t = 0, 5, 10, 50;
-- ``objective_vs_n``: J_N of the shipped MFC policies for N = 2 .. 1000 with 95%
-  intervals and the mean-field limit as a line (aggregation, formation, moving
-  Gaussian);
+- ``objective_vs_n``: J_N of the shipped MFC policies for N = 2 .. 1000 and of
+  MARL trained at N = 2 .. 50, with 95% intervals and the mean-field limit as a
+  line (aggregation, formation, moving Gaussian);
 - ``open_loop``: closed loop against decentralised open loop against N
   (aggregation, formation);
 - ``avoidance``: objective and minimal inter-agent distance against N for
@@ -19,8 +19,9 @@ Figures (``--only`` picks some):
 - ``flight``: the moving-Gaussian flight scenario, 10 agents, open loop with
   avoidance and the arena's speed limit: return and minimal distance.
 
-Not yet here: MARL evaluated against N (the MARL policies of the curve runs are
-not committed; training them is a sweep of ``kind: train`` cells).
+MARL in ``objective_vs_n`` is trained by the sweep engine itself (``kind:
+train`` cells, parameter sharing, N = 2 .. 50, 50,000 steps each by default,
+200,000 with ``--full``), then evaluated at its training N.
 """
 from __future__ import annotations
 
@@ -42,6 +43,28 @@ REPO = PACKAGE_DIR.parent
 DIAGRAMS = REPO / "diagrams"
 FIGURES = ("curves", "snapshots", "objective_vs_n", "open_loop", "avoidance", "flight")
 NS = [2, 5, 10, 20, 50, 100, 300, 1000]
+MARL_NS = [2, 5, 10, 20, 50]
+#: MARL training budget per N: default / --full (the curve runs' 200k) / --quick
+MARL_STEPS = {"default": 50_000, "full": 200_000, "quick": 400}
+
+
+def _marl_points(out: Path, task: str, ctx: dict) -> list[tuple[int, float, float]]:
+    """MARL (parameter sharing) trained at each N of MARL_NS (training cells), then
+    evaluated at that N on the same episodes as MFC: [(N, mean, ci95)]."""
+    budget = MARL_STEPS["quick" if ctx.get("quick") else "full" if ctx.get("full") else "default"]
+    settings = {"steps": budget, "mode": "marl"}
+    if ctx.get("quick"):
+        settings.update(train_batch=100, num_envs=4, minibatch=100, sgd_iters=1)
+    trained = _sweep(out, f"marl_train_{task}", DIAGRAMS / f"{task}.yaml", {"agents": MARL_NS}, 1, ctx,
+                     kind="train", settings=settings)
+    pts = []
+    for row in trained:
+        n = int(row["agents"])
+        pol = out / "sweeps" / f"marl_train_{task}" / row["policy"]
+        ev = _sweep(out, f"marl_eval_{task}_N{n}", DIAGRAMS / f"{task}.yaml",
+                    {"policy": [str(pol)], "agents": [n]}, ctx["episodes"], ctx)[0]
+        pts.append((n, _num(ev["return_mean"]), _num(ev["return_ci95"])))
+    return pts
 
 
 def _csv(path: Path, header: list[str], rows: list[list]) -> None:
@@ -53,7 +76,8 @@ def _csv(path: Path, header: list[str], rows: list[list]) -> None:
         f.write(buf.getvalue())
 
 
-def _sweep(out: Path, name: str, scenario: Path, grid: dict, episodes: int, ctx: dict) -> list[dict]:
+def _sweep(out: Path, name: str, scenario: Path, grid: dict, episodes: int, ctx: dict,
+           kind: str = "evaluate", settings: dict | None = None) -> list[dict]:
     """Run (or resume) one sweep; its rows of results.csv."""
     from .sweep import SweepSpec, run_sweep
 
@@ -61,9 +85,12 @@ def _sweep(out: Path, name: str, scenario: Path, grid: dict, episodes: int, ctx:
     d.mkdir(parents=True, exist_ok=True)
     if ctx.get("quick") and "agents" in grid:
         grid = {**grid, "agents": [a for a in grid["agents"] if a <= 20][:2] or [10]}
-    doc = {"scenario": str(scenario), "grid": grid, "episodes": episodes, "seed": 0,
-           "settings": ({"limit_agents": 2000, "limit_replicas": 2, "limit_grid": 12} if ctx.get("quick")
-                        else {"limit_agents": 100_000})}
+    if settings is None:
+        settings = ({"limit_agents": 2000, "limit_replicas": 2, "limit_grid": 12} if ctx.get("quick")
+                    else {"limit_agents": 100_000})
+    doc = {"scenario": str(scenario), "grid": grid, "episodes": episodes, "seed": 0, "settings": settings}
+    if kind != "evaluate":
+        doc["kind"] = kind
     with atomic_open(d / "sweep.yaml", "w") as f:
         yaml.safe_dump(doc, f, sort_keys=False)
     spec = SweepSpec.load(d / "sweep.yaml")
@@ -158,6 +185,11 @@ def fig_objective_vs_n(out: Path, ctx: dict) -> str:
         m = np.array([_num(x["return_mean"]) for x in r])
         ci = np.array([_num(x["return_ci95"]) for x in r])
         ax.errorbar(n, m, yerr=ci, fmt="o-", ms=3, capsize=2, label=f"MFC (shipped), {ctx['episodes']} episodes")
+        marl = _marl_points(out, task, ctx)
+        budget = MARL_STEPS["quick" if ctx.get("quick") else "full" if ctx.get("full") else "default"]
+        ax.errorbar([p[0] for p in marl], [p[1] for p in marl], yerr=[p[2] for p in marl], fmt="s-", ms=3,
+                    capsize=2, label=f"MARL trained at N ({budget:,} steps)")
+        rows += [[task, "marl", a, b, c, "", ""] for a, b, c in marl]
         lr, le = _num(lim["limit_return"]), _num(lim["limit_error"])
         ax.axhline(lr, color="k", ls="--", lw=1, label=f"mean-field limit {lr:.2f} +- {le:.2f}")
         ax.axhspan(lr - le, lr + le, color="k", alpha=0.08)
@@ -167,13 +199,13 @@ def fig_objective_vs_n(out: Path, ctx: dict) -> str:
         ax.set_title(task, fontsize=10)
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-        rows += [[task, int(a), float(b), float(c), lr, le] for a, b, c in zip(n, m, ci)]
+        rows += [[task, "mfc", int(a), float(b), float(c), lr, le] for a, b, c in zip(n, m, ci)]
         notes.append(f"{task}: J_1000 {m[-1]:.2f} vs limit {lr:.2f}")
     fig.tight_layout()
     write_figure(out / "objective_vs_n.png", fig)
     plt.close(fig)
-    _csv(out / "objective_vs_n.csv", ["task", "agents", "return_mean", "return_ci95", "limit_return", "limit_error"],
-         rows)
+    _csv(out / "objective_vs_n.csv", ["task", "controller", "agents", "return_mean", "return_ci95", "limit_return",
+                                       "limit_error"], rows)
     return "; ".join(notes)
 
 
@@ -286,7 +318,7 @@ def reproduce(out: str | Path, full: bool = False, episodes: int | None = None, 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ctx = {"episodes": episodes or (100 if full else 10), "backend": backend, "workers": workers, "address": address,
-           "progress": progress, "quick": quick}
+           "progress": progress, "quick": quick, "full": full}
     done = {}
     for n in names:
         t0 = time.perf_counter()

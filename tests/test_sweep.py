@@ -169,7 +169,8 @@ def test_reproduce_smoke(tmp_path):
         assert len((tmp_path / f"{name}.csv").read_text().splitlines()) >= 2, name
     rows = list(csv.DictReader(open(tmp_path / "objective_vs_n.csv")))
     assert {r["task"] for r in rows} == {"aggregation", "formation", "moving_gaussian"}
-    assert all(r["limit_return"] not in ("", "nan") for r in rows)
+    assert all(r["limit_return"] not in ("", "nan") for r in rows if r["controller"] == "mfc")
+    assert {r["controller"] for r in rows} == {"mfc", "marl"}
     # a rerun resumes: every sweep cell is already there
     assert main(["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1", "--quiet",
                  "--only", "open_loop"]) == 0
