@@ -16,32 +16,10 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-import torch
 
-from drake_mfc.env import SwarmEnv
-from drake_mfc.evaluate import resolve_controller
-from drake_mfc.scenario import Scenario
+from drake_mfc.learn.ppo import training_reward_pairs
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def pairs(task: str, swarms: int, states: int, samples: int) -> tuple[np.ndarray, np.ndarray]:
-    s = Scenario(task=task, agents=300, name=task)
-    fast = s.replace(task_params=dict(s.to_dict()["task_params"], target_samples=samples))
-    ex, ap = [], []
-    for pol in ("oracle", "random"):
-        env = SwarmEnv(s)
-        ctl = resolve_controller(pol, env)
-        env.reset(list(range(swarms)))
-        ctl.reset(env)
-        for t in range(3 * states):
-            a = ctl.act(env)
-            if t % 3 == 0:
-                z = torch.zeros_like(env.positions)
-                ex.append(s.task_obj.step(env.positions, z, t, env.seeds, {}, s.space).reward)
-                ap.append(fast.task_obj.step(env.positions, z, t, env.seeds, {}, s.space).reward)
-            env.step(a, need_reward=False)
-    return torch.cat(ex).numpy(), torch.cat(ap).numpy()
 
 
 def main() -> None:
@@ -55,7 +33,7 @@ def main() -> None:
              f"--samples {a.samples}` ({a.swarms} swarms x {a.states} states x 2 controllers per task)", "",
              "| task | mean error | mean absolute error | correlation | exact reward range |", "|---|---|---|---|---|"]
     for task in ("formation", "moving_gaussian"):
-        ex, apx = pairs(task, a.swarms, a.states, a.samples)
+        ex, apx = training_reward_pairs(task, a.swarms, a.states, a.samples)
         d = apx - ex
         lines.append(f"| {task} | {d.mean():+.3f} | {np.abs(d).mean():.3f} | {np.corrcoef(ex, apx)[0, 1]:.4f} | "
                      f"{ex.min():.2f} .. {ex.max():.2f} |")

@@ -234,19 +234,16 @@ def substep(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
 
 
 def fly_epoch(positions: torch.Tensor, targets: torch.Tensor, av: Avoidance,
-              space: Space, want_min: bool = True, stats: StepStats | None = None,
-              trace: list | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+              space: Space, want_min: bool = True, stats: StepStats | None = None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
     """All substeps of one epoch. Returns positions ``[B, N, D]`` and the minimal
     inter-agent distance ``[B]`` seen at the start of any substep (+inf where not
-    ``want_min`` and the kernel skipped it). ``stats`` collects the step lengths;
-    ``trace``, when given, receives the positions after every substep."""
+    ``want_min`` and the kernel skipped it). ``stats`` collects the step lengths."""
     x = positions
     dmin2 = torch.full((x.shape[0],), math.inf, dtype=torch.float64, device=x.device)
     for _ in range(av.substeps):
         x, d2 = substep(x, targets, av, space, want_min, stats)
         dmin2 = torch.minimum(dmin2, d2.to(dmin2.device))
-        if trace is not None:
-            trace.append(x.clone())
     return x, torch.sqrt(dmin2)
 
 

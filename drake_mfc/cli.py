@@ -307,7 +307,7 @@ _PPO_OPTIONS = [
 def cmd_train(args) -> int:
     from .learn import PPOConfig, train
     from .learn.config import preset_settings
-    from .learn.run import existing_run, read_progress, resume_settings
+    from .learn.run import read_progress, resume_settings
     from .scenario import Scenario
 
     out = Path(args.out)
@@ -337,10 +337,6 @@ def cmd_train(args) -> int:
         kw.update({field: getattr(args, field) for _, field, _, _ in _PPO_OPTIONS if getattr(args, field) is not None})
         cfg = PPOConfig(mode=args.mode or "mfc", steps=args.steps if args.steps is not None else 1_000_000,
                         seed=args.seed if args.seed is not None else 0, **kw)
-        cfg.check_for(s)
-        if existing_run(out) and not args.overwrite:
-            raise DrakeMfcError(f"--out {out} already holds a training run ({', '.join(existing_run(out))}); "
-                                "continue it with --resume, replace it with --overwrite, or give another --out")
         if not args.quiet:
             shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_settings(preset, s.task).items()))
             print(f"train {s.name or s.task}: preset {preset}" + (f" ({shown})" if shown else " (Table I)")
@@ -365,13 +361,7 @@ def _check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
         raise DrakeMfcError(f"{option} {path}: give a file ending in {' or '.join(suffixes)}")
     if path.is_dir():
         raise DrakeMfcError(f"{option} {path}: is a folder; give a file name")
-    parent = path.parent if str(path.parent) else Path(".")
-    probe = parent
-    while not probe.exists():
-        probe = probe.parent
-    import os
-    if not os.access(probe, os.W_OK):
-        raise DrakeMfcError(f"{option} {path}: {probe} is not writable")
+    _check_out_dir(path.parent)
 
 
 def cmd_plan(args) -> int:

@@ -45,12 +45,11 @@ def targets(positions: torch.Tensor, moves: torch.Tensor, seeds: torch.Tensor, t
 
 def epoch(positions: torch.Tensor, moves: torch.Tensor, seeds: torch.Tensor, t, space: Space,
           noise_std: tuple[float, ...] = (), avoidance: Avoidance | None = None,
-          want_min: bool = True, stats: StepStats | None = None,
-          trace: list | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+          want_min: bool = True, stats: StepStats | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
     """Positions at t+1 ``[B, N, D]`` and, with avoidance, the minimal distance ``[B]``
     seen during the flight (else None; +inf where ``want_min`` is off). ``stats``
-    and ``trace`` go to :func:`~drake_mfc.avoidance.fly_epoch`."""
+    goes to :func:`~drake_mfc.avoidance.fly_epoch`."""
     xhat = targets(positions, moves, seeds, t, space, noise_std)
     if avoidance is None:
         return xhat, None
-    return fly_epoch(positions, xhat, avoidance, space, want_min, stats, trace)
+    return fly_epoch(positions, xhat, avoidance, space, want_min, stats)

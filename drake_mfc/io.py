@@ -12,6 +12,8 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from .errors import ConfigError
+
 
 @contextmanager
 def atomic_open(path: str | Path, mode: str = "wb") -> Iterator[Any]:
@@ -68,3 +70,30 @@ def write_figure(path: str | Path, fig) -> None:
     path = Path(path)
     with atomic_open(path, "wb") as f:
         fig.savefig(f, format=path.suffix.lstrip(".") or "png", dpi=110, bbox_inches="tight")
+
+
+def load_yaml(path: str | Path, what: str) -> Any:
+    """A YAML file's data; a missing or unparsable file raises :class:`ConfigError`
+    naming ``what`` (scenario, sweep, fleet, arena) and the path."""
+    import yaml
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(what, str(p), f"the path of an existing {what} YAML file")
+    try:
+        return yaml.safe_load(p.read_text())
+    except yaml.YAMLError as e:
+        raise ConfigError(what, str(p), f"valid YAML ({e})") from None
+
+
+def write_csv(path: str | Path, header: list[str], rows) -> None:
+    """A CSV file with a header row, written atomically."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    w.writerows(rows)
+    with atomic_open(path, "w") as f:
+        f.write(buf.getvalue())

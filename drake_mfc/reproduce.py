@@ -26,7 +26,6 @@ train`` cells, parameter sharing, N = 2 .. 50, 50,000 steps each by default,
 from __future__ import annotations
 
 import csv
-import io
 import re
 import time
 from collections import defaultdict
@@ -36,7 +35,7 @@ import numpy as np
 import yaml
 
 from .errors import ConfigError
-from .io import atomic_open, write_figure
+from .io import atomic_open, write_csv, write_figure
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 REPO = PACKAGE_DIR.parent
@@ -65,15 +64,6 @@ def _marl_points(out: Path, task: str, ctx: dict) -> list[tuple[int, float, floa
                     {"policy": [str(pol)], "agents": [n]}, ctx["episodes"], ctx)[0]
         pts.append((n, _num(ev["return_mean"]), _num(ev["return_ci95"])))
     return pts
-
-
-def _csv(path: Path, header: list[str], rows: list[list]) -> None:
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(header)
-    w.writerows(rows)
-    with atomic_open(path, "w") as f:
-        f.write(buf.getvalue())
 
 
 def _sweep(out: Path, name: str, scenario: Path, grid: dict, episodes: int, ctx: dict,
@@ -149,7 +139,7 @@ def fig_curves(out: Path, ctx: dict) -> str:
     fig.tight_layout()
     write_figure(out / "curves.png", fig)
     plt.close(fig)
-    _csv(out / "curves.csv", ["task", "run", "seeds", "steps", "mean_return", "std_return"], rows)
+    write_csv(out / "curves.csv", ["task", "run", "seeds", "steps", "mean_return", "std_return"], rows)
     return f"{len(rows)} points from {sum(len(list((logs / t).glob('*.csv'))) for t in tasks)} logs"
 
 
@@ -167,7 +157,7 @@ def fig_snapshots(out: Path, ctx: dict) -> str:
     write_figure(out / "snapshots.png", fig)
     plt.close(fig)
     rows = [[t, i, float(pos[t, i, 0]), float(pos[t, i, 1])] for t in (0, 5, 10, 50) for i in range(pos.shape[1])]
-    _csv(out / "snapshots.csv", ["t", "agent", "x", "y"], rows)
+    write_csv(out / "snapshots.csv", ["t", "agent", "x", "y"], rows)
     return f"return {res.returns[0]:.3f}"
 
 
@@ -204,7 +194,7 @@ def fig_objective_vs_n(out: Path, ctx: dict) -> str:
     fig.tight_layout()
     write_figure(out / "objective_vs_n.png", fig)
     plt.close(fig)
-    _csv(out / "objective_vs_n.csv", ["task", "controller", "agents", "return_mean", "return_ci95", "limit_return",
+    write_csv(out / "objective_vs_n.csv", ["task", "controller", "agents", "return_mean", "return_ci95", "limit_return",
                                        "limit_error"], rows)
     return "; ".join(notes)
 
@@ -234,7 +224,7 @@ def fig_open_loop(out: Path, ctx: dict) -> str:
     fig.tight_layout()
     write_figure(out / "open_loop.png", fig)
     plt.close(fig)
-    _csv(out / "open_loop.csv", ["task", "control", "agents", "return_mean", "return_ci95"], rows)
+    write_csv(out / "open_loop.csv", ["task", "control", "agents", "return_mean", "return_ci95"], rows)
     return f"{len(rows)} cells"
 
 
@@ -273,7 +263,7 @@ def fig_avoidance(out: Path, ctx: dict) -> str:
     fig.tight_layout()
     write_figure(out / "avoidance.png", fig)
     plt.close(fig)
-    _csv(out / "avoidance.csv", ["max_speed", "c_rep", "agents", "return_mean", "return_ci95", "min_distance_min",
+    write_csv(out / "avoidance.csv", ["max_speed", "c_rep", "agents", "return_mean", "return_ci95", "min_distance_min",
                                  "stable"], rows)
     return f"{len(rows)} cells"
 
@@ -295,7 +285,7 @@ def fig_flight(out: Path, ctx: dict) -> str:
                                           f"{s.avoidance.c_rep:g}, speed limit {s.avoidance.max_speed:g}")
     write_figure(out / "flight.png", fig)
     plt.close(fig)
-    _csv(out / "flight.csv", ["episodes", "return_mean", "return_ci95", "min_distance_min", "min_distance_mean",
+    write_csv(out / "flight.csv", ["episodes", "return_mean", "return_ci95", "min_distance_min", "min_distance_mean",
                               "stable"],
          [[m["episodes"], m["return"]["mean"], m["return"]["ci95"], m["min_distance"]["min"],
            m["min_distance"]["mean"], m["avoidance"]["stable"]]])

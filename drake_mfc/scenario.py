@@ -34,7 +34,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
 
 from .avoidance import Avoidance
 from .errors import ConfigError
@@ -189,14 +188,9 @@ class Scenario:
     @classmethod
     def load(cls, path: str | Path) -> "Scenario":
         """Read and validate a scenario YAML file."""
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError("scenario", str(p), "the path of an existing scenario YAML file")
-        try:
-            data = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as e:
-            raise ConfigError("scenario", str(p), f"valid YAML ({e})") from None
-        return cls.from_dict(data, name=p.stem)
+        from .io import load_yaml
+
+        return cls.from_dict(load_yaml(path, "scenario"), name=Path(path).stem)
 
 
 def _int(name: str, v, low: int):

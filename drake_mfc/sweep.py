@@ -24,9 +24,7 @@ cluster needs no shared disk.
 """
 from __future__ import annotations
 
-import csv
 import hashlib
-import io
 import itertools
 import json
 import os
@@ -34,10 +32,9 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
 
 from .errors import ConfigError, DrakeMfcError
-from .io import atomic_open, write_json
+from .io import atomic_open, load_yaml, write_csv, write_json
 
 KINDS = ("evaluate", "train")
 EVAL_KEYS = ("policy", "agents", "c_rep", "max_speed", "control", "seed", "limit")
@@ -103,12 +100,7 @@ class SweepSpec:
     @classmethod
     def load(cls, path: str | Path) -> "SweepSpec":
         p = Path(path)
-        if not p.is_file():
-            raise ConfigError("sweep", str(p), "the path of an existing sweep YAML file")
-        try:
-            d = yaml.safe_load(p.read_text())
-        except yaml.YAMLError as e:
-            raise ConfigError("sweep", str(p), f"valid YAML ({e})") from None
+        d = load_yaml(p, "sweep")
         if not isinstance(d, dict):
             raise ConfigError("sweep", type(d).__name__, "a mapping with scenario and grid")
         known = {"scenario", "grid", "kind", "episodes", "seed", "settings"}
@@ -294,7 +286,8 @@ def ray_init(address: str | None, workers: int):
     should set them first)."""
     os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    _init_worker()                    # workers of a local Ray inherit these (one thread per cell)
+    # (no NUMBA_NUM_THREADS here: changing it in this process after numba started its
+    # threads is an error; run_cell pins every cell to one thread itself)
     try:
         import ray
     except ImportError:
@@ -330,25 +323,22 @@ def write_results(spec: SweepSpec, out: Path) -> Path:
                  "cell_id"]
     else:
         extra = ["final_return", "steps", "policy", "wall_s", "cell_id"]
-    buf = io.StringIO()
-    w = csv.writer(buf)
-    w.writerow(keys + extra)
+    rows = []
     for c in spec.cells():
         cid = spec.cell_id(c)
         rec = _read_record(out / "cells" / f"{cid}.json", c)
         vals = ["" if c[k] is None else c[k] for k in keys]
         if rec is None:
-            w.writerow(vals + [""] * (len(extra) - 1) + [cid])
+            rows.append(vals + [""] * (len(extra) - 1) + [cid])
             continue
         if spec.kind == "evaluate":
             m = rec["metrics"]
             lim = m.get("limit") or {}
-            w.writerow(vals + [m["return"]["mean"], m["return"]["ci95"], m["min_distance"]["min"],
+            rows.append(vals + [m["return"]["mean"], m["return"]["ci95"], m["min_distance"]["min"],
                                m.get("avoidance", {}).get("stable"), lim.get("return", ""), lim.get("error_estimate", ""),
                                round(rec["wall_s"], 3), cid])
         else:
-            w.writerow(vals + [rec["final_return"], rec["steps"], rec.get("policy", ""), round(rec["wall_s"], 3), cid])
+            rows.append(vals + [rec["final_return"], rec["steps"], rec.get("policy", ""), round(rec["wall_s"], 3), cid])
     path = out / "results.csv"
-    with atomic_open(path, "w") as f:
-        f.write(buf.getvalue())
+    write_csv(path, keys + extra, rows)
     return path

@@ -282,25 +282,10 @@ def test_training_reward_approximation_tracks_exact_w1():
     Measured on 8 swarms x 10 states x 2 controllers (README): formation mean
     error -0.049, correlation 0.993; moving Gaussian -0.018, 0.9996."""
     import numpy as np
-    from drake_mfc.scenario import Scenario
+    from drake_mfc.learn.ppo import training_reward_pairs
 
     for task in ("formation", "moving_gaussian"):
-        s = Scenario(task=task, agents=300, name=task)
-        fast = s.replace(task_params=dict(s.to_dict()["task_params"], target_samples=50))
-        ex, ap = [], []
-        for pol in ("oracle", "random"):
-            env = SwarmEnv(s)
-            ctl = resolve_controller(pol, env)
-            env.reset([0, 1, 2])
-            ctl.reset(env)
-            for t in range(12):
-                a = ctl.act(env)
-                if t % 3 == 0:
-                    z = torch.zeros_like(env.positions)
-                    ex.append(s.task_obj.step(env.positions, z, t, env.seeds, {}, s.space).reward)
-                    ap.append(fast.task_obj.step(env.positions, z, t, env.seeds, {}, s.space).reward)
-                env.step(a, need_reward=False)
-        ex, ap = torch.cat(ex).numpy(), torch.cat(ap).numpy()
+        ex, ap = training_reward_pairs(task, swarms=3, states=4, samples=50)
         assert np.corrcoef(ex, ap)[0, 1] > 0.98, task
         assert np.abs(ap - ex).mean() < 0.1, task
         assert ex.max() - ex.min() > 0.5          # the states span good and bad swarms

@@ -22,23 +22,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from ..errors import ConfigError
+from ..io import load_yaml
 
 #: Crazyflie trajectory memory (bytes) and the size of one Poly4D piece
 TRAJECTORY_MEMORY = 4096
 PIECE_BYTES = 132
-
-
-def _load_yaml(path: str | Path, what: str) -> Any:
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(what, str(p), f"the path of an existing {what} YAML file")
-    try:
-        return yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise ConfigError(what, str(p), f"valid YAML ({e})") from None
 
 
 def _number(name: str, v, ok=lambda v: True, allowed="a finite number"):
@@ -124,7 +114,7 @@ class Fleet:
 
     @classmethod
     def load(cls, path: str | Path) -> "Fleet":
-        return cls.from_dict(_load_yaml(path, "fleet"), str(path))
+        return cls.from_dict(load_yaml(path, "fleet"), str(path))
 
 
 # -- arena -------------------------------------------------------------------
@@ -255,4 +245,4 @@ class Arena:
 
     @classmethod
     def load(cls, path: str | Path) -> "Arena":
-        return cls.from_dict(_load_yaml(path, "arena"), str(path))
+        return cls.from_dict(load_yaml(path, "arena"), str(path))

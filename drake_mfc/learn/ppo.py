@@ -52,6 +52,40 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, next_values: torch.Tensor, 
     return adv, adv + values
 
 
+def training_scenario(scenario: Scenario, target_samples: int | None) -> Scenario:
+    """The scenario training steps: with ``target_samples`` the formation /
+    moving-Gaussian reward uses that many target samples (evaluation keeps the
+    scenario's); other tasks are unchanged."""
+    tp = scenario.to_dict()["task_params"]
+    if target_samples is None or "target_samples" not in tp:
+        return scenario
+    return scenario.replace(task_params=dict(tp, target_samples=target_samples))
+
+
+def training_reward_pairs(task: str, swarms: int, states: int, samples: int):
+    """(exact, training) rewards ``[2 * swarms * states]`` along oracle and random
+    rollouts (N = 300, every third epoch): the exact W1 against the scenario's
+    300 target samples and the training reward against ``samples``."""
+    from ..evaluate import resolve_controller
+
+    s = Scenario(task=task, agents=300, name=task)
+    fast = training_scenario(s, samples)
+    ex, ap = [], []
+    for pol in ("oracle", "random"):
+        env = SwarmEnv(s)
+        ctl = resolve_controller(pol, env)
+        env.reset(list(range(swarms)))
+        ctl.reset(env)
+        for t in range(3 * states):
+            a = ctl.act(env)
+            if t % 3 == 0:
+                z = torch.zeros_like(env.positions)
+                ex.append(s.task_obj.step(env.positions, z, t, env.seeds, {}, s.space).reward)
+                ap.append(fast.task_obj.step(env.positions, z, t, env.seeds, {}, s.space).reward)
+            env.step(a, need_reward=False)
+    return torch.cat(ex).numpy(), torch.cat(ap).numpy()
+
+
 def standardize(x: torch.Tensor) -> torch.Tensor:
     """RLlib's per-batch standardisation: ``(x - mean) / max(1e-4, std)`` (population std)."""
     return (x - x.mean()) / max(1e-4, float(x.std(unbiased=False)))
@@ -116,10 +150,7 @@ class Trainer:
 
     def __init__(self, scenario: Scenario, config: PPOConfig):
         self.config = config
-        train_scn = scenario
-        if config.target_samples is not None and "target_samples" in scenario.to_dict()["task_params"]:
-            tp = dict(scenario.to_dict()["task_params"], target_samples=config.target_samples)
-            train_scn = scenario.replace(task_params=tp)
+        train_scn = training_scenario(scenario, config.target_samples)
         self.scenario = scenario
         self.env = SwarmEnv(train_scn)
         self.view = MFCView(self.env) if config.mode == "mfc" else MARLView(self.env)
