@@ -300,6 +300,11 @@ _PPO_OPTIONS = [
     ("--train-target-samples", "target_samples", _positive_int,
      "formation / moving Gaussian: target samples of the training reward (evaluation keeps the scenario's)"),
     ("--obs-scale", "obs_scale", _positive_float, "constant factor on observations inside the networks"),
+    ("--init", "init", str, "warm start: none, or rules (behaviour cloning of the task's rules controller "
+                            "before PPO; MFC only)"),
+    ("--init-episodes", "init_episodes", _positive_int, "--init rules: episodes to clone from (their steps count)"),
+    ("--init-std", "init_std", _positive_float, "--init rules: action standard deviation after cloning"),
+    ("--init-epochs", "init_epochs", _positive_int, "--init rules: passes of the cloning regression"),
     ("--checkpoint-every", "checkpoint_every", _nonneg_int, "train batches between checkpoints (0: only at the end)"),
 ]
 

@@ -4,6 +4,35 @@
   variance, so the moves are exactly 0 and open-loop use works).
 - ``random``: uniformly random raw decision rules, ``a ~ U[-1, 1]^(M*2D)``
   each epoch, from stream CONTROLLER.
+- ``rules``: the action-class reference. A hand-written controller that sees
+  only what an MFC policy sees, the current observation (histogram of the
+  swarm plus the task's extras), and acts only through per-bin Gaussian
+  decision rules, so it runs wherever a policy does, open loop included. It is
+  memoryless like the policy network: every rule is a function of the current
+  observation alone (:meth:`Rules.rules_of`), which is also what behaviour
+  cloning imitates (``drake-mfc train --init rules``). All agents of a bin
+  share one Gaussian, so a bin moves its agents rigidly; a bin is placed at
+  its centre (the observation says nothing finer). Per task, with the gains
+  and variances picked on a measured grid (100 episodes, N = 300;
+  ``benchmarks/policy_scores.py`` prints the scores):
+
+  * aggregation: every bin moves by ``0.25 (c - centre_b)`` (at most u_max),
+    c the centroid of the histogram; a gain below 1 lets the bins close in
+    without overshooting each other (gain 1: 0.89, 0.25: 0.93).
+  * formation: a discrete optimal transport plan from the histogram (masses
+    at bin centres) to a 200-point quantisation of mu*; bin b moves by
+    ``0.3 (T_b - centre_b)``, T_b the barycentre of what it sends, with
+    variance 0.015 per axis (the spread refills each target Gaussian that
+    rigid bins cannot).
+  * moving Gaussian: as formation, towards N(c_{t+1}, variance I) with
+    c_{t+1} read from the phase in the observation, plus the feed-forward
+    ``v = c_{t+1} - c_t``: ``v + 0.2 (T_b - centre_b - v)``, variance 0.005.
+  * task allocation (and its slots variant): every bin moves at full speed
+    towards the nearest active task (the centre of the task's bin from the
+    task histogram, the exact position with slots), variance 0.01: the
+    jitter spreads the agents that arrive over the task's bin instead of
+    leaving them on its edge (variance 1e-6: 0.24, 0.01: 0.41); with no task
+    active every bin stays.
 - ``oracle``: a centralised controller with full information (positions,
   task state, epoch), the reference that learned policies are scored
   against. It acts with per-agent moves, so it has no decision rules and
@@ -40,11 +69,12 @@ import torch
 from . import rng, transport
 from .env import Action, Moves, SwarmEnv
 from .errors import PolicyError
-from .rules import DecisionRules
+from .rules import V_MIN, DecisionRules
 from .space import project_disk
 
 _CONTROLLERS: dict[str, type["Controller"]] = {}
 _ORACLES: dict[str, type["_OraclePart"]] = {}
+_RULES: dict[str, Callable] = {}
 
 
 def register(cls):
@@ -213,3 +243,106 @@ class _MovingGaussian(_OraclePart):
                 p = self.perm[b] = transport.assignment(x[b].numpy(), q.numpy())
             goals.append(q[p])
         return towards(x, torch.stack(goals), self.space.u_max)
+
+
+# -- the action-class reference ---------------------------------------------
+@register
+class Rules(Controller):
+    """Memoryless decision rules from the MFC observation (module docstring)."""
+
+    name = "rules"
+
+    def __init__(self, env):
+        super().__init__(env)
+        if env.space.dim != 2:
+            raise PolicyError("the rules controllers are written for 2-D spaces")
+        self.task = env.task
+        self.rule = _RULES[env.task.name]
+
+    def act(self, env):
+        return self.rules_of(env.observation())
+
+    def rules_of(self, obs: torch.Tensor) -> DecisionRules:
+        """Decision rules for observations ``[B, obs_dim]`` (nothing else is used)."""
+        sp = self.space
+        means, variance = self.rule(self, obs.to(torch.float64))
+        means = sp.project(means)
+        return DecisionRules(means, torch.full_like(means, variance))
+
+
+def rules_for(task: str) -> Callable:
+    def deco(fn):
+        _RULES[task] = fn
+        return fn
+    return deco
+
+
+@rules_for("aggregation")
+def _aggregation_rules(ctl: Rules, obs: torch.Tensor, gain: float = 0.25):
+    sp = ctl.space
+    c = sp.bin_centers(obs.dtype)                                       # [M, 2]
+    centroid = obs[:, :sp.num_bins] @ c                                 # [B, 2]
+    return gain * (centroid[:, None, :] - c[None]), V_MIN
+
+
+def _transport_targets(hist: np.ndarray, centres: np.ndarray, targets: np.ndarray) -> np.ndarray:
+    """Barycentre ``[M, 2]`` of where each occupied bin sends its mass under the
+    exact OT plan from ``hist`` (masses at ``centres``) to uniform ``targets``;
+    empty bins get their own centre."""
+    import ot
+
+    out = centres.copy()
+    nz = hist > 0
+    a = hist[nz] / hist[nz].sum()
+    b = np.full(len(targets), 1.0 / len(targets))
+    plan = ot.emd(a, b, ot.dist(centres[nz], targets, metric="euclidean"))
+    out[nz] = plan @ targets / plan.sum(1, keepdims=True)
+    return out
+
+
+def _transport_rules(ctl: Rules, obs, targets_of, gain: float):
+    sp = ctl.space
+    c = sp.bin_centers(torch.float64).numpy()
+    h = obs[:, :sp.num_bins].numpy()
+    means = np.empty((obs.shape[0], sp.num_bins, 2))
+    for b in range(obs.shape[0]):
+        q, v = targets_of(obs[b])
+        q = np.clip(q, sp.low, sp.high)
+        means[b] = v + gain * (_transport_targets(h[b], c, q) - c - v)
+    return torch.from_numpy(means)
+
+
+RULE_TARGET_POINTS = 200
+
+
+@rules_for("formation")
+def _formation_rules(ctl: Rules, obs, gain: float = 0.3, variance: float = 0.015):
+    t = ctl.task
+    q = mixture_quantisation(RULE_TARGET_POINTS, t.means, t.weights, t.variance)
+    return _transport_rules(ctl, obs, lambda o: (q, np.zeros(2)), gain), variance
+
+
+@rules_for("moving_gaussian")
+def _moving_gaussian_rules(ctl: Rules, obs, gain: float = 0.2, variance: float = 0.005):
+    t, M = ctl.task, ctl.space.num_bins
+    shape = gaussian_quantisation(RULE_TARGET_POINTS, (0.0, 0.0), t.variance)
+    step = 2.0 * math.pi / t.period
+
+    def targets(o):
+        a = math.atan2(float(o[M + 1]), float(o[M]))                    # phase 2 pi t / period
+        now = t.radius * np.array([math.cos(a), math.sin(a)])
+        nxt = t.radius * np.array([math.cos(a + step), math.sin(a + step)])
+        return shape + nxt, nxt - now
+
+    return _transport_rules(ctl, obs, targets, gain), variance
+
+
+@rules_for("task_allocation")
+def _task_allocation_rules(ctl: Rules, obs, variance: float = 0.01):
+    sp, M = ctl.space, ctl.space.num_bins
+    c = sp.bin_centers(obs.dtype)                                       # [M, 2]
+    places, active = ctl.task.observed_tasks(obs[:, M:], sp)           # [B, K, 2], [B, K]
+    d = torch.cdist(c.expand(obs.shape[0], M, 2), places).masked_fill(~active[:, None, :], math.inf)
+    nearest = d.argmin(2)                                               # [B, M]
+    goal = torch.gather(places, 1, nearest[..., None].expand(-1, -1, 2))
+    return (goal - c[None]) * active.any(1)[:, None, None], variance

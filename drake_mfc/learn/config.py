@@ -12,6 +12,9 @@ from typing import Any
 from ..errors import ConfigError
 
 MODES = ("mfc", "marl")
+#: warm starts: ``none`` (RLlib's initialisation) or ``rules`` (behaviour cloning
+#: of the task's ``rules`` controller, then PPO; MFC only)
+INITS = ("none", "rules")
 
 #: ``paper``: Table I exactly (the dataclass defaults). ``shipped``: the settings
 #: that trained the shipped policies (scripts/shipped_args.sh), per task; the
@@ -69,18 +72,34 @@ class PPOConfig:
     #: constant factor on the observation inside both networks (1: the paper's
     #: raw histogram fractions; the bin count M makes a uniform histogram all ones)
     obs_scale: float = 1.0
+    #: ``rules``: before PPO, clone the task's ``rules`` controller (the policy
+    #: mean regresses on its raw decision rules, the value net on the discounted
+    #: returns of the same episodes); ``none``: start from RLlib's initialisation
+    init: str = "none"
+    #: episodes of the rules controller (plus ``init_std`` exploration) behaviour
+    #: cloning learns from; their steps count in ``steps``
+    init_episodes: int = 200
+    #: the policy's action standard deviation after cloning (PPO then adapts it)
+    init_std: float = 0.1
+    #: passes of the cloning regression over its data
+    init_epochs: int = 30
     #: write DIR/checkpoint.safetensors every this many train batches (0: never)
     checkpoint_every: int = 10
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise ConfigError("mode", self.mode, ", ".join(MODES))
+        if self.init not in INITS:
+            raise ConfigError("init", self.init, ", ".join(INITS))
+        if self.init != "none" and self.mode != "mfc":
+            raise ConfigError("init", self.init, "none in MARL mode (the rules controller emits per-bin rules)")
         for name, low in (("steps", 1), ("seed", 0), ("train_batch", 1), ("minibatch", 1),
-                          ("sgd_iters", 1), ("num_envs", 1), ("checkpoint_every", 0)):
+                          ("sgd_iters", 1), ("num_envs", 1), ("checkpoint_every", 0),
+                          ("init_episodes", 1), ("init_epochs", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ConfigError(name, v, f"an integer >= {low}")
-        for name in ("lr", "clip", "vf_clip", "obs_scale"):
+        for name in ("lr", "clip", "vf_clip", "obs_scale", "init_std"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 < v < float("inf"):
                 raise ConfigError(name, v, "a finite number > 0")

@@ -259,6 +259,95 @@ class Trainer:
                           float(np.mean(finished)) if finished else math.nan, s["kl"], self.kl_coeff,
                           s["entropy"], s["value_loss"], s["policy_loss"], steps / wall, wall)
 
+    # -- behaviour cloning warm start -------------------------------------
+    def behaviour_clone(self, minibatch: int = 256, lr: float = 1e-3) -> BatchStats:
+        """``config.init == "rules"``: clone the task's rules controller before PPO.
+
+        ``init_episodes`` episodes (in rounds of ``num_envs`` swarms, seeds of
+        the run's episode counter, steps counted in ``self.steps``) are run with
+        the rules' raw vector plus N(0, init_std^2) exploration, so the data
+        covers the states PPO will visit around the rules. Labels are the rules
+        of every visited observation (clipped to [-1, 1]); the policy mean is
+        fitted by MSE, the value net to the discounted returns-to-go of those
+        episodes, ``init_epochs`` passes of Adam (``lr``). The log standard
+        deviation output is then set to log(init_std) (its weights zeroed).
+        """
+        import time
+
+        from ..controllers import make_controller
+        from ..rules import DecisionRules
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        ctl = make_controller("rules", self.env)
+        obs_l, lab_l, ret_l, returns = [], [], [], []
+        done_eps = 0
+        while done_eps < cfg.init_episodes:
+            o = self._new_episodes()
+            ctl.reset(self.env)
+            ep_obs, ep_lab, ep_rew = [], [], []
+            done = False
+            while not done:
+                lab = self._clone_labels(ctl.rules_of(o))
+                a = lab + cfg.init_std * torch.randn(lab.shape, generator=self.gen, dtype=torch.float64)
+                ep_obs.append(o.to(DTYPE)); ep_lab.append(lab.to(DTYPE))
+                o, r, done, _ = self.view.step(a)
+                ep_rew.append(r)
+            rew = torch.stack(ep_rew)                                        # [T, B]
+            g = torch.zeros_like(rew[0])
+            rtg = torch.empty_like(rew)
+            for t in range(rew.shape[0] - 1, -1, -1):
+                g = rew[t] + cfg.gamma * g
+                rtg[t] = g
+            obs_l += ep_obs; lab_l += ep_lab; ret_l.append(rtg.to(DTYPE))
+            returns += rew.sum(0).tolist()
+            done_eps += self.env.batch_size
+            self.episodes_done += self.env.batch_size
+            self.steps += rew.numel()
+        self.obs = None                    # PPO starts on fresh episodes
+        X, Y, R = torch.cat(obs_l), torch.cat(lab_l), torch.cat(ret_l).reshape(-1)
+        A = self.view.act_dim
+        opt = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()), lr=lr)
+        n = X.shape[0]
+        pol_loss = val_loss = 0.0
+        for _ in range(cfg.init_epochs):
+            perm = torch.randperm(n, generator=self.gen)
+            pol_loss = val_loss = 0.0
+            for start in range(0, n, minibatch):
+                idx = perm[start:start + minibatch]
+                mean, _ = self.policy(X[idx])
+                lp = ((mean - Y[idx]) ** 2).mean()
+                lv = ((self.value(X[idx]) - R[idx]) ** 2).mean()
+                opt.zero_grad(set_to_none=True)
+                (lp + lv).backward()
+                opt.step()
+                pol_loss += float(lp.detach()) * len(idx) / n
+                val_loss += float(lv.detach()) * len(idx) / n
+        with torch.no_grad():
+            last = self.policy.net[-1]
+            last.weight[A:].zero_()
+            last.bias[A:].fill_(math.log(cfg.init_std))
+        wall = time.perf_counter() - t0
+        self.bc_losses = {"policy_mse": pol_loss, "value_mse": val_loss, "samples": n}
+        return BatchStats(0, self.steps, self.episodes_done, float(np.mean(returns)), 0.0, self.kl_coeff,
+                          float(entropy(torch.full((A,), math.log(cfg.init_std)))), val_loss, pol_loss,
+                          n / wall, wall)
+
+    def _clone_labels(self, rules) -> torch.Tensor:
+        """Raw labels ``[B, M*2D]`` of rules: their raw vector clipped to [-1, 1],
+        with a variance at the floor V_MIN labelled -1.25 rather than -1: the map
+        clips at -1, so a small regression error keeps it on the floor instead of
+        adding a variance 0.125 * error (0.0013 for an error of 0.01 would add
+        moves of 0.035 to every agent)."""
+        from ..rules import V_MIN
+
+        sp = self.env.space
+        B, M, D = rules.means.shape
+        raw = torch.clamp(rules.to_raw(sp), -1.0, 1.0).reshape(B, M, 2 * D)
+        floor = rules.variances <= V_MIN * (1 + 1e-9)
+        raw[..., D:] = torch.where(floor, torch.full_like(rules.variances, -1.25), raw[..., D:])
+        return raw.reshape(B, -1)
+
     # -- checkpoints ------------------------------------------------------
     def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict]:
         """Everything needed to continue exactly: weights, Adam, generator, the

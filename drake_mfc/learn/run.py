@@ -12,6 +12,7 @@ import csv
 import io
 import json
 import math
+import sys
 from pathlib import Path
 
 import yaml
@@ -151,7 +152,27 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                desc=f"train {scenario.name or scenario.task}", disable=None if progress else True,
                mininterval=1.0, dynamic_ncols=True)
     last = None
+
+    def write_all():
+        _write_csv(out / "progress.csv", rows)
+        save_policy(out / "policy.safetensors", trainer.policy, {**header, "steps": trainer.steps})
+        _save_checkpoint(ckpt, trainer)
+        fig = curve_figure(rows, title)
+        write_figure(out / "curve.png", fig)
+        import matplotlib.pyplot as plt
+        plt.close(fig)
+
     try:
+        if config.init == "rules" and not resume:
+            s0 = trainer.behaviour_clone()
+            rows.append(dict(s0.__dict__))
+            bar.update(min(s0.steps, config.steps))
+            l = trainer.bc_losses
+            bar.write(f"behaviour cloning of the rules controller: {l['samples']} samples from "
+                      f"{s0.episodes} episodes (mean return {s0.mean_return:.2f}), policy MSE "
+                      f"{l['policy_mse']:.2e}, value MSE {l['value_mse']:.3g}", file=sys.stderr)
+            if trainer.steps >= config.steps:
+                write_all()
         while trainer.steps < config.steps:
             s: BatchStats = trainer.train_batch()
             row = dict(s.__dict__)
@@ -162,13 +183,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
             bar.set_postfix_str(f"return {last:.2f}" if last is not None else "return -", refresh=False)
             done = trainer.steps >= config.steps
             if done or (config.checkpoint_every and s.iteration % config.checkpoint_every == 0):
-                _write_csv(out / "progress.csv", rows)
-                save_policy(out / "policy.safetensors", trainer.policy, {**header, "steps": trainer.steps})
-                _save_checkpoint(ckpt, trainer)
-                fig = curve_figure(rows, title)
-                write_figure(out / "curve.png", fig)
-                import matplotlib.pyplot as plt
-                plt.close(fig)
+                write_all()
     finally:
         bar.close()
     return trainer

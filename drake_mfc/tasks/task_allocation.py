@@ -11,7 +11,11 @@ An active task l is processed by::
 epoch **[choice]**: reward from x_t and the tasks active at t, then arrivals
 (so an episode starts with no task). The observation adds a histogram of the
 active task locations weighted by remaining length and divided by
-``max_tasks * length`` **[choice]**.
+``max_tasks * length`` **[choice]**. With ``observe_slots`` (the
+``task_allocation_slots`` scenario, beyond the paper) it also adds the K task
+slots, slot-major: ``(x, y, remaining length / length, active flag)`` each, in
+slot order (zeros for a free slot), as a lab that knows where its tasks are
+would observe them.
 
 State: ``tasks [B, K, 4]`` = (x, y, remaining length, active flag), K = max_tasks;
 arrivals fill the lowest free slots. Arrival k of epoch t is placed at
@@ -41,15 +45,35 @@ class TaskAllocation(Task):
     max_tasks: int = 5
     length: float = 10.0
     radius: float = 0.5
+    #: add the task slots (position, remaining / length, active) to the observation
+    observe_slots: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.observe_slots, bool):
+            raise ConfigError("task_params.observe_slots", self.observe_slots, "true or false")
         positive_number(self.name, "rate", self.rate, allow_zero=True)
         positive_int(self.name, "max_tasks", self.max_tasks)
         positive_number(self.name, "length", self.length)
         positive_number(self.name, "radius", self.radius)
 
     def extra_dim(self, space):
-        return space.num_bins
+        return space.num_bins + (4 * self.max_tasks if self.observe_slots else 0)
+
+    def extras_bounds(self, space):
+        if not self.observe_slots:
+            return (0.0, 1.0)
+        return (min(0.0, *space.low), max(1.0, *space.high))
+
+    def observed_tasks(self, extras: torch.Tensor, space) -> tuple[torch.Tensor, torch.Tensor]:
+        """What the observation extras ``[B, extra_dim]`` tell of the tasks:
+        places ``[B, P, 2]`` and an active mask ``[B, P]``. From the histogram
+        (P = M) a task is known only by its bin, placed at the bin's centre; with
+        slots (P = K) by its exact position."""
+        B, M = extras.shape[0], space.num_bins
+        if self.observe_slots:
+            slots = extras[:, M:].reshape(B, self.max_tasks, 4)
+            return slots[..., :2], slots[..., 3] > 0.5
+        return space.bin_centers(extras.dtype).expand(B, M, 2), extras[:, :M] > 0
 
     def reset(self, seeds, space, dtype=torch.float64):
         if space.dim != 2:
@@ -59,7 +83,11 @@ class TaskAllocation(Task):
     def extras(self, state, t, space, batch, dtype=torch.float64):
         tasks = state["tasks"]
         w = tasks[..., 2] * tasks[..., 3] / (self.max_tasks * self.length)
-        return space.histogram(tasks[..., :2], weights=w, normalise=False).to(dtype)
+        hist = space.histogram(tasks[..., :2], weights=w, normalise=False).to(dtype)
+        if not self.observe_slots:
+            return hist
+        slots = torch.cat((tasks[..., :2], tasks[..., 2:3] / self.length, tasks[..., 3:4]), dim=-1)
+        return torch.cat((hist, slots.reshape(slots.shape[0], -1).to(dtype)), dim=1)
 
     def processing(self, positions: torch.Tensor, tasks: torch.Tensor) -> torch.Tensor:
         """``dL [B, K]`` for every slot (active or not) from ``positions [B, N, 2]``."""

@@ -1,0 +1,176 @@
+"""The ``rules`` controller (the action-class reference), the task-slot
+observation, behaviour cloning and the shipped policies."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from drake_mfc.controllers import make_controller
+from drake_mfc.env import SwarmEnv
+from drake_mfc.evaluate import evaluate
+from drake_mfc.rules import V_MIN, V_SCALE, DecisionRules
+from drake_mfc.scenario import Scenario
+
+SCENARIOS = ("aggregation", "formation", "moving_gaussian", "task_allocation", "task_allocation_slots")
+
+
+def _valid(rules: DecisionRules, env: SwarmEnv) -> None:
+    sp = env.space
+    assert isinstance(rules, DecisionRules)
+    assert rules.means.shape == rules.variances.shape == (env.batch_size, sp.num_bins, sp.dim)
+    assert torch.isfinite(rules.means).all() and torch.isfinite(rules.variances).all()
+    assert (torch.linalg.vector_norm(rules.means, dim=-1) <= sp.u_max * (1 + 1e-12)).all()
+    assert (rules.variances >= V_MIN).all() and (rules.variances <= 2 * V_SCALE).all()
+    # inside the policy's action class: the raw vector of a policy gives exactly these rules
+    back = DecisionRules.from_raw(rules.to_raw(sp), sp)
+    assert torch.allclose(back.means, rules.means, atol=1e-12)
+    assert torch.allclose(back.variances, rules.variances, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_rules_emit_valid_decision_rules_from_the_observation_only(name):
+    s = Scenario.load(f"diagrams/{name}.yaml").replace(agents=60)
+    env = SwarmEnv(s)
+    ctl = make_controller("rules", env)
+    assert ctl.has_decision_rules
+    env.reset([3, 4])
+    ctl.reset(env)
+    for t in range(12):
+        r = ctl.act(env)
+        _valid(r, env)
+        if t == 6:
+            # agents moved inside their own bins (same histogram, same task state):
+            # the rules cannot change, they see only the observation
+            before = env.observation().clone()
+            keep = env.positions.clone()
+            sp = env.space
+            w = torch.tensor(sp.widths, dtype=keep.dtype)
+            lo = torch.tensor(sp.low, dtype=keep.dtype)
+            cell = torch.floor((keep - lo) / w).clamp(0, sp.bins - 1)
+            env.set_state(env.seeds, env.t, lo + (cell + 0.5) * w, env.task_state)
+            assert torch.equal(env.observation(), before)
+            r2 = ctl.act(env)
+            assert torch.equal(r2.means, r.means) and torch.equal(r2.variances, r.variances)
+            env.set_state(env.seeds, env.t, keep, env.task_state)
+        env.step(r, need_reward=False)
+
+
+@pytest.mark.parametrize("name", ("aggregation", "formation", "moving_gaussian"))
+def test_rules_run_open_loop_like_a_policy(name):
+    s = Scenario.load(f"diagrams/{name}.yaml").replace(agents=50, open_loop_agents=500, steps=8, policy="rules")
+    res = evaluate(s.with_options(open_loop=True), episodes=2, progress=False)
+    assert np.isfinite(res.returns).all()
+    closed = evaluate(s, episodes=2, progress=False)
+    assert np.isfinite(closed.returns).all()
+
+
+def test_rules_beat_zero_and_stay_below_the_oracle():
+    """Short check of the reference itself (measured scores at N = 300, 100
+    episodes: RESULTS.md)."""
+    for name in ("aggregation", "task_allocation"):
+        s = Scenario.load(f"diagrams/{name}.yaml").replace(agents=100, steps=40 if name == "task_allocation" else None)
+        j = {p: evaluate(s.replace(policy=p), episodes=4, progress=False).returns.mean()
+             for p in ("zero", "rules", "oracle")}
+        assert j["zero"] < j["rules"] < j["oracle"] + 1e-9, (name, j)
+
+
+def test_slots_observation_layout_and_values():
+    s = Scenario.load("diagrams/task_allocation_slots.yaml")
+    plain = Scenario.load("diagrams/task_allocation.yaml")
+    env, env0 = SwarmEnv(s.replace(agents=4)), SwarmEnv(plain.replace(agents=4))
+    sp = s.space
+    assert env.obs_dim == sp.num_bins * 2 + 5 * 4 == 92 and env0.obs_dim == 72
+    tasks = torch.zeros((1, 5, 4), dtype=torch.float64)
+    tasks[0, 0] = torch.tensor([1.5, -0.5, 10.0, 1.0])        # new task
+    tasks[0, 2] = torch.tensor([-1.9, 1.9, 2.5, 1.0])         # a quarter left
+    x = torch.tensor([[[0.1, 0.1], [0.2, 0.2], [-1.0, -1.0], [1.9, 1.9]]], dtype=torch.float64)
+    for e in (env, env0):
+        e.set_state([0], 5, x, {"tasks": tasks.clone()})
+    o, o0 = env.observation()[0], env0.observation()[0]
+    M = sp.num_bins
+    assert torch.equal(o[:2 * M], o0)                          # histograms first, as in the paper's task
+    assert math.isclose(float(o[:M].sum()), 1.0)
+    hist = o[M:2 * M]
+    assert math.isclose(float(hist[sp.bin_index(tasks[0, 0, :2]).item()]), 10.0 / 50.0)
+    assert math.isclose(float(hist[sp.bin_index(tasks[0, 2, :2]).item()]), 2.5 / 50.0)
+    slots = o[2 * M:].reshape(5, 4)
+    assert torch.equal(slots[0], torch.tensor([1.5, -0.5, 1.0, 1.0], dtype=torch.float64))
+    assert torch.equal(slots[2], torch.tensor([-1.9, 1.9, 0.25, 1.0], dtype=torch.float64))
+    assert torch.equal(slots[1], torch.zeros(4, dtype=torch.float64))
+    assert torch.equal(slots[3:], torch.zeros((2, 4), dtype=torch.float64))
+    # what the rules controller reads back from each observation
+    places, active = s.task_obj.observed_tasks(o[None, M:], sp)
+    assert active[0].tolist() == [True, False, True, False, False]
+    assert torch.equal(places[0, 0], tasks[0, 0, :2]) and torch.equal(places[0, 2], tasks[0, 2, :2])
+    places0, active0 = plain.task_obj.observed_tasks(o0[None, M:], sp)
+    assert active0[0].sum() == 2
+    centres = sp.bin_centers(torch.float64)
+    assert torch.equal(places0[0, active0[0]], centres[(hist > 0)])
+
+
+def test_slots_option_is_validated_and_gym_bounds_cover_positions():
+    from drake_mfc.errors import ConfigError
+    from drake_mfc.gym_env import MFCEnv
+
+    with pytest.raises(ConfigError, match="observe_slots"):
+        Scenario.from_dict({"task": "task_allocation", "task_params": {"observe_slots": "yes"}})
+    g = MFCEnv(scenario="diagrams/task_allocation_slots.yaml", agents=20)
+    assert g.observation_space.shape == (92,)
+    assert g.observation_space.low.min() <= -2.0 and g.observation_space.high.max() >= 2.0
+    obs, _ = g.reset(seed=0)
+    assert g.observation_space.contains(obs)
+
+
+def test_behaviour_cloning_reproduces_the_rules(tmp_path):
+    """--init rules: the cloned policy's decision rules are close to the rules
+    controller's on fresh states, the variance floor stays on the floor, and the
+    cloning steps count in the run's steps."""
+    from drake_mfc.learn import PPOConfig, train
+    from drake_mfc.learn.policy import load_policy
+    from drake_mfc.learn.run import read_progress
+
+    s = Scenario.load("diagrams/aggregation.yaml").replace(agents=50, steps=20)
+    cfg = PPOConfig(lr=3e-4, steps=8000, train_batch=1000, minibatch=250, init="rules", init_episodes=400,
+                    num_envs=20, checkpoint_every=0)
+    train(s, cfg, tmp_path / "run", progress=False)
+    rows = read_progress(tmp_path / "run" / "progress.csv")
+    assert rows[0]["iteration"] == 0 and rows[0]["steps"] == 400 * 20
+    assert len(rows) == 1                            # the cloning covered every step
+    env = SwarmEnv(s)
+    pol = load_policy(tmp_path / "run" / "policy.safetensors").controller(env)
+    ref = make_controller("rules", env)
+    env.reset([11, 12, 13])
+    err = []
+    for _ in range(10):
+        a, b = pol.act(env), ref.act(env)
+        h = env.histogram()                        # the error where the agents are
+        err.append(float((h[..., None] * (a.means - b.means).abs()).sum(1).max()))
+        assert torch.equal(a.variances, torch.full_like(a.variances, V_MIN))
+        env.step(b, need_reward=False)
+    assert max(err) < 0.02, err                    # u_max is 0.2
+
+
+def test_init_rules_is_refused_in_marl():
+    from drake_mfc.errors import ConfigError
+    from drake_mfc.learn import PPOConfig
+
+    with pytest.raises(ConfigError, match="init"):
+        PPOConfig(mode="marl", init="rules")
+    with pytest.raises(ConfigError, match="init"):
+        PPOConfig(init="clone")
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_shipped_policies_load_and_beat_zero(name):
+    import drake_mfc
+
+    s = Scenario.load(f"diagrams/{name}.yaml").replace(agents=100)
+    s = s.replace(steps=min(s.horizon, 40))
+    pol = drake_mfc.load_policy(f"policies/{name}")
+    assert "checkpoint" not in " ".join(p.name for p in pol.path.parent.iterdir())
+    j = {p: evaluate(s.replace(policy=p), episodes=3, progress=False).returns.mean()
+         for p in ("zero", str(pol.path))}
+    assert j[str(pol.path)] > j["zero"], j
