@@ -47,7 +47,8 @@ def main() -> None:
         if a.only and not any(o in name for o in a.only):
             continue
         s = Scenario.load(ROOT / "diagrams" / f"{task}.yaml")
-        kw = {**preset_settings("shipped", task), **changes}
+        # the ablations were measured from RLlib's initialisation (before --init rules)
+        kw = {**{k: v for k, v in preset_settings("shipped", task).items() if not k.startswith("init")}, **changes}
         cfg = PPOConfig(steps=steps, checkpoint_every=0, **kw)
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()

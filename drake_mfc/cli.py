@@ -305,6 +305,8 @@ _PPO_OPTIONS = [
     ("--init-episodes", "init_episodes", _positive_int, "--init rules: episodes to clone from (their steps count)"),
     ("--init-std", "init_std", _positive_float, "--init rules: action standard deviation after cloning"),
     ("--init-epochs", "init_epochs", _positive_int, "--init rules: passes of the cloning regression"),
+    ("--init-rounds", "init_rounds", _nonneg_int, "--init rules: DAgger rounds (episodes acting with the cloned "
+                                                   "policy, labelled by the rules, then a refit)"),
     ("--checkpoint-every", "checkpoint_every", _nonneg_int, "train batches between checkpoints (0: only at the end)"),
 ]
 
@@ -338,12 +340,12 @@ def cmd_train(args) -> int:
     else:
         s = Scenario.load(args.scenario).with_options(agents=args.agents)
         preset = args.preset or "shipped"
-        kw = preset_settings(preset, s.task)
+        kw = preset_settings(preset, s.task, args.mode or "mfc")
         kw.update({field: getattr(args, field) for _, field, _, _ in _PPO_OPTIONS if getattr(args, field) is not None})
         cfg = PPOConfig(mode=args.mode or "mfc", steps=args.steps if args.steps is not None else 1_000_000,
                         seed=args.seed if args.seed is not None else 0, **kw)
         if not args.quiet:
-            shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_settings(preset, s.task).items()))
+            shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_settings(preset, s.task, args.mode or "mfc").items()))
             print(f"train {s.name or s.task}: preset {preset}" + (f" ({shown})" if shown else " (Table I)")
                   + f", {cfg.steps} steps, batch {cfg.train_batch}, lr {cfg.lr:g}", file=sys.stderr)
     t = train(s, cfg, out, resume=args.resume, progress=not args.quiet, command=command, overwrite=args.overwrite)

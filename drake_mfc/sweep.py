@@ -171,7 +171,7 @@ def _run_cell(payload: dict) -> dict:
 
         opts = {**payload["settings"], **cell}
         s = scn.with_options(agents=int(opts.pop("agents"))) if "agents" in opts else scn
-        kw = preset_settings(opts.pop("preset", "shipped"), s.task)
+        kw = preset_settings(opts.pop("preset", "shipped"), s.task, opts.get("mode", "mfc"))
         kw.update(opts)
         kw.setdefault("seed", payload["seed"])
         kw["checkpoint_every"] = 0

@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/shipped_args.sh
 tasks=("$@")
-[ ${#tasks[@]} -eq 0 ] && tasks=(aggregation task_allocation formation moving_gaussian)
+[ ${#tasks[@]} -eq 0 ] && tasks=(aggregation task_allocation task_allocation_slots formation moving_gaussian)
 for t in "${tasks[@]}"; do
   out="drake_mfc/policies/$t"
   resume=""

@@ -257,13 +257,14 @@ def test_train_refuses_what_it_would_change_silently(tmp_path):
 def test_presets():
     from drake_mfc.learn.config import preset_settings
     assert preset_settings("paper", "aggregation") == {} and PPOConfig().lr == 5e-5       # Table I
-    assert preset_settings("shipped", "aggregation") == {"lr": 3e-4}
-    assert preset_settings("shipped", "formation") == {"lr": 3e-4, "target_samples": 50}
+    assert preset_settings("shipped", "aggregation") == {"lr": 3e-4, "init": "rules"}
+    assert preset_settings("shipped", "aggregation", "marl") == {"lr": 3e-4}
+    assert preset_settings("shipped", "formation") == {"lr": 3e-4, "target_samples": 50, "init": "rules"}
     assert preset_settings("shipped", "task_allocation") == {"lr": 3e-4, "lam": 0.95}
     import re
     shipped = (Path(__file__).resolve().parents[1] / "scripts/shipped_args.sh").read_text()
     assert re.search(r"task_allocation\)\s+echo \"--lr 3e-4 --lambda 0.95", shipped)
-    assert re.search(r"formation\)\s+echo \"--lr 3e-4 --steps \d+ --train-target-samples 50", shipped)
+    assert re.search(r"formation\)\s+echo \"--init rules --lr 3e-4 --steps \d+ --train-target-samples 50", shipped)
 
 
 @pytest.mark.slow

@@ -21,17 +21,20 @@ INITS = ("none", "rules")
 #: default of ``drake-mfc train`` (Table I's learning rate learns nothing in
 #: 400k steps here).
 PRESETS = ("shipped", "paper")
-_SHIPPED = {"aggregation": {"lr": 3e-4}, "task_allocation": {"lr": 3e-4, "lam": 0.95},
-            "formation": {"lr": 3e-4, "target_samples": 50}, "moving_gaussian": {"lr": 3e-4, "target_samples": 50}}
+_SHIPPED = {"aggregation": {"lr": 3e-4, "init": "rules"},
+            "task_allocation": {"lr": 3e-4, "lam": 0.95},
+            "formation": {"lr": 3e-4, "target_samples": 50, "init": "rules"},
+            "moving_gaussian": {"lr": 3e-4, "target_samples": 50, "init": "rules"}}
 
 
-def preset_settings(name: str, task: str) -> dict:
+def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
     """The PPO fields a preset sets for a task (explicit options override them)."""
     if name not in PRESETS:
         raise ConfigError("preset", name, ", ".join(PRESETS))
     if name == "paper":
         return {}
-    return dict(_SHIPPED.get(task, {"lr": 3e-4}))
+    out = dict(_SHIPPED.get(task, {"lr": 3e-4}))
+    return out if mode == "mfc" else {k: v for k, v in out.items() if not k.startswith("init")}
 
 
 @dataclass(frozen=True)
@@ -83,6 +86,9 @@ class PPOConfig:
     init_std: float = 0.1
     #: passes of the cloning regression over its data
     init_epochs: int = 30
+    #: DAgger rounds after the first fit: ``init_episodes`` more episodes acting
+    #: with the cloned policy (plus exploration), labelled by the rules, then a refit
+    init_rounds: int = 0
     #: write DIR/checkpoint.safetensors every this many train batches (0: never)
     checkpoint_every: int = 10
 
@@ -95,7 +101,7 @@ class PPOConfig:
             raise ConfigError("init", self.init, "none in MARL mode (the rules controller emits per-bin rules)")
         for name, low in (("steps", 1), ("seed", 0), ("train_batch", 1), ("minibatch", 1),
                           ("sgd_iters", 1), ("num_envs", 1), ("checkpoint_every", 0),
-                          ("init_episodes", 1), ("init_epochs", 1)):
+                          ("init_episodes", 1), ("init_epochs", 1), ("init_rounds", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ConfigError(name, v, f"an integer >= {low}")

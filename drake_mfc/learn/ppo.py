@@ -263,72 +263,82 @@ class Trainer:
     def behaviour_clone(self, minibatch: int = 256, lr: float = 1e-3) -> BatchStats:
         """``config.init == "rules"``: clone the task's rules controller before PPO.
 
-        ``init_episodes`` episodes (in rounds of ``num_envs`` swarms, seeds of
-        the run's episode counter, steps counted in ``self.steps``) are run with
-        the rules' raw vector plus N(0, init_std^2) exploration, so the data
-        covers the states PPO will visit around the rules. Labels are the rules
-        of every visited observation (clipped to [-1, 1]); the policy mean is
-        fitted by MSE, the value net to the discounted returns-to-go of those
-        episodes, ``init_epochs`` passes of Adam (``lr``). The log standard
-        deviation output is then set to log(init_std) (its weights zeroed).
+        Round 0 runs ``init_episodes`` episodes (in batches of ``num_envs``
+        swarms, seeds of the run's episode counter, steps counted in
+        ``self.steps``) acting with the rules' raw vector plus N(0, init_std^2)
+        exploration; each further round of ``init_rounds`` (DAgger) runs as many
+        episodes acting with the current policy's mean plus the same
+        exploration, so the data covers the states the cloned policy itself
+        reaches. Labels are always the rules of the visited observation
+        (:meth:`_clone_labels`). After every round the policy mean is fitted by
+        MSE on all the data so far and the value net to the discounted
+        returns-to-go of the episodes, ``init_epochs`` passes of Adam (``lr``).
+        The log standard deviation output is then set to log(init_std).
         """
         import time
 
         from ..controllers import make_controller
-        from ..rules import DecisionRules
 
         cfg = self.config
         t0 = time.perf_counter()
         ctl = make_controller("rules", self.env)
-        obs_l, lab_l, ret_l, returns = [], [], [], []
-        done_eps = 0
-        while done_eps < cfg.init_episodes:
-            o = self._new_episodes()
-            ctl.reset(self.env)
-            ep_obs, ep_lab, ep_rew = [], [], []
-            done = False
-            while not done:
-                lab = self._clone_labels(ctl.rules_of(o))
-                a = lab + cfg.init_std * torch.randn(lab.shape, generator=self.gen, dtype=torch.float64)
-                ep_obs.append(o.to(DTYPE)); ep_lab.append(lab.to(DTYPE))
-                o, r, done, _ = self.view.step(a)
-                ep_rew.append(r)
-            rew = torch.stack(ep_rew)                                        # [T, B]
-            g = torch.zeros_like(rew[0])
-            rtg = torch.empty_like(rew)
-            for t in range(rew.shape[0] - 1, -1, -1):
-                g = rew[t] + cfg.gamma * g
-                rtg[t] = g
-            obs_l += ep_obs; lab_l += ep_lab; ret_l.append(rtg.to(DTYPE))
-            returns += rew.sum(0).tolist()
-            done_eps += self.env.batch_size
-            self.episodes_done += self.env.batch_size
-            self.steps += rew.numel()
-        self.obs = None                    # PPO starts on fresh episodes
-        X, Y, R = torch.cat(obs_l), torch.cat(lab_l), torch.cat(ret_l).reshape(-1)
         A = self.view.act_dim
+        obs_l, lab_l, ret_l, returns = [], [], [], []
         opt = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()), lr=lr)
-        n = X.shape[0]
         pol_loss = val_loss = 0.0
-        for _ in range(cfg.init_epochs):
-            perm = torch.randperm(n, generator=self.gen)
-            pol_loss = val_loss = 0.0
-            for start in range(0, n, minibatch):
-                idx = perm[start:start + minibatch]
-                mean, _ = self.policy(X[idx])
-                lp = ((mean - Y[idx]) ** 2).mean()
-                lv = ((self.value(X[idx]) - R[idx]) ** 2).mean()
-                opt.zero_grad(set_to_none=True)
-                (lp + lv).backward()
-                opt.step()
-                pol_loss += float(lp.detach()) * len(idx) / n
-                val_loss += float(lv.detach()) * len(idx) / n
+        for rnd in range(cfg.init_rounds + 1):
+            done_eps = 0
+            returns = []
+            while done_eps < cfg.init_episodes:
+                o = self._new_episodes()
+                ctl.reset(self.env)
+                ep_rew = []
+                done = False
+                while not done:
+                    lab = self._clone_labels(ctl.rules_of(o))
+                    if rnd == 0:
+                        act = lab
+                    else:
+                        with torch.no_grad():
+                            act = self.policy(o.to(DTYPE))[0].to(torch.float64)
+                    a = act + cfg.init_std * torch.randn(lab.shape, generator=self.gen, dtype=torch.float64)
+                    obs_l.append(o.to(DTYPE)); lab_l.append(lab.to(DTYPE))
+                    o, r, done, _ = self.view.step(a)
+                    ep_rew.append(r)
+                rew = torch.stack(ep_rew)                                    # [T, B]
+                g = torch.zeros_like(rew[0])
+                rtg = torch.empty_like(rew)
+                for t in range(rew.shape[0] - 1, -1, -1):
+                    g = rew[t] + cfg.gamma * g
+                    rtg[t] = g
+                ret_l.append(rtg.to(DTYPE))
+                returns += rew.sum(0).tolist()
+                done_eps += self.env.batch_size
+                self.episodes_done += self.env.batch_size
+                self.steps += rew.numel()
+            X, Y, R = torch.cat(obs_l), torch.cat(lab_l), torch.cat(ret_l).reshape(-1)
+            n = X.shape[0]
+            for _ in range(cfg.init_epochs):
+                perm = torch.randperm(n, generator=self.gen)
+                pol_loss = val_loss = 0.0
+                for start in range(0, n, minibatch):
+                    idx = perm[start:start + minibatch]
+                    mean, _ = self.policy(X[idx])
+                    lp = ((mean - Y[idx]) ** 2).mean()
+                    lv = ((self.value(X[idx]) - R[idx]) ** 2).mean()
+                    opt.zero_grad(set_to_none=True)
+                    (lp + lv).backward()
+                    opt.step()
+                    pol_loss += float(lp.detach()) * len(idx) / n
+                    val_loss += float(lv.detach()) * len(idx) / n
+        self.obs = None                    # PPO starts on fresh episodes
         with torch.no_grad():
             last = self.policy.net[-1]
             last.weight[A:].zero_()
             last.bias[A:].fill_(math.log(cfg.init_std))
         wall = time.perf_counter() - t0
         self.bc_losses = {"policy_mse": pol_loss, "value_mse": val_loss, "samples": n}
+        # the mean return of the last round's episodes (rules in round 0, then the cloned policy)
         return BatchStats(0, self.steps, self.episodes_done, float(np.mean(returns)), 0.0, self.kl_coeff,
                           float(entropy(torch.full((A,), math.log(cfg.init_std)))), val_loss, pol_loss,
                           n / wall, wall)

@@ -169,7 +169,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
             bar.update(min(s0.steps, config.steps))
             l = trainer.bc_losses
             bar.write(f"behaviour cloning of the rules controller: {l['samples']} samples from "
-                      f"{s0.episodes} episodes (mean return {s0.mean_return:.2f}), policy MSE "
+                      f"{s0.episodes} episodes (last round's mean return {s0.mean_return:.2f}), policy MSE "
                       f"{l['policy_mse']:.2e}, value MSE {l['value_mse']:.3g}", file=sys.stderr)
             if trainer.steps >= config.steps:
                 write_all()

@@ -1,17 +1,17 @@
-command: drake-mfc train diagrams/aggregation.yaml --mode mfc --seed 0 --lr 3e-4 --checkpoint-every
-  25 --steps 3000000 --out drake_mfc/policies/aggregation --quiet
+command: drake-mfc train diagrams/aggregation.yaml --mode mfc --seed 0 --init rules
+  --steps 1000000 --checkpoint-every 10 --out runs/i13/aggregation --quiet
 scenario:
   name: aggregation
   task: aggregation
   agents: 300
   steps: 50
   seed: 0
-  policy: oracle
+  policy: policies/aggregation
   control: closed_loop
   open_loop_agents: 10000
   avoidance:
     enabled: false
-    c_rep: 0.01
+    c_rep: 0.001
     gain: 1.5
     range: 1.0
     substeps: 100
@@ -19,6 +19,8 @@ scenario:
     init_min_distance: 0.1
     max_resample_rounds: 2000
     neighbor_search: auto
+    max_speed: null
+    stable_fraction: 0.5
   noise:
     std:
     - 0.0
@@ -36,7 +38,7 @@ scenario:
     move_cost: 0.3
 ppo:
   mode: mfc
-  steps: 3000000
+  steps: 1000000
   seed: 0
   lr: 0.0003
   gamma: 0.99
@@ -55,4 +57,8 @@ ppo:
   - 256
   num_envs: 20
   target_samples: null
-  checkpoint_every: 25
+  obs_scale: 1.0
+  init: rules
+  init_episodes: 200
+  init_std: 0.1
+  checkpoint_every: 10

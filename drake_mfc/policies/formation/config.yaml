@@ -1,18 +1,21 @@
-command: drake-mfc train diagrams/formation.yaml --mode mfc --seed 0 --lr 3e-4 --checkpoint-every
-  25 --steps 2000000 --train-target-samples 50 --out drake_mfc/policies/formation
-  --quiet
+note: the shipped policy is this run's policy at 60000 steps (behaviour cloning 20000
+  steps + 10 PPO batches; training is deterministic, so --steps 60000 gives the same
+  file); PPO beyond lowered its score (moving Gaussian 0.933 at 60k, 0.915 at 180k;
+  formation 0.938 at 60k, 0.934 at 180k; 20 episodes, seeds 1000..1019)
+command: drake-mfc train diagrams/formation.yaml --mode mfc --seed 0 --init rules
+  --steps 600000 --checkpoint-every 10 --out runs/i13/formation --quiet
 scenario:
   name: formation
   task: formation
   agents: 300
   steps: 100
   seed: 0
-  policy: oracle
+  policy: policies/formation
   control: closed_loop
   open_loop_agents: 10000
   avoidance:
     enabled: false
-    c_rep: 0.01
+    c_rep: 0.001
     gain: 1.5
     range: 1.0
     substeps: 100
@@ -20,6 +23,8 @@ scenario:
     init_min_distance: 0.1
     max_resample_rounds: 2000
     neighbor_search: auto
+    max_speed: null
+    stable_fraction: 0.5
   noise:
     std:
     - 0.0
@@ -46,7 +51,7 @@ scenario:
     variance: 0.05
 ppo:
   mode: mfc
-  steps: 2000000
+  steps: 600000
   seed: 0
   lr: 0.0003
   gamma: 0.99
@@ -65,4 +70,8 @@ ppo:
   - 256
   num_envs: 20
   target_samples: 50
-  checkpoint_every: 25
+  obs_scale: 1.0
+  init: rules
+  init_episodes: 200
+  init_std: 0.1
+  checkpoint_every: 10

@@ -1,18 +1,21 @@
-command: drake-mfc train diagrams/moving_gaussian.yaml --mode mfc --seed 0 --lr 3e-4
-  --steps 3000000 --train-target-samples 50 --checkpoint-every 25 --out drake_mfc/policies/moving_gaussian
-  --resume --quiet
+note: the shipped policy is this run's policy at 60000 steps (behaviour cloning 20000
+  steps + 10 PPO batches; training is deterministic, so --steps 60000 gives the same
+  file); PPO beyond lowered its score (moving Gaussian 0.933 at 60k, 0.915 at 180k;
+  formation 0.938 at 60k, 0.934 at 180k; 20 episodes, seeds 1000..1019)
+command: drake-mfc train diagrams/moving_gaussian.yaml --mode mfc --seed 0 --init
+  rules --steps 600000 --checkpoint-every 10 --out runs/i13/moving_gaussian --quiet
 scenario:
   name: moving_gaussian
   task: moving_gaussian
   agents: 300
   steps: 100
   seed: 0
-  policy: oracle
+  policy: policies/moving_gaussian
   control: closed_loop
   open_loop_agents: 10000
   avoidance:
     enabled: false
-    c_rep: 0.01
+    c_rep: 0.001
     gain: 1.5
     range: 1.0
     substeps: 100
@@ -20,6 +23,8 @@ scenario:
     init_min_distance: 0.1
     max_resample_rounds: 2000
     neighbor_search: auto
+    max_speed: null
+    stable_fraction: 0.5
   noise:
     std:
     - 0.0
@@ -40,7 +45,7 @@ scenario:
     target_samples: 300
 ppo:
   mode: mfc
-  steps: 3000000
+  steps: 600000
   seed: 0
   lr: 0.0003
   gamma: 0.99
@@ -60,4 +65,7 @@ ppo:
   num_envs: 20
   target_samples: 50
   obs_scale: 1.0
-  checkpoint_every: 25
+  init: rules
+  init_episodes: 200
+  init_std: 0.1
+  checkpoint_every: 10
