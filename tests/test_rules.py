@@ -170,7 +170,9 @@ def test_shipped_policies_load_and_beat_zero(name):
     s = Scenario.load(f"diagrams/{name}.yaml").replace(agents=100)
     s = s.replace(steps=min(s.horizon, 40))
     pol = drake_mfc.load_policy(f"policies/{name}")
-    assert "checkpoint" not in " ".join(p.name for p in pol.path.parent.iterdir())
+    from pathlib import Path
+
+    assert not any("checkpoint" in q.name for q in Path(pol.path).parent.iterdir())   # no checkpoint shipped
     j = {p: evaluate(s.replace(policy=p), episodes=3, progress=False).returns.mean()
-         for p in ("zero", str(pol.path))}
-    assert j[str(pol.path)] > j["zero"], j
+         for p in ("zero", pol.path)}
+    assert j[pol.path] > j["zero"], j

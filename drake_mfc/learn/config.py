@@ -139,6 +139,13 @@ class PPOConfig:
             what = f"{self.train_batch} steps x {scenario.agents} agents" if self.mode == "marl" else \
                 f"{self.train_batch} steps"
             raise ConfigError("minibatch", self.minibatch, f"at most the train batch ({samples} samples: {what})")
+        if self.init != "none":
+            clone = (self.init_rounds + 1) * self.init_episodes * scenario.horizon
+            if self.steps < clone:
+                raise ConfigError("steps", self.steps,
+                                  f"at least the behaviour cloning's {clone} steps ((init_rounds + 1) x "
+                                  f"init_episodes x {scenario.horizon} epochs), or --init none, or fewer "
+                                  "--init-episodes")
         if self.target_samples is not None and not hasattr(scenario.task_obj, "target_samples"):
             raise ConfigError("train_target_samples", self.target_samples,
                               f"null for {scenario.task} (only formation and moving_gaussian have target samples)")
