@@ -90,7 +90,7 @@ def test_training_cells(tmp_path):
 kind: train
 grid:
   seed: [0, 1]
-settings: {{steps: 40, train_batch: 20, num_envs: 2, minibatch: 20, sgd_iters: 1, agents: 5}}
+settings: {{steps: 40, init: none, train_batch: 20, num_envs: 2, minibatch: 20, sgd_iters: 1, agents: 5}}
 """
     spec = SweepSpec.load(sweep_file(tmp_path, body))
     rep = run_sweep(spec, tmp_path / "out", workers=1, progress=False)
