@@ -271,6 +271,16 @@ def _unit_float(text: str) -> float:
     return v
 
 
+def _backend_options(p: argparse.ArgumentParser) -> None:
+    """The sweep engine's options, shared by ``sweep`` and ``reproduce``."""
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: processes on this machine (default); ray: Ray tasks (a local Ray on 127.0.0.1, "
+                        "or an existing cluster with --address)")
+    p.add_argument("--address", metavar="ADDR", help="an existing Ray cluster, e.g. 10.0.0.5:6379 or ray://host:10001")
+    p.add_argument("--workers", type=_positive_int, metavar="K", help="parallel cells (default: the cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
 def _widths(text: str) -> tuple[int, ...]:
     try:
         w = tuple(int(x) for x in text.split(","))
@@ -617,13 +627,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "DIR/cells/<id>.json; a rerun skips finished cells and redoes missing or broken "
                                     "ones; DIR/results.csv has one row per cell.")
     sw.add_argument("sweep", metavar="SWEEP.yaml", help="sweep file")
-    sw.add_argument("--backend", choices=("local", "ray"), default="local",
-                    help="local: processes on this machine (default); ray: Ray tasks (a local Ray on 127.0.0.1, "
-                         "or an existing cluster with --address)")
-    sw.add_argument("--address", metavar="ADDR", help="an existing Ray cluster, e.g. 10.0.0.5:6379 or ray://host:10001")
-    sw.add_argument("--workers", type=_positive_int, metavar="K", help="parallel cells (default: the cores)")
+    _backend_options(sw)
     sw.add_argument("--out", metavar="DIR", help="sweep folder (default: runs/sweeps/<sweep file name>)")
-    sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.set_defaults(func=cmd_sweep)
 
     rp = sub.add_parser("reproduce", help="regenerate the paper's figures (PNG + CSV) through the sweep engine",
@@ -638,10 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--only", nargs="+", metavar="FIGURE",
                     help="curves, snapshots, objective_vs_n, open_loop, avoidance, flight (default: all)")
     rp.add_argument("--quick", action="store_true", help="a smoke run: two small N per figure, small limits")
-    rp.add_argument("--backend", choices=("local", "ray"), default="local", help="sweep backend (default: local)")
-    rp.add_argument("--address", metavar="ADDR", help="an existing Ray cluster")
-    rp.add_argument("--workers", type=_positive_int, metavar="K", help="parallel cells (default: the cores)")
-    rp.add_argument("--quiet", action="store_true", help="no progress bars")
+    _backend_options(rp)
     rp.set_defaults(func=cmd_reproduce)
 
     up = sub.add_parser("upload", help="upload a plan to the fleet with cflib (all or nothing), optionally fly it",

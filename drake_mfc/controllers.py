@@ -13,8 +13,8 @@
   cloning imitates (``drake-mfc train --init rules``). All agents of a bin
   share one Gaussian, so a bin moves its agents rigidly; a bin is placed at
   its centre (the observation says nothing finer). Per task, with the gains
-  and variances picked on a measured grid (100 episodes, N = 300;
-  ``benchmarks/policy_scores.py`` prints the scores):
+  and variances picked on a measured grid (20-50 episodes, N = 300; the
+  100-episode scores: ``benchmarks/policy_scores.py``):
 
   * aggregation: every bin moves by ``0.25 (c - centre_b)`` (at most u_max),
     c the centroid of the histogram; a gain below 1 lets the bins close in
@@ -60,6 +60,7 @@
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import Callable
 
@@ -315,17 +316,25 @@ def _transport_rules(ctl: Rules, obs, targets_of, gain: float):
 RULE_TARGET_POINTS = 200
 
 
+@functools.lru_cache(maxsize=16)
+def _target_points(task) -> np.ndarray:
+    """The rules' quantisation of a task's target (formation: mu*; moving
+    Gaussian: its shape at the origin), computed once per task."""
+    if task.name == "formation":
+        return mixture_quantisation(RULE_TARGET_POINTS, task.means, task.weights, task.variance)
+    return gaussian_quantisation(RULE_TARGET_POINTS, (0.0, 0.0), task.variance)
+
+
 @rules_for("formation")
 def _formation_rules(ctl: Rules, obs, gain: float = 0.3, variance: float = 0.015):
-    t = ctl.task
-    q = mixture_quantisation(RULE_TARGET_POINTS, t.means, t.weights, t.variance)
+    q = _target_points(ctl.task)
     return _transport_rules(ctl, obs, lambda o: (q, np.zeros(2)), gain), variance
 
 
 @rules_for("moving_gaussian")
 def _moving_gaussian_rules(ctl: Rules, obs, gain: float = 0.2, variance: float = 0.005):
     t, M = ctl.task, ctl.space.num_bins
-    shape = gaussian_quantisation(RULE_TARGET_POINTS, (0.0, 0.0), t.variance)
+    shape = _target_points(t)
     step = 2.0 * math.pi / t.period
 
     def targets(o):

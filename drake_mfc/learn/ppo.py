@@ -306,12 +306,9 @@ class Trainer:
                     o, r, done, _ = self.view.step(a)
                     ep_rew.append(r)
                 rew = torch.stack(ep_rew)                                    # [T, B]
-                g = torch.zeros_like(rew[0])
-                rtg = torch.empty_like(rew)
-                for t in range(rew.shape[0] - 1, -1, -1):
-                    g = rew[t] + cfg.gamma * g
-                    rtg[t] = g
-                ret_l.append(rtg.to(DTYPE))
+                zero = torch.zeros_like(rew)
+                # discounted returns-to-go: GAE with lambda 1 and zero values
+                ret_l.append(gae(rew, zero, zero, zero.bool(), cfg.gamma, 1.0)[0].to(DTYPE))
                 returns += rew.sum(0).tolist()
                 done_eps += self.env.batch_size
                 self.episodes_done += self.env.batch_size
@@ -337,8 +334,8 @@ class Trainer:
             last.weight[A:].zero_()
             last.bias[A:].fill_(math.log(cfg.init_std))
         wall = time.perf_counter() - t0
-        self.bc_losses = {"policy_mse": pol_loss, "value_mse": val_loss, "samples": n}
-        # the mean return of the last round's episodes (rules in round 0, then the cloned policy)
+        # the mean return of the last round's episodes (rules in round 0, then the cloned policy);
+        # value_loss / policy_loss: the regressions' mean squared errors in their last pass
         return BatchStats(0, self.steps, self.episodes_done, float(np.mean(returns)), 0.0, self.kl_coeff,
                           float(entropy(torch.full((A,), math.log(cfg.init_std)))), val_loss, pol_loss,
                           n / wall, wall)

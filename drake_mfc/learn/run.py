@@ -167,10 +167,9 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
             s0 = trainer.behaviour_clone()
             rows.append(dict(s0.__dict__))
             bar.update(min(s0.steps, config.steps))
-            l = trainer.bc_losses
-            bar.write(f"behaviour cloning of the rules controller: {l['samples']} samples from "
+            bar.write(f"behaviour cloning of the rules controller: {s0.steps} samples from "
                       f"{s0.episodes} episodes (last round's mean return {s0.mean_return:.2f}), policy MSE "
-                      f"{l['policy_mse']:.2e}, value MSE {l['value_mse']:.3g}", file=sys.stderr)
+                      f"{s0.policy_loss:.2e}, value MSE {s0.value_loss:.3g}", file=sys.stderr)
             if trainer.steps >= config.steps:
                 write_all()
         while trainer.steps < config.steps:
