@@ -317,6 +317,8 @@ _PPO_OPTIONS = [
     ("--init-epochs", "init_epochs", _positive_int, "--init rules: passes of the cloning regression"),
     ("--init-rounds", "init_rounds", _nonneg_int, "--init rules: DAgger rounds (episodes acting with the cloned "
                                                    "policy, labelled by the rules, then a refit)"),
+    ("--bc-coeff", "bc_coeff", _nonneg_float, "weight of a behaviour-cloning term in the PPO loss (squared distance "
+                                              "of the policy mean to the rules controller's rules; 0: plain PPO)"),
     ("--checkpoint-every", "checkpoint_every", _nonneg_int, "train batches between checkpoints (0: only at the end)"),
 ]
 

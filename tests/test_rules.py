@@ -153,6 +153,31 @@ def test_behaviour_cloning_reproduces_the_rules(tmp_path):
     assert max(err) < 0.02, err                    # u_max is 0.2
 
 
+def test_bc_term_holds_ppo_near_the_rules():
+    """--bc-coeff: the same PPO batches from the same initialisation end closer
+    to the rules controller with the behaviour-cloning term than without it."""
+    from drake_mfc.learn import PPOConfig
+    from drake_mfc.learn.networks import DTYPE
+    from drake_mfc.learn.ppo import Trainer
+
+    s = Scenario.load("diagrams/aggregation.yaml").replace(agents=50, steps=20)
+    dist = {}
+    for bc in (0.0, 10.0):
+        cfg = PPOConfig(lr=1e-3, steps=4000, train_batch=1000, minibatch=250, num_envs=10, bc_coeff=bc,
+                        checkpoint_every=0)
+        tr = Trainer(s, cfg)
+        for _ in range(4):
+            tr.train_batch()
+        env = SwarmEnv(s)
+        env.reset(list(range(100, 110)))
+        obs = env.observation()
+        with torch.no_grad():
+            mean = tr.policy(obs.to(DTYPE))[0].to(torch.float64)
+        lab = tr._clone_labels(make_controller("rules", env).rules_of(obs))
+        dist[bc] = float(((mean.clamp(-1, 1) - lab) ** 2).mean())
+    assert dist[10.0] < 0.5 * dist[0.0], dist
+
+
 def test_init_rules_is_refused_in_marl():
     from drake_mfc.errors import ConfigError
     from drake_mfc.learn import PPOConfig
@@ -161,6 +186,10 @@ def test_init_rules_is_refused_in_marl():
         PPOConfig(mode="marl", init="rules")
     with pytest.raises(ConfigError, match="init"):
         PPOConfig(init="clone")
+    with pytest.raises(ConfigError, match="bc_coeff"):
+        PPOConfig(mode="marl", bc_coeff=0.5)
+    with pytest.raises(ConfigError, match="bc_coeff"):
+        PPOConfig(bc_coeff=-1.0)
 
 
 @pytest.mark.parametrize("name", SCENARIOS)

@@ -34,7 +34,7 @@ def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
     if name == "paper":
         return {}
     out = dict(_SHIPPED.get(task, {"lr": 3e-4}))
-    return out if mode == "mfc" else {k: v for k, v in out.items() if not k.startswith("init")}
+    return out if mode == "mfc" else {k: v for k, v in out.items() if not k.startswith(("init", "bc_"))}
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,11 @@ class PPOConfig:
     #: DAgger rounds after the first fit: ``init_episodes`` more episodes acting
     #: with the cloned policy (plus exploration), labelled by the rules, then a refit
     init_rounds: int = 0
+    #: weight of a behaviour-cloning term in the PPO loss: the mean squared
+    #: distance of the policy mean to the rules controller's raw decision rules
+    #: on the batch's observations (0: plain PPO). Keeps PPO near the cloned
+    #: rules while it improves on them; MFC only
+    bc_coeff: float = 0.0
     #: write DIR/checkpoint.safetensors every this many train batches (0: never)
     checkpoint_every: int = 10
 
@@ -99,6 +104,8 @@ class PPOConfig:
             raise ConfigError("init", self.init, ", ".join(INITS))
         if self.init != "none" and self.mode != "mfc":
             raise ConfigError("init", self.init, "none in MARL mode (the rules controller emits per-bin rules)")
+        if self.mode != "mfc" and isinstance(self.bc_coeff, (int, float)) and self.bc_coeff != 0:
+            raise ConfigError("bc_coeff", self.bc_coeff, "0 in MARL mode (the rules controller emits per-bin rules)")
         for name, low in (("steps", 1), ("seed", 0), ("train_batch", 1), ("minibatch", 1),
                           ("sgd_iters", 1), ("num_envs", 1), ("checkpoint_every", 0),
                           ("init_episodes", 1), ("init_epochs", 1), ("init_rounds", 0)):
@@ -109,7 +116,7 @@ class PPOConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 < v < float("inf"):
                 raise ConfigError(name, v, "a finite number > 0")
-        for name in ("kl_coeff", "kl_target", "vf_coeff", "entropy_coeff"):
+        for name in ("kl_coeff", "kl_target", "vf_coeff", "entropy_coeff", "bc_coeff"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 <= v < float("inf"):
                 raise ConfigError(name, v, "a finite number >= 0")

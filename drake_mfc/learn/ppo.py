@@ -167,6 +167,7 @@ class Trainer:
         self.episodes_done = 0
         self.obs: torch.Tensor | None = None
         self.running_return = torch.zeros(config.num_envs, dtype=torch.float64)
+        self._rules_ctl = None
 
     # -- episodes ---------------------------------------------------------
     def _new_episodes(self) -> torch.Tensor:
@@ -187,12 +188,14 @@ class Trainer:
         L = cfg.fragment
         if self.obs is None:
             self.obs = self._new_episodes()
-        obs_l, act_l, logp_l, mean_l, lstd_l, val_l, nval_l, rew_l, cut_l = ([] for _ in range(9))
+        obs_l, act_l, logp_l, mean_l, lstd_l, val_l, nval_l, rew_l, cut_l, bc_l = ([] for _ in range(10))
         finished: list[float] = []
         marl = cfg.mode == "marl"
         v = None                      # V(s_t), carried over from the previous step's V(s_{t+1})
         for _ in range(L):
             o = self._flat(self.obs)
+            if cfg.bc_coeff > 0:
+                bc_l.append(self._clone_labels(self._rules().rules_of(self.obs)).to(DTYPE))
             mean, log_std = self.policy(o)
             a = mean + torch.exp(log_std) * torch.randn(mean.shape, generator=self.gen, dtype=DTYPE)
             if v is None:
@@ -217,6 +220,8 @@ class Trainer:
         adv, targets = gae(st(rew_l), st(val_l), st(nval_l), st(cut_l), cfg.gamma, cfg.lam)
         batch = {"obs": st(obs_l), "actions": st(act_l), "logp": st(logp_l), "mean": st(mean_l),
                  "log_std": st(lstd_l), "values": st(val_l), "adv": adv, "targets": targets}
+        if bc_l:
+            batch["bc"] = st(bc_l)
         batch = {k: v.reshape(-1, *v.shape[2:]) for k, v in batch.items()}
         batch["adv"] = standardize(batch["adv"])
         return batch, finished
@@ -236,8 +241,11 @@ class Trainer:
                 t = ppo_loss(mean, log_std, batch["mean"][idx], batch["log_std"][idx], batch["actions"][idx],
                              batch["logp"][idx], batch["adv"][idx], values, batch["targets"][idx],
                              self.kl_coeff, cfg.clip, cfg.vf_clip, cfg.vf_coeff, cfg.entropy_coeff)
+                total = t.total
+                if "bc" in batch:
+                    total = total + cfg.bc_coeff * ((mean - batch["bc"][idx]) ** 2).mean()
                 self.optim.zero_grad(set_to_none=True)
-                t.total.backward()
+                total.backward()
                 self.optim.step()
                 sums["kl"] += float(t.kl.detach()); sums["entropy"] += float(t.entropy.detach())
                 sums["value_loss"] += float(t.value.detach()); sums["policy_loss"] += float(t.policy.detach())
@@ -277,11 +285,9 @@ class Trainer:
         """
         import time
 
-        from ..controllers import make_controller
-
         cfg = self.config
         t0 = time.perf_counter()
-        ctl = make_controller("rules", self.env)
+        ctl = self._rules()
         A = self.view.act_dim
         obs_l, lab_l, ret_l, returns = [], [], [], []
         opt = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()), lr=lr)
@@ -339,6 +345,13 @@ class Trainer:
         return BatchStats(0, self.steps, self.episodes_done, float(np.mean(returns)), 0.0, self.kl_coeff,
                           float(entropy(torch.full((A,), math.log(cfg.init_std)))), val_loss, pol_loss,
                           n / wall, wall)
+
+    def _rules(self):
+        """The task's rules controller (the cloning teacher), made once."""
+        if self._rules_ctl is None:
+            from ..controllers import make_controller
+            self._rules_ctl = make_controller("rules", self.env)
+        return self._rules_ctl
 
     def _clone_labels(self, rules) -> torch.Tensor:
         """Raw labels ``[B, M*2D]`` of rules: their raw vector clipped to [-1, 1],
