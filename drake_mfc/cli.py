@@ -281,6 +281,15 @@ def _backend_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+def _bool(text: str) -> bool:
+    t = text.strip().lower()
+    if t in ("true", "yes", "1", "on"):
+        return True
+    if t in ("false", "no", "0", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"{text!r}: give true or false")
+
+
 def _widths(text: str) -> tuple[int, ...]:
     try:
         w = tuple(int(x) for x in text.split(","))
@@ -317,6 +326,8 @@ _PPO_OPTIONS = [
     ("--init-epochs", "init_epochs", _positive_int, "--init rules: passes of the cloning regression"),
     ("--init-rounds", "init_rounds", _nonneg_int, "--init rules: DAgger rounds (episodes acting with the cloned "
                                                    "policy, labelled by the rules, then a refit)"),
+    ("--init-occupied-only", "init_occupied_only", _bool,
+     "--init rules: true: the cloning regression counts only the bins that hold agents"),
     ("--bc-coeff", "bc_coeff", _nonneg_float, "weight of a behaviour-cloning term in the PPO loss (squared distance "
                                               "of the policy mean to the rules controller's rules; 0: plain PPO)"),
     ("--checkpoint-every", "checkpoint_every", _nonneg_int, "train batches between checkpoints (0: only at the end)"),

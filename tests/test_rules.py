@@ -124,9 +124,11 @@ def test_slots_option_is_validated_and_gym_bounds_cover_positions():
     assert g.observation_space.contains(obs)
 
 
-def test_behaviour_cloning_reproduces_the_rules(tmp_path):
+@pytest.mark.parametrize("occupied_only", [False, True])
+def test_behaviour_cloning_reproduces_the_rules(tmp_path, occupied_only):
     """--init rules: the cloned policy's decision rules are close to the rules
-    controller's on fresh states, the variance floor stays on the floor, and the
+    controller's on fresh states where the agents are (also when the regression
+    counts only occupied bins), the variance floor stays on the floor, and the
     cloning steps count in the run's steps."""
     from drake_mfc.learn import PPOConfig, train
     from drake_mfc.learn.policy import load_policy
@@ -134,7 +136,7 @@ def test_behaviour_cloning_reproduces_the_rules(tmp_path):
 
     s = Scenario.load("diagrams/aggregation.yaml").replace(agents=50, steps=20)
     cfg = PPOConfig(lr=3e-4, steps=8000, train_batch=1000, minibatch=250, init="rules", init_episodes=400,
-                    num_envs=20, checkpoint_every=0)
+                    num_envs=20, checkpoint_every=0, init_occupied_only=occupied_only)
     train(s, cfg, tmp_path / "run", progress=False)
     rows = read_progress(tmp_path / "run" / "progress.csv")
     assert rows[0]["iteration"] == 0 and rows[0]["steps"] == 400 * 20
@@ -148,7 +150,8 @@ def test_behaviour_cloning_reproduces_the_rules(tmp_path):
         a, b = pol.act(env), ref.act(env)
         h = env.histogram()                        # the error where the agents are
         err.append(float((h[..., None] * (a.means - b.means).abs()).sum(1).max()))
-        assert torch.equal(a.variances, torch.full_like(a.variances, V_MIN))
+        occupied = (h > 0)[..., None].expand_as(a.variances)
+        assert torch.equal(a.variances[occupied], torch.full_like(a.variances[occupied], V_MIN))
         env.step(b, need_reward=False)
     assert max(err) < 0.02, err                    # u_max is 0.2
 

@@ -89,9 +89,14 @@ class PPOConfig:
     #: DAgger rounds after the first fit: ``init_episodes`` more episodes acting
     #: with the cloned policy (plus exploration), labelled by the rules, then a refit
     init_rounds: int = 0
-    #: weight of a behaviour-cloning term in the PPO loss: the mean squared
-    #: distance of the policy mean to the rules controller's raw decision rules
-    #: on the batch's observations (0: plain PPO). Keeps PPO near the cloned
+    #: the cloning regression counts only the entries of bins that hold agents
+    #: (an empty bin's rule moves no one; frees the network for the bins that
+    #: matter, which task allocation needs)
+    init_occupied_only: bool = False
+    #: weight of a behaviour-cloning term in the PPO loss: the squared distance
+    #: (summed over the action's entries, averaged over samples) of the policy
+    #: mean to the rules controller's raw decision rules on the batch's
+    #: observations (0: plain PPO). Keeps PPO near the cloned
     #: rules while it improves on them; MFC only
     bc_coeff: float = 0.0
     #: write DIR/checkpoint.safetensors every this many train batches (0: never)
@@ -104,6 +109,8 @@ class PPOConfig:
             raise ConfigError("init", self.init, ", ".join(INITS))
         if self.init != "none" and self.mode != "mfc":
             raise ConfigError("init", self.init, "none in MARL mode (the rules controller emits per-bin rules)")
+        if not isinstance(self.init_occupied_only, bool):
+            raise ConfigError("init_occupied_only", self.init_occupied_only, "true or false")
         if self.mode != "mfc" and isinstance(self.bc_coeff, (int, float)) and self.bc_coeff != 0:
             raise ConfigError("bc_coeff", self.bc_coeff, "0 in MARL mode (the rules controller emits per-bin rules)")
         for name, low in (("steps", 1), ("seed", 0), ("train_batch", 1), ("minibatch", 1),

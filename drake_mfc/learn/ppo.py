@@ -243,7 +243,7 @@ class Trainer:
                              self.kl_coeff, cfg.clip, cfg.vf_clip, cfg.vf_coeff, cfg.entropy_coeff)
                 total = t.total
                 if "bc" in batch:
-                    total = total + cfg.bc_coeff * ((mean - batch["bc"][idx]) ** 2).mean()
+                    total = total + cfg.bc_coeff * ((mean - batch["bc"][idx]) ** 2).sum(-1).mean()
                 self.optim.zero_grad(set_to_none=True)
                 total.backward()
                 self.optim.step()
@@ -279,7 +279,8 @@ class Trainer:
         exploration, so the data covers the states the cloned policy itself
         reaches. Labels are always the rules of the visited observation
         (:meth:`_clone_labels`). After every round the policy mean is fitted by
-        MSE on all the data so far and the value net to the discounted
+        MSE on all the data so far (with ``init_occupied_only``, on the entries of
+        the bins that hold agents only) and the value net to the discounted
         returns-to-go of the episodes, ``init_epochs`` passes of Adam (``lr``).
         The log standard deviation output is then set to log(init_std).
         """
@@ -289,6 +290,8 @@ class Trainer:
         t0 = time.perf_counter()
         ctl = self._rules()
         A = self.view.act_dim
+        M = self.env.space.num_bins
+        per_bin = A // M                  # the raw vector is bin-major (rules.py)
         obs_l, lab_l, ret_l, returns = [], [], [], []
         opt = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()), lr=lr)
         pol_loss = val_loss = 0.0
@@ -327,7 +330,12 @@ class Trainer:
                 for start in range(0, n, minibatch):
                     idx = perm[start:start + minibatch]
                     mean, _ = self.policy(X[idx])
-                    lp = ((mean - Y[idx]) ** 2).mean()
+                    err = (mean - Y[idx]) ** 2
+                    if cfg.init_occupied_only:     # only the rules of bins that hold agents act on anyone
+                        w = (X[idx, :M] > 0).to(err.dtype).repeat_interleave(per_bin, dim=1)
+                        lp = (err * w).sum() / w.sum().clamp(min=1.0)
+                    else:
+                        lp = err.mean()
                     lv = ((self.value(X[idx]) - R[idx]) ** 2).mean()
                     opt.zero_grad(set_to_none=True)
                     (lp + lv).backward()

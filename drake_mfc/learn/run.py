@@ -170,8 +170,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
             bar.write(f"behaviour cloning of the rules controller: {s0.steps} samples from "
                       f"{s0.episodes} episodes (last round's mean return {s0.mean_return:.2f}), policy MSE "
                       f"{s0.policy_loss:.2e}, value MSE {s0.value_loss:.3g}", file=sys.stderr)
-            if trainer.steps >= config.steps:
-                write_all()
+            write_all()                     # the clone is a usable policy: keep it if PPO is interrupted
         while trainer.steps < config.steps:
             s: BatchStats = trainer.train_batch()
             row = dict(s.__dict__)
