@@ -111,6 +111,31 @@ def test_slots_observation_layout_and_values():
     assert torch.equal(places0[0, active0[0]], centres[(hist > 0)])
 
 
+def test_task_allocation_rules_on_a_hand_built_observation():
+    """Every bin heads for its nearest task at full speed; the bin that holds
+    the task moves 0.4 of the way from its centre to it (with slots; at bin
+    resolution the task is that centre, so the bin stays)."""
+    for name, variance in (("task_allocation_slots", V_MIN), ("task_allocation", 0.01)):
+        s = Scenario.load(f"diagrams/{name}.yaml")
+        env = SwarmEnv(s.replace(agents=2))
+        sp = env.space
+        tasks = torch.zeros((1, 5, 4), dtype=torch.float64)
+        tasks[0, 1] = torch.tensor([1.5, -0.5, 10.0, 1.0])
+        env.set_state([0], 5, torch.tensor([[[0.0, 0.0], [1.0, 1.0]]], dtype=torch.float64),
+                      {"tasks": tasks})
+        r = make_controller("rules", env).act(env)
+        c = sp.bin_centers(torch.float64)
+        k = sp.bin_index(tasks[0, 1, :2]).item()
+        p = tasks[0, 1, :2] if s.task_obj.observe_slots else c[k]
+        assert torch.allclose(r.means[0, k], 0.4 * (p - c[k]), atol=1e-12)
+        far = [j for j in range(sp.num_bins) if j != k and float(torch.linalg.vector_norm(p - c[j])) > sp.u_max]
+        assert far and torch.allclose(torch.linalg.vector_norm(r.means[0, far], dim=-1),
+                                      torch.full((len(far),), sp.u_max, dtype=torch.float64))
+        d = (p - c[far]) / torch.linalg.vector_norm(p - c[far], dim=-1, keepdim=True)
+        assert torch.allclose(r.means[0, far], sp.u_max * d, atol=1e-12)
+        assert torch.equal(r.variances, torch.full_like(r.variances, variance))
+
+
 def test_slots_option_is_validated_and_gym_bounds_cover_positions():
     from drake_mfc.errors import ConfigError
     from drake_mfc.gym_env import MFCEnv
