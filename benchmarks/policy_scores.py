@@ -42,7 +42,6 @@ def main():
     a = p.parse_args()
     have = {q.split("/")[1] for q in shipped_policies()}
     tasks = a.tasks or sorted(have)
-    rng = np.random.default_rng(0)
     print(f"# Scores, N = 300, {a.episodes} episodes (seeds 0..{a.episodes - 1}), return mean +- 95% CI\n")
     print("| scenario | controller | return | score (95% CI) | wall time |")
     print("|---|---|---|---|---|")
@@ -62,6 +61,7 @@ def main():
             r = evaluate(s.replace(policy=pol, seed=0), episodes=a.episodes, progress=False)
             res[pol] = (r.returns, time.perf_counter() - t0, r.metrics()["return"]["ci95"])
         z, o = res["zero"][0], res["oracle"][0]
+        rng = np.random.default_rng(0)         # per scenario: a row does not depend on --tasks
         fmt = lambda k: f"{res[k][0].mean():.2f} +- {res[k][2]:.2f}"          # noqa: E731
         print(f"| {task} | zero | {fmt('zero')} | 0 | {res['zero'][1]:.0f} s |")
         for pol, label in policies:

@@ -94,8 +94,18 @@ class SweepSpec:
         return [dict(zip(keys, combo)) for combo in itertools.product(*(self.grid[k] for k in keys))]
 
     def cell_id(self, cell: dict) -> str:
-        doc = {"kind": self.kind, "scenario": self.scenario_obj().to_dict(), "cell": cell,
+        scn = self.scenario_obj()
+        doc = {"kind": self.kind, "scenario": scn.to_dict(), "cell": cell,
                "episodes": self.episodes, "seed": self.seed, "settings": self.settings, "version": RECORD_VERSION}
+        if self.kind == "evaluate":
+            # a policy file's content, not only its name: retraining a policy reruns its cells
+            from .evaluate import policy_path
+
+            f = policy_path(str(cell.get("policy", scn.policy)))
+            if f is not None and f.is_dir():
+                f = f / "policy.safetensors"
+            if f is not None and f.is_file():
+                doc["policy_sha1"] = hashlib.sha1(f.read_bytes()).hexdigest()
         return hashlib.sha1(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @classmethod

@@ -53,6 +53,6 @@ else
   for n in "$@"; do
     name=marl_N$n; [ "$steps" = 200000 ] || name=marl_N${n}_steps$steps
     run "runs/curves/$task/$name" "benchmarks/results/curves/$task/${name}_seed0.csv" \
-        "diagrams/$task.yaml" --mode marl --agents "$n" --seed 0 $(shipped_args "$task" | sed -e "s/--steps [0-9]*/--steps $steps/" -e "s/--init[a-z-]* [a-z0-9]*//g")
+        "diagrams/$task.yaml" --mode marl --agents "$n" --seed 0 $(marl_args "$task") --steps "$steps"
   done
 fi

@@ -256,16 +256,29 @@ def test_train_refuses_what_it_would_change_silently(tmp_path):
 
 
 def test_presets():
+    """The shipped preset is exactly what scripts/shipped_args.sh trains with (the
+    train default reproduces the shipped policies), MARL's what marl_args says."""
+    import subprocess
+
+    from drake_mfc.cli import _PPO_OPTIONS
     from drake_mfc.learn.config import preset_settings
+
     assert preset_settings("paper", "aggregation") == {} and PPOConfig().lr == 5e-5       # Table I
-    assert preset_settings("shipped", "aggregation") == {"lr": 3e-4, "init": "rules"}
-    assert preset_settings("shipped", "aggregation", "marl") == {"lr": 3e-4}
-    assert preset_settings("shipped", "formation") == {"lr": 3e-4, "target_samples": 50, "init": "rules"}
-    assert preset_settings("shipped", "task_allocation") == {"lr": 3e-4, "lam": 0.95}
-    import re
-    shipped = (Path(__file__).resolve().parents[1] / "scripts/shipped_args.sh").read_text()
-    assert re.search(r"task_allocation\)\s+echo \"--lr 3e-4 --lambda 0.95", shipped)
-    assert re.search(r"formation\)\s+echo \"--init rules --lr 3e-4 --steps \d+ --train-target-samples 50", shipped)
+    opts = {o: (field, typ) for o, field, typ, _ in _PPO_OPTIONS}
+    root = Path(__file__).resolve().parents[1]
+
+    def parsed(fn, task):
+        out = subprocess.run(["bash", "-c", f"source scripts/shipped_args.sh && {fn} {task}"], cwd=root,
+                             capture_output=True, text=True, timeout=30, check=True).stdout.split()
+        pairs = dict(zip(out[::2], out[1::2]))
+        pairs.pop("--steps", None)
+        return {opts[o][0]: opts[o][1](v) for o, v in pairs.items()}
+
+    for task in ("aggregation", "formation", "moving_gaussian", "task_allocation"):
+        assert parsed("shipped_args", task) == preset_settings("shipped", task), task
+        assert parsed("marl_args", task) == preset_settings("shipped", task, "marl"), task
+        assert not any(k.startswith(("init", "bc_")) for k in preset_settings("shipped", task, "marl"))
+        PPOConfig(**preset_settings("shipped", task))                     # valid settings
 
 
 @pytest.mark.slow

@@ -75,6 +75,22 @@ def test_sweep_parallel_processes_give_the_same_cells(tmp_path):
     assert [x["return_mean"] for x in a] == [x["return_mean"] for x in b]
 
 
+def test_cell_id_follows_the_policy_file_content(tmp_path):
+    """A cell evaluating a policy file is redone when the file changes (a
+    retrained policy under the same name), not silently reused."""
+    import shutil
+
+    pol = tmp_path / "p.safetensors"
+    shutil.copy(ROOT / "drake_mfc/policies/aggregation/policy.safetensors", pol)
+    spec = SweepSpec.load(sweep_file(tmp_path, SMALL.replace("[oracle, zero]", f"[{pol}, zero]")))
+    cells = spec.cells()
+    before = [spec.cell_id(c) for c in cells]
+    shutil.copy(ROOT / "drake_mfc/policies/formation/policy.safetensors", pol)
+    after = [spec.cell_id(c) for c in cells]
+    for c, b, a in zip(cells, before, after):
+        assert (a != b) == (c["policy"] == str(pol)), c
+
+
 def test_sweep_file_validation(tmp_path):
     with pytest.raises(ConfigError, match="grid.agnets"):
         SweepSpec.load(sweep_file(tmp_path, SMALL.replace("agents:", "agnets:")))

@@ -21,10 +21,25 @@ INITS = ("none", "rules")
 #: default of ``drake-mfc train`` (Table I's learning rate learns nothing in
 #: 400k steps here).
 PRESETS = ("shipped", "paper")
+#: formation / moving Gaussian: a close clone (600 episodes, one DAgger round,
+#: 60 passes), then slow PPO (3e-4 moved the clone by a KL of 15 in its first
+#: batch and lowered the score) held near the rules by the cloning term
+_TARGETS = {"lr": 3e-5, "target_samples": 50, "init": "rules", "init_episodes": 600, "init_rounds": 1,
+            "init_epochs": 60, "bc_coeff": 1.0}
+#: task allocation: its rules are discontinuous (each bin switches between tasks
+#: at full speed), so a wider network, observations x 8, 3000 episodes and only
+#: the occupied bins in the regression (clone 0.37 of the oracle against 0.12 for
+#: 100 episodes on 256 x 256), then slow PPO held near the rules
+_TASKS = {"lr": 3e-5, "lam": 0.95, "init": "rules", "init_episodes": 3000, "init_epochs": 30,
+          "init_occupied_only": True, "hidden": (512, 512), "obs_scale": 8.0, "bc_coeff": 1.0}
 _SHIPPED = {"aggregation": {"lr": 3e-4, "init": "rules"},
-            "task_allocation": {"lr": 3e-4, "lam": 0.95},
-            "formation": {"lr": 3e-4, "target_samples": 50, "init": "rules"},
-            "moving_gaussian": {"lr": 3e-4, "target_samples": 50, "init": "rules"}}
+            "task_allocation": _TASKS,
+            "formation": _TARGETS,
+            "moving_gaussian": _TARGETS}
+
+#: MARL (the curves' runs, scripts/shipped_args.sh marl_args): no cloning
+_MARL = {"aggregation": {"lr": 3e-4}, "task_allocation": {"lr": 3e-4, "lam": 0.95},
+         "formation": {"lr": 3e-4, "target_samples": 50}, "moving_gaussian": {"lr": 3e-4, "target_samples": 50}}
 
 
 def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
@@ -33,8 +48,9 @@ def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
         raise ConfigError("preset", name, ", ".join(PRESETS))
     if name == "paper":
         return {}
-    out = dict(_SHIPPED.get(task, {"lr": 3e-4}))
-    return out if mode == "mfc" else {k: v for k, v in out.items() if not k.startswith(("init", "bc_"))}
+    if mode == "mfc":
+        return dict(_SHIPPED.get(task, {"lr": 3e-4}))
+    return dict(_MARL.get(task, {"lr": 3e-4}))
 
 
 @dataclass(frozen=True)

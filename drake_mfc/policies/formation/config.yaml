@@ -1,9 +1,6 @@
-note: the shipped policy is this run's policy at 60000 steps (behaviour cloning 20000
-  steps + 10 PPO batches; training is deterministic, so --steps 60000 gives the same
-  file); PPO beyond lowered its score (moving Gaussian 0.933 at 60k, 0.915 at 180k;
-  formation 0.938 at 60k, 0.934 at 180k; 20 episodes, seeds 1000..1019)
-command: drake-mfc train diagrams/formation.yaml --mode mfc --seed 0 --init rules
-  --steps 600000 --checkpoint-every 10 --out runs/i13/formation --quiet
+command: drake-mfc train diagrams/formation.yaml --init rules --init-episodes 600
+  --init-rounds 1 --init-epochs 60 --lr 3e-5 --train-target-samples 50 --bc-coeff
+  1 --steps 400000 --checkpoint-every 5 --out runs/formation_lr3e5 --quiet
 scenario:
   name: formation
   task: formation
@@ -51,9 +48,9 @@ scenario:
     variance: 0.05
 ppo:
   mode: mfc
-  steps: 600000
+  steps: 400000
   seed: 0
-  lr: 0.0003
+  lr: 3.0e-05
   gamma: 0.99
   lam: 1.0
   kl_coeff: 0.03
@@ -72,6 +69,10 @@ ppo:
   target_samples: 50
   obs_scale: 1.0
   init: rules
-  init_episodes: 200
+  init_episodes: 600
   init_std: 0.1
-  checkpoint_every: 10
+  init_epochs: 60
+  init_rounds: 1
+  init_occupied_only: false
+  bc_coeff: 1.0
+  checkpoint_every: 5

@@ -1,5 +1,6 @@
-command: drake-mfc train diagrams/task_allocation.yaml --mode mfc --seed 0 --lr 3e-4
-  --lambda 0.95 --steps 10000000 --checkpoint-every 25 --out drake_mfc/policies/task_allocation
+command: drake-mfc train diagrams/task_allocation.yaml --init rules --init-episodes
+  3000 --init-epochs 30 --init-occupied-only true --hidden 512,512 --obs-scale 8 --lr
+  3e-5 --lambda 0.95 --bc-coeff 1 --steps 1000000 --checkpoint-every 10 --out runs/task_allocation_os8
   --quiet
 scenario:
   name: task_allocation
@@ -12,7 +13,7 @@ scenario:
   open_loop_agents: 10000
   avoidance:
     enabled: false
-    c_rep: 0.01
+    c_rep: 0.001
     gain: 1.5
     range: 1.0
     substeps: 100
@@ -20,6 +21,8 @@ scenario:
     init_min_distance: 0.1
     max_resample_rounds: 2000
     neighbor_search: auto
+    max_speed: null
+    stable_fraction: 0.5
   noise:
     std:
     - 0.0
@@ -38,11 +41,12 @@ scenario:
     max_tasks: 5
     length: 10.0
     radius: 0.5
+    observe_slots: false
 ppo:
   mode: mfc
-  steps: 10000000
+  steps: 1000000
   seed: 0
-  lr: 0.0003
+  lr: 3.0e-05
   gamma: 0.99
   lam: 0.95
   kl_coeff: 0.03
@@ -55,9 +59,16 @@ ppo:
   minibatch: 1000
   sgd_iters: 5
   hidden:
-  - 256
-  - 256
+  - 512
+  - 512
   num_envs: 20
   target_samples: null
-  obs_scale: 1.0
-  checkpoint_every: 25
+  obs_scale: 8.0
+  init: rules
+  init_episodes: 3000
+  init_std: 0.1
+  init_epochs: 30
+  init_rounds: 0
+  init_occupied_only: true
+  bc_coeff: 1.0
+  checkpoint_every: 10
