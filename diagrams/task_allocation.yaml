@@ -2,7 +2,7 @@
 task: task_allocation
 agents: 300
 seed: 0
-policy: oracle
+policy: policies/task_allocation   # the shipped MFC policy (drake_mfc/policies/task_allocation)
 control: closed_loop
 avoidance:
   enabled: false
