@@ -1,5 +1,6 @@
-command: drake-mfc train diagrams/task_allocation_slots.yaml --init rules --init-epochs
-  40 --init-rounds 3 --init-episodes 100 --lr 5e-5 --steps 80000 --out runs/i13/slots_dagger
+command: drake-mfc train diagrams/task_allocation_slots.yaml --init rules --init-episodes
+  3000 --init-epochs 30 --init-occupied-only true --hidden 512,512 --obs-scale 1 --lr
+  3e-5 --lambda 0.95 --bc-coeff 1 --steps 1000000 --checkpoint-every 10 --out runs/slots_os1
   --quiet
 scenario:
   name: task_allocation_slots
@@ -43,9 +44,9 @@ scenario:
     observe_slots: true
 ppo:
   mode: mfc
-  steps: 80000
+  steps: 1000000
   seed: 0
-  lr: 5.0e-05
+  lr: 3.0e-05
   gamma: 0.99
   lam: 0.95
   kl_coeff: 0.03
@@ -58,14 +59,16 @@ ppo:
   minibatch: 1000
   sgd_iters: 5
   hidden:
-  - 256
-  - 256
+  - 512
+  - 512
   num_envs: 20
   target_samples: null
   obs_scale: 1.0
   init: rules
-  init_episodes: 100
+  init_episodes: 3000
   init_std: 0.1
-  init_epochs: 40
-  init_rounds: 3
+  init_epochs: 30
+  init_rounds: 0
+  init_occupied_only: true
+  bc_coeff: 1.0
   checkpoint_every: 10
