@@ -29,14 +29,11 @@
     ``v = c_{t+1} - c_t``: ``v + 0.2 (T_b - centre_b - v)``, variance 0.005.
   * task allocation (and its slots variant): every bin moves at full speed
     towards the nearest active task (the centre of the task's bin from the
-    task histogram, the exact position with slots), except that a bin whose
-    centre is within 0.5 of its task moves 0.4 of the way there (the mean is
-    0.4 (task - centre) projected onto U): the agents of the task's own bin
-    drift slowly past it instead of piling on the bin's edge. At bin
-    resolution that is only the task's bin, whose centre is the task, so it
-    stays. (Slots, 50 episodes, gain on the task's own bin: 1: 0.67, 0.5: 0.67,
-    0.4: 0.70, 0.3: 0.69, 0: 0.47; 0.4 on every bin before the projection:
-    0.70, and the rule is then continuous in the task's position.) Variance 0.01
+    task histogram, the exact position with slots); the bin that holds the
+    task moves its agents only 0.4 of the way from its centre to the task
+    (with slots; at bin resolution the task is at the centre), so they drift
+    slowly past it instead of piling on the bin's edge (slots, 50 episodes:
+    gain 1: 0.67, 0.5: 0.67, 0.4: 0.70, 0.3: 0.69, 0: 0.47). Variance 0.01
     at bin resolution: the jitter spreads the agents that arrive over the
     task's bin instead of leaving them on its edge (variance 1e-6: 0.24, 0.01:
     0.41); 1e-6 with slots (0.01: 0.67). With no task active every bin stays.
@@ -354,13 +351,13 @@ def _moving_gaussian_rules(ctl: Rules, obs, gain: float = 0.2, variance: float =
 
 
 @rules_for("task_allocation")
-def _task_allocation_rules(ctl: Rules, obs, gain: float = 0.4):
+def _task_allocation_rules(ctl: Rules, obs, own_gain: float = 0.4):
     sp, M = ctl.space, ctl.space.num_bins
     c = sp.bin_centers(obs.dtype)                                       # [M, 2]
     places, active = ctl.task.observed_tasks(obs[:, M:], sp)           # [B, K, 2], [B, K]
     d = torch.cdist(c.expand(obs.shape[0], M, 2), places).masked_fill(~active[:, None, :], math.inf)
     nearest = d.argmin(2)                                               # [B, M]
     goal = torch.gather(places, 1, nearest[..., None].expand(-1, -1, 2))
-    # gain 0.4 everywhere, then the projection onto U: full speed from 0.5 away
-    # (every bin but the task's at bin resolution), 0.4 of the way when closer
-    return gain * active.any(1)[:, None, None] * (goal - c[None]), (V_MIN if ctl.task.observe_slots else 0.01)
+    own = sp.bin_index(goal) == torch.arange(M)                         # [B, M]: the task lies in the bin
+    gain = torch.where(own, own_gain, 1.0)[..., None] * active.any(1)[:, None, None]
+    return gain * (goal - c[None]), (V_MIN if ctl.task.observe_slots else 0.01)

@@ -112,31 +112,27 @@ def test_slots_observation_layout_and_values():
 
 
 def test_task_allocation_rules_on_a_hand_built_observation():
-    """Every bin heads for its nearest task: at full speed from 0.5 away, 0.4 of
-    the way when closer (mean 0.4 (task - centre) projected onto U). With slots
-    the task is its exact position, at bin resolution its bin's centre (that
-    bin stays)."""
+    """Every bin heads for its nearest task at full speed; the bin that holds
+    the task moves 0.4 of the way from its centre to it (with slots; at bin
+    resolution the task is that centre, so the bin stays)."""
     for name, variance in (("task_allocation_slots", V_MIN), ("task_allocation", 0.01)):
         s = Scenario.load(f"diagrams/{name}.yaml")
         env = SwarmEnv(s.replace(agents=2))
         sp = env.space
         tasks = torch.zeros((1, 5, 4), dtype=torch.float64)
-        tasks[0, 1] = torch.tensor([1.4, -0.6, 10.0, 1.0])          # the only active task
+        tasks[0, 1] = torch.tensor([1.5, -0.5, 10.0, 1.0])
         env.set_state([0], 5, torch.tensor([[[0.0, 0.0], [1.0, 1.0]]], dtype=torch.float64),
                       {"tasks": tasks})
         r = make_controller("rules", env).act(env)
         c = sp.bin_centers(torch.float64)
         k = sp.bin_index(tasks[0, 1, :2]).item()
         p = tasks[0, 1, :2] if s.task_obj.observe_slots else c[k]
-        d = torch.linalg.vector_norm(p - c, dim=-1)                  # [M]
-        near, far = d <= 0.5, d > 0.5
-        assert near[k] and far.sum() >= 30
-        assert torch.allclose(r.means[0, near], 0.4 * (p - c[near]), atol=1e-12)
-        assert torch.allclose(r.means[0, far], sp.u_max * (p - c[far]) / d[far, None], atol=1e-12)
-        if not s.task_obj.observe_slots:
-            assert torch.equal(r.means[0, k], torch.zeros(2, dtype=torch.float64))
-        else:
-            assert near.sum() == 3                       # its bin and two neighbours within 0.5 of (1.4, -0.6)
+        assert torch.allclose(r.means[0, k], 0.4 * (p - c[k]), atol=1e-12)
+        far = [j for j in range(sp.num_bins) if j != k and float(torch.linalg.vector_norm(p - c[j])) > sp.u_max]
+        assert far and torch.allclose(torch.linalg.vector_norm(r.means[0, far], dim=-1),
+                                      torch.full((len(far),), sp.u_max, dtype=torch.float64))
+        d = (p - c[far]) / torch.linalg.vector_norm(p - c[far], dim=-1, keepdim=True)
+        assert torch.allclose(r.means[0, far], sp.u_max * d, atol=1e-12)
         assert torch.equal(r.variances, torch.full_like(r.variances, variance))
 
 
