@@ -11,15 +11,20 @@ Prints the training / held-out MSE per round and the scores. The task-allocation
 attempts of RESULTS.md ("Shipped policies and training speed") are runs of it.
 ``--mass-weight`` counts only the bins that hold agents (``--init-occupied-only``).
 """
-import argparse, math, sys, time
-import numpy as np, torch
-from drake_mfc.scenario import Scenario
+import argparse
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+from drake_mfc.evaluate import evaluate
 from drake_mfc.learn.config import PPOConfig
+from drake_mfc.learn.networks import DTYPE
+from drake_mfc.learn.policy import save_policy, space_header
 from drake_mfc.learn.ppo import Trainer
-from drake_mfc.learn.networks import GaussianPolicy, DTYPE
-from drake_mfc.controllers import Controller, make_controller
-from drake_mfc.rules import DecisionRules
-from drake_mfc.env import SwarmEnv
+from drake_mfc.scenario import Scenario
 
 p = argparse.ArgumentParser()
 p.add_argument("scenario"); p.add_argument("--episodes", type=int, default=200)
@@ -33,7 +38,7 @@ scn = Scenario.load(a.scenario).with_options(avoidance=False)
 hidden = tuple(int(h) for h in a.hidden.split(","))
 cfg = PPOConfig(init="rules", hidden=hidden, obs_scale=a.obs_scale, steps=10**7, target_samples=a.train_samples)
 tr = Trainer(scn, cfg)
-ctl = make_controller("rules", tr.env)
+ctl = tr._rules()
 net = tr.policy
 
 def collect(actor_net, episodes):
@@ -47,7 +52,7 @@ def collect(actor_net, episodes):
             else:
                 with torch.no_grad(): act = actor_net(o.to(DTYPE))[0].to(torch.float64)
             X.append(o.to(DTYPE)); Y.append(lab.to(DTYPE))
-            o, r, done, _ = tr.view.step(act + a.noise * torch.randn(lab.shape, generator=tr.gen, dtype=torch.float64))
+            o, _, done, _ = tr.view.step(act + a.noise * torch.randn(lab.shape, generator=tr.gen, dtype=torch.float64))
         done_eps += tr.env.batch_size
     return torch.cat(X), torch.cat(Y)
 
@@ -73,22 +78,9 @@ def fit(X, Y, epochs):
 def test_mse(X, Y):
     with torch.no_grad(): return float(((net(X)[0] - Y) ** 2).mean())
 
-class NetCtl(Controller):
-    name = "_exp_net"
-    def act(self, env):
-        with torch.no_grad():
-            raw = net(env.observation().to(DTYPE))[0].to(torch.float64)
-        return DecisionRules.from_raw(raw, env.space)
-
-def run_eval(ctlr_factory, episodes):
-    s = scn.replace(agents=scn.agents)
-    env = SwarmEnv(s)
-    c = ctlr_factory(env)
-    seeds = torch.arange(1000, 1000 + episodes, dtype=torch.int64)
-    env.reset(seeds); c.reset(env); R = torch.zeros(episodes, dtype=torch.float64); done = False
-    while not done:
-        out = env.step(c.act(env)); R += out.reward; done = out.done
-    return R.numpy()
+def score(policy, episodes):
+    """Mean return of ``policy`` over seeds 1000.. (the evaluator every command uses)."""
+    return evaluate(scn.replace(policy=policy, seed=1000), episodes=episodes, progress=False).returns.mean()
 
 t0 = time.time()
 X, Y = collect(None, a.episodes)
@@ -99,9 +91,10 @@ for rnd in range(a.rounds + 1):
         X2, Y2 = collect(net, a.episodes); X, Y = torch.cat((X, X2)), torch.cat((Y, Y2))
     t1 = time.time(); tl = fit(X, Y, a.epochs)
     print(f"round {rnd}: n={X.shape[0]} train {tl:.5f} test(rules states) {test_mse(Xt, Yt):.5f} fit {time.time()-t1:.0f}s", flush=True)
-z = run_eval(lambda e: make_controller("zero", e), a.eval).mean()
-o = run_eval(lambda e: make_controller("oracle", e), a.eval).mean()
-r = run_eval(lambda e: make_controller("rules", e), a.eval).mean()
-c = run_eval(lambda e: NetCtl(e), a.eval).mean()
+z, o, r = (score(p, a.eval) for p in ("zero", "oracle", "rules"))
+with tempfile.TemporaryDirectory() as d:
+    save_policy(Path(d) / "clone.safetensors", net, {"mode": "mfc", "task": scn.task, "space": space_header(scn.space),
+                                                     "agents": scn.agents, "scenario": scn.name, "command": "", "seed": 0})
+    c = score(str(Path(d) / "clone.safetensors"), a.eval)
 sc = lambda j: (j - z) / (o - z)
 print(f"zero {z:.2f} oracle {o:.2f} rules {r:.2f} ({sc(r):.3f}) clone {c:.2f} ({sc(c):.3f}) total {time.time()-t0:.0f}s", flush=True)

@@ -24,6 +24,7 @@ cluster needs no shared disk.
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import json
@@ -37,6 +38,13 @@ from .errors import ConfigError, DrakeMfcError
 from .io import atomic_open, load_yaml, write_csv, write_json
 
 KINDS = ("evaluate", "train")
+
+
+@functools.lru_cache(maxsize=64)
+def _file_sha1(path: str, mtime_ns: int, size: int) -> str:
+    """SHA-1 of a file, read once per (path, modification time, size): cell ids
+    of a sweep's many cells share one read of their policy file."""
+    return hashlib.sha1(Path(path).read_bytes()).hexdigest()
 EVAL_KEYS = ("policy", "agents", "c_rep", "max_speed", "control", "seed", "limit")
 TRAIN_KEYS = ("seed", "mode", "agents", "steps", "preset", "lr", "gamma", "lam", "kl_coeff", "kl_target", "clip",
               "vf_clip", "vf_coeff", "entropy_coeff", "train_batch", "minibatch", "sgd_iters", "num_envs",
@@ -105,7 +113,8 @@ class SweepSpec:
             if f is not None and f.is_dir():
                 f = f / "policy.safetensors"
             if f is not None and f.is_file():
-                doc["policy_sha1"] = hashlib.sha1(f.read_bytes()).hexdigest()
+                st = f.stat()
+                doc["policy_sha1"] = _file_sha1(str(f.resolve()), st.st_mtime_ns, st.st_size)
         return hashlib.sha1(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
     @classmethod
