@@ -6,6 +6,8 @@ against zero / oracle / rules on validation seeds 1000.. (not the report's 0..99
 
     python benchmarks/cloning_fidelity.py diagrams/task_allocation.yaml --episodes 3000 \
         --epochs 20 --hidden 512,512 --mass-weight [--obs-scale 8] [--rounds 1] [--eval 20]
+    python benchmarks/cloning_fidelity.py diagrams/task_allocation_slots.yaml --network binwise \
+        --episodes 300 --epochs 20 --hidden 128,128 --mass-weight
 
 Prints the training / held-out MSE per round and the scores. The task-allocation
 attempts of RESULTS.md ("Shipped policies and training speed") are runs of it.
@@ -29,6 +31,7 @@ from drake_mfc.scenario import Scenario
 p = argparse.ArgumentParser()
 p.add_argument("scenario"); p.add_argument("--episodes", type=int, default=200)
 p.add_argument("--rounds", type=int, default=0); p.add_argument("--hidden", default="256,256")
+p.add_argument("--network", default="mlp", help="mlp or binwise (task_allocation_slots)")
 p.add_argument("--epochs", type=int, default=60); p.add_argument("--noise", type=float, default=0.1)
 p.add_argument("--obs-scale", type=float, default=1.0); p.add_argument("--eval", type=int, default=20)
 p.add_argument("--lr", type=float, default=1e-3); p.add_argument("--train-samples", type=int, default=None); p.add_argument("--mass-weight", action="store_true")
@@ -36,7 +39,8 @@ a = p.parse_args()
 torch.set_num_threads(1)
 scn = Scenario.load(a.scenario).with_options(avoidance=False)
 hidden = tuple(int(h) for h in a.hidden.split(","))
-cfg = PPOConfig(init="rules", hidden=hidden, obs_scale=a.obs_scale, steps=10**7, target_samples=a.train_samples)
+cfg = PPOConfig(init="rules", hidden=hidden, obs_scale=a.obs_scale, steps=10**7, target_samples=a.train_samples,
+                network=a.network)
 tr = Trainer(scn, cfg)
 ctl = tr._rules()
 net = tr.policy

@@ -247,12 +247,12 @@ def cmd_info(args) -> int:
         print(json.dumps({"path": pol.path, **h}, indent=2, default=str))
         return 0
     print(f"{pol.path}")
-    for k in ("format", "version", "mode", "task", "obs_dim", "act_dim", "hidden", "activation", "obs_scale",
-              "space", "agents", "scenario", "seed", "steps", "command"):
+    for k in ("format", "version", "mode", "task", "network", "obs_dim", "act_dim", "hidden", "activation",
+              "obs_scale", "slots", "space", "agents", "scenario", "seed", "steps", "command"):
         if k in h:
             print(f"  {k}: {h[k]}")
-    for k in sorted(set(h) - {"format", "version", "mode", "task", "obs_dim", "act_dim", "hidden", "activation",
-                               "obs_scale", "space", "agents", "scenario", "seed", "steps", "command"}):
+    for k in sorted(set(h) - {"format", "version", "mode", "task", "network", "obs_dim", "act_dim", "hidden",
+                               "activation", "obs_scale", "slots", "space", "agents", "scenario", "seed", "steps", "command"}):
         print(f"  {k}: {h[k]}")
     return 0
 
@@ -315,6 +315,8 @@ _PPO_OPTIONS = [
     ("--minibatch", "minibatch", _positive_int, "samples per SGD minibatch"),
     ("--sgd-iters", "sgd_iters", _positive_int, "SGD passes per train batch"),
     ("--hidden", "hidden", _widths, "hidden layer widths of both networks"),
+    ("--network", "network", str, "policy network: mlp (the paper's) or binwise (one network shared by the bins, "
+                                  "reading the task slots as each bin sees them; task_allocation_slots only)"),
     ("--num-envs", "num_envs", _positive_int, "swarms stepped together"),
     ("--train-target-samples", "target_samples", _positive_int,
      "formation / moving Gaussian: target samples of the training reward (evaluation keeps the scenario's)"),
@@ -336,7 +338,7 @@ _PPO_OPTIONS = [
 
 def cmd_train(args) -> int:
     from .learn import PPOConfig, train
-    from .learn.config import preset_settings
+    from .learn.config import preset_key, preset_settings
     from .learn.run import read_progress, resume_settings
     from .scenario import Scenario
 
@@ -363,12 +365,12 @@ def cmd_train(args) -> int:
     else:
         s = Scenario.load(args.scenario).with_options(agents=args.agents)
         preset = args.preset or "shipped"
-        kw = preset_settings(preset, s.task, args.mode or "mfc")
+        kw = preset_settings(preset, preset_key(s), args.mode or "mfc")
         kw.update({field: getattr(args, field) for _, field, _, _ in _PPO_OPTIONS if getattr(args, field) is not None})
         cfg = PPOConfig(mode=args.mode or "mfc", steps=args.steps if args.steps is not None else 1_000_000,
                         seed=args.seed if args.seed is not None else 0, **kw)
         if not args.quiet:
-            shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_settings(preset, s.task, args.mode or "mfc").items()))
+            shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_settings(preset, preset_key(s), args.mode or "mfc").items()))
             print(f"train {s.name or s.task}: preset {preset}" + (f" ({shown})" if shown else " (Table I)")
                   + f", {cfg.steps} steps, batch {cfg.train_batch}, lr {cfg.lr:g}", file=sys.stderr)
     t = train(s, cfg, out, resume=args.resume, progress=not args.quiet, command=command, overwrite=args.overwrite)

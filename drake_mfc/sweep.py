@@ -186,12 +186,12 @@ def _run_cell(payload: dict) -> dict:
         import tempfile
 
         from .learn import PPOConfig
-        from .learn.config import preset_settings
+        from .learn.config import preset_key, preset_settings
         from .learn.run import read_progress, train
 
         opts = {**payload["settings"], **cell}
         s = scn.with_options(agents=int(opts.pop("agents"))) if "agents" in opts else scn
-        kw = preset_settings(opts.pop("preset", "shipped"), s.task, opts.get("mode", "mfc"))
+        kw = preset_settings(opts.pop("preset", "shipped"), preset_key(s), opts.get("mode", "mfc"))
         kw.update(opts)
         kw.setdefault("seed", payload["seed"])
         kw["checkpoint_every"] = 0

@@ -4,7 +4,7 @@ shipped_args() {
   case "$1" in
     aggregation)           echo "--init rules --lr 3e-4 --steps 1000000" ;;
     task_allocation)       echo "--init rules --init-episodes 3000 --init-epochs 30 --init-occupied-only true --hidden 512,512 --obs-scale 8 --lr 3e-5 --lambda 0.95 --bc-coeff 1 --steps 1000000" ;;
-    task_allocation_slots) echo "--init rules --init-episodes 3000 --init-epochs 30 --init-occupied-only true --hidden 512,512 --obs-scale 1 --lr 3e-5 --lambda 0.95 --bc-coeff 1 --steps 1000000" ;;
+    task_allocation_slots) echo "--init rules --init-episodes 500 --init-epochs 30 --init-occupied-only true --network binwise --hidden 128,128 --lr 3e-5 --lambda 0.95 --bc-coeff 1 --steps 1000000" ;;
     formation)             echo "--init rules --init-episodes 600 --init-rounds 1 --init-epochs 60 --lr 3e-5 --train-target-samples 50 --bc-coeff 1 --steps 400000" ;;
     moving_gaussian)       echo "--init rules --init-episodes 600 --init-rounds 1 --init-epochs 60 --lr 3e-5 --train-target-samples 50 --bc-coeff 1 --steps 400000" ;;
     *) echo "unknown scenario $1" >&2; return 1 ;;
@@ -14,7 +14,7 @@ shipped_args() {
 marl_args() {
   case "$1" in
     aggregation)                   echo "--lr 3e-4" ;;
-    task_allocation)               echo "--lr 3e-4 --lambda 0.95" ;;
+    task_allocation|task_allocation_slots) echo "--lr 3e-4 --lambda 0.95" ;;
     formation|moving_gaussian)     echo "--lr 3e-4 --train-target-samples 50" ;;
     *) echo "unknown scenario $1" >&2; return 1 ;;
   esac

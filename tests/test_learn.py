@@ -274,7 +274,7 @@ def test_presets():
         pairs.pop("--steps", None)
         return {opts[o][0]: opts[o][1](v) for o, v in pairs.items()}
 
-    for task in ("aggregation", "formation", "moving_gaussian", "task_allocation"):
+    for task in ("aggregation", "formation", "moving_gaussian", "task_allocation", "task_allocation_slots"):
         assert parsed("shipped_args", task) == preset_settings("shipped", task), task
         assert parsed("marl_args", task) == preset_settings("shipped", task, "marl"), task
         assert not any(k.startswith(("init", "bc_")) for k in preset_settings("shipped", task, "marl"))

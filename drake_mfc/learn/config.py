@@ -32,18 +32,34 @@ _TARGETS = {"lr": 3e-5, "target_samples": 50, "init": "rules", "init_episodes": 
 #: 100 episodes on 256 x 256), then slow PPO held near the rules
 _TASKS = {"lr": 3e-5, "lam": 0.95, "init": "rules", "init_episodes": 3000, "init_epochs": 30,
           "init_occupied_only": True, "hidden": (512, 512), "obs_scale": 8.0, "bc_coeff": 1.0}
+#: task allocation with the task slots: the binwise network (one network shared
+#: by the bins) clones the rules closely from 500 episodes (a 512 x 512 mlp
+#: from 3000 episodes learns only what the bin resolution shows), then slow PPO
+_SLOTS = {"lr": 3e-5, "lam": 0.95, "init": "rules", "init_episodes": 500, "init_epochs": 30,
+          "init_occupied_only": True, "network": "binwise", "hidden": (128, 128), "bc_coeff": 1.0}
 _SHIPPED = {"aggregation": {"lr": 3e-4, "init": "rules"},
             "task_allocation": _TASKS,
+            "task_allocation_slots": _SLOTS,
             "formation": _TARGETS,
             "moving_gaussian": _TARGETS}
 
 #: MARL (the curves' runs, scripts/shipped_args.sh marl_args): no cloning
 _MARL = {"aggregation": {"lr": 3e-4}, "task_allocation": {"lr": 3e-4, "lam": 0.95},
+         "task_allocation_slots": {"lr": 3e-4, "lam": 0.95},
          "formation": {"lr": 3e-4, "target_samples": 50}, "moving_gaussian": {"lr": 3e-4, "target_samples": 50}}
 
 
+def preset_key(scenario) -> str:
+    """What the presets are keyed by: the task, or ``task_allocation_slots`` for
+    task allocation with the task slots in its observation."""
+    if scenario.task_obj.point_slots(scenario.space) is not None:
+        return f"{scenario.task}_slots"
+    return scenario.task
+
+
 def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
-    """The PPO fields a preset sets for a task (explicit options override them)."""
+    """The PPO fields a preset sets for a task (explicit options override them);
+    ``task`` is a :func:`preset_key`."""
     if name not in PRESETS:
         raise ConfigError("preset", name, ", ".join(PRESETS))
     if name == "paper":
@@ -82,6 +98,11 @@ class PPOConfig:
     #: passes over each train batch
     sgd_iters: int = 5
     hidden: tuple[int, ...] = (256, 256)
+    #: the policy network: ``mlp`` (RLlib's fully connected model, the paper's)
+    #: or ``binwise`` (one network shared by the bins, reading each bin's own
+    #: view of the observation's point slots; task_allocation_slots only, MFC
+    #: only). The value network is always the mlp
+    network: str = "mlp"
     #: swarms stepped together; train_batch / num_envs steps each per batch
     num_envs: int = 20
     #: training-only override of the formation / moving-Gaussian target sample
@@ -121,6 +142,12 @@ class PPOConfig:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ConfigError("mode", self.mode, ", ".join(MODES))
+        from .networks import NETWORKS
+
+        if self.network not in NETWORKS:
+            raise ConfigError("network", self.network, ", ".join(NETWORKS))
+        if self.network != "mlp" and self.mode != "mfc":
+            raise ConfigError("network", self.network, "mlp in MARL mode (binwise emits per-bin rules)")
         if self.init not in INITS:
             raise ConfigError("init", self.init, ", ".join(INITS))
         if self.init != "none" and self.mode != "mfc":
@@ -176,6 +203,9 @@ class PPOConfig:
                                   f"at least the behaviour cloning's {clone} steps ((init_rounds + 1) x "
                                   f"init_episodes x {scenario.horizon} epochs), or --init none, or fewer "
                                   "--init-episodes")
+        if self.network == "binwise" and scenario.task_obj.point_slots(scenario.space) is None:
+            raise ConfigError("network", self.network, f"mlp for {scenario.name or scenario.task} (binwise reads "
+                              "point slots: task_allocation with task_params.observe_slots: true)")
         if self.target_samples is not None and not hasattr(scenario.task_obj, "target_samples"):
             raise ConfigError("train_target_samples", self.target_samples,
                               f"null for {scenario.task} (only formation and moving_gaussian have target samples)")

@@ -7,6 +7,11 @@
   outputs of the network (RLlib's ``free_log_std: False``), so the output layer
   has ``2 * act_dim`` units.
 - Value: a separate network of the same hidden sizes (``vf_share_layers: False``).
+
+Beside that ``mlp`` policy there is a ``binwise`` one (:class:`BinwisePolicy`,
+beyond the paper) for observations that name points, the task slots of
+``task_allocation_slots``: one small network shared by every bin computes that
+bin's Gaussian from the bin's own view of the observation.
 """
 from __future__ import annotations
 
@@ -41,6 +46,8 @@ class GaussianPolicy(nn.Module):
     """``obs [..., obs_dim] -> (mean, log_std)`` each ``[..., act_dim]``; the
     observation is multiplied by the constant ``obs_scale`` first (1: as is)."""
 
+    architecture = "mlp"
+
     def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generator: torch.Generator,
                  obs_scale: float = 1.0):
         super().__init__()
@@ -51,6 +58,89 @@ class GaussianPolicy(nn.Module):
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.net(obs * self.obs_scale if self.obs_scale != 1.0 else obs)
         return out[..., : self.act_dim], out[..., self.act_dim:]
+
+    def set_log_std(self, value: float) -> None:
+        """Make the log standard deviation the constant ``value`` (after cloning)."""
+        with torch.no_grad():
+            last = self.net[-1]
+            last.weight[self.act_dim:].zero_()
+            last.bias[self.act_dim:].fill_(value)
+
+
+class BinwisePolicy(nn.Module):
+    """A decision-rule policy that is one network shared by every bin (beyond
+    the paper; ``--network binwise``).
+
+    For observations ``[hist (M), ..., K point slots of (x_1..x_D, remaining,
+    active) from index slots_at]``, bin b's input is
+
+    - the whole observation times ``obs_scale`` (the same for every bin),
+    - the bin's own entries ``M * obs[b]`` and ``M * obs[M + b]`` (its agent and
+      task histogram masses, 1 for a uniform histogram) and its centre ``c_b``,
+    - the K slots as the bin sees them, nearest active first (inactive slots
+      last, all zeros): ``(p_k - c_b, |p_k - c_b|, remaining_k, active_k)``,
+
+    and its output is the bin's ``2D`` raw decision-rule entries ``(means,
+    variances)`` and their ``2D`` log standard deviations; bins are laid out
+    bin-major as the raw vector (rules.py), so ``(mean, log_std)`` have the
+    MLP's shapes and meaning. Sorting by distance makes the input independent
+    of the slots' order and continuous in the task positions (two slots tie
+    where they swap), and sharing the network over bins gives every bin the
+    others' data: a rule such as "move towards the nearest task" is one
+    function of a bin's own view instead of M different ones.
+    """
+
+    architecture = "binwise"
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: tuple[int, ...], generator: torch.Generator,
+                 centres: torch.Tensor, slots_at: int, num_slots: int, obs_scale: float = 1.0):
+        super().__init__()
+        M, D = centres.shape
+        if act_dim != M * 2 * D:
+            raise ValueError(f"binwise policy: action size {act_dim} is not {M} bins x {2 * D}")
+        if not (2 * M <= slots_at and slots_at + num_slots * (D + 2) == obs_dim):
+            raise ValueError(f"binwise policy: {num_slots} slots of {D + 2} from index {slots_at} "
+                             f"do not end the observation of {obs_dim}")
+        self.obs_dim, self.act_dim, self.hidden = obs_dim, act_dim, tuple(hidden)
+        self.obs_scale = float(obs_scale)
+        self.slots_at, self.num_slots, self.bins, self.dim = int(slots_at), int(num_slots), M, D
+        self.register_buffer("centres", centres.to(DTYPE).clone())
+        self.in_dim = obs_dim + 2 + D + num_slots * (D + 3)
+        self.net = mlp([self.in_dim, *hidden, 4 * D], 0.01, generator)
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        """Every bin's input ``[B, M, in_dim]`` for observations ``[B, obs_dim]``."""
+        B, M, D, K = obs.shape[0], self.bins, self.dim, self.num_slots
+        c = self.centres.to(obs.dtype)                                      # [M, D]
+        slots = obs[:, self.slots_at:].reshape(B, K, D + 2)
+        active = (slots[..., D + 1] > 0.5).to(obs.dtype)                    # [B, K]
+        rel = slots[:, None, :, :D] - c[None, :, None, :]                    # [B, M, K, D]
+        dist = torch.sqrt((rel * rel).sum(-1))                               # [B, M, K]
+        key = torch.where(active[:, None, :] > 0, dist, torch.full_like(dist, math.inf))
+        order = torch.argsort(key, dim=-1, stable=True)                      # nearest active first
+        per = torch.cat((rel, dist[..., None], slots[:, None, :, D:D + 1].expand(B, M, K, 1),
+                         active[:, None, :, None].expand(B, M, K, 1)), -1)   # [B, M, K, D + 3]
+        per = per * active[:, None, :, None]                                 # a free slot is all zeros
+        per = torch.gather(per, 2, order[..., None].expand(B, M, K, D + 3)).reshape(B, M, K * (D + 3))
+        own = torch.stack((obs[:, :M], obs[:, M:2 * M]), -1) * M             # [B, M, 2]
+        glob = (obs * self.obs_scale)[:, None, :].expand(B, M, self.obs_dim)
+        return torch.cat((glob, own, c[None].expand(B, M, D), per), -1)
+
+    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        lead = obs.shape[:-1]
+        out = self.net(self.features(obs.reshape(-1, self.obs_dim)))        # [B, M, 4D]
+        n = 2 * self.dim
+        mean, log_std = out[..., :n], out[..., n:]
+        return mean.reshape(*lead, self.act_dim), log_std.reshape(*lead, self.act_dim)
+
+    def set_log_std(self, value: float) -> None:
+        with torch.no_grad():
+            last = self.net[-1]
+            last.weight[2 * self.dim:].zero_()
+            last.bias[2 * self.dim:].fill_(value)
+
+
+NETWORKS = ("mlp", "binwise")
 
 
 class ValueNet(nn.Module):

@@ -5,8 +5,16 @@ and one metadata entry ``drake_mfc``, a JSON document::
 
     {"format": "drake_mfc.policy", "version": 1, "mode": "mfc" | "marl",
      "task": ..., "obs_dim": ..., "act_dim": ..., "hidden": [256, 256],
-     "activation": "tanh", "space": {...}, "agents": ..., "steps": ...,
-     "scenario": ..., "command": ...}
+     "activation": "tanh", "obs_scale": 1.0, "space": {...}, "agents": ...,
+     "steps": ..., "scenario": ..., "command": ...,
+     "network": "mlp" | "binwise", "slots": [slots_at, count]}
+
+``network`` (absent: ``mlp``) names the policy network: ``mlp`` is RLlib's
+fully connected model (tensors ``net.<i>.*`` of the layers obs_dim -> hidden
+-> 2 act_dim); ``binwise`` (:class:`~drake_mfc.learn.networks.BinwisePolicy`)
+is one network shared by the bins (``net.<i>.*`` of in_dim -> hidden -> 4 D,
+plus ``centres [M, D]``, the bin centres of ``space``), reading ``count``
+point slots from observation index ``slots_at`` (``slots``; binwise only).
 
 Loading never executes code from the file (safetensors holds only tensors and
 strings); anything malformed or not fitting the scenario is a PolicyError that
@@ -24,10 +32,10 @@ import torch
 
 from ..controllers import Controller
 from ..env import Moves, SwarmEnv
-from ..errors import PolicyError
+from ..errors import DrakeMfcError, PolicyError
 from ..io import atomic_open
 from ..rules import DecisionRules, draw_agent_moves
-from .networks import DTYPE, GaussianPolicy
+from .networks import DTYPE, NETWORKS, BinwisePolicy, GaussianPolicy
 
 FORMAT = "drake_mfc.policy"
 VERSION = 1
@@ -44,10 +52,42 @@ def expected_dims(env: SwarmEnv, mode: str) -> tuple[int, int]:
     return env.obs_dim + env.space.dim, 2 * env.space.dim
 
 
+def binwise_slots(env: SwarmEnv) -> tuple[int, int]:
+    """``(slots_at, count)`` of the point slots in ``env``'s MFC observation
+    (what a binwise policy reads), or a PolicyError naming the tasks that have them."""
+    ps = env.task.point_slots(env.space)
+    if ps is None:
+        raise PolicyError(f"network binwise needs an observation with point slots (task_allocation with "
+                          f"task_params.observe_slots: true); scenario "
+                          f"{env.scenario.name or env.scenario.task} has none: use network mlp")
+    return env.space.num_bins + ps[0], ps[1]
+
+
+def new_policy_net(network: str, env: SwarmEnv, obs_dim: int, act_dim: int, hidden, generator,
+                   obs_scale: float = 1.0):
+    """A freshly initialised policy network of kind ``network`` for ``env``."""
+    if network == "mlp":
+        return GaussianPolicy(obs_dim, act_dim, tuple(hidden), generator, obs_scale)
+    if network == "binwise":
+        at, k = binwise_slots(env)
+        return BinwisePolicy(obs_dim, act_dim, tuple(hidden), generator, env.space.bin_centers(DTYPE), at, k,
+                             obs_scale)
+    raise PolicyError(f"network {network!r}; expected one of {', '.join(NETWORKS)}")
+
+
+def network_header(net) -> dict[str, Any]:
+    """The header fields that describe ``net`` (sizes, kind, slots)."""
+    h = {"obs_dim": net.obs_dim, "act_dim": net.act_dim, "hidden": list(net.hidden), "activation": "tanh",
+         "obs_scale": net.obs_scale, "network": net.architecture}
+    if net.architecture == "binwise":
+        h["slots"] = [net.slots_at, net.num_slots]
+    return h
+
+
 @dataclass
 class PolicyFile:
     header: dict[str, Any]
-    net: GaussianPolicy
+    net: GaussianPolicy | BinwisePolicy
     path: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
 
@@ -72,14 +112,19 @@ class PolicyFile:
         if h.get("space") and h["space"] != space_header(env.space):
             raise PolicyError(f"policy {self.path!r} was trained on the space {h['space']}; "
                               f"the scenario's is {space_header(env.space)}")
+        if h.get("network", "mlp") == "binwise":
+            if h["mode"] != "mfc":
+                raise PolicyError(f"policy {self.path!r}: a binwise network acts only in mfc mode")
+            if list(binwise_slots(env)) != h.get("slots"):
+                raise PolicyError(f"policy {self.path!r} reads point slots {h.get('slots')} "
+                                  f"([slots_at, count]); the scenario's are {list(binwise_slots(env))}")
 
 
-def save_policy(path: str | Path, net: GaussianPolicy, header: dict[str, Any]) -> None:
+def save_policy(path: str | Path, net: GaussianPolicy | BinwisePolicy, header: dict[str, Any]) -> None:
     """Write the policy atomically (temporary file, then rename)."""
     from safetensors.torch import save
 
-    h = {"format": FORMAT, "version": VERSION, "obs_dim": net.obs_dim, "act_dim": net.act_dim,
-         "hidden": list(net.hidden), "activation": "tanh", "obs_scale": net.obs_scale, **header}
+    h = {"format": FORMAT, "version": VERSION, **network_header(net), **header}
     tensors = {k: v.detach().to(DTYPE).contiguous().clone() for k, v in net.state_dict().items()}
     data = save(tensors, metadata={"drake_mfc": json.dumps(h, sort_keys=True)})
     with atomic_open(path, "wb") as f:
@@ -137,16 +182,41 @@ def load_policy(path: str | Path) -> PolicyFile:
     scale = h.get("obs_scale", 1.0)
     if not isinstance(scale, (int, float)) or isinstance(scale, bool) or not 0 < scale < float("inf"):
         raise PolicyError(f"policy file {str(p)!r}: obs_scale {scale!r}; expected a finite number > 0")
-    net = GaussianPolicy(obs, act, tuple(hidden), torch.Generator().manual_seed(0), float(scale))
+    net = _header_net(h, obs, act, tuple(hidden), float(scale), str(p))
     want = {k: tuple(v.shape) for k, v in net.state_dict().items()}
     got = {k: tuple(v.shape) for k, v in tensors.items()}
     if want != got:
         raise PolicyError(f"policy file {str(p)!r}: tensors {got} do not match the header's network {want}")
     if not all(torch.isfinite(v).all() for v in tensors.values()):
         raise PolicyError(f"policy file {str(p)!r}: weights contain NaN or infinity")
+    if net.architecture == "binwise" and not torch.allclose(tensors["centres"].to(DTYPE), net.centres):
+        raise PolicyError(f"policy file {str(p)!r}: its bin centres are not those of its space {h['space']}")
     net.load_state_dict({k: v.to(DTYPE) for k, v in tensors.items()})
     net.eval()
     return PolicyFile(h, net, str(p))
+
+
+def _header_net(h: dict, obs: int, act: int, hidden: tuple[int, ...], scale: float, path: str):
+    """The (uninitialised-weight) network a header describes, or a PolicyError."""
+    from ..space import Space
+
+    network = h.get("network", "mlp")
+    gen = torch.Generator().manual_seed(0)
+    if network == "mlp":
+        return GaussianPolicy(obs, act, hidden, gen, scale)
+    if network != "binwise":
+        raise PolicyError(f"policy file {path!r}: network {network!r}; expected one of {', '.join(NETWORKS)}")
+    slots, sp = h.get("slots"), h.get("space")
+    if not (isinstance(slots, list) and len(slots) == 2 and all(isinstance(x, int) and not isinstance(x, bool)
+                                                                 and x >= 1 for x in slots)):
+        raise PolicyError(f"policy file {path!r}: binwise header field 'slots' is {slots!r}; "
+                          "expected [slots_at, count], two integers >= 1")
+    try:
+        space = Space(tuple(sp["low"]), tuple(sp["high"]), sp["u_max"], sp["bins"])
+        return BinwisePolicy(obs, act, hidden, gen, space.bin_centers(DTYPE), slots[0], slots[1], scale)
+    except (TypeError, KeyError, ValueError, DrakeMfcError) as e:
+        raise PolicyError(f"policy file {path!r}: binwise header does not describe a network "
+                          f"(space {sp!r}, slots {slots!r}: {e})") from None
 
 
 class LearnedPolicy(Controller):

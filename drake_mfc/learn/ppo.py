@@ -27,7 +27,7 @@ import torch
 from ..env import MARLView, MFCView, SwarmEnv
 from ..scenario import Scenario
 from .config import PPOConfig
-from .networks import DTYPE, GaussianPolicy, ValueNet, entropy, kl_divergence, log_prob
+from .networks import DTYPE, ValueNet, entropy, kl_divergence, log_prob
 
 
 # -- the pieces (tested one by one) ---------------------------------------
@@ -155,8 +155,10 @@ class Trainer:
         self.env = SwarmEnv(train_scn)
         self.view = MFCView(self.env) if config.mode == "mfc" else MARLView(self.env)
         self.gen = torch.Generator().manual_seed(config.seed)
-        self.policy = GaussianPolicy(self.view.obs_dim, self.view.act_dim, config.hidden, self.gen,
-                                     config.obs_scale)
+        from .policy import new_policy_net
+
+        self.policy = new_policy_net(config.network, self.env, self.view.obs_dim, self.view.act_dim,
+                                     config.hidden, self.gen, config.obs_scale)
         self.value = ValueNet(self.view.obs_dim, config.hidden, self.gen, config.obs_scale)
         self.optim = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()),
                                       lr=config.lr)
@@ -343,10 +345,7 @@ class Trainer:
                     pol_loss += float(lp.detach()) * len(idx) / n
                     val_loss += float(lv.detach()) * len(idx) / n
         self.obs = None                    # PPO starts on fresh episodes
-        with torch.no_grad():
-            last = self.policy.net[-1]
-            last.weight[A:].zero_()
-            last.bias[A:].fill_(math.log(cfg.init_std))
+        self.policy.set_log_std(math.log(cfg.init_std))
         wall = time.perf_counter() - t0
         # the mean return of the last round's episodes (rules in round 0, then the cloned policy);
         # value_loss / policy_loss: the regressions' mean squared errors in their last pass

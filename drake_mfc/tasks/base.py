@@ -87,6 +87,11 @@ class Task:
         """Bounds of the extras (for observation spaces)."""
         return (0.0, 1.0)
 
+    def point_slots(self, space: Space) -> tuple[int, int] | None:
+        """Where the extras list points (``(x_1..x_D, remaining, active)`` each):
+        ``(offset in the extras, count)``, or None (what ``--network binwise`` reads)."""
+        return None
+
 
 def positive_number(owner: str, name: str, value, allow_zero: bool = False):
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and (value >= 0 if allow_zero else value > 0)

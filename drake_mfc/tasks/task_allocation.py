@@ -64,6 +64,9 @@ class TaskAllocation(Task):
             return (0.0, 1.0)
         return (min(0.0, *space.low), max(1.0, *space.high))
 
+    def point_slots(self, space):
+        return (space.num_bins, self.max_tasks) if self.observe_slots else None
+
     def observed_tasks(self, extras: torch.Tensor, space) -> tuple[torch.Tensor, torch.Tensor]:
         """What the observation extras ``[B, extra_dim]`` tell of the tasks:
         places ``[B, P, 2]`` and an active mask ``[B, P]``. From the histogram
