@@ -36,7 +36,8 @@ _TASKS = {"lr": 3e-5, "lam": 0.95, "init": "rules", "init_episodes": 3000, "init
 #: by the bins) clones the rules closely from 500 episodes (a 512 x 512 mlp
 #: from 3000 episodes learns only what the bin resolution shows), then slow PPO
 _SLOTS = {"lr": 3e-5, "lam": 0.95, "init": "rules", "init_episodes": 500, "init_epochs": 30,
-          "init_occupied_only": True, "network": "binwise", "hidden": (128, 128), "bc_coeff": 1.0}
+          "init_occupied_only": True, "network": "binwise", "hidden": (128, 128), "obs_scale": 8.0,
+          "bc_coeff": 1.0}
 _SHIPPED = {"aggregation": {"lr": 3e-4, "init": "rules"},
             "task_allocation": _TASKS,
             "task_allocation_slots": _SLOTS,

@@ -1,7 +1,7 @@
-command: drake-mfc train diagrams/task_allocation_slots.yaml --init rules --init-episodes
-  3000 --init-epochs 30 --init-occupied-only true --hidden 512,512 --obs-scale 1 --lr
-  3e-5 --lambda 0.95 --bc-coeff 1 --steps 1000000 --checkpoint-every 10 --out runs/slots_os1
-  --quiet
+command: drake-mfc train diagrams/task_allocation_slots.yaml --network binwise --hidden
+  128,128 --init rules --init-episodes 500 --init-epochs 30 --init-occupied-only true
+  --lr 3e-5 --lambda 0.95 --bc-coeff 1 --steps 1000000 --checkpoint-every 10 --out
+  runs/bw_bc1 --quiet
 scenario:
   name: task_allocation_slots
   task: task_allocation
@@ -59,13 +59,14 @@ ppo:
   minibatch: 1000
   sgd_iters: 5
   hidden:
-  - 512
-  - 512
+  - 128
+  - 128
+  network: binwise
   num_envs: 20
   target_samples: null
-  obs_scale: 1.0
+  obs_scale: 8.0
   init: rules
-  init_episodes: 3000
+  init_episodes: 500
   init_std: 0.1
   init_epochs: 30
   init_rounds: 0
