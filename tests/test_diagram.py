@@ -11,6 +11,7 @@ import torch
 from drake_mfc.diagram import build_diagram, simulate
 from drake_mfc.errors import PolicyError
 from drake_mfc.evaluate import evaluate
+from drake_mfc.scenario import Scenario
 from drake_mfc.export import agent_names, read_trajectories_mcap
 from drake_mfc.learn import PPOConfig, Trainer, save_policy
 from drake_mfc.systems import PotentialFieldAvoidance
@@ -49,6 +50,15 @@ def test_diagram_agrees_with_environment_closed_loop(small, tmp_path, task, avoi
         scn = scn.with_options(c_rep=0.05)
     for policy in ("oracle", "random", _policy_file(scn, tmp_path / "p.safetensors")):
         _check_agreement(scn.replace(policy=policy), seed=5)
+
+
+def test_diagram_agrees_with_environment_binwise_slots_policy():
+    """The shipped binwise task-slots policy runs in the Drake diagram exactly as
+    in the batched environment (epochs with tasks included)."""
+    scn = Scenario.load(ROOT / "diagrams/task_allocation_slots.yaml").replace(agents=30, steps=12)
+    scn = scn.replace(policy="policies/task_allocation_slots", seed=3)
+    assert evaluate(scn, episodes=1, progress=False).rollout["tasks"][..., 3].sum() > 5    # tasks were active
+    _check_agreement(scn, seed=3)
 
 
 @pytest.mark.parametrize("avoid", [False, True], ids=["no-avoidance", "avoidance"])
