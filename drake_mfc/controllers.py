@@ -36,7 +36,13 @@
     gain 1: 0.67, 0.5: 0.67, 0.4: 0.70, 0.3: 0.69, 0: 0.47). Variance 0.01
     at bin resolution: the jitter spreads the agents that arrive over the
     task's bin instead of leaving them on its edge (variance 1e-6: 0.24, 0.01:
-    0.41); 1e-6 with slots (0.01: 0.67). With no task active every bin stays.
+    0.41). With slots only the task's own bin jitters, with variance 0.007,
+    the others stay at the floor 1e-6 (150 episodes, seeds 1000..: own-bin
+    variance 1e-6: 0.701, 0.005: 0.720, 0.007: 0.725, 0.01: 0.716, 0.015:
+    0.705; 0.01 on every bin: 0.67 on 50): arrivals pile on the edge they
+    enter by, which is where the agents lose most (their mean distance to
+    the task is 0.29 for tasks near their bin's centre against 0.19 near its
+    edge). With no task active every bin stays.
 - ``oracle``: a centralised controller with full information (positions,
   task state, epoch), the reference that learned policies are scored
   against. It acts with per-agent moves, so it has no decision rules and
@@ -272,6 +278,8 @@ class Rules(Controller):
         sp = self.space
         means, variance = self.rule(self, obs.to(torch.float64))
         means = sp.project(means)
+        if torch.is_tensor(variance):                 # per bin, [B, M, 1]
+            return DecisionRules(means, variance.expand_as(means).contiguous())
         return DecisionRules(means, torch.full_like(means, variance))
 
 
@@ -351,7 +359,7 @@ def _moving_gaussian_rules(ctl: Rules, obs, gain: float = 0.2, variance: float =
 
 
 @rules_for("task_allocation")
-def _task_allocation_rules(ctl: Rules, obs, own_gain: float = 0.4):
+def _task_allocation_rules(ctl: Rules, obs, own_gain: float = 0.4, own_variance: float = 0.007):
     sp, M = ctl.space, ctl.space.num_bins
     c = sp.bin_centers(obs.dtype)                                       # [M, 2]
     places, active = ctl.task.observed_tasks(obs[:, M:], sp)           # [B, K, 2], [B, K]
@@ -360,4 +368,7 @@ def _task_allocation_rules(ctl: Rules, obs, own_gain: float = 0.4):
     goal = torch.gather(places, 1, nearest[..., None].expand(-1, -1, 2))
     own = sp.bin_index(goal) == torch.arange(M)                         # [B, M]: the task lies in the bin
     gain = torch.where(own, own_gain, 1.0)[..., None] * active.any(1)[:, None, None]
-    return gain * (goal - c[None]), (V_MIN if ctl.task.observe_slots else 0.01)
+    if not ctl.task.observe_slots:
+        return gain * (goal - c[None]), 0.01
+    variance = torch.where(own & active.any(1)[:, None], own_variance, V_MIN)[..., None]
+    return gain * (goal - c[None]), variance

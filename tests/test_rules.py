@@ -114,7 +114,8 @@ def test_slots_observation_layout_and_values():
 def test_task_allocation_rules_on_a_hand_built_observation():
     """Every bin heads for its nearest task at full speed; the bin that holds
     the task moves 0.4 of the way from its centre to it (with slots; at bin
-    resolution the task is that centre, so the bin stays)."""
+    resolution the task is that centre, so the bin stays); variances: 0.01 at
+    bin resolution, with slots 0.007 on the task's bin and the floor elsewhere."""
     for name, variance in (("task_allocation_slots", V_MIN), ("task_allocation", 0.01)):
         s = Scenario.load(f"diagrams/{name}.yaml")
         env = SwarmEnv(s.replace(agents=2))
@@ -133,7 +134,10 @@ def test_task_allocation_rules_on_a_hand_built_observation():
                                       torch.full((len(far),), sp.u_max, dtype=torch.float64))
         d = (p - c[far]) / torch.linalg.vector_norm(p - c[far], dim=-1, keepdim=True)
         assert torch.allclose(r.means[0, far], sp.u_max * d, atol=1e-12)
-        assert torch.equal(r.variances, torch.full_like(r.variances, variance))
+        want = torch.full_like(r.variances, variance)
+        if s.task_obj.observe_slots:
+            want[0, k] = 0.007
+        assert torch.equal(r.variances, want)
 
 
 def test_slots_option_is_validated_and_gym_bounds_cover_positions():

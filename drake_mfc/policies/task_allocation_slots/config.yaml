@@ -1,7 +1,7 @@
-command: drake-mfc train diagrams/task_allocation_slots.yaml --network binwise --hidden
-  128,128 --init rules --init-episodes 500 --init-epochs 30 --init-occupied-only true
-  --lr 3e-5 --lambda 0.95 --bc-coeff 1 --steps 1000000 --checkpoint-every 10 --out
-  runs/bw_bc1 --quiet
+command: drake-mfc train diagrams/task_allocation_slots.yaml --mode mfc --seed 0 --init
+  rules --init-episodes 500 --init-epochs 30 --init-occupied-only true --network binwise
+  --hidden 128,128 --obs-scale 8 --lr 3e-5 --lambda 0.95 --bc-coeff 1 --steps 1000000
+  --checkpoint-every 10 --out runs/bw2 --quiet
 scenario:
   name: task_allocation_slots
   task: task_allocation
