@@ -37,9 +37,9 @@
     at bin resolution: the jitter spreads the agents that arrive over the
     task's bin instead of leaving them on its edge (variance 1e-6: 0.24, 0.01:
     0.41). With slots only the task's own bin jitters, with variance 0.007,
-    the others stay at the floor 1e-6 (150 episodes, seeds 1000..: own-bin
-    variance 1e-6: 0.701, 0.005: 0.720, 0.007: 0.725, 0.01: 0.716, 0.015:
-    0.705; 0.01 on every bin: 0.67 on 50): arrivals pile on the edge they
+    the others stay at the floor 1e-6 (``benchmarks/rules_grid.py``, 150
+    episodes, seeds 1000..: own-bin variance 1e-6: 0.701, 0.005: 0.713, 0.007:
+    0.722, 0.01: 0.717, 0.015: 0.708; 0.01 on every bin: 0.67 on 50): arrivals pile on the edge they
     enter by, which is where the agents lose most (their mean distance to
     the task is 0.29 for tasks near their bin's centre against 0.19 near its
     edge). With no task active every bin stays.
@@ -263,12 +263,14 @@ class Rules(Controller):
 
     name = "rules"
 
-    def __init__(self, env):
+    def __init__(self, env, **params):
+        """``params``: keyword constants of the task's rule (e.g. ``own_gain``,
+        ``own_variance`` for task allocation; what benchmarks/rules_grid.py varies)."""
         super().__init__(env)
         if env.space.dim != 2:
             raise PolicyError("the rules controllers are written for 2-D spaces")
         self.task = env.task
-        self.rule = _RULES[env.task.name]
+        self.rule = functools.partial(_RULES[env.task.name], **params) if params else _RULES[env.task.name]
 
     def act(self, env):
         return self.rules_of(env.observation())
@@ -359,7 +361,13 @@ def _moving_gaussian_rules(ctl: Rules, obs, gain: float = 0.2, variance: float =
 
 
 @rules_for("task_allocation")
-def _task_allocation_rules(ctl: Rules, obs, own_gain: float = 0.4, own_variance: float = 0.007):
+def _task_allocation_rules(ctl: Rules, obs, own_gain: float = 0.4, own_variance: float | None = None,
+                           other_variance: float | None = None):
+    """Variances (None: the defaults): the task's own bin ``own_variance``, the
+    others ``other_variance``; 0.007 / V_MIN with slots, 0.01 / 0.01 at bin resolution."""
+    slots = ctl.task.observe_slots
+    own_variance = (0.007 if slots else 0.01) if own_variance is None else own_variance
+    other_variance = (V_MIN if slots else 0.01) if other_variance is None else other_variance
     sp, M = ctl.space, ctl.space.num_bins
     c = sp.bin_centers(obs.dtype)                                       # [M, 2]
     places, active = ctl.task.observed_tasks(obs[:, M:], sp)           # [B, K, 2], [B, K]
@@ -368,7 +376,7 @@ def _task_allocation_rules(ctl: Rules, obs, own_gain: float = 0.4, own_variance:
     goal = torch.gather(places, 1, nearest[..., None].expand(-1, -1, 2))
     own = sp.bin_index(goal) == torch.arange(M)                         # [B, M]: the task lies in the bin
     gain = torch.where(own, own_gain, 1.0)[..., None] * active.any(1)[:, None, None]
-    if not ctl.task.observe_slots:
-        return gain * (goal - c[None]), 0.01
-    variance = torch.where(own & active.any(1)[:, None], own_variance, V_MIN)[..., None]
+    if own_variance == other_variance:
+        return gain * (goal - c[None]), own_variance
+    variance = torch.where(own & active.any(1)[:, None], own_variance, other_variance)[..., None]
     return gain * (goal - c[None]), variance

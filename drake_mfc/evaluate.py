@@ -172,8 +172,9 @@ def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:
 
 
 def evaluate(scenario: Scenario, episodes: int = 10, batch_size: int = 32,
-             progress: bool = True) -> EvalResult:
-    """Run ``episodes`` episodes of ``scenario.policy`` (seeds ``scenario.seed + k``)."""
+             progress: bool = True, controller=None) -> EvalResult:
+    """Run ``episodes`` episodes of ``scenario.policy`` (seeds ``scenario.seed + k``);
+    ``controller(env)``, if given, makes the (closed-loop) controller instead."""
     from .limit import check_memory
 
     check_memory(scenario.agents, min(batch_size, episodes), scenario.space.dim, scenario.avoidance_enabled)
@@ -181,7 +182,10 @@ def evaluate(scenario: Scenario, episodes: int = 10, batch_size: int = 32,
         check_memory(scenario.open_loop_agents, 1, scenario.space.dim, False, "open-loop rollout")
     env = SwarmEnv(scenario, track_min_distance=True)
     rules = open_loop_rules(scenario, scenario.policy) if scenario.open_loop else None
-    ctl = OpenLoop(env, rules) if rules is not None else resolve_controller(scenario.policy, env)
+    if controller is not None and scenario.open_loop:
+        raise PolicyError("evaluate(controller=...) runs closed loop only")
+    ctl = OpenLoop(env, rules) if rules is not None else (
+        controller(env) if controller is not None else resolve_controller(scenario.policy, env))
     T = env.horizon
     returns, mins, steps, ratios = [], [], [], []
     rollout: dict[str, list] = {}

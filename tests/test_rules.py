@@ -237,3 +237,28 @@ def test_shipped_policies_load_and_beat_zero(name):
     j = {p: evaluate(s.replace(policy=p), episodes=3, progress=False).returns.mean()
          for p in ("zero", pol.path)}
     assert j[pol.path] > j["zero"], j
+
+
+def test_rules_constants_can_be_varied_and_evaluated():
+    """Rules(env, **params) passes the rule's constants (benchmarks/rules_grid.py);
+    evaluate(controller=...) runs such a controller, and with no params it is
+    exactly --policy rules."""
+    from drake_mfc.controllers import Rules
+
+    s = Scenario.load("diagrams/task_allocation_slots.yaml").replace(agents=2)
+    env = SwarmEnv(s)
+    tasks = torch.zeros((1, 5, 4), dtype=torch.float64)
+    tasks[0, 1] = torch.tensor([1.5, -0.5, 10.0, 1.0])
+    env.set_state([0], 5, torch.tensor([[[0.0, 0.0], [1.0, 1.0]]], dtype=torch.float64), {"tasks": tasks})
+    k = env.space.bin_index(tasks[0, 1, :2]).item()
+    r = Rules(env, own_gain=0.2, own_variance=0.02, other_variance=0.001).act(env)
+    c = env.space.bin_centers(torch.float64)[k]
+    assert torch.allclose(r.means[0, k], 0.2 * (tasks[0, 1, :2] - c), atol=1e-12)
+    assert torch.all(r.variances[0, k] == 0.02) and float(r.variances[0].sum()) == pytest.approx(
+        2 * 0.02 + 2 * 35 * 0.001)
+    small = s.replace(agents=30, steps=15)
+    a = evaluate(small.replace(policy="rules"), episodes=2, progress=False).returns
+    b = evaluate(small.replace(policy="rules"), episodes=2, progress=False, controller=lambda e: Rules(e)).returns
+    v = evaluate(small.replace(policy="rules"), episodes=2, progress=False,
+                 controller=lambda e: Rules(e, own_variance=0.05)).returns
+    assert a.tolist() == b.tolist() and v.tolist() != a.tolist()
