@@ -52,6 +52,8 @@ def main():
     print(f"rules (defaults): {score(mean()):.3f}", flush=True)
     for g, vo, vr in itertools.product(a.own_gain, a.own_variance, a.other_variance):
         params = {k: v for k, v in (("own_gain", g), ("own_variance", vo), ("other_variance", vr)) if v is not None}
+        if not params:                       # no grid given: the defaults, already printed
+            continue
         shown = ", ".join(f"{k} {v:g}" for k, v in params.items())
         print(f"{shown}: {score(mean(**params)):.3f}", flush=True)
 

@@ -247,12 +247,9 @@ def cmd_info(args) -> int:
         print(json.dumps({"path": pol.path, **h}, indent=2, default=str))
         return 0
     print(f"{pol.path}")
-    for k in ("format", "version", "mode", "task", "network", "obs_dim", "act_dim", "hidden", "activation",
-              "obs_scale", "slots", "space", "agents", "scenario", "seed", "steps", "command"):
-        if k in h:
-            print(f"  {k}: {h[k]}")
-    for k in sorted(set(h) - {"format", "version", "mode", "task", "network", "obs_dim", "act_dim", "hidden",
-                               "activation", "obs_scale", "slots", "space", "agents", "scenario", "seed", "steps", "command"}):
+    order = ("format", "version", "mode", "task", "network", "obs_dim", "act_dim", "hidden", "activation",
+             "obs_scale", "slots", "space", "agents", "scenario", "seed", "steps", "command")
+    for k in [k for k in order if k in h] + sorted(set(h) - set(order)):
         print(f"  {k}: {h[k]}")
     return 0
 
@@ -365,12 +362,13 @@ def cmd_train(args) -> int:
     else:
         s = Scenario.load(args.scenario).with_options(agents=args.agents)
         preset = args.preset or "shipped"
-        kw = preset_settings(preset, preset_key(s), args.mode or "mfc")
+        preset_kw = preset_settings(preset, preset_key(s), args.mode or "mfc")
+        kw = dict(preset_kw)
         kw.update({field: getattr(args, field) for _, field, _, _ in _PPO_OPTIONS if getattr(args, field) is not None})
         cfg = PPOConfig(mode=args.mode or "mfc", steps=args.steps if args.steps is not None else 1_000_000,
                         seed=args.seed if args.seed is not None else 0, **kw)
         if not args.quiet:
-            shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_settings(preset, preset_key(s), args.mode or "mfc").items()))
+            shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_kw.items()))
             print(f"train {s.name or s.task}: preset {preset}" + (f" ({shown})" if shown else " (Table I)")
                   + f", {cfg.steps} steps, batch {cfg.train_batch}, lr {cfg.lr:g}", file=sys.stderr)
     t = train(s, cfg, out, resume=args.resume, progress=not args.quiet, command=command, overwrite=args.overwrite)

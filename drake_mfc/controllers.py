@@ -376,7 +376,5 @@ def _task_allocation_rules(ctl: Rules, obs, own_gain: float = 0.4, own_variance:
     goal = torch.gather(places, 1, nearest[..., None].expand(-1, -1, 2))
     own = sp.bin_index(goal) == torch.arange(M)                         # [B, M]: the task lies in the bin
     gain = torch.where(own, own_gain, 1.0)[..., None] * active.any(1)[:, None, None]
-    if own_variance == other_variance:
-        return gain * (goal - c[None]), own_variance
     variance = torch.where(own & active.any(1)[:, None], own_variance, other_variance)[..., None]
     return gain * (goal - c[None]), variance

@@ -180,10 +180,10 @@ def evaluate(scenario: Scenario, episodes: int = 10, batch_size: int = 32,
     check_memory(scenario.agents, min(batch_size, episodes), scenario.space.dim, scenario.avoidance_enabled)
     if scenario.open_loop:
         check_memory(scenario.open_loop_agents, 1, scenario.space.dim, False, "open-loop rollout")
-    env = SwarmEnv(scenario, track_min_distance=True)
-    rules = open_loop_rules(scenario, scenario.policy) if scenario.open_loop else None
     if controller is not None and scenario.open_loop:
         raise PolicyError("evaluate(controller=...) runs closed loop only")
+    env = SwarmEnv(scenario, track_min_distance=True)
+    rules = open_loop_rules(scenario, scenario.policy) if scenario.open_loop else None
     ctl = OpenLoop(env, rules) if rules is not None else (
         controller(env) if controller is not None else resolve_controller(scenario.policy, env))
     T = env.horizon

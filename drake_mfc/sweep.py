@@ -45,6 +45,8 @@ def _file_sha1(path: str, mtime_ns: int, size: int) -> str:
     """SHA-1 of a file, read once per (path, modification time, size): cell ids
     of a sweep's many cells share one read of their policy file."""
     return hashlib.sha1(Path(path).read_bytes()).hexdigest()
+
+
 EVAL_KEYS = ("policy", "agents", "c_rep", "max_speed", "control", "seed", "limit")
 TRAIN_KEYS = ("seed", "mode", "agents", "steps", "preset", "lr", "gamma", "lam", "kl_coeff", "kl_target", "clip",
               "vf_clip", "vf_coeff", "entropy_coeff", "train_batch", "minibatch", "sgd_iters", "num_envs",

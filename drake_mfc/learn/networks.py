@@ -42,6 +42,13 @@ def mlp(sizes: list[int], out_std: float, generator: torch.Generator) -> nn.Sequ
     return nn.Sequential(*layers)
 
 
+def constant_tail(layer: nn.Linear, start: int, value: float) -> None:
+    """Make the outputs ``start:`` of ``layer`` the constant ``value`` (the log-std half)."""
+    with torch.no_grad():
+        layer.weight[start:].zero_()
+        layer.bias[start:].fill_(value)
+
+
 class GaussianPolicy(nn.Module):
     """``obs [..., obs_dim] -> (mean, log_std)`` each ``[..., act_dim]``; the
     observation is multiplied by the constant ``obs_scale`` first (1: as is)."""
@@ -61,10 +68,7 @@ class GaussianPolicy(nn.Module):
 
     def set_log_std(self, value: float) -> None:
         """Make the log standard deviation the constant ``value`` (after cloning)."""
-        with torch.no_grad():
-            last = self.net[-1]
-            last.weight[self.act_dim:].zero_()
-            last.bias[self.act_dim:].fill_(value)
+        constant_tail(self.net[-1], self.act_dim, value)
 
 
 class BinwisePolicy(nn.Module):
@@ -134,10 +138,7 @@ class BinwisePolicy(nn.Module):
         return mean.reshape(*lead, self.act_dim), log_std.reshape(*lead, self.act_dim)
 
     def set_log_std(self, value: float) -> None:
-        with torch.no_grad():
-            last = self.net[-1]
-            last.weight[2 * self.dim:].zero_()
-            last.bias[2 * self.dim:].fill_(value)
+        constant_tail(self.net[-1], 2 * self.dim, value)
 
 
 NETWORKS = ("mlp", "binwise")

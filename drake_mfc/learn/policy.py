@@ -115,9 +115,10 @@ class PolicyFile:
         if h.get("network", "mlp") == "binwise":
             if h["mode"] != "mfc":
                 raise PolicyError(f"policy {self.path!r}: a binwise network acts only in mfc mode")
-            if list(binwise_slots(env)) != h.get("slots"):
+            want_slots = list(binwise_slots(env))
+            if want_slots != h.get("slots"):
                 raise PolicyError(f"policy {self.path!r} reads point slots {h.get('slots')} "
-                                  f"([slots_at, count]); the scenario's are {list(binwise_slots(env))}")
+                                  f"([slots_at, count]); the scenario's are {want_slots}")
 
 
 def save_policy(path: str | Path, net: GaussianPolicy | BinwisePolicy, header: dict[str, Any]) -> None:
