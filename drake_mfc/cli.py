@@ -432,61 +432,152 @@ def cmd_plan(args) -> int:
 def _print_emulated(emu) -> None:
     for name, d in emu.drones.items():
         sm = d.summary()
-        ev = ", ".join(f"{k} {v}" for k, v in sm["events"].items()) or "nothing"
+        ev = ", ".join(f"{k} {v}" for k, v in sm["events"].items() if k not in ("mem_read", "mem_write")) or "nothing"
         err = f"; errors: {'; '.join(sm['errors'])}" if sm["errors"] else ""
-        print(f"  emulated {name} ({sm['uri']}): {sm['packets']} packets; {ev}; state {sm['state']}{err}")
+        print(f"  emulated {name} ({sm['uri']}): {sm['packets']} packets ({sm['dropped']} dropped); {ev}; "
+              f"{sm['state']} at {sm['position']}{err}")
+
+
+#: round trips a second the emulated fleet shares, as one Crazyradio serves them
+EMULATED_RADIO_RATE = 1000.0
+
+
+def _emulated_fleet(fleet, faults=None, rate=EMULATED_RADIO_RATE):
+    from .flight.emulator import EmulatedFleet
+
+    return EmulatedFleet.for_fleet(fleet, faults, rate=rate)
+
+
+def _mocap_for(fleet, names, args, emulated: bool):
+    """The motion-capture forwarder for the robots whose type enables it (None if none)."""
+    from .flight.config import MocapSystem
+    from .flight.setup import MocapForwarder
+
+    tracked = [n for n in names if fleet.uses_mocap(n)]
+    if not tracked:
+        return None
+    system = MocapSystem.parse(args.mocap) if args.mocap else fleet.motion_capture
+    if system is None and emulated:
+        bodies = ";".join(f"{n}({x},{y},{z},1,0,0,0)" for n in tracked
+                          for x, y, z in [fleet.robot(n).initial_position])
+        system = MocapSystem("mock", (("rigid_bodies", bodies), ("frequency", "50")))
+    if system is None:
+        raise DrakeMfcError(f"robots {', '.join(tracked)} are positioned by motion capture (robot_types "
+                            "motion_capture.enabled) but no system is given: add --mocap TYPE@HOST or a "
+                            "top-level motion_capture: {type, hostname} to the fleet file")
+    fwd = MocapForwarder(system, tracked)
+    try:
+        fwd.check()
+    except BaseException:
+        fwd.close()
+        raise
+    print(f"motion capture {system.describe()}: tracking {', '.join(tracked)}; forwarding extpose")
+    return fwd
 
 
 def cmd_upload(args) -> int:
     import contextlib
 
+    import yaml as _yaml
+
     from .errors import UploadError
-    from .flight.config import Fleet
-    from .flight.emulator import EmulatedFleet
+    from .flight.config import Arena, Fleet
+    from .flight.link import default_connect_timeout, toc_cache_dir
     from .flight.planfile import read_plan
-    from .flight.upload import fly, upload
 
     plan = read_plan(args.plan)
     fleet = Fleet.load(args.fleet)
-    missing = [n for n in plan.names if n not in fleet.names]
-    if missing:
-        raise DrakeMfcError(f"the plan's drones {', '.join(missing)} are not enabled robots of {args.fleet} "
-                            f"(it enables {', '.join(fleet.names)})")
-    emu_ctx = contextlib.nullcontext(None)
-    if args.emulate:
-        robots = [(n, fleet.robot(n).uri) for n in plan.names]
-        emu_ctx = EmulatedFleet(robots)
+    arena = Arena.load(args.arena) if args.arena else Arena.from_dict(_yaml.safe_load(plan.metadata.get("arena", ""))
+                                                                       or {}, "the plan's arena")
+    toc = toc_cache_dir(args.toc_cache)
+    from .flight.preflight import plan_matches_fleet
+    problems = plan_matches_fleet(plan, fleet, arena.preflight_position_tolerance, arena.takeoff_height)
+    if problems:
+        raise UploadError(f"{args.plan} was not made for {args.fleet}; nothing was sent", problems)
+    timeout = args.connect_timeout or default_connect_timeout([fleet.robot(n).uri for n in plan.names])
+    emu_ctx = _emulated_fleet(fleet) if args.emulate else contextlib.nullcontext(None)
     with emu_ctx as emu:
         if emu is not None:
-            print(f"emulating {len(emu.drones)} Crazyflies on 127.0.0.1 (a dry run: nothing leaves this machine)")
-        report, links = upload(plan, fleet, connect_timeout=args.connect_timeout, op_timeout=args.timeout,
-                               retries=args.retries, parallel=not args.sequential, progress=not args.quiet,
-                               keep_links=args.start)
-        for r in report.results.values():
-            print("  " + r.describe())
-        if not report.ok:
-            for link in links.values():
-                link.close()
-            print(f"drake-mfc: upload failed for {len(report.failures)} of {len(report.results)} drone(s): "
-                  f"{', '.join(report.failures)}; no drone was told to take off", file=sys.stderr)
-            if emu is not None:
-                _print_emulated(emu)
-            return 1
-        print(f"uploaded {len(report.results)} drones in {report.seconds:.2f} s "
-              f"({'parallel' if not args.sequential else 'sequential'}); every plan verified on board")
-        if args.start:
-            try:
-                fly(plan, links)
-            except UploadError as e:
-                print(f"drake-mfc: flight aborted, every drone told to land and stop: {e}", file=sys.stderr)
-                return 1
-            except KeyboardInterrupt:
-                print("drake-mfc: interrupted in flight: every drone told to land and stop", file=sys.stderr)
-                return 130
-            print("flight done: every drone landed and stopped")
+            print(f"emulating {len(emu.drones)} Crazyflies on 127.0.0.1 (a dry run: nothing leaves this machine; "
+                  f"one emulated radio at {EMULATED_RADIO_RATE:g} round trips/s)")
+        mocap = _mocap_for(fleet, plan.names, args, emu is not None) if args.start else None
+        try:
+            return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu)
+        finally:
+            if mocap is not None:
+                mocap.close()
+
+
+def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu) -> int:
+    import time as _time
+
+    from .errors import UploadError
+    from .flight.fly import fly, tracking_error
+    from .flight.upload import upload
+
+    print(f"connecting to {len(plan.names)} drones (connect timeout {timeout:g} s, TOC cache {toc})")
+    t0 = _time.monotonic()
+    report, links = upload(plan, fleet, arena=arena, preflight=args.start, connect_timeout=timeout,
+                           op_timeout=args.timeout, retries=args.retries, parallel=not args.sequential,
+                           progress=not args.quiet, keep_links=args.start, toc_cache=toc, mocap=mocap)
+    for r in report.results.values():
+        print("  " + r.describe())
+    if not report.ok:
+        what = "connecting and checking the fleet file" if report.stage == "connect" else \
+            ("set-up and pre-flight checks" if args.start else "set-up and upload")
+        print(f"drake-mfc: {what} failed for {len(report.failures)} of {len(report.results)} drone(s): "
+              + "; ".join(f"{n}: {w}" for n, w in report.failures.items())
+              + "; no drone was told to take off", file=sys.stderr)
         if emu is not None:
             _print_emulated(emu)
-    return 0
+        return 1
+    print(f"uploaded {len(report.results)} drones in {report.seconds:.2f} s "
+          f"({'parallel' if not args.sequential else 'sequential'}); every plan verified on board"
+          + ("; every pre-flight check passed" if args.start else ""))
+    if not args.start:
+        if emu is not None:
+            _print_emulated(emu)
+        return 0
+    print(f"taking off {_time.monotonic() - t0:.1f} s after the upload began")
+    rc, flight = 0, None
+    try:
+        flight = fly(plan, links, fleet, arena)
+    except UploadError as e:
+        flight = getattr(e, "flight", None)
+        print(f"drake-mfc: {e}", file=sys.stderr)
+        rc = 1
+    if flight is not None and any(len(v) for v in flight.samples.values()):
+        _write_flown(args, plan, flight, tracking_error(plan, flight))
+    if rc == 0:
+        print("flight done: every drone landed and stopped; no fault")
+    if emu is not None:
+        _print_emulated(emu)
+    return rc
+
+
+def _write_flown(args, plan, flight, errors) -> None:
+    import json
+
+    import matplotlib.pyplot as plt
+
+    from .flight.planfile import write_flown
+    from .io import write_figure
+    from .plots import flown_figure
+
+    out = Path(args.flown) if args.flown else Path(args.plan).with_suffix(".flown.mcap")
+    meta = {"start_method": flight.start_method, "start_spread_s": repr(flight.start_spread),
+            "takeoff_spread_s": repr(flight.takeoff_spread), "faults": json.dumps(flight.faults),
+            "tracking_error_max_m": json.dumps({n: float(e[:, 1].max()) if len(e) else None
+                                                for n, e in errors.items()}),
+            "vbat_min_v": json.dumps({n: float(s[:, 4].min()) if len(s) else None
+                                      for n, s in flight.samples.items()})}
+    write_flown(plan.metadata, plan.names, flight.samples, out, meta)
+    fig = flown_figure(plan, flight, errors)
+    write_figure(out.with_suffix(".png"), fig)
+    plt.close(fig)
+    worst = {n: f"{e[:, 1].max():.3f}" for n, e in errors.items() if len(e)}
+    print(f"wrote the flown log {out} and {out.with_suffix('.png')}; largest tracking error (m): "
+          + ", ".join(f"{n} {v}" for n, v in worst.items()))
 
 
 def cmd_emulate(args) -> int:
@@ -498,6 +589,7 @@ def cmd_emulate(args) -> int:
 
     if args.drones is not None:
         robots = [(f"cf{i + 1:02d}", f"udp://127.0.0.1:{args.base_port + i}") for i in range(args.drones)]
+        fleet = None
     else:
         fleet = Fleet.load(args.fleet)
         robots = [(r.name, r.uri) for r in fleet.robots]
@@ -507,9 +599,14 @@ def cmd_emulate(args) -> int:
     if unknown:
         raise DrakeMfcError(f"--faulty {unknown[0]}: not an emulated drone ({', '.join(names)})")
     f = Faults(loss=args.loss, delay=args.delay, silent_after=args.silent_after, memory_size=args.memory_size,
-               corrupt_readback=args.corrupt_readback)
+               corrupt_readback=args.corrupt_readback, battery=args.battery, refuse_arming=args.refuse_arming,
+               standing_offset=tuple(args.wrong_spot) if args.wrong_spot else (0.0, 0.0, 0.0),
+               link_lost_after=args.link_lost_after, drift_after=args.drift_after)
     faults = {n: f for n in faulty} if f != Faults() else {}
-    with EmulatedFleet(robots, faults) as emu:
+    rate = None if args.rate == 0 else args.rate
+    emu = EmulatedFleet.for_fleet(fleet, faults, rate=rate) if fleet is not None else \
+        EmulatedFleet(robots, faults, rate=rate)
+    with emu:
         print(f"emulating {len(robots)} Crazyflies: " + ", ".join(f"{n} {u}" for n, u in robots))
         print("Ctrl-C to stop" + (f" (or after {args.duration:g} s)" if args.duration else ""), flush=True)
         t_end = _time.monotonic() + args.duration if args.duration else None
@@ -659,46 +756,78 @@ def build_parser() -> argparse.ArgumentParser:
     _backend_options(rp)
     rp.set_defaults(func=cmd_reproduce)
 
-    up = sub.add_parser("upload", help="upload a plan to the fleet with cflib (all or nothing), optionally fly it",
-                        description="Read PLAN.mcap (CRC-checked) and, for every drone in parallel, connect "
-                                    "(bounded), set commander.enHighLevel, write the Poly4D pieces, read them back "
-                                    "and compare byte for byte, and define the trajectory. If any drone fails, no "
-                                    "drone takes off, the exit code is 1 and the report names every failed drone "
-                                    "and why. --start then takes off together, starts every trajectory at once "
-                                    "and lands; Ctrl-C or an error in flight sends land and stop to every drone.")
+    up = sub.add_parser("upload", help="set up the fleet, upload a plan (all or nothing), optionally fly it",
+                        description="Read PLAN.mcap (CRC-checked) and check it was made for the fleet (the same "
+                                    "robots, each starting above its initial_position). Then, for every drone in "
+                                    "parallel: connect (bounded; cflib's TOC cache in --toc-cache), check and set "
+                                    "the fleet file's firmware_params (all, robot type, robot), write the Poly4D "
+                                    "pieces, read them back byte for byte and define the trajectory. --start "
+                                    "adds the pre-flight checks (motion capture forwarded where the robot type "
+                                    "enables it, estimator reset and settled, each drone on its spot, battery, "
+                                    "supervisor), then arms, takes off together, starts every trajectory at once "
+                                    "(one broadcast on a shared radio), watches every drone and lands everyone on "
+                                    "any fault or Ctrl-C, and writes the flown log beside the plan. If any drone "
+                                    "fails, no drone takes off, the exit code is 1 and the report names every "
+                                    "failed drone and why.")
     up.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
     up.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE",
                     help=f"Crazyswarm2 crazyflies.yaml with the drones' URIs (default: {DEFAULT_FLEET})")
-    up.add_argument("--start", action="store_true", help="after a verified upload: take off, fly, land")
+    up.add_argument("--arena", metavar="FILE",
+                    help="arena file with the pre-flight and flight tolerances (default: the one the plan was made "
+                         "with, stored in it)")
+    up.add_argument("--start", action="store_true",
+                    help="after a verified upload: pre-flight checks, arm, take off, fly, land, flown log")
     up.add_argument("--emulate", action="store_true",
                     help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
-    up.add_argument("--connect-timeout", type=_positive_float, default=5.0, metavar="S",
-                    help="seconds to wait for each connection (default: 5)")
+    up.add_argument("--mocap", metavar="TYPE[@HOST]",
+                    help="motion-capture system for robots whose type enables motion_capture (vicon, optitrack, "
+                         "qualisys, vrpn, ...; default: the fleet file's top-level motion_capture)")
+    up.add_argument("--connect-timeout", type=_positive_float, metavar="S",
+                    help="seconds to wait for each connection (default: 10 + 8 per drone sharing a radio, "
+                         "e.g. 90 s for 10 drones on one Crazyradio)")
+    up.add_argument("--toc-cache", metavar="DIR",
+                    help="folder of cflib's table-of-contents cache (default: $DRAKE_MFC_TOC_CACHE or "
+                         "~/.cache/drake-mfc/toc)")
     up.add_argument("--timeout", type=_positive_float, default=20.0, metavar="S",
                     help="seconds to wait for each step (parameter, write, read-back) (default: 20)")
     up.add_argument("--retries", type=_nonneg_int, default=2, metavar="R",
                     help="extra attempts per drone after a timeout, lost link or read-back mismatch (default: 2)")
+    up.add_argument("--flown", metavar="FILE.mcap",
+                    help="where to write the flown log (default: PLAN.flown.mcap beside the plan, + .png)")
     up.add_argument("--sequential", action="store_true", help="one drone after another (default: in parallel)")
     up.add_argument("--quiet", action="store_true", help="no progress bar")
     up.set_defaults(func=cmd_upload)
 
     em = sub.add_parser("emulate", help="emulated Crazyflies on loopback UDP (for dry runs and tests)",
-                        description="Serve emulated Crazyflies on 127.0.0.1 UDP ports, speaking enough CRTP for "
-                                    "stock cflib to connect, set parameters, read and write the trajectory memory "
-                                    "and send high-level commands. Each records what it received; fault options "
-                                    "apply to --faulty drones (default: all).")
+                        description="Serve emulated Crazyflies on 127.0.0.1 UDP ports that behave like the "
+                                    "firmware (tables of contents of real size, typed parameters, logging, "
+                                    "supervisor arming, Kalman estimator, battery, high-level commander with "
+                                    "replies, flying the uploaded trajectory in real time). Each records what it "
+                                    "received; fault options apply to --faulty drones (default: all).")
     src = em.add_mutually_exclusive_group()
     src.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE",
-                     help=f"emulate the robots of this crazyflies.yaml (default: {DEFAULT_FLEET})")
+                     help=f"emulate the robots of this crazyflies.yaml, standing on their initial_position "
+                          f"(default: {DEFAULT_FLEET})")
     src.add_argument("--drones", type=_positive_int, metavar="K", help="emulate K drones cf01.. instead")
     em.add_argument("--base-port", type=_int_at_least(1024), default=19850, metavar="P",
                     help="with --drones: the first UDP port (default: 19850)")
+    em.add_argument("--rate", type=_nonneg_float, default=EMULATED_RADIO_RATE, metavar="R",
+                    help=f"round trips per second the fleet shares, as one Crazyradio (default: "
+                         f"{EMULATED_RADIO_RATE:g}; 0: no limit)")
     em.add_argument("--loss", type=_unit_float, default=0.0, metavar="P", help="drop received packets with probability P")
     em.add_argument("--delay", type=_nonneg_float, default=0.0, metavar="S", help="delay every reply by S seconds")
     em.add_argument("--silent-after", type=_nonneg_int, metavar="N", help="stop answering after N packets")
     em.add_argument("--memory-size", type=_positive_int, default=4096, metavar="B",
                     help="trajectory memory in bytes (default: 4096)")
     em.add_argument("--corrupt-readback", action="store_true", help="flip a bit in memory read-backs")
+    em.add_argument("--battery", type=_positive_float, default=4.15, metavar="V", help="battery voltage (default: 4.15)")
+    em.add_argument("--refuse-arming", action="store_true", help="refuse the supervisor's arming request")
+    em.add_argument("--wrong-spot", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
+                    help="stand this far (m) from the fleet file's initial_position")
+    em.add_argument("--link-lost-after", type=_nonneg_float, metavar="S",
+                    help="go silent S seconds after the trajectory starts")
+    em.add_argument("--drift-after", type=_nonneg_float, metavar="S",
+                    help="drift off the plan (0.5 m/s) S seconds after the trajectory starts")
     em.add_argument("--faulty", nargs="+", metavar="NAME", help="drones the faults apply to (default: all)")
     em.add_argument("--duration", type=_positive_float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     em.add_argument("--record", metavar="FILE.json", help="write what every drone received")

@@ -94,3 +94,38 @@ def plan_figure(plan):
                  f"{plan.polys[0].n_pieces} pieces per drone")
     fig.tight_layout()
     return fig
+
+
+def flown_figure(plan, flight, errors):
+    """Planned against flown: the top view of every drone's planned path (thin)
+    and flown estimate (thick), and each drone's tracking error over time."""
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, (top, err) = plt.subplots(1, 2, figsize=(12, 5.5), gridspec_kw={"width_ratios": (1, 1.3)})
+    cmap = plt.get_cmap("tab10")
+    for i, n in enumerate(plan.names):
+        if n not in flight.samples:
+            continue
+        c = cmap(i % 10)
+        poly = plan.polys[n]
+        p = poly.evaluate(np.linspace(0, poly.duration, 400))
+        top.plot(p[:, 0], p[:, 1], lw=0.8, ls="--", color=c)
+        s = flight.samples[n]
+        top.plot(s[:, 1], s[:, 2], lw=1.6, color=c, label=n)
+        if n in errors and len(errors[n]):
+            err.plot(errors[n][:, 0], errors[n][:, 1], lw=1, color=c, label=n)
+    top.set_aspect("equal")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.set_title("top view: planned (dashed) and flown estimate (solid)")
+    top.legend(fontsize=7, ncol=2, loc="upper left")
+    err.set_xlabel("time from trajectory start (s)")
+    err.set_ylabel("distance from the plan (m)")
+    err.set_title("tracking error")
+    err.grid(alpha=0.3)
+    status = "landed, no fault" if flight.ok else "aborted: " + "; ".join(f"{k} {v}" for k, v in flight.faults.items())
+    fig.suptitle(f"flown: {len(flight.samples)} drones, start {flight.start_method or 'not reached'}\n{status}"[:300],
+                 fontsize=9)
+    fig.tight_layout()
+    return fig

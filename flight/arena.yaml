@@ -19,3 +19,12 @@ speed_margin: 0.3           # the potential field's speed limit is speed_margin 
                             # open-loop drones start at that speed from hover, which a trajectory starting at
                             # rest follows within the fit tolerance only for a gentle limit
 check_rate: 100             # Hz at which the pieces are checked (>= 100)
+preflight:                  # checked on board before any motor turns (upload --start)
+  position_tolerance: 0.05  # m: each drone's estimate within this of its fleet initial_position
+  settle_timeout: 10.0      # s to wait for the Kalman estimator to settle after its reset
+  settle_variance: 0.001    # m^2: position variances below this and steady (cflib's own example uses 0.001)
+flight:                     # watched in flight (upload --start)
+  tracking_tolerance: 0.3   # m: a drone whose estimate leaves its plan by more lands everyone
+  log_rate: 20              # Hz: every drone's pose, battery and supervisor state are logged this often
+  link_timeout: 1.0         # s: a drone whose log stream is older than this has lost its link
+  max_start_spread: 0.1     # s: largest spread of the start packets over the fleet (measured where no broadcast)

@@ -8,10 +8,11 @@ The fleet file is Crazyswarm2's ``crazyflies.yaml`` as labs keep it::
         uri: radio://0/80/2M/E7E7E7E701      # or udp://127.0.0.1:19850 (emulator / SITL)
         initial_position: [0.0, 0.0, 0.0]   # metres, where the drone stands
         type: cf21
-    robot_types: {...}                      # accepted and ignored
-    all: {...}                              # accepted and ignored
+    robot_types: {cf21: {motion_capture: {enabled, marker, dynamics}, big_quad, battery: {...}}}
+    all: {firmware_params: {...}, firmware_logging: {...}, broadcasts: {...}}
 
-Disabled robots are skipped. The arena file maps the swarm's box and clock to
+Disabled robots are skipped. What the flight reads of ``robot_types`` and
+``all`` (and what it ignores) is in the README's flight section. The arena file maps the swarm's box and clock to
 metres and seconds and holds the flight limits (see ``flight/arena.yaml``).
 """
 from __future__ import annotations
@@ -44,20 +45,141 @@ def _vector(name: str, v, n: int):
 
 
 # -- fleet -------------------------------------------------------------------
+#: motion-capture systems the ``motioncapture`` package (libmotioncapture) connects to
+MOCAP_TYPES = ("vicon", "optitrack", "optitrack_closed_source", "qualisys", "vrpn", "nokov", "motionanalysis",
+               "fzmotion", "mock")
+
+
+def _params_section(key: str, v) -> dict[str, float]:
+    """A Crazyswarm2 ``firmware_params`` mapping ``{group: {name: value}}`` ->
+    ``{"group.name": number}`` in file order. Numbers written as YAML strings
+    (PyYAML reads ``1e-3`` as one) are accepted, as Crazyswarm2 accepts them."""
+    if v is None:
+        return {}
+    if not isinstance(v, dict):
+        raise ConfigError(key, v, "a mapping {group: {name: value}} of firmware parameters")
+    out: dict[str, float] = {}
+    for g, names in v.items():
+        if not isinstance(names, dict) or not names:
+            raise ConfigError(f"{key}.{g}", names, "a mapping {name: value} of the group's parameters")
+        for n, val in names.items():
+            k = f"{key}.{g}.{n}"
+            if isinstance(val, str):
+                try:
+                    val = float(val)
+                except ValueError:
+                    raise ConfigError(k, val, "a number") from None
+            out[f"{g}.{n}"] = _number(k, val)
+    return out
+
+
+@dataclass(frozen=True)
+class RobotType:
+    """A Crazyswarm2 ``robot_types`` entry: what this tool reads of it."""
+
+    name: str
+    motion_capture: bool = False
+    marker: str = ""
+    big_quad: bool = False
+    voltage_warning: float | None = None
+    voltage_critical: float | None = None
+    firmware_params: tuple[tuple[str, float], ...] = ()
+
+    @classmethod
+    def from_dict(cls, name: str, d: Any) -> "RobotType":
+        key = f"robot_types.{name}"
+        if not isinstance(d, dict):
+            raise ConfigError(key, d, "a mapping with motion_capture, big_quad, battery, firmware_params")
+        mc = d.get("motion_capture") or {}
+        if not isinstance(mc, dict):
+            raise ConfigError(f"{key}.motion_capture", mc, "a mapping {enabled, marker, dynamics}")
+        enabled = mc.get("enabled", bool(mc))
+        if not isinstance(enabled, bool):
+            raise ConfigError(f"{key}.motion_capture.enabled", enabled, "true or false")
+        big = d.get("big_quad", False)
+        if not isinstance(big, bool):
+            raise ConfigError(f"{key}.big_quad", big, "true or false")
+        bat = d.get("battery") or {}
+        if not isinstance(bat, dict) or set(bat) - {"voltage_warning", "voltage_critical"}:
+            raise ConfigError(f"{key}.battery", bat, "a mapping with voltage_warning and voltage_critical (V)")
+        volts = lambda v: 2.5 <= v <= 4.4
+        warn = bat.get("voltage_warning")
+        crit = bat.get("voltage_critical")
+        if warn is not None:
+            warn = _number(f"{key}.battery.voltage_warning", warn, volts, "volts in [2.5, 4.4] (one LiPo cell)")
+        if crit is not None:
+            crit = _number(f"{key}.battery.voltage_critical", crit, volts, "volts in [2.5, 4.4] (one LiPo cell)")
+        if warn is not None and crit is not None and not crit < warn:
+            raise ConfigError(f"{key}.battery.voltage_critical", crit,
+                              f"a voltage below voltage_warning = {warn:g} V")
+        fp = _params_section(f"{key}.firmware_params", d.get("firmware_params"))
+        return cls(str(name), bool(enabled), str(mc.get("marker", "") or ""), big, warn, crit, tuple(fp.items()))
+
+
 @dataclass(frozen=True)
 class Robot:
     name: str
     uri: str
     initial_position: tuple[float, float, float]
     type: str = ""
+    firmware_params: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class MocapSystem:
+    """The lab's motion-capture system: a ``motioncapture`` type and its
+    connection settings (``hostname`` and whatever else the backend reads)."""
+
+    type: str
+    settings: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def hostname(self) -> str:
+        return dict(self.settings).get("hostname", "")
+
+    def describe(self) -> str:
+        return f"{self.type}" + (f" at {self.hostname}" if self.hostname else "")
+
+    @classmethod
+    def from_dict(cls, d: Any, key: str = "motion_capture") -> "MocapSystem":
+        if not isinstance(d, dict) or "type" not in d:
+            raise ConfigError(key, d, "a mapping {type: one of " + ", ".join(MOCAP_TYPES) + ", hostname: ...}")
+        t = d["type"]
+        if t not in MOCAP_TYPES:
+            raise ConfigError(f"{key}.type", t, "one of " + ", ".join(MOCAP_TYPES))
+        settings = []
+        for k, v in d.items():
+            if k == "type":
+                continue
+            if isinstance(v, (dict, list)) or v is None:
+                raise ConfigError(f"{key}.{k}", v, "a string or number (passed to the motioncapture backend)")
+            settings.append((str(k), str(v).lower() if isinstance(v, bool) else str(v)))
+        return cls(str(t), tuple(settings))
+
+    @classmethod
+    def parse(cls, text: str) -> "MocapSystem":
+        """``TYPE`` or ``TYPE@HOSTNAME`` (the ``--mocap`` option)."""
+        t, _, host = text.partition("@")
+        return cls.from_dict({"type": t, **({"hostname": host} if host else {})}, "--mocap")
+
+
+@dataclass(frozen=True)
+class Broadcasts:
+    num_repeats: int = 15
+    delay_between_repeats_ms: float = 1.0
 
 
 @dataclass(frozen=True)
 class Fleet:
-    """The enabled robots of a ``crazyflies.yaml``, in file order."""
+    """The enabled robots of a ``crazyflies.yaml``, in file order, with what this
+    tool reads of ``robot_types`` and ``all`` (see the README's flight section)."""
 
     robots: tuple[Robot, ...]
     source: str = ""
+    robot_types: tuple[RobotType, ...] = ()
+    firmware_params: tuple[tuple[str, float], ...] = ()
+    broadcasts: Broadcasts = Broadcasts()
+    motion_capture: MocapSystem | None = None
 
     @property
     def names(self) -> list[str]:
@@ -71,6 +193,26 @@ class Fleet:
             if r.name == name:
                 return r
         raise ConfigError("robot", name, "an enabled robot of the fleet file: " + ", ".join(self.names))
+
+    def robot_type(self, name: str) -> RobotType:
+        """The robot's ``robot_types`` entry (an empty one if the file has none for it)."""
+        t = self.robot(name).type
+        for rt in self.robot_types:
+            if rt.name == t:
+                return rt
+        return RobotType(t)
+
+    def uses_mocap(self, name: str) -> bool:
+        return self.robot_type(name).motion_capture
+
+    def params_for(self, name: str) -> list[tuple[str, float, str]]:
+        """``(parameter, value, where)`` in Crazyswarm2's order: ``all``, then the
+        robot's type, then the robot; a later entry for the same parameter wins
+        but every one is applied in turn, as Crazyswarm2 does."""
+        r = self.robot(name)
+        return ([(k, v, "all") for k, v in self.firmware_params]
+                + [(k, v, f"robot_types.{r.type}") for k, v in self.robot_type(name).firmware_params]
+                + [(k, v, f"robots.{name}") for k, v in r.firmware_params])
 
     @property
     def initial_positions(self) -> np.ndarray:
@@ -88,6 +230,10 @@ class Fleet:
         robots_d = data["robots"]
         if not isinstance(robots_d, dict) or not robots_d:
             raise ConfigError("robots", robots_d, "a mapping of robot names to {enabled, uri, initial_position, type}")
+        types_d = data.get("robot_types") or {}
+        if not isinstance(types_d, dict):
+            raise ConfigError("robot_types", types_d, "a mapping of type names to {motion_capture, battery, ...}")
+        types = tuple(RobotType.from_dict(str(k), v) for k, v in types_d.items())
         robots, uris = [], {}
         for name, r in robots_d.items():
             key = f"robots.{name}"
@@ -107,10 +253,28 @@ class Fleet:
             uris[uri] = name
             pos = _vector(f"{key}.initial_position", r.get("initial_position"), 3)
             typ = r.get("type", "")
-            robots.append(Robot(str(name), uri, pos, str(typ) if typ is not None else ""))
+            typ = str(typ) if typ is not None else ""
+            if types and typ and typ not in {t.name for t in types}:
+                raise ConfigError(f"{key}.type", typ, "a type of robot_types: " + ", ".join(t.name for t in types))
+            fp = _params_section(f"{key}.firmware_params", r.get("firmware_params"))
+            robots.append(Robot(str(name), uri, pos, typ, tuple(fp.items())))
         if not robots:
             raise ConfigError("robots", sorted(robots_d), "at least one robot with enabled: true")
-        return cls(tuple(robots), source)
+        all_d = data.get("all") or {}
+        if not isinstance(all_d, dict):
+            raise ConfigError("all", all_d, "a mapping with firmware_params, firmware_logging, broadcasts")
+        fp = _params_section("all.firmware_params", all_d.get("firmware_params"))
+        b = all_d.get("broadcasts") or {}
+        if not isinstance(b, dict) or set(b) - {"num_repeats", "delay_between_repeats_ms"}:
+            raise ConfigError("all.broadcasts", b, "a mapping with num_repeats and delay_between_repeats_ms")
+        nrep = b.get("num_repeats", 15)
+        if isinstance(nrep, bool) or not isinstance(nrep, int) or not 1 <= nrep <= 100:
+            raise ConfigError("all.broadcasts.num_repeats", nrep, "an integer in [1, 100]")
+        delay = _number("all.broadcasts.delay_between_repeats_ms", b.get("delay_between_repeats_ms", 1),
+                        lambda v: 0 <= v <= 100, "milliseconds in [0, 100]")
+        mocap = data.get("motion_capture")
+        mocap = MocapSystem.from_dict(mocap) if mocap is not None else None
+        return cls(tuple(robots), source, types, tuple(fp.items()), Broadcasts(nrep, delay), mocap)
 
     @classmethod
     def load(cls, path: str | Path) -> "Fleet":
@@ -144,6 +308,13 @@ class Arena:
     fit_smoothing: float = 1e-3
     speed_margin: float = 0.3
     check_rate: float = 100.0
+    preflight_position_tolerance: float = 0.05
+    preflight_settle_timeout: float = 10.0
+    preflight_settle_variance: float = 1e-3
+    flight_tracking_tolerance: float = 0.3
+    flight_log_rate: float = 20.0
+    flight_link_timeout: float = 1.0
+    flight_max_start_spread: float = 0.1
     source: str = field(default="", compare=False)
 
     def __post_init__(self):
@@ -169,6 +340,24 @@ class Arena:
         _number("speed_margin", self.speed_margin, lambda v: 0 < v <= 1,
                 "a number in (0, 1] (the avoidance speed limit as a fraction of v_max)")
         _number("check_rate", self.check_rate, lambda v: v >= 100, "a number >= 100 (Hz)")
+        _number("preflight.position_tolerance", self.preflight_position_tolerance, lambda v: 0 < v <= 0.5,
+                "metres in (0, 0.5]: how far a drone's estimate may stand from its initial_position")
+        _number("preflight.settle_timeout", self.preflight_settle_timeout, lambda v: 0 < v <= 120,
+                "seconds in (0, 120] to wait for the estimator to settle after its reset")
+        _number("preflight.settle_variance", self.preflight_settle_variance, lambda v: 0 < v <= 0.1,
+                "m^2 in (0, 0.1]: the Kalman position variances must be below it and steady")
+        _number("flight.tracking_tolerance", self.flight_tracking_tolerance, lambda v: 0 < v <= 2,
+                "metres in (0, 2]: a drone whose estimate leaves its plan by more lands everyone")
+        _number("flight.log_rate", self.flight_log_rate, lambda v: 10 <= v <= 100,
+                "Hz in [10, 100] at which every drone's pose and battery are logged in flight")
+        _number("flight.link_timeout", self.flight_link_timeout, lambda v: 0 < v <= 10,
+                "seconds in (0, 10]: a drone whose log stream is older than this has lost its link")
+        _number("flight.max_start_spread", self.flight_max_start_spread, lambda v: 0 <= v <= 1,
+                "seconds in [0, 1]: the largest spread of the start packets the plan may meet")
+        if self.flight_link_timeout < 2.0 / self.flight_log_rate:
+            raise ConfigError("flight.link_timeout", self.flight_link_timeout,
+                              f"at least two log periods (>= {2.0 / self.flight_log_rate:g} s at log_rate "
+                              f"{self.flight_log_rate:g} Hz)")
         for i, (lo, hi) in enumerate(zip(self.bounds_low, self.bounds_high)):
             if not lo < hi:
                 raise ConfigError(f"bounds.high[{i}]", hi, f"a number > bounds.low[{i}] = {lo}")
@@ -211,7 +400,13 @@ class Arena:
                 "landing": {"height": d["landing_height"], "duration": d["landing_duration"]},
                 "epochs_per_piece": d["epochs_per_piece"], "fit_tolerance": d["fit_tolerance"],
                 "fit_smoothing": d["fit_smoothing"],
-                "speed_margin": d["speed_margin"], "check_rate": d["check_rate"]}
+                "speed_margin": d["speed_margin"], "check_rate": d["check_rate"],
+                "preflight": {"position_tolerance": d["preflight_position_tolerance"],
+                              "settle_timeout": d["preflight_settle_timeout"],
+                              "settle_variance": d["preflight_settle_variance"]},
+                "flight": {"tracking_tolerance": d["flight_tracking_tolerance"], "log_rate": d["flight_log_rate"],
+                           "link_timeout": d["flight_link_timeout"],
+                           "max_start_spread": d["flight_max_start_spread"]}}
 
     @classmethod
     def from_dict(cls, data: Any, source: str = "") -> "Arena":
@@ -219,7 +414,9 @@ class Arena:
             raise ConfigError("arena", type(data).__name__, "a mapping of keys to values")
         flat = {"metres_per_unit", "origin", "altitude", "seconds_per_unit", "v_max", "a_max", "min_separation",
                 "epochs_per_piece", "fit_tolerance", "fit_smoothing", "speed_margin", "check_rate"}
-        nested = {"bounds": ("low", "high"), "takeoff": ("height", "duration"), "landing": ("height", "duration")}
+        nested = {"bounds": ("low", "high"), "takeoff": ("height", "duration"), "landing": ("height", "duration"),
+                  "preflight": ("position_tolerance", "settle_timeout", "settle_variance"),
+                  "flight": ("tracking_tolerance", "log_rate", "link_timeout", "max_start_spread")}
         unknown = sorted(set(data) - flat - set(nested))
         if unknown:
             raise ConfigError(unknown[0], data[unknown[0]], "one of the keys " + ", ".join(sorted(flat | set(nested))))

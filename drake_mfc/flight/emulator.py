@@ -1,27 +1,53 @@
-"""Emulated Crazyflies on loopback UDP, speaking enough CRTP for stock cflib.
+"""Emulated Crazyflies on loopback UDP: the firmware's twin, for dry runs and tests.
 
 Each :class:`EmulatedCrazyflie` answers cflib's ``udp://`` driver (one CRTP
 packet a datagram: header byte ``port << 4 | 0x0C | channel``, up to 30 payload
-bytes) the way the firmware does for what the flight tools use:
+bytes) the way the Crazyflie firmware (protocol version 12) does, for every
+subsystem a lab flight touches:
 
-- link service and platform: echo, the ``Bitcraze Crazyflie`` source string
-  and the protocol version (10);
-- log (port 5): reset and an empty table of contents (TOC v2);
-- parameters (port 2): a TOC v2 of a few flight parameters
-  (``commander.enHighLevel``, ``stabilizer.estimator``, ``stabilizer.controller``,
-  ``kalman.resetEstimation``), reads and writes;
-- memory (port 4): one trajectory memory (type 0x12, 4096 bytes by default);
-  info, 24-byte chunked reads and writes, a write past the end fails with EIO;
-- high-level commander (port 8): set group mask, take-off, land, stop, define
-  trajectory, start trajectory (both protocol forms), checked like the
-  firmware would (a trajectory must be defined and fit the memory).
+- link service and platform: echo, source string, protocol version 12 (int32),
+  firmware version and device type name;
+- parameters (port 2, TOC v2): a table of contents of realistic size (the
+  firmware's groups this tool reads and writes with their real types, plus
+  filler groups, about 420 entries), typed reads, writes echoed as the firmware
+  does, read-only entries never written, side effects where the firmware has
+  them (``kalman.resetEstimation`` resets the estimator and clears itself);
+- logging (port 5, TOC v2, about 700 variables): create/append/start/stop/
+  delete/reset blocks, the firmware's errors (E2BIG past 26 bytes, ENOENT,
+  EEXIST, ENOMEM past 16 blocks), data packets at the block's period with a
+  millisecond timestamp;
+- memory (port 4): one trajectory memory (type 0x12, 4096 bytes), 24-byte
+  chunked reads and writes, EIO past the end;
+- localization (port 6): ``extpos`` and ``extpose`` measurements;
+- supervisor (port 9): the state bitfield, arming (this emulates a lab build
+  that requires arming; the firmware disarms 30 s after arming without a
+  take-off), crash recovery, emergency stop;
+- high-level commander (port 8): take-off, land, stop, define and start
+  trajectory (both protocol forms), group masks from ``hlCommander.groupmask``,
+  refused with EBUSY while the supervisor blocks flight (not armed), and every
+  command answered with the firmware's 4-byte reply ``[command, data[1],
+  data[2], errno]``;
+- flight: the drone flies its high-level setpoints in real time (take-off,
+  the uploaded Poly4D pieces from memory, land), so its logged estimate
+  follows the plan; the Kalman estimator's position and variance converge
+  after a reset from on-board positioning (Lighthouse/Loco) or, for a drone
+  positioned by motion capture, only from ``extpos`` packets; the battery
+  voltage sags in flight.
 
-Everything received is recorded (:attr:`EmulatedCrazyflie.events`). Faults for
-tests: packet loss, a reply delay, going silent after n packets, a smaller
-trajectory memory and a corrupted read-back. Sockets bind to 127.0.0.1 only.
+A shared "radio" (:class:`Radio`) serves a whole fleet's packets at a bounded
+rate, as one Crazyradio does, so a fresh connect of a fleet takes the time a
+real one does and connect timeouts are tested rather than assumed.
+
+Everything received is recorded (:attr:`EmulatedCrazyflie.events`). Faults
+(:class:`Faults`): packet loss, reply delay, silence after n packets, a
+smaller trajectory memory, a corrupted read-back, a drone standing on the wrong
+spot, a low battery, refusing to arm, tumbled, no positioning, a link lost or a
+drift off the plan some seconds into the trajectory. Sockets bind to 127.0.0.1
+only.
 """
 from __future__ import annotations
 
+import math
 import random
 import socket
 import struct
@@ -31,29 +57,107 @@ import zlib
 from dataclasses import dataclass, field
 from urllib.parse import urlparse
 
+import numpy as np
+
 from ..errors import ConfigError
 
-PROTOCOL_VERSION = 10
+PROTOCOL_VERSION = 12
+FIRMWARE_VERSION = "2025.02"
+DEVICE_TYPE = "CF21"
 LOOPBACK = "127.0.0.1"
 
-PORT_PARAM, PORT_COMMANDER, PORT_MEM, PORT_LOG, PORT_HL, PORT_PLATFORM, PORT_LINK = 2, 3, 4, 5, 8, 13, 15
+PORT_CONSOLE, PORT_PARAM, PORT_COMMANDER, PORT_MEM, PORT_LOG, PORT_LOC = 0, 2, 3, 4, 5, 6
+PORT_HL, PORT_SUPERVISOR, PORT_PLATFORM, PORT_LINK = 8, 9, 13, 15
 MEM_TYPE_TRAJ = 0x12
-EIO = 5
+EIO, ENOENT, E2BIG, ENOMEM, ENOEXEC, EEXIST, EBUSY, EINVAL = 5, 2, 7, 12, 8, 17, 16, 22
+NUM_TRAJECTORY_DEFINITIONS = 10
+LOG_MAX_BLOCKS = 16
+LOG_MAX_PAYLOAD = 26
+PREFLIGHT_TIMEOUT_S = 30.0          # firmware PREFLIGHT_TIMEOUT_MS: armed, no take-off -> disarmed
+EXTPOS_FRESH_S = 0.2                # an extpos older than this no longer positions the estimator
 
-#: (group, name, type byte, struct format, default) of the emulated parameters
-PARAMS = (("commander", "enHighLevel", 0x08, "<B", 0), ("stabilizer", "estimator", 0x08, "<B", 2),
-          ("stabilizer", "controller", 0x08, "<B", 1), ("kalman", "resetEstimation", 0x08, "<B", 0))
+# -- parameter and log types (the firmware's type bytes) ------------------------
+PARAM_RONLY = 0x40
+P_U8, P_U16, P_U32, P_I8, P_I16, P_I32, P_F = 0x08, 0x09, 0x0A, 0x00, 0x01, 0x02, 0x06
+PARAM_FMT = {0x08: "<B", 0x09: "<H", 0x0A: "<I", 0x00: "<b", 0x01: "<h", 0x02: "<i", 0x03: "<q", 0x06: "<f",
+             0x07: "<d", 0x05: "<e"}
+L_U8, L_U16, L_U32, L_I8, L_I16, L_I32, L_F, L_FP16 = 1, 2, 3, 4, 5, 6, 7, 8
+LOG_FMT = {1: "<B", 2: "<H", 3: "<I", 4: "<b", 5: "<h", 6: "<i", 7: "<f", 8: "<e"}
 
-HL_SET_GROUP_MASK, HL_STOP, HL_START_TRAJECTORY, HL_DEFINE_TRAJECTORY = 0, 3, 5, 6
+#: (group, name, type byte, default) of the firmware parameters a lab flight touches
+CORE_PARAMS = (
+    ("stabilizer", "estimator", P_U8, 1), ("stabilizer", "controller", P_U8, 1), ("stabilizer", "stop", P_U8, 0),
+    ("commander", "enHighLevel", P_U8, 1),
+    ("kalman", "resetEstimation", P_U8, 0), ("kalman", "initialX", P_F, 0.0), ("kalman", "initialY", P_F, 0.0),
+    ("kalman", "initialZ", P_F, 0.0), ("kalman", "initialYaw", P_F, 0.0), ("kalman", "mNBaro", P_F, 2.0),
+    ("kalman", "quadIsFlying", P_U8 | PARAM_RONLY, 0), ("kalman", "robustTdoa", P_U8, 0),
+    ("locSrv", "extPosStdDev", P_F, 0.01), ("locSrv", "extQuatStdDev", P_F, 4.5e-3),
+    ("hlCommander", "vtoff", P_F, 0.5), ("hlCommander", "vland", P_F, 0.2), ("hlCommander", "groupmask", P_U8, 0),
+    ("supervisor", "stop", P_U8, 0), ("supervisor", "infdmp", P_U8, 0), ("supervisor", "prefltTimeout", P_U16, 30000),
+    ("supervisor", "landedTimeout", P_U16, 3000),
+    ("pm", "lowVoltage", P_F, 3.2), ("pm", "criticalLowVoltage", P_F, 3.0),
+    ("ctrlMel", "kp_xy", P_F, 0.4), ("ctrlMel", "kd_xy", P_F, 0.2), ("ctrlMel", "kp_z", P_F, 1.25),
+    ("ctrlMel", "mass", P_F, 0.034), ("posCtlPid", "xKp", P_F, 2.0), ("posCtlPid", "yKp", P_F, 2.0),
+    ("posCtlPid", "zKp", P_F, 2.0), ("posCtlPid", "thrustBase", P_U16, 36000),
+    ("motion", "disable", P_U8, 0), ("lighthouse", "method", P_U8, 1), ("lighthouse", "systemType", P_U8, 2),
+    ("deck", "bcLighthouse4", P_U8 | PARAM_RONLY, 1), ("deck", "bcFlow2", P_U8 | PARAM_RONLY, 0),
+    ("firmware", "revision0", P_U32 | PARAM_RONLY, 0x2A18FC29), ("firmware", "revision1", P_U16 | PARAM_RONLY, 0),
+    ("firmware", "modified", P_U8 | PARAM_RONLY, 0), ("cpu", "flash", P_U16 | PARAM_RONLY, 1024),
+    ("cpu", "id0", P_U32 | PARAM_RONLY, 0x00390027),
+)
+#: (group, name, type) of the firmware log variables a lab flight reads (values are live)
+CORE_LOGS = (
+    ("stateEstimate", "x", L_F), ("stateEstimate", "y", L_F), ("stateEstimate", "z", L_F),
+    ("stateEstimate", "vx", L_F), ("stateEstimate", "vy", L_F), ("stateEstimate", "vz", L_F),
+    ("stateEstimate", "roll", L_F), ("stateEstimate", "pitch", L_F), ("stateEstimate", "yaw", L_F),
+    ("kalman", "varPX", L_F), ("kalman", "varPY", L_F), ("kalman", "varPZ", L_F),
+    ("kalman", "stateX", L_F), ("kalman", "stateY", L_F), ("kalman", "stateZ", L_F),
+    ("pm", "vbat", L_F), ("pm", "vbatMV", L_U16), ("pm", "state", L_I8), ("pm", "batteryLevel", L_U8),
+    ("supervisor", "info", L_U16), ("sys", "canfly", L_U8), ("sys", "isFlying", L_U8), ("sys", "isTumbled", L_U8),
+    ("ctrltarget", "x", L_F), ("ctrltarget", "y", L_F), ("ctrltarget", "z", L_F),
+    ("radio", "rssi", L_U8), ("radio", "isConnected", L_U8),
+)
+#: the real TOCs' sizes (firmware 2025: about 420 parameters and 700 log variables)
+PARAM_TOC_SIZE, LOG_TOC_SIZE = 420, 700
+
+# high-level commander commands
+HL_SET_GROUP_MASK, HL_TAKEOFF, HL_LAND, HL_STOP, HL_GO_TO, HL_START_TRAJECTORY, HL_DEFINE_TRAJECTORY = 0, 1, 2, 3, 4, 5, 6
 HL_TAKEOFF_2, HL_LAND_2, HL_START_TRAJECTORY_2 = 7, 8, 13
+TRAJ_POLY4D, TRAJ_POLY4D_COMPRESSED = 0, 1
+
+# supervisor bitfield (firmware supervisor.c / cflib Supervisor)
+SV_CAN_BE_ARMED, SV_IS_ARMED, SV_AUTO_ARMED, SV_CAN_FLY, SV_IS_FLYING, SV_TUMBLED, SV_LOCKED, SV_CRASHED = range(8)
+SV_HL_ACTIVE, SV_HL_FINISHED, SV_HL_DISABLED = 8, 9, 10
+
+
+def _filler(kind: str, n: int, core: tuple) -> tuple:
+    """Entries in groups no lab flight reads, so the TOC has the firmware's size."""
+    groups = ("imu_sensors", "health", "sound", "ring", "usd", "lps", "activeMarker", "colAv", "flightmode",
+              "pid_rate", "pid_attitude", "ctrlINDI", "ctrlBrescianini", "tdoaEngine", "ext_pos", "gyro", "acc",
+              "baro", "mag", "motor", "pwm", "stabilizer_ext", "range", "outlierf", "lhFlasher", "crtp")
+    out = []
+    for i in range(n - len(core)):
+        g = groups[i % len(groups)]
+        if kind == "param":
+            out.append((g, f"p{i // len(groups):02d}", (P_F, P_U8, P_U16, P_I16)[i % 4], 0))
+        else:
+            out.append((g, f"v{i // len(groups):02d}", (L_F, L_U8, L_U16, L_I16, L_FP16)[i % 5]))
+    return tuple(out)
 
 
 @dataclass
 class Faults:
-    """Fault injection: ``loss`` drops each received packet with that probability;
-    ``delay`` seconds before every reply; ``silent_after`` n packets the drone stops
+    """Fault injection (all off by default).
+
+    Link: ``loss`` drops each received packet with that probability; ``delay``
+    seconds before every reply; ``silent_after`` n packets the drone stops
     answering; ``memory_size`` bytes of trajectory memory; ``corrupt_readback``
-    flips a bit in every memory read reply that covers byte ``corrupt_address``."""
+    flips a bit in every memory read reply that covers byte ``corrupt_address``.
+    Drone: ``standing_offset`` metres from its fleet file's ``initial_position``
+    (the wrong spot); ``battery`` volts; ``refuse_arming``; ``tumbled``;
+    ``no_positioning`` (the estimator never converges); in flight,
+    ``link_lost_after`` / ``drift_after`` seconds after its trajectory starts
+    the drone goes silent / drifts off at ``drift_speed`` m/s."""
 
     loss: float = 0.0
     delay: float = 0.0
@@ -62,6 +166,14 @@ class Faults:
     corrupt_readback: bool = False
     corrupt_address: int = 100
     seed: int = 0
+    standing_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    battery: float = 4.15
+    refuse_arming: bool = False
+    tumbled: bool = False
+    no_positioning: bool = False
+    link_lost_after: float | None = None
+    drift_after: float | None = None
+    drift_speed: float = 0.5
 
     def __post_init__(self):
         if not 0 <= self.loss < 1:
@@ -72,6 +184,13 @@ class Faults:
             raise ConfigError("silent_after", self.silent_after, "null or an integer >= 0")
         if not 0 < self.memory_size <= 1 << 20:
             raise ConfigError("memory_size", self.memory_size, "bytes in (0, 1048576]")
+        if not 2.5 <= self.battery <= 4.3:
+            raise ConfigError("battery", self.battery, "volts in [2.5, 4.3] (a 1S LiPo)")
+        for k in ("link_lost_after", "drift_after"):
+            v = getattr(self, k)
+            if v is not None and not v >= 0:
+                raise ConfigError(k, v, "null or seconds >= 0 after the trajectory starts")
+        self.standing_offset = tuple(float(v) for v in self.standing_offset)
 
 
 @dataclass
@@ -90,65 +209,284 @@ def parse_udp_uri(uri: str) -> tuple[str, int]:
     return LOOPBACK, int(u.port)
 
 
-class EmulatedCrazyflie:
-    """One emulated Crazyflie serving ``udp://127.0.0.1:port`` in a background thread."""
+class Radio:
+    """One Crazyradio's worth of round trips, shared by the drones that use it:
+    each request waits for its slot at ``rate`` packets per second (None: no limit)."""
 
-    def __init__(self, name: str, port: int, faults: Faults | None = None):
+    def __init__(self, rate: float | None = None):
+        if rate is not None and not rate > 0:
+            raise ConfigError("rate", rate, "packets per second > 0, or null for no limit")
+        self.rate = rate
+        self._lock = threading.Lock()
+        self._next = 0.0
+
+    def slot(self) -> None:
+        if self.rate is None:
+            return
+        with self._lock:
+            now = time.monotonic()
+            self._next = max(self._next, now) + 1.0 / self.rate
+            wait = self._next - now
+        if wait > 0:
+            time.sleep(wait)
+
+
+def _smooth(s: float) -> tuple[float, float]:
+    """Minimum-jerk blend 0 -> 1 on s in [0, 1] and its derivative (per unit s)."""
+    s = min(max(s, 0.0), 1.0)
+    return 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5, 30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4
+
+
+class EmulatedCrazyflie:
+    """One emulated Crazyflie serving ``udp://127.0.0.1:port`` in background threads.
+
+    ``standing`` is where it stands (metres; a fleet's ``initial_position`` plus
+    ``faults.standing_offset``); ``positioning`` is ``"onboard"`` (Lighthouse or
+    Loco: the estimator converges by itself) or ``"extpos"`` (motion capture: it
+    converges only from extpos packets)."""
+
+    SIM_RATE = 100.0
+
+    def __init__(self, name: str, port: int, faults: Faults | None = None, *,
+                 standing=(0.0, 0.0, 0.0), positioning: str = "onboard", radio: Radio | None = None,
+                 param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE):
+        if positioning not in ("onboard", "extpos"):
+            raise ConfigError("positioning", positioning, "onboard or extpos")
         self.name, self.port = name, int(port)
         self.faults = faults or Faults()
+        self.positioning = positioning
+        self.radio = radio or Radio(None)
         self.memory = bytearray(self.faults.memory_size)
-        self.params = {f"{g}.{n}": d for g, n, _, _, d in PARAMS}
+        self.param_toc = CORE_PARAMS + _filler("param", param_toc_size, CORE_PARAMS)
+        self.log_toc = CORE_LOGS + _filler("log", log_toc_size, CORE_LOGS)
+        self.params = {f"{g}.{n}": d for g, n, _, d in self.param_toc}
         self.events: list[Event] = []
         self.trajectories: dict[int, dict] = {}
-        self.state = "landed"
         self.errors: list[str] = []
         self.received = 0
+        self.dropped = 0
+        self.hl_replies: list[tuple[int, int]] = []
         self._rng = random.Random(self.faults.seed * 1_000_003 + self.port)
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()
         self._stop = threading.Event()
         self._t0 = time.monotonic()
+        self._addr = None
+        # physical state
+        self.true_pos = np.asarray(standing, dtype=np.float64) + np.asarray(self.faults.standing_offset)
+        self.true_vel = np.zeros(3)
+        self.estimate = np.zeros(3)
+        self.variance = np.array([1e4, 1e4, 1.0])
+        self._extpos: tuple[float, np.ndarray] | None = None
+        self.vbat = float(self.faults.battery)
+        self.flying = False
+        self.armed = False
+        self.crashed = False
+        self.locked = False
+        self._t_armed = 0.0
+        self._plan: dict | None = None            # current high-level setpoint generator
+        self._traj_started: float | None = None
+        self._traj_finished = False
+        self._silent = False
+        self._drift = np.zeros(3)
+        self._logs: dict[int, dict] = {}
+        self._reset_estimator()
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((LOOPBACK, self.port))
         except OSError as e:
             self._sock.close()
             raise ConfigError("port", self.port, f"a free UDP port on 127.0.0.1 ({e})") from None
-        self._sock.settimeout(0.1)
+        self._sock.settimeout(0.05)
         self._thread = threading.Thread(target=self._serve, name=f"emulated-{name}", daemon=True)
+        self._sim = threading.Thread(target=self._simulate, name=f"emulated-{name}-sim", daemon=True)
 
     @property
     def uri(self) -> str:
         return f"udp://{LOOPBACK}:{self.port}"
 
+    def now(self) -> float:
+        return time.monotonic() - self._t0
+
     def start(self) -> "EmulatedCrazyflie":
         if not self._thread.is_alive() and not self._stop.is_set():
             self._thread.start()
+            self._sim.start()
         return self
 
     def close(self) -> None:
         self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2)
+        for th in (self._thread, self._sim):
+            if th.is_alive():
+                th.join(timeout=2)
         self._sock.close()
 
     def record(self, kind: str, **data) -> None:
         with self._lock:
-            self.events.append(Event(round(time.monotonic() - self._t0, 4), kind, data))
+            self.events.append(Event(round(self.now(), 4), kind, data))
 
     def kinds(self) -> list[str]:
         with self._lock:
             return [e.kind for e in self.events]
 
+    def times(self, kind: str) -> list[float]:
+        with self._lock:
+            return [e.t for e in self.events if e.kind == kind]
+
+    def supervisor_bits(self) -> int:
+        with self._lock:
+            ok = not (self.faults.tumbled or self.locked or self.crashed)
+            bits = 0
+            bits |= (ok and not self.armed) << SV_CAN_BE_ARMED
+            bits |= self.armed << SV_IS_ARMED
+            bits |= (ok and self.armed) << SV_CAN_FLY
+            bits |= self.flying << SV_IS_FLYING
+            bits |= bool(self.faults.tumbled) << SV_TUMBLED
+            bits |= self.locked << SV_LOCKED
+            bits |= self.crashed << SV_CRASHED
+            bits |= (self._plan is not None) << SV_HL_ACTIVE
+            bits |= self._traj_finished << SV_HL_FINISHED
+            bits |= (self._plan is None) << SV_HL_DISABLED
+            return bits
+
     def summary(self) -> dict:
-        """What this drone received, for reports and tests."""
+        """What this drone received and did, for reports and tests."""
         with self._lock:
             ev = list(self.events)
-        counts: dict[str, int] = {}
-        for e in ev:
-            counts[e.kind] = counts.get(e.kind, 0) + 1
-        return {"name": self.name, "uri": self.uri, "packets": self.received, "state": self.state,
-                "events": counts, "trajectories": dict(self.trajectories), "params": dict(self.params),
-                "errors": list(self.errors)}
+            state = "crashed" if self.crashed else "flying" if self.flying else "landed"
+            counts: dict[str, int] = {}
+            for e in ev:
+                counts[e.kind] = counts.get(e.kind, 0) + 1
+            return {"name": self.name, "uri": self.uri, "packets": self.received, "dropped": self.dropped,
+                    "state": state, "armed": self.armed, "events": counts, "trajectories": dict(self.trajectories),
+                    "position": [round(float(v), 4) for v in self.true_pos], "vbat": round(self.vbat, 3),
+                    "errors": list(self.errors)}
+
+    # -- the estimator, the flight and the battery --------------------------
+    def _reset_estimator(self) -> None:
+        p = self.params
+        self.estimate = np.array([p["kalman.initialX"], p["kalman.initialY"], p["kalman.initialZ"]], dtype=float)
+        self.variance = np.array([1e4, 1e4, 1.0])     # firmware stdDevInitialPosition_xy 100, _z 1
+
+    def _measurement(self, now: float):
+        if self.faults.no_positioning:
+            return None
+        if self.positioning == "onboard":
+            return self.true_pos
+        if self._extpos is not None and now - self._extpos[0] < EXTPOS_FRESH_S:
+            return self._extpos[1]
+        return None
+
+    def _setpoint(self, now: float):
+        """Position and velocity the high-level commander asks for, or None (idle)."""
+        plan = self._plan
+        if plan is None:
+            return None
+        kind, t = plan["kind"], now - plan["t0"]
+        if kind in ("takeoff", "land", "hover"):
+            if kind == "hover":
+                return plan["to"], np.zeros(3)
+            s, ds = _smooth(t / plan["duration"])
+            pos = plan["from"] + s * (plan["to"] - plan["from"])
+            vel = ds / plan["duration"] * (plan["to"] - plan["from"]) if t < plan["duration"] else np.zeros(3)
+            if t >= plan["duration"]:
+                self._plan = {"kind": "hover", "t0": now, "to": plan["to"]}
+            return pos, vel
+        # trajectory: Poly4D pieces from memory, time scaled
+        tt = t / plan["timescale"]
+        poly, shift = plan["poly"], plan["shift"]
+        if tt >= poly.duration:
+            end = poly.evaluate(np.array([poly.duration]))[0, :3] + shift
+            self._plan = {"kind": "hover", "t0": now, "to": end}
+            self._traj_finished = True
+            return end, np.zeros(3)
+        pos = poly.evaluate(np.array([tt]))[0, :3] + shift
+        vel = poly.evaluate(np.array([tt]), derivative=1)[0, :3] / plan["timescale"]
+        return pos, vel
+
+    def _step(self, now: float, dt: float) -> None:
+        with self._lock:
+            if self.armed and not self.flying and now - self._t_armed > PREFLIGHT_TIMEOUT_S:
+                self.armed = False
+                self.record("disarmed", why="preflight timeout (armed 30 s without take-off)")
+            sp = self._setpoint(now)
+            if sp is not None and self.armed and not self.faults.tumbled:
+                pos, vel = sp
+                if self._traj_started is not None and self.faults.drift_after is not None \
+                        and now - self._traj_started > self.faults.drift_after:
+                    self._drift += np.array([1.0, 0.0, 0.0]) * self.faults.drift_speed * dt
+                target = pos + self._drift
+                # the on-board controller flies the estimate onto the setpoint: the body follows it
+                err = self.estimate - self.true_pos
+                self.true_vel = vel
+                self.true_pos = target - err
+                self.flying = self.true_pos[2] > 0.02 or self.flying and self._plan is not None
+            elif self.flying:
+                # motors off in the air: the drone drops
+                self.true_pos = np.array([self.true_pos[0], self.true_pos[1], 0.0])
+                self.true_vel = np.zeros(3)
+                if sp is None and self._plan is None and self.true_pos[2] <= 0.0:
+                    self.flying = False
+            meas = self._measurement(now)
+            a = 1.0 - math.exp(-dt / 0.15)
+            if meas is not None:
+                self.variance = 1e-6 + (self.variance - 1e-6) * math.exp(-dt / 0.12)
+                self.estimate = self.estimate + a * (np.asarray(meas) - self.estimate)
+            else:
+                self.variance = self.variance + 0.02 * dt
+            self.vbat = float(self.faults.battery - (0.35 if self.flying else 0.0))   # sag under the motors' load
+
+    def _log_value(self, group: str, name: str) -> float:
+        key = f"{group}.{name}"
+        e, v, sp = self.estimate, self.variance, self._setpoint(self.now())
+        table = {
+            "stateEstimate.x": e[0], "stateEstimate.y": e[1], "stateEstimate.z": e[2],
+            "stateEstimate.vx": self.true_vel[0], "stateEstimate.vy": self.true_vel[1],
+            "stateEstimate.vz": self.true_vel[2],
+            "kalman.varPX": v[0], "kalman.varPY": v[1], "kalman.varPZ": v[2],
+            "kalman.stateX": e[0], "kalman.stateY": e[1], "kalman.stateZ": e[2],
+            "pm.vbat": self.vbat, "pm.vbatMV": int(self.vbat * 1000),
+            "pm.state": 3 if self.vbat < 3.1 else 0,
+            "pm.batteryLevel": int(max(0, min(100, (self.vbat - 3.0) / 1.2 * 100))),
+            "supervisor.info": self.supervisor_bits(), "sys.canfly": (self.supervisor_bits() >> SV_CAN_FLY) & 1,
+            "sys.isFlying": int(self.flying), "sys.isTumbled": int(self.faults.tumbled),
+            "radio.rssi": 40, "radio.isConnected": 1,
+        }
+        if sp is not None:
+            table.update({"ctrltarget.x": sp[0][0], "ctrltarget.y": sp[0][1], "ctrltarget.z": sp[0][2]})
+        return table.get(key, 0)
+
+    def _simulate(self) -> None:
+        dt = 1.0 / self.SIM_RATE
+        last = self.now()
+        while not self._stop.wait(dt):
+            now = self.now()
+            self._step(now, now - last)
+            last = now
+            lost = self.faults.link_lost_after
+            if lost is not None and self._traj_started is not None and now - self._traj_started > lost:
+                if not self._silent:
+                    self.record("link_lost")
+                self._silent = True
+            if self._silent or self._addr is None:
+                continue
+            with self._lock:
+                due = [(bid, b) for bid, b in self._logs.items() if b["running"] and now >= b["next"]]
+                packets = []
+                for bid, b in due:
+                    b["next"] = max(b["next"] + b["period"], now)
+                    ts = int(now * 1000) & 0xFFFFFF
+                    body = bytes([bid]) + struct.pack("<I", ts)[:3]
+                    for vid, fetch in b["vars"]:
+                        g, n, _ = self.log_toc[vid]
+                        val = self._log_value(g, n)
+                        fmt = LOG_FMT[fetch]
+                        body += struct.pack(fmt, float(val) if fmt in ("<f", "<e") else int(val))
+                    packets.append(self._pk(PORT_LOG, 2, body))
+            for p in packets:
+                try:
+                    self._sock.sendto(p, self._addr)
+                except OSError:
+                    pass
 
     # -- serving --------------------------------------------------------------
     def _serve(self) -> None:
@@ -163,13 +501,16 @@ class EmulatedCrazyflie:
                 continue
             self.received += 1
             f = self.faults
-            if f.silent_after is not None and self.received > f.silent_after:
+            if self._silent or (f.silent_after is not None and self.received > f.silent_after):
                 continue
             if f.loss and self._rng.random() < f.loss:
+                self.dropped += 1
                 continue
+            self.radio.slot()
+            self._addr = addr
             try:
                 replies = self._handle(data[0], bytes(data[1:]))
-            except (struct.error, IndexError) as e:
+            except (struct.error, IndexError, ValueError) as e:
                 self.errors.append(f"malformed packet {data.hex()}: {e}")
                 continue
             for r in replies:
@@ -194,55 +535,129 @@ class EmulatedCrazyflie:
             return [self._pk(PORT_LINK, 1, b"Bitcraze Crazyflie")]
         if port == PORT_LINK:
             return []
-        if port == PORT_PLATFORM and ch == 1 and d[:1] == b"\x00":
-            return [self._pk(PORT_PLATFORM, 1, bytes([0, PROTOCOL_VERSION]))]
-        if port == PORT_LOG:
-            return self._log(ch, d)
-        if port == PORT_PARAM:
-            return self._param(ch, d)
-        if port == PORT_MEM:
-            return self._mem(ch, d)
-        if port == PORT_HL:
-            self._hl(d)
+        if port == PORT_PLATFORM:
+            return self._platform(ch, d)
+        with self._lock:
+            if port == PORT_LOG:
+                return self._log(ch, d)
+            if port == PORT_PARAM:
+                return self._param(ch, d)
+            if port == PORT_MEM:
+                return self._mem(ch, d)
+            if port == PORT_LOC:
+                self._localization(ch, d)
+                return []
+            if port == PORT_SUPERVISOR:
+                return self._supervisor(ch, d)
+            if port == PORT_HL:
+                return self._hl(d)
+        return []
+
+    def _platform(self, ch: int, d: bytes) -> list[bytes]:
+        if ch != 1 or not d:
             return []
+        if d[0] == 0:
+            return [self._pk(PORT_PLATFORM, 1, bytes([0]) + struct.pack("<i", PROTOCOL_VERSION))]
+        if d[0] == 1:
+            return [self._pk(PORT_PLATFORM, 1, bytes([1]) + FIRMWARE_VERSION.encode()[:29])]
+        if d[0] == 2:
+            return [self._pk(PORT_PLATFORM, 1, bytes([2]) + DEVICE_TYPE.encode()[:29])]
         return []
 
-    def _log(self, ch: int, d: bytes) -> list[bytes]:
-        if ch == 1 and d[0] == 5:                            # reset logging
-            return [self._pk(PORT_LOG, 1, bytes([5, 0, 0]))]
-        if ch == 0 and d[0] == 3:                            # TOC info v2: no log variables
-            return [self._pk(PORT_LOG, 0, bytes([3]) + struct.pack("<HI", 0, 0x1D2E3F40) + bytes([16, 16]))]
+    # -- tables of contents ---------------------------------------------------
+    @staticmethod
+    def _toc_crc(entries) -> int:
+        return zlib.crc32(repr([e[:3] for e in entries]).encode())
+
+    def _toc(self, port: int, entries, d: bytes) -> list[bytes]:
+        if d[0] == 3:                                        # TOC info v2: count, crc, (log: max packets, ops)
+            extra = bytes([LOG_MAX_BLOCKS, 128]) if port == PORT_LOG else b""
+            return [self._pk(port, 0, bytes([3]) + struct.pack("<HI", len(entries), self._toc_crc(entries)) + extra)]
+        if d[0] == 2:                                        # TOC item v2
+            i = struct.unpack("<H", d[1:3])[0]
+            if i >= len(entries):
+                return []
+            g, n, t = entries[i][:3]
+            return [self._pk(port, 0, bytes([2]) + d[1:3] + bytes([t]) + g.encode() + b"\0" + n.encode() + b"\0")]
         return []
 
-    def _param_toc_crc(self) -> int:
-        return zlib.crc32(repr([(g, n, t) for g, n, t, _, _ in PARAMS]).encode())
-
+    # -- parameters -----------------------------------------------------------
     def _param(self, ch: int, d: bytes) -> list[bytes]:
         if ch == 0:
-            if d[0] == 3:
-                return [self._pk(PORT_PARAM, 0, bytes([3]) + struct.pack("<HI", len(PARAMS), self._param_toc_crc()))]
-            if d[0] == 2:
-                i = struct.unpack("<H", d[1:3])[0]
-                if i >= len(PARAMS):
-                    return []
-                g, n, t, _, _ = PARAMS[i]
-                return [self._pk(PORT_PARAM, 0, bytes([2]) + d[1:3] + bytes([t]) + g.encode() + b"\0"
-                                 + n.encode() + b"\0")]
+            return self._toc(PORT_PARAM, self.param_toc, d)
+        if ch not in (1, 2):
             return []
         i = struct.unpack("<H", d[0:2])[0]
-        if i >= len(PARAMS):
-            return []
-        g, n, _, fmt, _ = PARAMS[i]
-        key = f"{g}.{n}"
+        if i >= len(self.param_toc):
+            return [self._pk(PORT_PARAM, ch, d[0:2] + bytes([ENOENT]))]
+        g, n, t, _ = self.param_toc[i]
+        key, fmt = f"{g}.{n}", PARAM_FMT[t & 0x0F]
         if ch == 1:                                          # read: id, status, value
             return [self._pk(PORT_PARAM, 1, d[0:2] + b"\0" + struct.pack(fmt, self.params[key]))]
-        if ch == 2:                                          # write: echo id + value
-            (v,) = struct.unpack(fmt, d[2:2 + struct.calcsize(fmt)])
-            self.params[key] = v
-            self.record("param_set", name=key, value=v)
-            return [self._pk(PORT_PARAM, 2, d[0:2] + struct.pack(fmt, v))]
+        if t & PARAM_RONLY:                                  # the firmware ignores writes to read-only entries
+            self.record("param_write_ignored", name=key)
+            return []
+        (v,) = struct.unpack(fmt, d[2:2 + struct.calcsize(fmt)])
+        self.params[key] = v
+        self.record("param_set", name=key, value=v)
+        reply = [self._pk(PORT_PARAM, 2, d[:2 + struct.calcsize(fmt)])]  # the firmware echoes the packet
+        if key == "kalman.resetEstimation" and v:
+            self._reset_estimator()
+            self.params[key] = 0                             # the estimator clears the flag after resetting
+            self.record("estimator_reset")
+        return reply
+
+    # -- logging --------------------------------------------------------------
+    def _log(self, ch: int, d: bytes) -> list[bytes]:
+        if ch == 0:
+            return self._toc(PORT_LOG, self.log_toc, d)
+        if ch != 1 or not d:
+            return []
+        cmd = d[0]
+        reply = lambda bid, err: [self._pk(PORT_LOG, 1, bytes([cmd, bid, err]))]
+        if cmd == 5:                                         # reset: delete every block
+            self._logs.clear()
+            return [self._pk(PORT_LOG, 1, bytes([5, 0, 0]))]
+        bid = d[1]
+        if cmd in (6, 7):                                    # create / append block v2
+            if cmd == 6 and bid in self._logs:
+                return reply(bid, EEXIST)
+            if cmd == 7 and bid not in self._logs:
+                return reply(bid, ENOENT)
+            if cmd == 6 and len(self._logs) >= LOG_MAX_BLOCKS:
+                return reply(bid, ENOMEM)
+            items = []
+            for k in range(2, len(d) - 2, 3):
+                fetch = d[k] & 0x0F
+                vid = struct.unpack("<H", d[k + 1:k + 3])[0]
+                if vid >= len(self.log_toc) or fetch not in LOG_FMT:
+                    return reply(bid, ENOENT)
+                items.append((vid, fetch))
+            old = self._logs[bid]["vars"] if cmd == 7 else []
+            size = sum(struct.calcsize(LOG_FMT[f]) for _, f in old + items)
+            if size > LOG_MAX_PAYLOAD:
+                return reply(bid, E2BIG)
+            if cmd == 6:
+                self._logs[bid] = {"vars": items, "running": False, "period": 0.1, "next": 0.0}
+            else:
+                self._logs[bid]["vars"] = old + items
+            self.record("log_block", id=bid, variables=[".".join(self.log_toc[v][:2]) for v, _ in items])
+            return reply(bid, 0)
+        if bid not in self._logs:
+            return reply(bid, ENOENT)
+        if cmd == 3:                                         # start: period in 10 ms
+            period = max(d[2], 1) * 0.01
+            self._logs[bid].update(running=True, period=period, next=self.now())
+            return reply(bid, 0)
+        if cmd == 4:
+            self._logs[bid]["running"] = False
+            return reply(bid, 0)
+        if cmd == 2:
+            del self._logs[bid]
+            return reply(bid, 0)
         return []
 
+    # -- memory ---------------------------------------------------------------
     def _mem(self, ch: int, d: bytes) -> list[bytes]:
         if ch == 0:
             if d[0] == 1:                                    # number of memories
@@ -274,62 +689,188 @@ class EmulatedCrazyflie:
             return [self._pk(PORT_MEM, 2, bytes([0]) + struct.pack("<IB", addr, 0))]
         return []
 
-    def _hl(self, d: bytes) -> None:
+    # -- localization (external position) --------------------------------------
+    def _localization(self, ch: int, d: bytes) -> None:
+        if ch == 0 and len(d) >= 12:                         # extpos: x, y, z
+            self._extpos = (self.now(), np.array(struct.unpack("<fff", d[:12]), dtype=float))
+            self.record("extpos") if not self.times("extpos") else None
+        elif ch == 1 and d and d[0] == 8 and len(d) >= 29:   # generic: EXT_POSE x, y, z, qx, qy, qz, qw
+            self._extpos = (self.now(), np.array(struct.unpack("<fff", d[1:13]), dtype=float))
+            self.record("extpose") if not self.times("extpose") else None
+        elif ch == 1 and d and d[0] == 3:                    # generic: emergency stop (legacy)
+            self._emergency_stop()
+
+    def _emergency_stop(self) -> None:
+        self._plan = None
+        self.armed = False
+        self.locked = True
+        self.record("emergency_stop")
+
+    # -- supervisor -----------------------------------------------------------
+    def _supervisor(self, ch: int, d: bytes) -> list[bytes]:
+        if not d:
+            return []
         cmd = d[0]
+        if ch == 0:
+            bits = self.supervisor_bits()
+            if cmd == 0x0C:
+                return [self._pk(PORT_SUPERVISOR, 0, bytes([0x80 | cmd]) + struct.pack("<H", bits))]
+            if 1 <= cmd <= 11:
+                return [self._pk(PORT_SUPERVISOR, 0, bytes([0x80 | cmd, (bits >> (cmd - 1)) & 1]))]
+            return []
+        if ch != 1:
+            return []
+        if cmd == 0x01:                                      # arm / disarm
+            do_arm = bool(d[1]) if len(d) > 1 else False
+            if do_arm:
+                ok = not (self.faults.refuse_arming or self.faults.tumbled or self.locked or self.crashed)
+                if ok:
+                    self.armed, self._t_armed = True, self.now()
+            else:
+                ok = not self.flying
+                if ok:
+                    self.armed = False
+            self.record("arming_request", arm=do_arm, success=ok)
+            return [self._pk(PORT_SUPERVISOR, 1, bytes([0x80 | cmd, int(ok), int(self.armed)]))]
+        if cmd == 0x02:                                      # crash recovery
+            ok = self.crashed and not self.faults.tumbled
+            if ok:
+                self.crashed = False
+            return [self._pk(PORT_SUPERVISOR, 1, bytes([0x80 | cmd, int(ok), int(not self.crashed)]))]
+        if cmd == 0x03:
+            self._emergency_stop()
+        return []
+
+    # -- high-level commander ----------------------------------------------------
+    def _in_group(self, mask: int) -> bool:
+        return mask == 0 or bool(mask & int(self.params["hlCommander.groupmask"]))
+
+    def _hl(self, d: bytes) -> list[bytes]:
+        cmd = d[0]
+        ret = self._hl_command(cmd, d)
+        self.hl_replies.append((cmd, ret))
+        padded = (d + bytes(3))[:3]
+        return [self._pk(PORT_HL, 0, bytes([cmd, padded[1], padded[2], ret]))]
+
+    def _blocked(self) -> bool:
+        """The supervisor blocks the high-level commander unless the drone can fly (armed, upright)."""
+        return not (self.supervisor_bits() >> SV_CAN_FLY) & 1
+
+    def _hl_command(self, cmd: int, d: bytes) -> int:
+        now = self.now()
         if cmd == HL_SET_GROUP_MASK:
+            self.params["hlCommander.groupmask"] = d[1]
             self.record("set_group_mask", mask=d[1])
-        elif cmd in (HL_TAKEOFF_2, HL_LAND_2):
-            _, mask, height, yaw, use_yaw, duration = struct.unpack("<BBff?f", d[:15])
+            return 0
+        if cmd in (HL_TAKEOFF_2, HL_LAND_2):
+            _, mask, height, _yaw, _use_yaw, duration = struct.unpack("<BBff?f", d[:15])
             kind = "takeoff" if cmd == HL_TAKEOFF_2 else "land"
-            if kind == "takeoff" and not self.params["commander.enHighLevel"]:
-                self.errors.append("takeoff with commander.enHighLevel = 0")
-            self.state = "flying" if kind == "takeoff" else "landed"
+            if self._blocked():
+                self.record(f"{kind}_refused", why="busy (not armed)" if not self.armed else "busy")
+                return EBUSY
+            if not self._in_group(mask):
+                return 0
+            sp = self._setpoint(now)
+            start = sp[0] if sp is not None else self.true_pos.copy()
+            to = np.array([start[0], start[1], height])
+            self._plan = {"kind": kind, "t0": now, "duration": max(duration, 1e-3), "from": np.array(start),
+                          "to": to}
+            self._traj_finished = False
             self.record(kind, height=round(height, 4), duration=round(duration, 4), group_mask=mask)
-        elif cmd == HL_STOP:
-            self.state = "stopped"
-            self.record("stop", group_mask=d[1])
-        elif cmd == HL_DEFINE_TRAJECTORY:
+            return 0
+        if cmd == HL_STOP:
+            mask = d[1] if len(d) > 1 else 0
+            if not self._in_group(mask):
+                return 0
+            self._plan = None
+            self._traj_started = None
+            self.record("stop", group_mask=mask)
+            return 0
+        if cmd == HL_DEFINE_TRAJECTORY:
             _, tid, location, typ, offset, n = struct.unpack("<BBBBIB", d[:9])
-            if offset + 132 * n > len(self.memory):
-                self.errors.append(f"define_trajectory {tid}: {n} pieces at {offset} exceed the memory")
+            if tid >= NUM_TRAJECTORY_DEFINITIONS:
+                return ENOEXEC
             self.trajectories[tid] = {"offset": offset, "n_pieces": n, "type": typ, "location": location}
             self.record("define_trajectory", id=tid, offset=offset, n_pieces=n, type=typ)
-        elif cmd in (HL_START_TRAJECTORY, HL_START_TRAJECTORY_2):
+            return 0
+        if cmd in (HL_START_TRAJECTORY, HL_START_TRAJECTORY_2):
             if cmd == HL_START_TRAJECTORY:
                 _, mask, rel, rev, tid, scale = struct.unpack("<BBBBBf", d[:9])
             else:
                 _, mask, rel, _ryaw, rev, tid, scale = struct.unpack("<BBBBBBf", d[:10])
-            if tid not in self.trajectories:
-                self.errors.append(f"start_trajectory {tid}: not defined")
-            if self.state != "flying":
-                self.errors.append(f"start_trajectory {tid} while {self.state}")
+            if self._blocked():
+                self.record("start_trajectory_refused", why="busy (not armed)" if not self.armed else "busy")
+                return EBUSY
+            if not self._in_group(mask):
+                return 0
+            desc = self.trajectories.get(tid)
+            if desc is None or tid >= NUM_TRAJECTORY_DEFINITIONS:
+                return 0                                     # the firmware silently ignores an undefined id
+            if desc["type"] == TRAJ_POLY4D_COMPRESSED and (scale != 1 or rev):
+                return ENOEXEC
+            if desc["type"] != TRAJ_POLY4D:
+                self.errors.append("compressed trajectories are not emulated")
+                return 0
+            from .poly import PIECE_BYTES, PiecewisePoly
+            raw = bytes(self.memory[desc["offset"]:desc["offset"] + PIECE_BYTES * desc["n_pieces"]])
+            if len(raw) < PIECE_BYTES * desc["n_pieces"]:
+                return 0
+            poly = PiecewisePoly.unpack(raw)
+            if rev:
+                self.errors.append("reversed trajectories are not emulated")
+            shift = np.zeros(3)
+            if rel:
+                sp = self._setpoint(now)
+                here = sp[0] if sp is not None else self.true_pos
+                shift = np.asarray(here) - poly.evaluate(np.array([0.0]))[0, :3]
+            if not self.flying:
+                self.errors.append(f"start_trajectory {tid} while landed")
+            self._plan = {"kind": "trajectory", "t0": now, "poly": poly, "timescale": scale or 1.0, "shift": shift}
+            self._traj_started = now
+            self._traj_finished = False
             self.record("start_trajectory", id=tid, relative=bool(rel), reversed=bool(rev),
                         time_scale=round(scale, 4), group_mask=mask)
-        else:
-            self.record("hl_unknown", command=cmd)
+            return 0
+        self.record("hl_unknown", command=cmd)
+        return ENOEXEC
 
 
 class EmulatedFleet:
-    """Emulated Crazyflies for a list of ``(name, uri)``; a context manager.
-    ``faults`` maps a drone name to its :class:`Faults` (others: none)."""
+    """Emulated Crazyflies for a list of ``(name, uri)`` (or :meth:`for_fleet`); a
+    context manager. ``faults`` maps a drone name to its :class:`Faults` (others:
+    none); ``rate`` packets per second are shared by the whole fleet, as one
+    Crazyradio serves it (None: no limit)."""
 
-    def __init__(self, robots: list[tuple[str, str]], faults: dict[str, Faults] | None = None):
-        faults = faults or {}
-        unknown = sorted(set(faults) - {n for n, _ in robots})
-        if unknown:
-            raise ConfigError("faults", unknown[0], "a drone of the fleet: " + ", ".join(n for n, _ in robots))
+    def __init__(self, robots: list[tuple[str, str]], faults: dict[str, Faults] | None = None, *,
+                 standing: dict | None = None, positioning: dict | None = None, rate: float | None = None,
+                 param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE):
+        faults, standing, positioning = faults or {}, standing or {}, positioning or {}
+        names = [n for n, _ in robots]
+        for what, d in (("faults", faults), ("standing", standing), ("positioning", positioning)):
+            unknown = sorted(set(d) - set(names))
+            if unknown:
+                raise ConfigError(what, unknown[0], "a drone of the fleet: " + ", ".join(names))
+        self.radio = Radio(rate)
         self.drones: dict[str, EmulatedCrazyflie] = {}
         try:
             for name, uri in robots:
                 _, port = parse_udp_uri(uri)
-                self.drones[name] = EmulatedCrazyflie(name, port, faults.get(name))
+                self.drones[name] = EmulatedCrazyflie(
+                    name, port, faults.get(name), standing=standing.get(name, (0.0, 0.0, 0.0)),
+                    positioning=positioning.get(name, "onboard"), radio=self.radio,
+                    param_toc_size=param_toc_size, log_toc_size=log_toc_size)
         except BaseException:
             self.close()
             raise
 
     @classmethod
-    def for_fleet(cls, fleet, faults: dict[str, Faults] | None = None) -> "EmulatedFleet":
-        return cls([(r.name, r.uri) for r in fleet.robots], faults)
+    def for_fleet(cls, fleet, faults: dict[str, Faults] | None = None, **kw) -> "EmulatedFleet":
+        """The fleet's drones standing on their ``initial_position``, positioned by
+        motion capture (extpos) where their robot type enables it."""
+        kw.setdefault("standing", {r.name: r.initial_position for r in fleet.robots})
+        kw.setdefault("positioning", {r.name: "extpos" if fleet.uses_mocap(r.name) else "onboard"
+                                      for r in fleet.robots})
+        return cls([(r.name, r.uri) for r in fleet.robots], faults, **kw)
 
     def start(self) -> "EmulatedFleet":
         for d in self.drones.values():

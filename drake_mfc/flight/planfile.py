@@ -139,6 +139,33 @@ def write_plan(plan: Plan, path: str | Path) -> None:
         w.finish()
 
 
+def write_flown(plan_meta: dict, names: list[str], samples: dict, path, metadata: dict) -> None:
+    """The flown log as an MCAP beside the plan: per drone ``/<name>/pose``
+    (``geometry_msgs/msg/PoseStamped``, the plan's schema, frame and time base:
+    nanoseconds from that drone's trajectory start; samples before it, during
+    take-off, are left out), metadata ``drake_mfc_flown`` with the plan's
+    scenario and seed, the start and every fault."""
+    with atomic_open(path, "wb") as f:
+        w = _ros2_writer(f)
+        s_pose = w.register_msgdef(POSE_STAMPED, POSE_STAMPED_DEF)
+        w.add_metadata("drake_mfc_flown", {"scenario_name": plan_meta.get("scenario_name", ""),
+                                            "seed": plan_meta.get("seed", ""), "robots": json.dumps(names),
+                                            "frame_id": FRAME, **{k: str(v) for k, v in metadata.items()}})
+        for name in names:
+            s = samples.get(name)
+            if s is None:
+                continue
+            k = 0
+            for row in s:
+                if row[0] < 0:
+                    continue
+                ns = int(round(row[0] * 1e9))
+                w.write_message(f"/{name}/pose", s_pose, pose_stamped(ns, FRAME, *row[1:4]), log_time=ns,
+                                publish_time=ns, sequence=k)
+                k += 1
+        w.finish()
+
+
 @dataclass
 class PlanFile:
     """What ``upload`` needs from a plan: the robots in order, their pieces, metadata."""

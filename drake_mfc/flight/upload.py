@@ -1,46 +1,44 @@
-"""All-or-nothing upload of a plan to a Crazyswarm2 fleet with stock cflib.
+"""All-or-nothing set-up of a plan on a Crazyswarm2 fleet with stock cflib: the ground phase.
 
-For every drone, in parallel (one thread each, every wait bounded):
+Before any radio traffic the plan is checked against the fleet (the same
+robots, each plan starting above its robot's ``initial_position``;
+:func:`preflight.plan_matches_fleet`). Then, for every drone in parallel (one
+thread each, every wait bounded), in two stages so that nothing is written to
+any drone while another one is still unreachable or misconfigured:
 
-1. connect (cflib's ``fully_connected``, bounded by ``connect_timeout``);
-2. set ``commander.enHighLevel = 1`` and wait for the drone to confirm it;
-3. check the trajectory memory is large enough, write the Poly4D pieces from
-   address 0 (cflib's ``TrajectoryMemory``), read them back and compare byte
-   for byte;
-4. define trajectory 1 (offset 0, n pieces) with the high-level commander.
+1. connect (:class:`link.Link`; cflib's TOC cache in a folder that lasts) and
+   check the fleet file's ``firmware_params`` against the drone's table of
+   contents;
+2. write the parameters (confirmed), start the pose/battery/supervisor log,
+   put the drone in this tool's broadcast group, and write, read back byte for
+   byte and define the trajectory; with ``preflight`` also forward motion
+   capture, reset the estimator and wait for it to settle, and check the
+   drone's spot, its supervisor state and its battery (:mod:`preflight`).
 
-A timeout or a lost link is transient: the drone's attempt is retried (at most
+A timeout or a lost link is transient: the drone's stage is retried (at most
 ``retries`` more times) on a fresh connection, and the report says so. A
-memory too small, a failed write, and a read-back that still differs after the
-retries are final. Only when every drone passed may :func:`fly` run: take off
-together, start every trajectory at once, land; Ctrl-C or any error in flight
-sends land, then stop, to every drone.
-
-cflib's ``udp://`` driver has its resend timers off (``needs_resending =
-False``: a lost reply would wait forever); for ``udp://`` links they are turned
-on after opening, as the radio driver has them.
+missing parameter, a memory too small or a failed write are final. Every
+failure of every drone is named in one report; only when every drone passed
+may :func:`fly.fly` run.
 """
 from __future__ import annotations
 
-import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ..errors import UploadError
-from .config import Fleet
+from .config import Arena, Fleet
+from .link import Final, Link, Transient, default_connect_timeout, init_cflib, toc_cache_dir
 from .planfile import PlanFile
 from .poly import PiecewisePoly
+from .preflight import check_spot, estimate_of, plan_matches_fleet, supervisor_problem
+from .setup import (FLIGHT_GROUP, POSE_LOG, MocapForwarder, battery_verdict, check_params, settle_estimator,
+                    write_params)
 
 TRAJECTORY_ID = 1
-
-
-class _Transient(Exception):
-    """A failure worth another attempt (timeout, lost link)."""
-
-
-class _Final(Exception):
-    """A failure no retry can fix."""
 
 
 @dataclass
@@ -49,22 +47,44 @@ class DroneResult:
     uri: str
     ok: bool = False
     error: str = ""
+    problems: list[str] = field(default_factory=list)
     retries: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
     seconds: float = 0.0
     bytes: int = 0
     pieces: int = 0
+    vbat: float | None = None
+    estimate: list[float] | None = None
+    _writes: list = field(default_factory=list, repr=False)
+
+    def fail(self, why: str) -> None:
+        self.problems.append(why)
+        self.ok = False
+
+    @property
+    def failure(self) -> str:
+        return "; ".join(([self.error] if self.error else []) + self.problems)
 
     def describe(self) -> str:
         r = f"; retried {len(self.retries)}x ({'; '.join(self.retries)})" if self.retries else ""
-        what = f"ok: {self.pieces} pieces ({self.bytes} bytes) written, read back identical, defined" if self.ok \
-            else f"FAILED: {self.error}"
-        return f"{self.name} ({self.uri}): {what}{r} [{self.seconds:.2f} s]"
+        extra = "".join(f"; {w}" for w in self.notes + [f"warning: {w}" for w in self.warnings])
+        if self.ok:
+            what = f"ok: {self.pieces} pieces ({self.bytes} bytes) written, read back identical, defined"
+            if self.vbat is not None:
+                what += f"; battery {self.vbat:.2f} V"
+            if self.estimate is not None:
+                what += f"; at ({', '.join(f'{v:.2f}' for v in self.estimate)})"
+        else:
+            what = f"FAILED: {self.failure}"
+        return f"{self.name} ({self.uri}): {what}{extra}{r} [{self.seconds:.2f} s]"
 
 
 @dataclass
 class UploadReport:
     results: dict[str, DroneResult]
     seconds: float
+    stage: str = "done"
 
     @property
     def ok(self) -> bool:
@@ -72,66 +92,7 @@ class UploadReport:
 
     @property
     def failures(self) -> dict[str, str]:
-        return {n: r.error for n, r in self.results.items() if not r.ok}
-
-
-def _init_cflib() -> None:
-    import cflib.crtp
-
-    if not cflib.crtp.CLASSES:
-        cflib.crtp.init_drivers()
-
-
-class _Link:
-    """One connected Crazyflie with bounded waits."""
-
-    def __init__(self, uri: str, cache_dir: str, connect_timeout: float):
-        from cflib.crazyflie import Crazyflie
-
-        self.uri = uri
-        self.cf = Crazyflie(rw_cache=cache_dir)
-        self.lost = threading.Event()
-        self.lost_why = ""
-        connected, failed = threading.Event(), threading.Event()
-        self.cf.fully_connected.add_callback(lambda _u: connected.set())
-
-        def on_fail(_u, msg):
-            self.lost_why = str(msg).splitlines()[0] if msg else "connection failed"
-            failed.set()
-            self.lost.set()
-
-        def on_lost(_u, msg):
-            self.lost_why = str(msg).splitlines()[0] if msg else "link lost"
-            self.lost.set()
-
-        self.cf.connection_failed.add_callback(on_fail)
-        self.cf.connection_lost.add_callback(on_lost)
-        self.cf.open_link(uri)
-        if self.cf.link is not None and uri.startswith("udp://"):
-            self.cf.link.needs_resending = True
-        t_end = time.monotonic() + connect_timeout
-        while not connected.is_set():
-            if failed.is_set():
-                self.close()
-                raise _Transient(f"connection failed ({self.lost_why})")
-            if time.monotonic() > t_end:
-                self.close()
-                raise _Transient(f"no answer within {connect_timeout:g} s while connecting")
-            connected.wait(0.02)
-
-    def wait(self, ev: threading.Event, timeout: float, what: str) -> None:
-        t_end = time.monotonic() + timeout
-        while not ev.wait(0.02):
-            if self.lost.is_set():
-                raise _Transient(f"link lost while {what} ({self.lost_why})")
-            if time.monotonic() > t_end:
-                raise _Transient(f"no answer within {timeout:g} s while {what}")
-
-    def close(self) -> None:
-        try:
-            self.cf.close_link()
-        except Exception:       # closing a half-open link must never raise
-            pass
+        return {n: r.failure for n, r in self.results.items() if not r.ok}
 
 
 def _poly4d(poly: PiecewisePoly):
@@ -144,31 +105,27 @@ def _poly4d(poly: PiecewisePoly):
     return out
 
 
-def _upload_one(link: _Link, poly: PiecewisePoly, op_timeout: float, res: DroneResult) -> None:
+def upload_trajectory(link: Link, poly: PiecewisePoly, op_timeout: float, res: DroneResult) -> None:
+    """Write the Poly4D pieces from address 0, read them back byte for byte, define trajectory 1."""
     from cflib.crazyflie.mem import MemoryElement
 
     cf = link.cf
-    ok = threading.Event()
-    cf.param.add_update_callback(group="commander", name="enHighLevel",
-                                 cb=lambda _n, v: ok.set() if str(v) == "1" else None)
-    cf.param.set_value("commander.enHighLevel", "1")
-    link.wait(ok, op_timeout, "setting commander.enHighLevel")
     mems = cf.mem.get_mems(MemoryElement.TYPE_TRAJ)
     if not mems:
-        raise _Final("the drone reports no trajectory memory")
+        raise Final("the drone reports no trajectory memory")
     mem = mems[0]
     image = poly.pack()
     if mem.size < len(image):
-        raise _Final(f"trajectory memory too small: the plan needs {len(image)} bytes ({poly.n_pieces} pieces of 132), "
+        raise Final(f"trajectory memory too small: the plan needs {len(image)} bytes ({poly.n_pieces} pieces of 132), "
                      f"the drone has {mem.size}")
     mem.trajectory = _poly4d(poly)
     if b"".join(p.pack() for p in mem.trajectory) != image:
-        raise _Final("internal error: cflib's Poly4D packing differs from the plan's bytes")
+        raise Final("internal error: cflib's Poly4D packing differs from the plan's bytes")
     done, failed = threading.Event(), threading.Event()
     mem.write_data(lambda _m, _a: done.set(), lambda _m, _a: (failed.set(), done.set()))
     link.wait(done, op_timeout, f"writing {len(image)} bytes")
     if failed.is_set():
-        raise _Final(f"the drone refused the write of {len(image)} bytes (memory error)")
+        raise Final(f"the drone refused the write of {len(image)} bytes (memory error)")
     got: dict[str, bytes] = {}
     rd, rfail = threading.Event(), threading.Event()
 
@@ -186,157 +143,182 @@ def _upload_one(link: _Link, poly: PiecewisePoly, op_timeout: float, res: DroneR
     cf.mem.mem_read_failed_cb.add_callback(on_read_fail)
     try:
         if not cf.mem.read(mem, 0, len(image)):
-            raise _Transient("a read of the trajectory memory was already pending")
+            raise Transient("a read of the trajectory memory was already pending")
         link.wait(rd, op_timeout, f"reading back {len(image)} bytes")
     finally:
         cf.mem.mem_read_cb.remove_callback(on_read)
         cf.mem.mem_read_failed_cb.remove_callback(on_read_fail)
     if rfail.is_set():
-        raise _Final("the drone refused the read-back of the trajectory memory")
+        raise Final("the drone refused the read-back of the trajectory memory")
     back = got.get("data", b"")
     if back != image:
         k = next((i for i, (a, b) in enumerate(zip(back, image)) if a != b), min(len(back), len(image)))
-        raise _Transient(f"read-back mismatch at byte {k} of {len(image)} "
+        raise Transient(f"read-back mismatch at byte {k} of {len(image)} "
                          f"(wrote 0x{image[k]:02x}, read {('0x%02x' % back[k]) if k < len(back) else 'nothing'})")
     cf.high_level_commander.define_trajectory(TRAJECTORY_ID, 0, poly.n_pieces)
     res.bytes, res.pieces = len(image), poly.n_pieces
 
 
-def _worker(name: str, uri: str, poly: PiecewisePoly, cache_dir: str, connect_timeout: float, op_timeout: float,
-            retries: int, keep: bool, links: dict, res: DroneResult, tick) -> None:
-    t0 = time.monotonic()
-    last_transient = ""
-    for attempt in range(retries + 1):
-        link = None
+def _run_parallel(names: list[str], work, bound: float, results: dict[str, DroneResult], parallel: bool,
+                  tick) -> None:
+    """``work(name)`` for every drone in its own thread, joined within ``bound`` seconds."""
+    def run(n):
         try:
-            link = _Link(uri, cache_dir, connect_timeout)
-            _upload_one(link, poly, op_timeout, res)
-            res.ok = True
-            if keep:
-                links[name] = link
-            else:
-                link.close()
-            break
-        except _Final as e:
-            res.error = str(e)
-            if link:
-                link.close()
-            break
-        except _Transient as e:
-            last_transient = str(e)
-            if link:
-                link.close()
-            if attempt < retries:
-                res.retries.append(f"attempt {attempt + 1}: {e}")
-            else:
-                res.error = f"{last_transient} (after {retries + 1} attempts)"
-        except Exception as e:     # cflib raising anything else: name it, never hang the fleet
-            res.error = f"{type(e).__name__}: {e}"
-            if link:
-                link.close()
-            break
-    res.seconds = time.monotonic() - t0
-    tick()
+            work(n)
+        except Exception as e:          # never let one drone's surprise hang or hide the others
+            results[n].error = results[n].error or f"{type(e).__name__}: {e}"
+            results[n].ok = False
+        finally:
+            tick()
+
+    threads = []
+    for n in names:
+        th = threading.Thread(target=run, args=(n,), name=f"drone-{n}", daemon=True)
+        threads.append(th)
+        th.start()
+        if not parallel:
+            th.join(bound)
+    t_end = time.monotonic() + bound
+    for n, th in zip(names, threads):
+        th.join(max(0.0, t_end - time.monotonic()))
+        if th.is_alive():
+            results[n].error = results[n].error or f"did not finish within {bound:.0f} s"
+            results[n].ok = False
 
 
-def upload(plan: PlanFile, fleet: Fleet, *, connect_timeout: float = 5.0, op_timeout: float = 20.0,
-           retries: int = 2, parallel: bool = True, progress: bool = True,
-           keep_links: bool = False) -> tuple[UploadReport, dict]:
-    """Upload every drone's pieces; returns the report and (with ``keep_links``)
-    the open links of the drones that passed, for :func:`fly`."""
+def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, preflight: bool = False,
+           connect_timeout: float | None = None, op_timeout: float = 20.0, retries: int = 2,
+           parallel: bool = True, progress: bool = True, keep_links: bool = False, toc_cache=None,
+           mocap: MocapForwarder | None = None) -> tuple[UploadReport, dict]:
+    """Set every drone up and upload its pieces (and, with ``preflight``, run the
+    on-board checks); returns the report and (with ``keep_links``, when every
+    drone passed) the open links, for :func:`fly.fly`. Raises :class:`UploadError`
+    when the plan was not made for this fleet (nothing is sent then)."""
     from tqdm.auto import tqdm
 
-    missing = [n for n in plan.names if n not in fleet.names]
-    if missing:
-        raise UploadError("the plan names drones the fleet file does not enable",
-                          {n: "not an enabled robot of the fleet file" for n in missing})
-    _init_cflib()
-    results = {n: DroneResult(n, fleet.robot(n).uri) for n in plan.names}
-    links: dict = {}
-    bar = tqdm(total=len(plan.names), desc="upload", unit="drone", disable=None if progress else True, leave=False)
+    arena = arena or Arena()
+    problems = plan_matches_fleet(plan, fleet, arena.preflight_position_tolerance, arena.takeoff_height)
+    if problems:
+        raise UploadError(f"the plan was not made for the fleet {fleet.source or ''}".rstrip(), problems)
+    if connect_timeout is None:
+        connect_timeout = default_connect_timeout([fleet.robot(n).uri for n in plan.names])
+    cache = toc_cache_dir(toc_cache)
+    init_cflib()
+    names = list(plan.names)
+    results = {n: DroneResult(n, fleet.robot(n).uri) for n in names}
+    links: dict[str, Link] = {}
     lock = threading.Lock()
+    t0 = time.monotonic()
+    starts = {n: time.monotonic() for n in names}
+
+    def connect(n: str) -> Link:
+        res = results[n]
+        for attempt in range(retries + 1):
+            try:
+                return Link(res.uri, cache, connect_timeout)
+            except Transient as e:
+                if attempt < retries:
+                    res.retries.append(f"attempt {attempt + 1}: {e}")
+                else:
+                    raise Transient(f"{e} (after {retries + 1} attempts)") from None
+        raise AssertionError("unreachable")
+
+    # -- stage 1: connect, check the parameters against the drone's TOC -------------
+    def stage_connect(n: str) -> None:
+        res = results[n]
+        try:
+            link = connect(n)
+            with lock:
+                links[n] = link
+            res._writes, res.notes = check_params(link, fleet, n)
+        except (Transient, Final) as e:
+            res.error = str(e)
+
+    bar = tqdm(total=2 * len(names), desc="upload", unit="step", disable=None if progress else True, leave=False)
 
     def tick():
         with lock:
             bar.update(1)
 
-    per_drone = (retries + 1) * (connect_timeout + 3 * op_timeout) + 5
-    t0 = time.monotonic()
-    with tempfile.TemporaryDirectory(prefix="drake-mfc-toc-") as cache:
-        threads = []
-        for n in plan.names:
-            args = (n, results[n].uri, plan.polys[n], cache, connect_timeout, op_timeout, retries, keep_links,
-                    links, results[n], tick)
-            th = threading.Thread(target=_worker, args=args, name=f"upload-{n}", daemon=True)
-            threads.append(th)
-            th.start()
-            if not parallel:
-                th.join(per_drone)
-        t_end = time.monotonic() + per_drone
-        for n, th in zip(plan.names, threads):
-            th.join(max(0.0, t_end - time.monotonic()))
-            if th.is_alive() and not results[n].error:
-                results[n].error = f"did not finish within {per_drone:.0f} s"
-                results[n].ok = False
-    bar.close()
-    return UploadReport(results, time.monotonic() - t0), links
+    bound1 = (retries + 1) * (connect_timeout + 5) + 5
+    _run_parallel(names, stage_connect, bound1, results, parallel, tick)
+    if any(r.error for r in results.values()):
+        bar.close()
+        for link in links.values():
+            link.close()
+        for r in results.values():
+            r.seconds = time.monotonic() - starts[r.name]
+        return UploadReport(results, time.monotonic() - t0, "connect"), {}
 
-
-def _flight_params(plan: PlanFile) -> dict:
-    import yaml
-
-    a = yaml.safe_load(plan.metadata.get("arena", "{}")) or {}
-    return {"takeoff_height": float(a.get("takeoff", {}).get("height", 1.0)),
-            "takeoff_duration": float(a.get("takeoff", {}).get("duration", 3.0)),
-            "landing_height": float(a.get("landing", {}).get("height", 0.0)),
-            "landing_duration": float(a.get("landing", {}).get("duration", 3.0)),
-            "duration": float(plan.metadata.get("duration_s", max(p.duration for p in plan.polys.values())))}
-
-
-def fly(plan: PlanFile, links: dict, log=print, sleep=time.sleep) -> None:
-    """Take off together, start every trajectory at once, land, stop. Ctrl-C or any
-    error (a lost link included) sends land, then stop, to every drone."""
-    fp = _flight_params(plan)
-    names = list(links)
-
-    def all_(what, fn):
-        for n in names:
-            fn(links[n].cf.high_level_commander)
-        log(f"{what}: {', '.join(names)}")
-
-    def wait(seconds):
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
-            lost = [n for n in names if links[n].lost.is_set()]
-            if lost:
-                raise UploadError("lost the link in flight", {n: links[n].lost_why or "link lost" for n in lost})
-            sleep(min(0.05, max(0.0, t_end - time.monotonic())))
-
-    try:
-        all_("take off", lambda hl: hl.takeoff(fp["takeoff_height"], fp["takeoff_duration"]))
-        wait(fp["takeoff_duration"] + 0.5)
-        all_("start trajectory", lambda hl: hl.start_trajectory(TRAJECTORY_ID, 1.0, relative_position=False))
-        wait(fp["duration"])
-        all_("land", lambda hl: hl.land(fp["landing_height"], fp["landing_duration"]))
-        wait(fp["landing_duration"] + 0.5)
-        all_("stop", lambda hl: hl.stop())
-    except BaseException:
-        log("aborting the flight: land, then stop, every drone")
-        for n in names:
-            try:
-                links[n].cf.high_level_commander.land(fp["landing_height"], fp["landing_duration"])
-            except Exception:
-                pass
+    # -- stage 2: set up, upload, (pre-flight) -----------------------------------
+    def set_up(n: str, link: Link) -> None:
+        res = results[n]
+        write_params(link, res._writes, op_timeout)
+        if link.has_param("hlCommander.groupmask"):
+            link.set_param("hlCommander.groupmask", FLIGHT_GROUP, op_timeout)
+        tel = link.telemetry.get("pose") or link.start_log("pose", POSE_LOG, arena.flight_log_rate, op_timeout)
+        upload_trajectory(link, plan.polys[n], op_timeout, res)
+        res.vbat = float(tel.get()["pm.vbat"])
+        if not preflight:
+            return
+        err, warn = battery_verdict(res.vbat, fleet, n)
+        if err:
+            res.fail(err)
+        if warn:
+            res.warnings.append(warn)
+        if mocap is not None and fleet.uses_mocap(n):
+            mocap.attach(n, link)
         try:
-            time.sleep(fp["landing_duration"])
-        except KeyboardInterrupt:
-            pass
-        for n in names:
+            settle_estimator(link, arena.preflight_settle_timeout, arena.preflight_settle_variance)
+        except Final as e:
+            res.fail(str(e))
+        else:
+            time.sleep(2.5 / arena.flight_log_rate)          # a fresh pose after the settle
+            est = estimate_of(link)
+            res.estimate = [float(v) for v in est]
+            spot = check_spot(est, n, fleet, arena.preflight_position_tolerance)
+            if spot:
+                res.fail(spot)
+        sv = supervisor_problem(int(link.telemetry["pose"].get()["supervisor.info"]))
+        if sv:
+            res.fail(sv)
+
+    def stage_setup(n: str) -> None:
+        res = results[n]
+        link = links[n]
+        for attempt in range(retries + 1):
+            res.problems.clear()
             try:
-                links[n].cf.high_level_commander.stop()
-            except Exception:
-                pass
-        raise
-    finally:
-        for n in names:
-            links[n].close()
+                set_up(n, link)
+                res.ok = not res.problems
+                return
+            except Final as e:
+                res.error = str(e)
+                return
+            except Transient as e:
+                link.close()
+                if attempt >= retries:
+                    res.error = f"{e} (after {retries + 1} attempts)"
+                    return
+                res.retries.append(f"attempt {attempt + 1}: {e}")
+                try:
+                    link = connect(n)
+                except Transient as e2:
+                    res.error = str(e2)
+                    return
+                with lock:
+                    links[n] = link
+
+    bound2 = (retries + 1) * (connect_timeout + arena.preflight_settle_timeout + 6 * op_timeout) + 5
+    _run_parallel(names, stage_setup, bound2, results, parallel, tick)
+    bar.close()
+    for r in results.values():
+        r.seconds = time.monotonic() - starts[r.name]
+    report = UploadReport(results, time.monotonic() - t0, "setup")
+    if not (keep_links and report.ok):
+        for n, link in links.items():
+            if mocap is not None:
+                mocap.detach(n)
+            link.close()
+        return report, {}
+    return report, links

@@ -1,0 +1,218 @@
+"""Set each drone up from the fleet file: firmware parameters, positioning, battery.
+
+- Parameters: Crazyswarm2's order (``all.firmware_params``, then the robot's
+  ``robot_types`` entry, then the robot), each confirmed by the drone. A
+  parameter the drone's table of contents lacks is an error naming the drone
+  and the parameter, except deprecated ones that firmware may drop
+  (:data:`DEPRECATED`), which are set only where the drone has them.
+- Positioning: where the robot's type enables ``motion_capture``, the lab's
+  motion-capture system (the ``motioncapture`` package: Vicon, OptiTrack,
+  Qualisys, VRPN, ...) is read in a thread and every drone's rigid body
+  (named as the robot) is sent to it as ``extpose`` for the whole flight.
+  Then the Kalman estimator is reset (``kalman.resetEstimation``) and the
+  drone's position variances are watched until they are small and steady
+  (cflib's own criterion: ten samples within ``settle_variance``), bounded.
+- Battery: ``pm.vbat`` against the robot type's ``battery.voltage_critical``
+  (refused) and ``voltage_warning`` (warned).
+"""
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+
+from ..errors import DrakeMfcError
+from .config import Fleet, MocapSystem
+from .link import Final, Link, Transient
+
+#: parameters current firmware may no longer declare (set only where the TOC has them)
+DEPRECATED = ("commander.enHighLevel",)
+#: what the pre-flight and the flight read, in one log block (18 of 26 bytes)
+POSE_LOG = ["stateEstimate.x", "stateEstimate.y", "stateEstimate.z", "pm.vbat", "supervisor.info"]
+VARIANCE_LOG = ["kalman.varPX", "kalman.varPY", "kalman.varPZ"]
+INTEGER_TYPES = ("uint8_t", "uint16_t", "uint32_t", "int8_t", "int16_t", "int32_t", "int64_t")
+#: the supervisor bitfield (firmware supervisor.c, cflib Supervisor)
+SV_CAN_BE_ARMED, SV_IS_ARMED, SV_CAN_FLY, SV_IS_FLYING, SV_TUMBLED, SV_LOCKED, SV_CRASHED = 0, 1, 3, 4, 5, 6, 7
+#: the group this tool puts its drones in (hlCommander.groupmask) for broadcasts
+FLIGHT_GROUP = 0x80
+
+
+def check_params(link: Link, fleet: Fleet, name: str) -> tuple[list[tuple[str, float]], list[str]]:
+    """The fleet file's parameters for one drone checked against its table of
+    contents, before anything is written: ``(writes in order, notes)``. Raises
+    :class:`Final` naming every parameter the drone lacks, holds read-only, or
+    cannot hold (a fraction for an integer)."""
+    writes, notes, bad = [], [], []
+    for pname, value, where in fleet.params_for(name):
+        if not link.has_param(pname):
+            if pname in DEPRECATED:
+                notes.append(f"{pname} (from {where}) skipped: deprecated and not in this firmware")
+            else:
+                bad.append(f"{where}.firmware_params {pname}: the drone has no such parameter")
+            continue
+        el = link.cf.param.toc.get_element_by_complete_name(pname)
+        if el.ctype in INTEGER_TYPES and value != int(value):
+            bad.append(f"{where}.firmware_params {pname} = {value:g}: the drone's parameter is {el.ctype}, "
+                       "give an integer")
+        elif el.access == 1:
+            bad.append(f"{where}.firmware_params {pname}: read-only on the drone")
+        else:
+            writes.append((pname, value))
+    if bad:
+        raise Final("; ".join(bad))
+    return writes, notes
+
+
+def write_params(link: Link, writes: list[tuple[str, float]], timeout: float) -> None:
+    """Write checked parameters in order, each confirmed by the drone."""
+    for pname, value in writes:
+        got = link.set_param(pname, value, timeout)
+        if not math.isclose(got, value, rel_tol=1e-6, abs_tol=1e-9):
+            raise Final(f"{pname}: set to {value:g} but the drone confirms {got:g}")
+
+
+def settle_estimator(link: Link, timeout: float, threshold: float, rate_hz: float = 10.0) -> dict:
+    """Reset the Kalman estimator and wait until its position variances settle
+    (ten samples each below ``threshold`` and spread less than it); returns the
+    last variances. Raises :class:`Final` if they do not settle within ``timeout``."""
+    if not link.has_param("kalman.resetEstimation"):
+        raise Final("the firmware has no kalman.resetEstimation (the Kalman estimator is needed: "
+                    "set stabilizer.estimator: 2 in firmware_params)")
+    tel = link.telemetry.get("variance") or link.start_log("variance", VARIANCE_LOG, rate_hz, 5.0)
+    link.set_param("kalman.resetEstimation", 1, 5.0)
+    time.sleep(0.05)
+    with tel.lock:
+        tel.window.clear()
+    t_end = time.monotonic() + timeout
+    while time.monotonic() < t_end:
+        if link.lost.is_set():
+            raise Transient(f"link lost while the estimator settled ({link.lost_why})")
+        with tel.lock:
+            w = list(tel.window)
+        if len(w) == tel.window.maxlen:
+            ok = all(max(s[v] for s in w) < threshold and max(s[v] for s in w) - min(s[v] for s in w) < threshold
+                     for v in VARIANCE_LOG)
+            if ok:
+                return w[-1]
+        time.sleep(0.05)
+    last = tel.get()
+    shown = ", ".join(f"{v.split('.')[1]} {last.get(v, float('nan')):.3g}" for v in VARIANCE_LOG)
+    raise Final(f"the position estimate did not settle within {timeout:g} s of the estimator reset "
+                f"(variances {shown} m^2, need < {threshold:g} and steady): is the positioning system "
+                "(Lighthouse, Loco, motion capture) seeing it?")
+
+
+def battery_verdict(vbat: float, fleet: Fleet, name: str) -> tuple[str | None, str | None]:
+    """``(error, warning)`` for a battery voltage against the robot type's thresholds."""
+    rt = fleet.robot_type(name)
+    if rt.voltage_critical is not None and vbat < rt.voltage_critical:
+        return (f"battery {vbat:.2f} V is below robot_types.{rt.name}.battery.voltage_critical "
+                f"{rt.voltage_critical:g} V", None)
+    if rt.voltage_warning is not None and vbat < rt.voltage_warning:
+        return None, f"battery {vbat:.2f} V is below voltage_warning {rt.voltage_warning:g} V"
+    return None, None
+
+
+class MocapForwarder:
+    """Reads the lab's motion-capture system in a thread and sends each tracked
+    drone its rigid body's pose (``extpose``) at up to ``rate_hz``.
+
+    ``connect`` is bounded (a backend that cannot reach its host may block or
+    raise); :meth:`check` then waits for a first frame holding every drone's
+    rigid body and names the ones it lacks."""
+
+    def __init__(self, system: MocapSystem, names: list[str], rate_hz: float = 25.0, timeout: float = 5.0,
+                 connect=None):
+        self.system, self.names, self.rate = system, list(names), float(rate_hz)
+        self.links: dict[str, Link] = {}
+        self.poses: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.frames = 0
+        self.sent = 0
+        self.error = ""
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        if connect is None:
+            try:
+                import motioncapture
+            except ImportError:
+                raise DrakeMfcError("motion capture needs the 'motioncapture' package "
+                                    "(pip install motioncapture)") from None
+            connect = motioncapture.connect
+        box: dict = {}
+
+        def do_connect():
+            try:
+                box["mc"] = connect(system.type, dict(system.settings))
+            except Exception as e:      # the backend's own error, named below
+                box["err"] = f"{type(e).__name__}: {e}"
+
+        th = threading.Thread(target=do_connect, name="mocap-connect", daemon=True)
+        th.start()
+        th.join(timeout)
+        if "err" in box or "mc" not in box:
+            why = box.get("err", f"no answer within {timeout:g} s")
+            raise DrakeMfcError(f"motion capture {system.describe()} cannot be reached ({why})")
+        self._mc = box["mc"]
+        self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        last_sent = 0.0
+        while not self._stop.is_set():
+            try:
+                self._mc.waitForNextFrame()
+                bodies = {k: (np.array(v.position, dtype=float),
+                              np.array([v.rotation.x, v.rotation.y, v.rotation.z, v.rotation.w], dtype=float))
+                          for k, v in self._mc.rigidBodies.items()}
+            except Exception as e:
+                self.error = f"{type(e).__name__}: {e}"
+                time.sleep(0.1)
+                continue
+            with self._lock:
+                self.frames += 1
+                self.poses.update({k: v for k, v in bodies.items() if k in self.names})
+                links = dict(self.links)
+            now = time.monotonic()
+            if now - last_sent < 1.0 / self.rate:
+                continue
+            last_sent = now
+            for n, link in links.items():
+                if n in bodies and not link.lost.is_set():
+                    p, q = bodies[n]
+                    try:
+                        link.cf.extpos.send_extpose([float(v) for v in p], [float(v) for v in q])
+                        self.sent += 1
+                    except Exception:
+                        pass
+
+    def check(self, timeout: float = 3.0) -> None:
+        """Wait for frames with every drone's rigid body; raise naming the missing ones."""
+        t_end = time.monotonic() + timeout
+        while time.monotonic() < t_end:
+            with self._lock:
+                if self.frames and all(n in self.poses for n in self.names):
+                    return
+            time.sleep(0.02)
+        with self._lock:
+            frames, seen = self.frames, sorted(self.poses)
+        if not frames:
+            raise DrakeMfcError(f"motion capture {self.system.describe()}: no frame within {timeout:g} s"
+                                + (f" ({self.error})" if self.error else ""))
+        missing = [n for n in self.names if n not in seen]
+        raise DrakeMfcError(f"motion capture {self.system.describe()}: no rigid body named "
+                            f"{', '.join(missing)} (it tracks: {', '.join(seen) or 'nothing of this fleet'})")
+
+    def attach(self, name: str, link: Link) -> None:
+        with self._lock:
+            self.links[name] = link
+
+    def detach(self, name: str) -> None:
+        with self._lock:
+            self.links.pop(name, None)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
