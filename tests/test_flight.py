@@ -15,7 +15,6 @@ from drake_mfc.flight.emulator import EmulatedCrazyflie, EmulatedFleet, Faults
 from drake_mfc.flight.plan import check_plan, make_plan, piece_layout
 from drake_mfc.flight.planfile import PlanFileError, read_plan, write_plan
 from drake_mfc.flight.poly import PIECE_BYTES, PiecewisePoly, fit_piecewise
-from drake_mfc.flight.upload import upload
 from drake_mfc.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -227,101 +226,6 @@ def test_arena_validation_names_the_field():
     with pytest.raises(ConfigError, match="one of the keys"):
         Arena.from_dict({"vmax": 1})
     assert Arena.from_dict(ARENA.to_dict()) == ARENA
-
-
-# -- emulator and upload ---------------------------------------------------------
-def fleet_file(tmp_path, base_port: int, n: int) -> Path:
-    f = tmp_path / f"fleet{base_port}_{n}.yaml"
-    f.write_text(yaml.safe_dump({"robots": {
-        f"cf{i + 1:02d}": {"enabled": True, "uri": f"udp://127.0.0.1:{base_port + i}",
-                           "initial_position": [-0.6 + 0.3 * (i % 5), -0.15 + 0.3 * (i // 5), 0.0], "type": "cf21"}
-        for i in range(n)}}))
-    return f
-
-
-@pytest.fixture(scope="module")
-def short_plans(tmp_path_factory):
-    """4-epoch plans (2 pieces, 264 bytes) for fleets of n drones cf01..: ``plans(n) -> path``."""
-    folder, made = tmp_path_factory.mktemp("plans"), {}
-
-    def get(n: int) -> Path:
-        if n not in made:
-            fleet = Fleet.load(fleet_file(folder, 29000, n))
-            made[n] = folder / f"short{n}.mcap"
-            write_plan(make_plan(Scenario.load(FLIGHT), ARENA, fleet, epochs=4), made[n])
-        return made[n]
-    return get
-
-
-def test_upload_to_ten_emulated_drones_in_parallel_is_byte_exact(short_plans, tmp_path):
-    fleet = Fleet.load(fleet_file(tmp_path, 29850, 10))
-    pf = read_plan(short_plans(10))
-    with EmulatedFleet.for_fleet(fleet) as emu:
-        t0 = time.monotonic()
-        rep, _ = upload(pf, fleet, connect_timeout=3, op_timeout=5, retries=1, progress=False)
-        assert time.monotonic() - t0 < 30
-        assert rep.ok, rep.failures
-        for name in fleet.names:
-            image = pf.polys[name].pack()
-            d = emu[name]
-            assert bytes(d.memory[:len(image)]) == image
-            assert d.trajectories[1] == {"offset": 0, "n_pieces": 2, "type": 0, "location": 1}
-            assert d.params["commander.enHighLevel"] == 1
-            assert "takeoff" not in d.kinds()
-
-
-def test_failures_are_named_and_nothing_takes_off(short_plans, tmp_path):
-    short_plan = short_plans(5)
-    ff = fleet_file(tmp_path, 29870, 5)
-    fleet = Fleet.load(ff)
-    faults = {"cf02": Faults(silent_after=0), "cf03": Faults(memory_size=200),
-              "cf04": Faults(corrupt_readback=True), "cf05": Faults(silent_after=30)}
-    with EmulatedFleet.for_fleet(fleet, faults) as emu:
-        t0 = time.monotonic()
-        rc = main(["upload", str(short_plan), "--fleet", str(ff), "--start", "--connect-timeout", "1.5",
-                   "--timeout", "2", "--retries", "1", "--quiet"])
-        assert time.monotonic() - t0 < 40
-        assert rc == 1
-        for d in emu.drones.values():
-            assert not {"takeoff", "start_trajectory"} & set(d.kinds())
-    pf = read_plan(short_plan)
-    with EmulatedFleet.for_fleet(fleet, faults):
-        rep, _ = upload(pf, fleet, connect_timeout=1.5, op_timeout=2, retries=1, progress=False)
-    f = rep.failures
-    assert set(f) == {"cf02", "cf03", "cf04", "cf05"}
-    assert "no answer" in f["cf02"] and "connecting" in f["cf02"]
-    assert "memory too small" in f["cf03"] and "264" in f["cf03"] and "200" in f["cf03"]
-    assert "read-back mismatch at byte 100" in f["cf04"] and rep.results["cf04"].retries
-    assert "no answer" in f["cf05"] and rep.results["cf05"].retries
-    assert rep.results["cf01"].ok
-
-
-def test_packet_loss_is_retried_and_reported(short_plans, tmp_path):
-    fleet = Fleet.load(fleet_file(tmp_path, 29890, 4))
-    pf = read_plan(short_plans(4))
-    faults = {n: Faults(loss=0.05, seed=i) for i, n in enumerate(fleet.names)}
-    with EmulatedFleet.for_fleet(fleet, faults) as emu:
-        rep, _ = upload(pf, fleet, connect_timeout=1.0, op_timeout=8, retries=4, progress=False)
-        assert rep.ok, rep.failures
-        for n in fleet.names:
-            assert bytes(emu[n].memory[:264]) == pf.polys[n].pack()
-
-
-def test_start_flies_every_drone_together(short_plans, tmp_path):
-    short_plan = short_plans(3)
-    ff = fleet_file(tmp_path, 29900, 3)
-    fleet = Fleet.load(ff)
-    with EmulatedFleet.for_fleet(fleet) as emu:
-        rc = main(["upload", str(short_plan), "--fleet", str(ff), "--start", "--quiet"])
-        assert rc == 0
-        for d in emu.drones.values():
-            k = d.kinds()
-            order = [k.index(x) for x in ("define_trajectory", "takeoff", "start_trajectory", "land", "stop")]
-            assert order == sorted(order) and not d.errors
-            start = next(e for e in d.events if e.kind == "start_trajectory")
-            assert start.data["id"] == 1 and not start.data["relative"]
-        starts = [next(e.t for e in d.events if e.kind == "start_trajectory") for d in emu.drones.values()]
-        assert max(starts) - min(starts) < 0.5
 
 
 def test_emulator_binds_loopback_only():

@@ -249,7 +249,8 @@ class EmulatedCrazyflie:
 
     def __init__(self, name: str, port: int, faults: Faults | None = None, *,
                  standing=(0.0, 0.0, 0.0), positioning: str = "onboard", radio: Radio | None = None,
-                 param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE):
+                 param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE,
+                 without_params: tuple[str, ...] = ()):
         if positioning not in ("onboard", "extpos"):
             raise ConfigError("positioning", positioning, "onboard or extpos")
         self.name, self.port = name, int(port)
@@ -257,7 +258,8 @@ class EmulatedCrazyflie:
         self.positioning = positioning
         self.radio = radio or Radio(None)
         self.memory = bytearray(self.faults.memory_size)
-        self.param_toc = CORE_PARAMS + _filler("param", param_toc_size, CORE_PARAMS)
+        core = tuple(e for e in CORE_PARAMS if f"{e[0]}.{e[1]}" not in without_params)   # e.g. a newer firmware
+        self.param_toc = core + _filler("param", param_toc_size, core)
         self.log_toc = CORE_LOGS + _filler("log", log_toc_size, CORE_LOGS)
         self.params = {f"{g}.{n}": d for g, n, _, d in self.param_toc}
         self.events: list[Event] = []
@@ -843,7 +845,8 @@ class EmulatedFleet:
 
     def __init__(self, robots: list[tuple[str, str]], faults: dict[str, Faults] | None = None, *,
                  standing: dict | None = None, positioning: dict | None = None, rate: float | None = None,
-                 param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE):
+                 param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE,
+                 without_params: tuple[str, ...] = ()):
         faults, standing, positioning = faults or {}, standing or {}, positioning or {}
         names = [n for n, _ in robots]
         for what, d in (("faults", faults), ("standing", standing), ("positioning", positioning)):
@@ -858,7 +861,7 @@ class EmulatedFleet:
                 self.drones[name] = EmulatedCrazyflie(
                     name, port, faults.get(name), standing=standing.get(name, (0.0, 0.0, 0.0)),
                     positioning=positioning.get(name, "onboard"), radio=self.radio,
-                    param_toc_size=param_toc_size, log_toc_size=log_toc_size)
+                    param_toc_size=param_toc_size, log_toc_size=log_toc_size, without_params=without_params)
         except BaseException:
             self.close()
             raise

@@ -115,74 +115,110 @@ def battery_verdict(vbat: float, fleet: Fleet, name: str) -> tuple[str | None, s
     return None, None
 
 
+#: the motion-capture reader, run as its own Python process (``python -c``, no package
+#: import): libmotioncapture's backends block without releasing the GIL while they reach
+#: for an absent host. It prints one JSON line a frame: the drones' rigid bodies.
+_MOCAP_READER = r"""
+import json, sys, time
+cfg = json.loads(sys.argv[1])
+try:
+    import motioncapture
+    mc = motioncapture.connect(cfg["type"], cfg["settings"])
+except Exception as e:
+    print(json.dumps({"error": f"{type(e).__name__}: {e}"}), flush=True)
+    sys.exit(0)
+print(json.dumps({"connected": True}), flush=True)
+last = 0.0
+while True:
+    mc.waitForNextFrame()
+    now = time.monotonic()
+    if now - last < 1.0 / cfg["rate"]:
+        continue
+    last = now
+    bodies = {k: [list(map(float, v.position)), [float(v.rotation.x), float(v.rotation.y), float(v.rotation.z),
+                                                  float(v.rotation.w)]] for k, v in mc.rigidBodies.items()}
+    print(json.dumps({"seen": sorted(bodies), "bodies": {k: v for k, v in bodies.items() if k in cfg["names"]}}),
+          flush=True)
+"""
+
+
 class MocapForwarder:
-    """Reads the lab's motion-capture system in a thread and sends each tracked
-    drone its rigid body's pose (``extpose``) at up to ``rate_hz``.
+    """Reads the lab's motion-capture system (``motioncapture``, in a child
+    process) and sends each tracked drone its rigid body's pose (``extpose``,
+    rigid bodies named as the robots) at up to ``rate_hz``, for the whole flight.
 
-    ``connect`` is bounded (a backend that cannot reach its host may block or
-    raise); :meth:`check` then waits for a first frame holding every drone's
-    rigid body and names the ones it lacks."""
+    Connecting is bounded by ``timeout``; :meth:`check` then waits for a frame
+    holding every drone's rigid body and names the ones it lacks."""
 
-    def __init__(self, system: MocapSystem, names: list[str], rate_hz: float = 25.0, timeout: float = 5.0,
-                 connect=None):
+    def __init__(self, system: MocapSystem, names: list[str], rate_hz: float = 25.0, timeout: float = 5.0):
+        import json
+        import subprocess
+        import sys
+
         self.system, self.names, self.rate = system, list(names), float(rate_hz)
         self.links: dict[str, Link] = {}
         self.poses: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self.seen: list[str] = []
         self.frames = 0
         self.sent = 0
         self.error = ""
         self._lock = threading.Lock()
         self._stop = threading.Event()
-        if connect is None:
-            try:
-                import motioncapture
-            except ImportError:
-                raise DrakeMfcError("motion capture needs the 'motioncapture' package "
-                                    "(pip install motioncapture)") from None
-            connect = motioncapture.connect
-        box: dict = {}
+        try:
+            import motioncapture  # noqa: F401  (fail here, clearly, rather than in the child)
+        except ImportError:
+            raise DrakeMfcError("motion capture needs the 'motioncapture' package (pip install motioncapture)") \
+                from None
+        cfg = json.dumps({"type": system.type, "settings": dict(system.settings), "names": self.names,
+                          "rate": self.rate})
+        self._proc = subprocess.Popen([sys.executable, "-c", _MOCAP_READER, cfg], stdout=subprocess.PIPE,
+                                      stderr=subprocess.DEVNULL, text=True)
+        self._lines: list = []
+        first = threading.Event()
 
-        def do_connect():
-            try:
-                box["mc"] = connect(system.type, dict(system.settings))
-            except Exception as e:      # the backend's own error, named below
-                box["err"] = f"{type(e).__name__}: {e}"
+        def read():
+            for line in self._proc.stdout:
+                try:
+                    self._lines.append(json.loads(line))
+                except ValueError:
+                    continue
+                first.set()
+            first.set()
 
-        th = threading.Thread(target=do_connect, name="mocap-connect", daemon=True)
-        th.start()
-        th.join(timeout)
-        if "err" in box or "mc" not in box:
-            why = box.get("err", f"no answer within {timeout:g} s")
+        threading.Thread(target=read, name="mocap-read", daemon=True).start()
+        first.wait(timeout)
+        msg = self._lines[0] if self._lines else None
+        if msg is None or "connected" not in msg:
+            self._proc.kill()
+            why = msg["error"] if msg and "error" in msg else f"no answer within {timeout:g} s"
             raise DrakeMfcError(f"motion capture {system.describe()} cannot be reached ({why})")
-        self._mc = box["mc"]
+        self._lines.pop(0)
         self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
-        last_sent = 0.0
         while not self._stop.is_set():
-            try:
-                self._mc.waitForNextFrame()
-                bodies = {k: (np.array(v.position, dtype=float),
-                              np.array([v.rotation.x, v.rotation.y, v.rotation.z, v.rotation.w], dtype=float))
-                          for k, v in self._mc.rigidBodies.items()}
-            except Exception as e:
-                self.error = f"{type(e).__name__}: {e}"
-                time.sleep(0.1)
+            if not self._lines:
+                if self._proc.poll() is not None:
+                    self.error = self.error or f"the motion-capture reader stopped (exit {self._proc.returncode})"
+                    return
+                time.sleep(0.005)
                 continue
+            msg = self._lines.pop(0)
+            if "error" in msg:
+                self.error = msg["error"]
+                return
+            data = msg["bodies"]
             with self._lock:
                 self.frames += 1
-                self.poses.update({k: v for k, v in bodies.items() if k in self.names})
+                self.seen = msg["seen"]
+                self.poses.update({k: (np.array(p), np.array(q)) for k, (p, q) in data.items()})
                 links = dict(self.links)
-            now = time.monotonic()
-            if now - last_sent < 1.0 / self.rate:
-                continue
-            last_sent = now
             for n, link in links.items():
-                if n in bodies and not link.lost.is_set():
-                    p, q = bodies[n]
+                if n in data and not link.lost.is_set():
+                    p, q = data[n]
                     try:
-                        link.cf.extpos.send_extpose([float(v) for v in p], [float(v) for v in q])
+                        link.cf.extpos.send_extpose(list(p), list(q))
                         self.sent += 1
                     except Exception:
                         pass
@@ -196,13 +232,13 @@ class MocapForwarder:
                     return
             time.sleep(0.02)
         with self._lock:
-            frames, seen = self.frames, sorted(self.poses)
+            frames, seen = self.frames, list(self.seen)
         if not frames:
             raise DrakeMfcError(f"motion capture {self.system.describe()}: no frame within {timeout:g} s"
                                 + (f" ({self.error})" if self.error else ""))
-        missing = [n for n in self.names if n not in seen]
+        missing = [n for n in self.names if n not in self.poses]
         raise DrakeMfcError(f"motion capture {self.system.describe()}: no rigid body named "
-                            f"{', '.join(missing)} (it tracks: {', '.join(seen) or 'nothing of this fleet'})")
+                            f"{', '.join(missing)} (it tracks: {', '.join(seen) or 'nothing'})")
 
     def attach(self, name: str, link: Link) -> None:
         with self._lock:
@@ -216,3 +252,8 @@ class MocapForwarder:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
+        self._proc.kill()
+        try:
+            self._proc.wait(timeout=2.0)
+        except Exception:
+            pass
