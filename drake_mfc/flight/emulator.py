@@ -431,7 +431,7 @@ class EmulatedCrazyflie:
             meas = self._measurement(now)
             a = 1.0 - math.exp(-dt / 0.15)
             if meas is not None:
-                self.variance = 1e-6 + (self.variance - 1e-6) * math.exp(-dt / 0.12)
+                self.variance = 1e-6 + (self.variance - 1e-6) * math.exp(-dt / 0.08)
                 self.estimate = self.estimate + a * (np.asarray(meas) - self.estimate)
             else:
                 self.variance = self.variance + 0.02 * dt
@@ -786,6 +786,8 @@ class EmulatedCrazyflie:
                 return 0
             self._plan = None
             self._traj_started = None
+            if self.true_pos[2] < 0.05:
+                self.flying = False                          # motors off on the ground: landed
             self.record("stop", group_mask=mask)
             return 0
         if cmd == HL_DEFINE_TRAJECTORY:

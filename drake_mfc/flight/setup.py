@@ -218,7 +218,7 @@ class MocapForwarder:
                 if n in data and not link.lost.is_set():
                     p, q = data[n]
                     try:
-                        link.cf.extpos.send_extpose(list(p), list(q))
+                        link.cf.extpos.send_extpose(*p, *q)
                         self.sent += 1
                     except Exception:
                         pass
