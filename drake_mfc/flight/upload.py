@@ -69,7 +69,9 @@ class DroneResult:
     def describe(self) -> str:
         r = f"; retried {len(self.retries)}x ({'; '.join(self.retries)})" if self.retries else ""
         extra = "".join(f"; {w}" for w in self.notes + [f"warning: {w}" for w in self.warnings])
-        if self.ok:
+        if not self.ok and not self.failure:
+            what = "not set up"
+        elif self.ok:
             what = f"ok: {self.pieces} pieces ({self.bytes} bytes) written, read back identical, defined"
             if self.vbat is not None:
                 what += f"; battery {self.vbat:.2f} V"
@@ -92,7 +94,7 @@ class UploadReport:
 
     @property
     def failures(self) -> dict[str, str]:
-        return {n: r.failure for n, r in self.results.items() if not r.ok}
+        return {n: r.failure for n, r in self.results.items() if not r.ok and r.failure}
 
 
 def _poly4d(poly: PiecewisePoly):
@@ -248,6 +250,8 @@ def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, prefligh
             link.close()
         for r in results.values():
             r.seconds = time.monotonic() - starts[r.name]
+            if not r.error:
+                r.notes.append("connected and checked; nothing written, since another drone failed")
         return UploadReport(results, time.monotonic() - t0, "connect"), {}
 
     # -- stage 2: set up, upload, (pre-flight) -----------------------------------
