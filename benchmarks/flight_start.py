@@ -1,0 +1,84 @@
+"""Time from ``upload`` to take-off for the default 10-drone fleet on one emulated
+radio, with a cold and a warm TOC cache, in one run.
+
+    python benchmarks/flight_start.py [--rate 1000] [--repeats 1]
+
+Each run: the emulated fleet (flight/crazyflies.yaml, drones standing on their
+initial_position, one shared radio at ``--rate`` round trips a second), then
+``upload(preflight=True)`` (connect, set-up from the fleet file, trajectory
+write and read-back, estimator settle, pre-flight checks) and ``fly`` until the
+take-off packets are sent (arming included). Cold: an empty TOC cache (every
+drone downloads about 420 parameter and 700 log entries); warm: the same
+cache again. The flight itself is a 2-second plan. Writes
+benchmarks/results/flight_start.md.
+"""
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def one(pf, fleet, arena, cache, rate) -> dict:
+    from drake_mfc.flight.emulator import EmulatedFleet
+    from drake_mfc.flight.fly import fly
+    from drake_mfc.flight.upload import upload
+
+    marks = {}
+    with EmulatedFleet.for_fleet(fleet, rate=rate):
+        t0 = time.monotonic()
+        rep, links = upload(pf, fleet, arena=arena, preflight=True, keep_links=True, toc_cache=cache,
+                            progress=False)
+        assert rep.ok, rep.failures
+        marks["upload + pre-flight"] = time.monotonic() - t0
+
+        def log(msg):
+            if msg.startswith("take off") and "take-off sent" not in marks:
+                marks["take-off sent"] = time.monotonic() - t0
+        fly(pf, links, fleet, arena, log=log)
+    return marks
+
+
+def main() -> None:
+    from drake_mfc.flight.config import Arena, Fleet
+    from drake_mfc.flight.plan import make_plan
+    from drake_mfc.flight.planfile import read_plan, write_plan
+    from drake_mfc.scenario import Scenario
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--rate", type=float, default=1000.0, help="emulated radio round trips per second")
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--out", default=str(ROOT / "benchmarks/results/flight_start.md"))
+    a = ap.parse_args()
+    arena = Arena.load(ROOT / "flight/arena.yaml")
+    fleet = Fleet.load(ROOT / "flight/crazyflies.yaml")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        plan = Path(tmp) / "short.mcap"
+        write_plan(make_plan(Scenario.load(ROOT / "diagrams/moving_gaussian_flight.yaml"), arena, fleet, epochs=4),
+                   plan)
+        pf = read_plan(plan)
+        for r in range(a.repeats):
+            cache = Path(tmp) / f"toc{r}"
+            cold = one(pf, fleet, arena, cache, a.rate)
+            warm = one(pf, fleet, arena, cache, a.rate)
+            rows.append((cold, warm))
+            print(f"run {r}: cold {cold}, warm {warm}", flush=True)
+    best = lambda i, k: min(row[i][k] for row in rows)
+    lines = [f"10 drones, one emulated radio at {a.rate:g} round trips/s, best of {a.repeats}", "",
+             "| seconds from upload | cold TOC cache | warm TOC cache | warm / cold |", "|---|---|---|---|"]
+    for k in ("upload + pre-flight", "take-off sent"):
+        lines.append(f"| {k} | {best(0, k):.2f} | {best(1, k):.2f} | {best(1, k) / best(0, k):.2f} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    p = Path(a.out)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("# Upload to take-off\n\n`python benchmarks/flight_start.py`\n\n" + text)
+    print(f"wrote {p}")
+
+
+if __name__ == "__main__":
+    main()
