@@ -484,13 +484,14 @@ def cmd_upload(args) -> int:
     from .flight.config import Arena, Fleet
     from .flight.link import default_connect_timeout, toc_cache_dir
     from .flight.planfile import read_plan
+    from .flight.preflight import plan_matches_fleet
 
     plan = read_plan(args.plan)
     fleet = Fleet.load(args.fleet)
     arena = Arena.load(args.arena) if args.arena else Arena.from_dict(_yaml.safe_load(plan.metadata.get("arena", ""))
                                                                        or {}, "the plan's arena")
     toc = toc_cache_dir(args.toc_cache)
-    from .flight.preflight import plan_matches_fleet
+    # checked here too (upload checks it again), so that nothing starts, motion capture included
     problems = plan_matches_fleet(plan, fleet, arena.preflight_position_tolerance, arena.takeoff_height)
     if problems:
         raise UploadError(f"{args.plan} was not made for {args.fleet}; nothing was sent", problems)

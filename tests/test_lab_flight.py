@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from drake_mfc.cli import main
-from drake_mfc.errors import ConfigError, DrakeMfcError, UploadError
+from drake_mfc.errors import ConfigError, UploadError
 from drake_mfc.flight.config import Arena, Fleet, MocapSystem
 from drake_mfc.flight.emulator import LOG_TOC_SIZE, PARAM_TOC_SIZE, EmulatedCrazyflie, EmulatedFleet, Faults
 from drake_mfc.flight.fly import broadcast_radio

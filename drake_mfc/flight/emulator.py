@@ -279,6 +279,7 @@ class EmulatedCrazyflie:
         self.estimate = np.zeros(3)
         self.variance = np.array([1e4, 1e4, 1.0])
         self._extpos: tuple[float, np.ndarray] | None = None
+        self.extpos_received = 0
         self.vbat = float(self.faults.battery)
         self.flying = False
         self.armed = False
@@ -329,10 +330,6 @@ class EmulatedCrazyflie:
     def kinds(self) -> list[str]:
         with self._lock:
             return [e.kind for e in self.events]
-
-    def times(self, kind: str) -> list[float]:
-        with self._lock:
-            return [e.t for e in self.events if e.kind == kind]
 
     def supervisor_bits(self) -> int:
         with self._lock:
@@ -437,9 +434,9 @@ class EmulatedCrazyflie:
                 self.variance = self.variance + 0.02 * dt
             self.vbat = float(self.faults.battery - (0.35 if self.flying else 0.0))   # sag under the motors' load
 
-    def _log_value(self, group: str, name: str) -> float:
-        key = f"{group}.{name}"
-        e, v, sp = self.estimate, self.variance, self._setpoint(self.now())
+    def _log_values(self, now: float) -> dict[str, float]:
+        """The live log variables at ``now`` (any other variable logs 0)."""
+        e, v, sp, bits = self.estimate, self.variance, self._setpoint(now), self.supervisor_bits()
         table = {
             "stateEstimate.x": e[0], "stateEstimate.y": e[1], "stateEstimate.z": e[2],
             "stateEstimate.vx": self.true_vel[0], "stateEstimate.vy": self.true_vel[1],
@@ -449,13 +446,13 @@ class EmulatedCrazyflie:
             "pm.vbat": self.vbat, "pm.vbatMV": int(self.vbat * 1000),
             "pm.state": 3 if self.vbat < 3.1 else 0,
             "pm.batteryLevel": int(max(0, min(100, (self.vbat - 3.0) / 1.2 * 100))),
-            "supervisor.info": self.supervisor_bits(), "sys.canfly": (self.supervisor_bits() >> SV_CAN_FLY) & 1,
+            "supervisor.info": bits, "sys.canfly": (bits >> SV_CAN_FLY) & 1,
             "sys.isFlying": int(self.flying), "sys.isTumbled": int(self.faults.tumbled),
             "radio.rssi": 40, "radio.isConnected": 1,
         }
         if sp is not None:
             table.update({"ctrltarget.x": sp[0][0], "ctrltarget.y": sp[0][1], "ctrltarget.z": sp[0][2]})
-        return table.get(key, 0)
+        return table
 
     def _simulate(self) -> None:
         dt = 1.0 / self.SIM_RATE
@@ -474,13 +471,14 @@ class EmulatedCrazyflie:
             with self._lock:
                 due = [(bid, b) for bid, b in self._logs.items() if b["running"] and now >= b["next"]]
                 packets = []
+                values = self._log_values(now) if due else {}
                 for bid, b in due:
                     b["next"] = max(b["next"] + b["period"], now)
                     ts = int(now * 1000) & 0xFFFFFF
                     body = bytes([bid]) + struct.pack("<I", ts)[:3]
                     for vid, fetch in b["vars"]:
                         g, n, _ = self.log_toc[vid]
-                        val = self._log_value(g, n)
+                        val = values.get(f"{g}.{n}", 0)
                         fmt = LOG_FMT[fetch]
                         body += struct.pack(fmt, float(val) if fmt in ("<f", "<e") else int(val))
                     packets.append(self._pk(PORT_LOG, 2, body))
@@ -694,13 +692,17 @@ class EmulatedCrazyflie:
     # -- localization (external position) --------------------------------------
     def _localization(self, ch: int, d: bytes) -> None:
         if ch == 0 and len(d) >= 12:                         # extpos: x, y, z
-            self._extpos = (self.now(), np.array(struct.unpack("<fff", d[:12]), dtype=float))
-            self.record("extpos") if not self.times("extpos") else None
+            self._external_position("extpos", d[:12])
         elif ch == 1 and d and d[0] == 8 and len(d) >= 29:   # generic: EXT_POSE x, y, z, qx, qy, qz, qw
-            self._extpos = (self.now(), np.array(struct.unpack("<fff", d[1:13]), dtype=float))
-            self.record("extpose") if not self.times("extpose") else None
+            self._external_position("extpose", d[1:13])
         elif ch == 1 and d and d[0] == 3:                    # generic: emergency stop (legacy)
             self._emergency_stop()
+
+    def _external_position(self, kind: str, xyz: bytes) -> None:
+        self._extpos = (self.now(), np.array(struct.unpack("<fff", xyz), dtype=float))
+        self.extpos_received += 1
+        if self.extpos_received == 1:                        # the stream's first packet is an event
+            self.record(kind)
 
     def _emergency_stop(self) -> None:
         self._plan = None

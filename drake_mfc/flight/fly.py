@@ -40,7 +40,6 @@ class FlightLog:
     start, x, y, z, vbat), the start spread and every fault."""
 
     samples: dict[str, np.ndarray] = field(default_factory=dict)
-    start_offsets: dict[str, float] = field(default_factory=dict)
     takeoff_spread: float = 0.0
     start_spread: float = 0.0
     start_method: str = ""
@@ -66,8 +65,8 @@ def broadcast_radio(fleet: Fleet, names: list[str]) -> str | None:
     return None
 
 
-def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=print, sleep=time.sleep,
-        broadcaster_factory=None) -> FlightLog:
+def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=print,
+        sleep=time.sleep) -> FlightLog:
     """Arm, take off, start, watch, land, stop. Raises :class:`UploadError` naming
     every faulted drone (after landing everyone); returns the :class:`FlightLog`
     (also attached to the error as ``flight``)."""
@@ -85,7 +84,7 @@ def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=
             tel.recording = True
     starts: dict[str, float] = {}
 
-    def send_all(what, fn) -> float:
+    def send_all(what, fn) -> dict[str, float]:
         t = {}
         for n in names:
             fn(links[n].cf.high_level_commander)
@@ -103,7 +102,6 @@ def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=
         return end[n], True
 
     def check(phase: str) -> None:
-        now = time.monotonic()
         faults = {}
         for n in names:
             link = links[n]
@@ -176,9 +174,7 @@ def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=
         watch(arena.takeoff_duration + 0.5, "takeoff")
         # -- start: one broadcast where the radio is shared, else back to back ---------
         if uri is not None:
-            make = broadcaster_factory or (lambda u: Broadcaster(u, fleet.broadcasts.num_repeats,
-                                                                 fleet.broadcasts.delay_between_repeats_ms))
-            b = make(uri)
+            b = Broadcaster(uri, fleet.broadcasts.num_repeats, fleet.broadcasts.delay_between_repeats_ms)
             try:
                 t0 = time.monotonic()
                 fl.start_spread = b.start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP)
@@ -234,7 +230,6 @@ def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=
                 tel.recording = False
                 hist = list(tel.history)
             t0 = starts.get(n, hist[0][0] if hist else 0.0)
-            fl.start_offsets[n] = t0
             fl.samples[n] = np.array([(t - t0, s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"],
                                        s["pm.vbat"]) for t, s in hist], dtype=float).reshape(-1, 5)
             links[n].close()

@@ -27,8 +27,6 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from ..errors import UploadError
 from .config import Arena, Fleet
 from .link import Final, Link, Transient, default_connect_timeout, init_cflib, toc_cache_dir
