@@ -446,3 +446,31 @@ def test_the_emulator_obeys_group_masks():
     d._hl(struct.pack("<BBff?f", 7, FLIGHT_GROUP, 1.0, 0.0, True, 1.0))
     assert "takeoff" in d.kinds()
     d.close()
+
+
+def test_the_emulator_disarms_after_its_preflight_timeout_only_before_a_flight():
+    """The firmware's supervisor.prefltTimeout: armed and not flown within it -> disarmed;
+    a drone that has flown since arming stays armed after it lands."""
+    idle, flown = EmulatedCrazyflie("i", 28996), EmulatedCrazyflie("f", 28997)
+    try:
+        for d in (idle, flown):
+            d.params["supervisor.prefltTimeout"] = 300
+            assert d._supervisor(1, bytes([0x01, 1]))[0][1:] == bytes([0x81, 1, 1])       # armed
+        flown._hl(struct.pack("<BBff?f", 7, 0, 1.0, 0.0, True, 0.1))                    # take off
+        for k in range(60):
+            for d in (idle, flown):
+                d._step(d.now(), 0.01)
+            time.sleep(0.01)
+        flown._hl(struct.pack("<BBff?f", 8, 0, 0.0, 0.0, True, 0.1))                    # land
+        for k in range(30):
+            flown._step(flown.now(), 0.01)
+            time.sleep(0.01)
+        flown._hl(struct.pack("<BB", 3, 0))                                            # stop: landed
+        for k in range(10):
+            flown._step(flown.now(), 0.01)
+        assert not flown.flying
+        assert not idle.armed and "disarmed" in idle.kinds()
+        assert flown.armed and "disarmed" not in flown.kinds()
+    finally:
+        idle.close()
+        flown.close()

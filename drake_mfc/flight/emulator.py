@@ -73,7 +73,6 @@ EIO, ENOENT, E2BIG, ENOMEM, ENOEXEC, EEXIST, EBUSY, EINVAL = 5, 2, 7, 12, 8, 17,
 NUM_TRAJECTORY_DEFINITIONS = 10
 LOG_MAX_BLOCKS = 16
 LOG_MAX_PAYLOAD = 26
-PREFLIGHT_TIMEOUT_S = 30.0          # firmware PREFLIGHT_TIMEOUT_MS: armed, no take-off -> disarmed
 EXTPOS_FRESH_S = 0.2                # an extpos older than this no longer positions the estimator
 
 # -- parameter and log types (the firmware's type bytes) ------------------------
@@ -286,6 +285,7 @@ class EmulatedCrazyflie:
         self.crashed = False
         self.locked = False
         self._t_armed = 0.0
+        self._flown_since_arming = False
         self._plan: dict | None = None            # current high-level setpoint generator
         self._traj_started: float | None = None
         self._traj_finished = False
@@ -404,9 +404,12 @@ class EmulatedCrazyflie:
 
     def _step(self, now: float, dt: float) -> None:
         with self._lock:
-            if self.armed and not self.flying and now - self._t_armed > PREFLIGHT_TIMEOUT_S:
+            if self.flying:
+                self._flown_since_arming = True
+            timeout = self.params["supervisor.prefltTimeout"] / 1000.0      # the firmware's parameter (ms)
+            if self.armed and not self._flown_since_arming and now - self._t_armed > timeout:
                 self.armed = False
-                self.record("disarmed", why="preflight timeout (armed 30 s without take-off)")
+                self.record("disarmed", why=f"preflight timeout (armed {timeout:g} s without take-off)")
             sp = self._setpoint(now)
             if sp is not None and self.armed and not self.faults.tumbled:
                 pos, vel = sp
@@ -729,7 +732,7 @@ class EmulatedCrazyflie:
             if do_arm:
                 ok = not (self.faults.refuse_arming or self.faults.tumbled or self.locked or self.crashed)
                 if ok:
-                    self.armed, self._t_armed = True, self.now()
+                    self.armed, self._t_armed, self._flown_since_arming = True, self.now(), False
             else:
                 ok = not self.flying
                 if ok:
