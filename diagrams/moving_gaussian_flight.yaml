@@ -12,7 +12,7 @@ control: open_loop
 open_loop_agents: 10000
 avoidance:
   enabled: true
-  c_rep: 0.01              # keeps drones about 0.3 swarm units apart; stable with the speed limit
+  c_rep: 0.03              # keeps the 10 drones about 0.46 m apart (the arena's c_rep_min); stable with the speed limit
   gain: 1.5
   range: 1.0
   substeps: 100

@@ -9,7 +9,10 @@ bounds:                     # the plan must stay inside (m)
   high: [2.3, 2.3, 2.0]
 v_max: 1.0                  # m/s, checked on the fitted polynomials (community limit about 1 m/s)
 a_max: 2.0                  # m/s^2
-min_separation: 0.25        # m, every pair at every instant (at least 0.25: Crazyflies disturb each other closer)
+j_max: 10.0                 # m/s^3, the pieces' largest jerk
+separation:                 # every pair, at every instant, planned and flown: outside each other's ellipsoid
+  horizontal: 0.3           # m (the firmware's and Crazyswarm2's collision-avoidance radii: 0.3, 0.3, 0.9)
+  vertical: 0.9             # m, longer: a Crazyflie's downwash reaches far below it
 takeoff: {height: 1.0, duration: 3.0}   # height = altitude; seconds
 landing: {height: 0.0, duration: 3.0}
 epochs_per_piece: 2         # decision epochs per Poly4D piece (60 epochs -> 30 pieces; at most 31 fit the memory)
@@ -18,7 +21,19 @@ fit_smoothing: 0.001        # weight of the integrated squared acceleration in t
 speed_margin: 0.3           # the potential field's speed limit is speed_margin * v_max (0.3 m/s): the
                             # open-loop drones start at that speed from hover, which a trajectory starting at
                             # rest follows within the fit tolerance only for a gentle limit
+c_rep_min: 0.03             # a plan's potential field repels at least this strongly (the paper's swarm
+                            # scenarios use 0.001 for hundreds of simulated agents: ten drones would pass
+                            # 0.19 m apart); 0.03 keeps the default fleet 0.46 m apart
 check_rate: 100             # Hz at which the pieces are checked (>= 100)
+ramp_duration: 2.0          # s: the swarm's clock speeds up from hover (and slows into it at the end) with
+                            # the firmware's rest-to-rest blend: no jump in velocity, acceleration or jerk
+trajectory_format: auto     # auto (Poly4D when the pieces fit its 31, else compressed) | poly4d | compressed
+closed_loop:                # the plan flown through RotorPy's Crazyflie with an SE(3) controller
+  enabled: true             # --no-check skips it for one run
+  rate: 100                 # Hz, controller and model step
+  max_tracking_error: 0.1   # m, largest distance from the reference (< flight.tracking_tolerance)
+  max_motor: 0.9            # fraction of the motors' top speed the commands may reach (1: saturated)
+  max_tilt: 35              # degrees from upright
 preflight:                  # checked on board before any motor turns (upload --start)
   position_tolerance: 0.05  # m: each drone's estimate within this of its fleet initial_position
   settle_timeout: 10.0      # s to wait for the Kalman estimator to settle after its reset

@@ -30,6 +30,8 @@ from ..io import load_yaml
 #: Crazyflie trajectory memory (bytes) and the size of one Poly4D piece
 TRAJECTORY_MEMORY = 4096
 PIECE_BYTES = 132
+#: the trajectory formats a plan may use (auto: Poly4D when it fits, else compressed)
+TRAJECTORY_FORMATS = ("auto", "poly4d", "compressed")
 
 
 def _number(name: str, v, ok=lambda v: True, allowed="a finite number"):
@@ -298,7 +300,8 @@ class Arena:
     bounds_high: tuple[float, float, float] = (2.3, 2.3, 2.0)
     v_max: float = 1.0
     a_max: float = 2.0
-    min_separation: float = 0.25
+    separation_horizontal: float = 0.3
+    separation_vertical: float = 0.9
     takeoff_height: float = 1.0
     takeoff_duration: float = 3.0
     landing_height: float = 0.0
@@ -308,6 +311,15 @@ class Arena:
     fit_smoothing: float = 1e-3
     speed_margin: float = 0.3
     check_rate: float = 100.0
+    ramp_duration: float = 2.0
+    c_rep_min: float = 0.03
+    j_max: float = 5.0
+    trajectory_format: str = "auto"
+    closed_loop_enabled: bool = True
+    closed_loop_rate: float = 100.0
+    closed_loop_max_tracking_error: float = 0.1
+    closed_loop_max_motor: float = 0.9
+    closed_loop_max_tilt: float = 35.0
     preflight_position_tolerance: float = 0.05
     preflight_settle_timeout: float = 10.0
     preflight_settle_variance: float = 1e-3
@@ -325,8 +337,15 @@ class Arena:
         for k in ("v_max", "a_max", "takeoff_duration", "landing_duration"):
             _number(k.replace("_", ".", 1) if k.startswith(("takeoff", "landing")) else k,
                     getattr(self, k), pos, "a number > 0")
-        _number("min_separation", self.min_separation, lambda v: v >= 0.25,
-                "a number >= 0.25 (m; Crazyflies disturb each other closer than that)")
+        _number("separation.horizontal", self.separation_horizontal, lambda v: 0.1 <= v <= 5,
+                "metres in [0.1, 5]: the ellipsoid's horizontal radius (Crazyswarm2 and the firmware use 0.3)")
+        _number("separation.vertical", self.separation_vertical, lambda v: 0.1 <= v <= 5,
+                "metres in [0.1, 5]: the ellipsoid's vertical radius, >= the horizontal for downwash "
+                "(Crazyswarm2 and the firmware use 0.9)")
+        if self.separation_vertical < self.separation_horizontal:
+            raise ConfigError("separation.vertical", self.separation_vertical,
+                              f"at least separation.horizontal = {self.separation_horizontal:g} m (a drone's "
+                              "downwash reaches further below it than beside it)")
         _number("takeoff.height", self.takeoff_height, lambda v: v == self.altitude,
                 f"the flight altitude {self.altitude:g} (the trajectory starts there)")
         _number("landing.height", self.landing_height, lambda v: 0 <= v < self.altitude,
@@ -340,6 +359,23 @@ class Arena:
         _number("speed_margin", self.speed_margin, lambda v: 0 < v <= 1,
                 "a number in (0, 1] (the avoidance speed limit as a fraction of v_max)")
         _number("check_rate", self.check_rate, lambda v: v >= 100, "a number >= 100 (Hz)")
+        _number("ramp_duration", self.ramp_duration, lambda v: 0 <= v <= 30,
+                "seconds in [0, 30]: the smooth departure from hover and arrival into it (0: none)")
+        _number("c_rep_min", self.c_rep_min, lambda v: v >= 0,
+                "a number >= 0 (the smallest potential-field repulsion a plan simulates with)")
+        _number("j_max", self.j_max, pos, "a number > 0 (m/s^3, largest jerk of the pieces)")
+        if self.trajectory_format not in TRAJECTORY_FORMATS:
+            raise ConfigError("trajectory_format", self.trajectory_format, "one of " + ", ".join(TRAJECTORY_FORMATS))
+        if not isinstance(self.closed_loop_enabled, bool):
+            raise ConfigError("closed_loop.enabled", self.closed_loop_enabled, "true or false")
+        _number("closed_loop.rate", self.closed_loop_rate, lambda v: 50 <= v <= 1000,
+                "Hz in [50, 1000]: the controller and model step of the closed-loop check")
+        _number("closed_loop.max_tracking_error", self.closed_loop_max_tracking_error, lambda v: 0 < v <= 1,
+                "metres in (0, 1]: the largest tracking error the model may show")
+        _number("closed_loop.max_motor", self.closed_loop_max_motor, lambda v: 0 < v <= 1,
+                "a fraction in (0, 1] of the motors' top speed that the commanded speeds may reach")
+        _number("closed_loop.max_tilt", self.closed_loop_max_tilt, lambda v: 0 < v < 90,
+                "degrees in (0, 90) from upright")
         _number("preflight.position_tolerance", self.preflight_position_tolerance, lambda v: 0 < v <= 0.5,
                 "metres in (0, 0.5]: how far a drone's estimate may stand from its initial_position")
         _number("preflight.settle_timeout", self.preflight_settle_timeout, lambda v: 0 < v <= 120,
@@ -364,6 +400,14 @@ class Arena:
         if not self.bounds_low[2] <= self.altitude <= self.bounds_high[2]:
             raise ConfigError("altitude", self.altitude,
                               f"a height inside bounds z = [{self.bounds_low[2]}, {self.bounds_high[2]}]")
+        if self.closed_loop_max_tracking_error >= self.flight_tracking_tolerance:
+            raise ConfigError("closed_loop.max_tracking_error", self.closed_loop_max_tracking_error,
+                              f"less than flight.tracking_tolerance = {self.flight_tracking_tolerance:g} m (a plan "
+                              "the check passes would otherwise be landed in flight)")
+        if self.preflight_position_tolerance >= self.separation_horizontal:
+            raise ConfigError("preflight.position_tolerance", self.preflight_position_tolerance,
+                              f"less than separation.horizontal = {self.separation_horizontal:g} m (a drone on "
+                              "its neighbour's spot would pass)")
 
     # -- mapping ------------------------------------------------------------
     def to_arena(self, swarm_xy: np.ndarray) -> np.ndarray:
@@ -386,6 +430,17 @@ class Arena:
         return self.swarm_speed(self.speed_margin * self.v_max)
 
     @property
+    def radii(self) -> np.ndarray:
+        """The separation ellipsoid's radii (x, y, z) in metres."""
+        return np.array([self.separation_horizontal, self.separation_horizontal, self.separation_vertical])
+
+    def ellipsoid_distance(self, d: np.ndarray) -> np.ndarray:
+        """Pair offsets ``d [..., 3]`` (m) as distances in horizontal metres on the
+        separation ellipsoid: ``r_h * |d / radii|``; at least ``separation.horizontal``
+        means apart."""
+        return self.separation_horizontal * np.linalg.norm(np.asarray(d) / self.radii, axis=-1)
+
+    @property
     def max_pieces(self) -> int:
         return TRAJECTORY_MEMORY // PIECE_BYTES
 
@@ -395,12 +450,17 @@ class Arena:
         return {"metres_per_unit": d["metres_per_unit"], "origin": list(d["origin"]), "altitude": d["altitude"],
                 "seconds_per_unit": d["seconds_per_unit"],
                 "bounds": {"low": list(d["bounds_low"]), "high": list(d["bounds_high"])},
-                "v_max": d["v_max"], "a_max": d["a_max"], "min_separation": d["min_separation"],
+                "v_max": d["v_max"], "a_max": d["a_max"], "j_max": d["j_max"],
+                "separation": {"horizontal": d["separation_horizontal"], "vertical": d["separation_vertical"]},
                 "takeoff": {"height": d["takeoff_height"], "duration": d["takeoff_duration"]},
                 "landing": {"height": d["landing_height"], "duration": d["landing_duration"]},
                 "epochs_per_piece": d["epochs_per_piece"], "fit_tolerance": d["fit_tolerance"],
                 "fit_smoothing": d["fit_smoothing"],
                 "speed_margin": d["speed_margin"], "check_rate": d["check_rate"],
+                "ramp_duration": d["ramp_duration"], "c_rep_min": d["c_rep_min"], "trajectory_format": d["trajectory_format"],
+                "closed_loop": {"enabled": d["closed_loop_enabled"], "rate": d["closed_loop_rate"],
+                                "max_tracking_error": d["closed_loop_max_tracking_error"],
+                                "max_motor": d["closed_loop_max_motor"], "max_tilt": d["closed_loop_max_tilt"]},
                 "preflight": {"position_tolerance": d["preflight_position_tolerance"],
                               "settle_timeout": d["preflight_settle_timeout"],
                               "settle_variance": d["preflight_settle_variance"]},
@@ -412,11 +472,18 @@ class Arena:
     def from_dict(cls, data: Any, source: str = "") -> "Arena":
         if not isinstance(data, dict):
             raise ConfigError("arena", type(data).__name__, "a mapping of keys to values")
-        flat = {"metres_per_unit", "origin", "altitude", "seconds_per_unit", "v_max", "a_max", "min_separation",
-                "epochs_per_piece", "fit_tolerance", "fit_smoothing", "speed_margin", "check_rate"}
+        if "min_separation" in data:
+            raise ConfigError("min_separation", data["min_separation"],
+                              "no longer a key: separation is an ellipsoid, separation: {horizontal: 0.3, "
+                              "vertical: 0.9} (m)")
+        flat = {"metres_per_unit", "origin", "altitude", "seconds_per_unit", "v_max", "a_max", "j_max",
+                "epochs_per_piece", "fit_tolerance", "fit_smoothing", "speed_margin", "check_rate", "ramp_duration",
+                "trajectory_format", "c_rep_min"}
         nested = {"bounds": ("low", "high"), "takeoff": ("height", "duration"), "landing": ("height", "duration"),
                   "preflight": ("position_tolerance", "settle_timeout", "settle_variance"),
-                  "flight": ("tracking_tolerance", "log_rate", "link_timeout", "max_start_spread")}
+                  "flight": ("tracking_tolerance", "log_rate", "link_timeout", "max_start_spread"),
+                  "separation": ("horizontal", "vertical"),
+                  "closed_loop": ("enabled", "rate", "max_tracking_error", "max_motor", "max_tilt")}
         unknown = sorted(set(data) - flat - set(nested))
         if unknown:
             raise ConfigError(unknown[0], data[unknown[0]], "one of the keys " + ", ".join(sorted(flat | set(nested))))

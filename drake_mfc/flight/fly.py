@@ -27,7 +27,8 @@ import numpy as np
 
 from ..errors import UploadError
 from .config import Arena, Fleet
-from .link import Broadcaster, Link, radio_of
+from .closedloop import HOVER_BEFORE_LAND, HOVER_BEFORE_START
+from .link import Broadcaster, Link, broadcast_radio
 from .planfile import PlanFile
 from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_LOCKED, SV_TUMBLED
 
@@ -55,14 +56,6 @@ class _Fault(Exception):
     def __init__(self, faults: dict[str, str]):
         self.faults = faults
         super().__init__("; ".join(f"{k}: {v}" for k, v in faults.items()))
-
-
-def broadcast_radio(fleet: Fleet, names: list[str]) -> str | None:
-    """The URI whose radio every drone shares (one dongle, channel and data rate), or None."""
-    keys = {radio_of(fleet.robot(n).uri) for n in names}
-    if len(keys) == 1 and next(iter(keys))[0] == "radio":
-        return fleet.robot(names[0]).uri
-    return None
 
 
 def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=print,
@@ -171,7 +164,7 @@ def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=
         if uri is None and fl.takeoff_spread > arena.flight_max_start_spread:
             raise _Fault({"fleet": f"the take-off packets spread over {fl.takeoff_spread * 1000:.0f} ms, more than "
                                    f"flight.max_start_spread {arena.flight_max_start_spread * 1000:.0f} ms"})
-        watch(arena.takeoff_duration + 0.5, "takeoff")
+        watch(arena.takeoff_duration + HOVER_BEFORE_START, "takeoff")
         # -- start: one broadcast where the radio is shared, else back to back ---------
         if uri is not None:
             b = Broadcaster(uri, fleet.broadcasts.num_repeats, fleet.broadcasts.delay_between_repeats_ms)
@@ -193,7 +186,7 @@ def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=
         if fl.start_spread > arena.flight_max_start_spread:
             raise _Fault({"fleet": f"the start packets spread over {fl.start_spread * 1000:.0f} ms, more than "
                                    f"flight.max_start_spread {arena.flight_max_start_spread * 1000:.0f} ms"})
-        watch(duration + 0.2, "trajectory")
+        watch(duration + HOVER_BEFORE_LAND, "trajectory")
         send_all("land", lambda hl: hl.land(arena.landing_height, arena.landing_duration))
         watch(arena.landing_duration + 0.5, "landing")
         send_all("stop", lambda hl: hl.stop())

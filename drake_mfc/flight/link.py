@@ -317,3 +317,23 @@ class Broadcaster:
             self._radio.close()
         except Exception:
             pass
+
+
+def broadcast_radio(fleet, names: list[str]) -> str | None:
+    """The URI whose radio every drone shares (one dongle, channel and data rate), or None."""
+    keys = {radio_of(fleet.robot(n).uri) for n in names}
+    if len(keys) == 1 and next(iter(keys))[0] == "radio":
+        return fleet.robot(names[0]).uri
+    return None
+
+
+def start_spread_allowance(fleet, names: list[str], arena) -> tuple[float, str]:
+    """How far apart in time (s) the drones may start their trajectories, and why:
+    a drone that misses the first copy of the start broadcast takes a repeat
+    (``(num_repeats - 1) * delay_between_repeats_ms``); without a shared radio the
+    upload holds the packets' spread to ``flight.max_start_spread``."""
+    if broadcast_radio(fleet, names) is not None:
+        b = fleet.broadcasts
+        s = (b.num_repeats - 1) * b.delay_between_repeats_ms / 1000.0
+        return s, (f"one start broadcast, {b.num_repeats} repeats {b.delay_between_repeats_ms:g} ms apart")
+    return arena.flight_max_start_spread, "one start packet per link, spread held to flight.max_start_spread"

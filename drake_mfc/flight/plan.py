@@ -47,9 +47,13 @@ class Check:
         if self.name == "bounds":
             state = (f"{-self.value:.4f} m inside" if self.ok else f"{self.value:.4f} m outside")
             return f"bounds: closest to the arena's bounds: {self.where} {state} at t = {self.when:.2f} s"
-        if self.name == "pieces":
-            return (f"pieces: {self.where} needs {self.value:.0f} (the trajectory memory holds {self.limit:.0f})")
-        rel = "<=" if self.name != "separation" else ">="
+        if self.name == "memory":
+            return (f"memory: {self.where} needs {self.value:.0f} {self.unit}; the trajectory memory holds "
+                    f"{self.limit:.0f}")
+        if self.name == "separation_budget":
+            return (f"separation budget: {self.value:.4f} m left after tracking and start "
+                    f"({'>=' if self.ok else '<'} required {self.limit:g} m)")
+        rel = ">=" if self.name in ("separation", "flown_separation") else "<="
         return (f"{self.name}: {self.where} {self.value:.4f} {self.unit} at t = {self.when:.2f} s "
                 f"(limit {rel} {self.limit:g} {self.unit}, {'margin' if self.ok else 'violated by'} "
                 f"{abs(self.limit - self.value):.4f})")
@@ -72,6 +76,11 @@ class Plan:
     min_distance_swarm: float = math.nan
     max_step_ratio: float | None = None
     timings: dict = field(default_factory=dict)    # seconds: simulation, fit, checks
+    trajectory_format: str = "poly4d"              # poly4d | compressed
+    format_reason: str = ""
+    images: list[bytes] = field(default_factory=list)   # per drone, the trajectory-memory image
+    closed: object = None                          # closedloop.ClosedLoop, when the check ran
+    budget: object = None                          # Budget
 
     @property
     def names(self) -> list[str]:
@@ -93,35 +102,107 @@ class Plan:
                for c in self.checks}
         out["pieces_per_drone"] = self.polys[0].n_pieces
         out["duration_s"] = self.duration
+        out["trajectory_format"] = self.trajectory_format
+        out["format_reason"] = self.format_reason
+        out["ramp_duration_s"] = self.arena.ramp_duration
+        if self.budget is not None:
+            out["budget"] = self.budget.as_dict()
+        if self.closed is not None:
+            cl = self.closed
+            out["closed_loop"] = {"model": cl.model, "rate_hz": self.arena.closed_loop_rate,
+                                  "seconds": cl.seconds, "limits": cl.limits, "drones": cl.per_drone,
+                                  "departure_error_m": cl.error_in(cl.timeline["start"], cl.timeline["start"] + 2.0)}
         return out
 
 
 def plan_scenario(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None = None) -> Scenario:
     """The scenario the plan simulates: one agent per drone, open loop, avoidance
-    on with the arena's speed limit (or the scenario's, if lower)."""
+    on with the arena's speed limit (or the scenario's, if lower) and at least the
+    arena's ``c_rep_min`` repulsion (the swarm scenarios' c_rep is tuned for
+    hundreds of simulated agents; ten drones need a stronger one to stay apart)."""
     av = scenario.avoidance
     limit = arena.swarm_speed_limit if av.max_speed is None else min(av.max_speed, arena.swarm_speed_limit)
     s = scenario.replace(agents=len(fleet), control="open_loop", avoidance_enabled=True,
-                         avoidance=dataclasses.replace(av, max_speed=limit))
+                         avoidance=dataclasses.replace(av, max_speed=limit, c_rep=max(av.c_rep, arena.c_rep_min)))
     if epochs is not None:
         s = s.replace(steps=int(epochs))
     return s
 
 
-def piece_layout(arena: Arena, epochs: int, dt: float) -> np.ndarray:
-    """Durations (s) of the pieces covering ``epochs`` epochs; refuses a plan whose
-    pieces do not fit the trajectory memory, naming the count it needs."""
+def warp(arena: Arena, sim_duration: float) -> tuple[float, "callable"]:
+    """The ramp: flown time -> simulation time (seconds of flight either way).
+
+    The swarm's clock runs at ``sigma'(t)`` of real time: it speeds up from 0 to 1
+    over ``ramp_duration`` with the firmware's rest-to-rest blend (so the plan
+    leaves hover with zero velocity, acceleration and jerk), runs at 1, and slows
+    back to 0 the same way at the end. Every drone shares the clock, so the
+    configurations flown are exactly the simulated ones (the separation is
+    unchanged) and only the departure and arrival are slower. Returns the flown
+    duration (``sim_duration + ramp_duration``) and ``sigma``."""
+    R = float(arena.ramp_duration)
+    if R > sim_duration:
+        raise PlanError(f"ramp_duration {R:g} s is longer than the plan's {sim_duration:g} s of flight; "
+                        f"lower ramp_duration in the arena file or plan more epochs")
+    T = sim_duration + R
+
+    def integral(u):                              # int_0^u rest_to_rest: 7 u^5 - 14 u^6 + 10 u^7 - 2.5 u^8
+        u = np.clip(u, 0.0, 1.0)
+        return 7 * u ** 5 - 14 * u ** 6 + 10 * u ** 7 - 2.5 * u ** 8
+
+    def sigma(t):
+        t = np.clip(np.asarray(t, dtype=np.float64), 0.0, T)
+        if R == 0:
+            return t
+        return np.where(t < R, R * integral(t / R),
+                        np.where(t > T - R, sim_duration - R * integral((T - t) / R), t - R / 2))
+
+    return T, sigma
+
+
+def unwarp(sigma, T: float, s: np.ndarray) -> np.ndarray:
+    """Flown times at which ``sigma`` reaches the simulation times ``s``."""
+    grid = np.linspace(0.0, T, int(T * 2000) + 2)
+    return np.interp(s, sigma(grid), grid)
+
+
+def piece_layout(arena: Arena, epochs: int, dt: float, trajectory_format: str = "poly4d") -> np.ndarray:
+    """Durations (s, whole milliseconds) of the pieces covering ``epochs`` epochs
+    of ``dt`` swarm time and the ramps: a boundary every ``epochs_per_piece``
+    epochs of the swarm's clock (a shorter last piece where they do not divide),
+    placed in flown time. A Poly4D plan that does not fit the trajectory memory
+    is refused, naming the count it needs and the compressed format."""
     k = arena.epochs_per_piece
     n = -(-epochs // k)
-    if n * PIECE_BYTES > TRAJECTORY_MEMORY:
+    if trajectory_format == "poly4d" and n * PIECE_BYTES > TRAJECTORY_MEMORY:
         raise PlanError(
             f"the plan needs {n} Poly4D pieces ({epochs} epochs at {k} epochs per piece; {n * PIECE_BYTES} bytes) "
             f"but the Crazyflie trajectory memory holds {TRAJECTORY_MEMORY // PIECE_BYTES} "
-            f"({TRAJECTORY_MEMORY} bytes); plan at most {k * (TRAJECTORY_MEMORY // PIECE_BYTES)} epochs (--epochs) "
-            f"or raise epochs_per_piece in the arena file")
-    per = np.full(n, k * dt * arena.seconds_per_unit)
-    per[-1] = (epochs - k * (n - 1)) * dt * arena.seconds_per_unit
+            f"({TRAJECTORY_MEMORY} bytes); use trajectory_format: compressed (or auto) in the arena file, "
+            f"plan at most {k * (TRAJECTORY_MEMORY // PIECE_BYTES)} epochs (--epochs) or raise epochs_per_piece")
+    epoch_s = dt * arena.seconds_per_unit
+    sim = epochs * epoch_s
+    T, sigma = warp(arena, sim)
+    bounds = np.minimum(np.arange(n + 1) * k * epoch_s, sim)
+    flown = np.rint(unwarp(sigma, T, bounds) * 1000.0) / 1000.0
+    flown[0], flown[-1] = 0.0, round(T * 1000.0) / 1000.0
+    per = np.diff(flown)
+    if np.any(per <= 0):
+        raise PlanError(f"pieces of {k} epochs are shorter than a millisecond; raise epochs_per_piece")
     return per
+
+
+def choose_format(arena: Arena, n_pieces: int) -> tuple[str, str]:
+    """The trajectory format and why: Poly4D (float32, exact) when the pieces fit
+    its 31, else the compressed format (millimetres, about 4x as many segments)."""
+    cap = TRAJECTORY_MEMORY // PIECE_BYTES
+    if arena.trajectory_format == "poly4d":
+        return "poly4d", "trajectory_format: poly4d in the arena file"
+    if arena.trajectory_format == "compressed":
+        return "compressed", "trajectory_format: compressed in the arena file"
+    if n_pieces <= cap:
+        return "poly4d", f"{n_pieces} pieces fit the {cap} Poly4D pieces of the memory (float32, exact)"
+    return "compressed", (f"{n_pieces} pieces do not fit the {cap} Poly4D pieces of the memory; the compressed "
+                          f"format (millimetre Bezier points) holds them")
 
 
 def initial_swarm_positions(arena: Arena, fleet: Fleet, scenario: Scenario) -> np.ndarray:
@@ -137,19 +218,22 @@ def initial_swarm_positions(arena: Arena, fleet: Fleet, scenario: Scenario) -> n
                        f"outside the box {list(lo)} .. {list(hi)}")
     for i in range(len(p)):
         for j in range(i + 1, len(p)):
-            d = float(np.linalg.norm(p[i, :2] - p[j, :2]))
-            if d < arena.min_separation:
-                bad.append(f"{fleet.names[i]}-{fleet.names[j]}: standing {d:.3f} m apart, closer than "
-                           f"min_separation {arena.min_separation:g} m")
+            d = float(arena.ellipsoid_distance(p[i] - p[j]))
+            if d < arena.separation_horizontal:
+                bad.append(f"{fleet.names[i]}-{fleet.names[j]}: standing {np.linalg.norm(p[i] - p[j]):.3f} m "
+                           f"apart, inside the separation ellipsoid (radii {arena.separation_horizontal:g} m "
+                           f"horizontal, {arena.separation_vertical:g} m vertical)")
     if bad:
         raise PlanError("the fleet's initial positions do not fit the arena", bad)
     return x
 
 
 def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None = None,
-              seed: int | None = None) -> Plan:
+              seed: int | None = None, closed_loop: bool | None = None) -> Plan:
     """Simulate, fit and check; raises :class:`PlanError` with the full report when
-    the simulation is unstable or any check fails (nothing is written)."""
+    the simulation is unstable or any check fails (nothing is written).
+    ``closed_loop`` (default: the arena's ``closed_loop.enabled``) flies the plan
+    through the quadrotor model and adds its checks and the separation budget."""
     import time
 
     from ..diagram import build_diagram
@@ -157,7 +241,9 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     t0 = time.perf_counter()
     s = plan_scenario(scenario, arena, fleet, epochs)
     T, dt = s.horizon, s.avoidance.dt
-    durations = piece_layout(arena, T, dt)
+    k = arena.epochs_per_piece
+    fmt, why = choose_format(arena, -(-T // k))
+    durations = piece_layout(arena, T, dt, fmt)
     x0 = initial_swarm_positions(arena, fleet, s)
     seed = s.seed if seed is None else int(seed)
     sd = build_diagram(s, log_substeps=True)
@@ -173,25 +259,159 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     keep = np.unique(j, return_index=False)
     last = {int(k): i for i, k in enumerate(j)}                # the last sample at each substep time
     order = [last[int(k)] for k in keep]
-    times = keep * s.avoidance.h * arena.seconds_per_unit
+    sim_times = keep * s.avoidance.h * arena.seconds_per_unit
+    flown_T, sigma = warp(arena, T * dt * arena.seconds_per_unit)
+    times = unwarp(sigma, flown_T, sim_times)                  # when each simulated sample is flown
     pos = arena.to_arena(ro.substep_positions[order])          # [S, N, 3]
-    polys = []
+    polys, images = [], []
     for i in range(len(fleet)):
         c = fit_piecewise(times, pos[:, i, :2], durations, smoothing=arena.fit_smoothing)
         full = np.zeros((len(durations), 4, NCOEF))
         full[:, :2] = c
         full[:, 2, 0] = arena.altitude
-        polys.append(PiecewisePoly(durations, full).as_float32())
+        poly, image = flown_pieces(PiecewisePoly(durations, full), fmt, fleet.names[i])
+        polys.append(poly)
+        images.append(image)
     t2 = time.perf_counter()
     plan = Plan(s, arena, fleet, seed, T, polys, times, pos, episode_return=ro.episode_return,
-                min_distance_swarm=ro.min_distance, max_step_ratio=ro.max_step_ratio)
-    plan.checks = check_plan(plan.polys, fleet.names, arena, times, pos)
-    plan.timings = {"simulation": t1 - t0, "fit": t2 - t1, "checks": time.perf_counter() - t2}
+                min_distance_swarm=ro.min_distance, max_step_ratio=ro.max_step_ratio, trajectory_format=fmt,
+                format_reason=why, images=images)
+    plan.checks = check_plan(plan.polys, fleet.names, arena, times, pos, images=images, trajectory_format=fmt)
+    t3 = time.perf_counter()
+    plan.timings = {"simulation": t1 - t0, "fit": t2 - t1, "checks": t3 - t2}
+    run_closed_loop = arena.closed_loop_enabled if closed_loop is None else closed_loop
+    if run_closed_loop and plan.checks[0].ok:
+        plan.closed = closed_loop_checks(plan)
+        plan.timings["closed-loop check"] = time.perf_counter() - t3
+    plan.budget = separation_budget(plan)
+    plan.checks.append(plan.budget.check)
     failed = [c for c in plan.checks if not c.ok]
     if failed:
         raise PlanError(f"the plan failed {len(failed)} check(s); nothing was written",
-                        [c.describe() for c in failed])
+                        [c.describe() for c in failed] + ([plan.budget.describe()] if not plan.budget.ok else []))
     return plan
+
+
+def flown_pieces(poly: PiecewisePoly, fmt: str, name: str = "") -> tuple[PiecewisePoly, bytes]:
+    """The pieces the drone flies and its trajectory-memory image in ``fmt``:
+    Poly4D rounds every number to float32; the compressed format rounds the Bezier
+    control points to millimetres and the firmware rebuilds float32 polynomials."""
+    if fmt == "poly4d":
+        p = poly.as_float32()
+        return p, p.pack()
+    from .compressed import CompressedError, decode, encode
+    try:
+        image = encode(poly)
+    except CompressedError as e:
+        raise PlanError(f"{name}: {e}") from None
+    return decode(image), image
+
+
+def closed_loop_checks(plan: Plan):
+    """Fly the plan through the quadrotor model (:mod:`.closedloop`) and append
+    its checks: tracking error, commanded motor speed, tilt, flown separation."""
+    from .closedloop import fly
+
+    a, names = plan.arena, plan.names
+    cl = fly(plan.polys, names, plan.fleet.initial_positions, a, rate=a.closed_loop_rate)
+    w = cl.worst("max_error")
+    plan.checks.append(Check("tracking", w["max_error"], a.closed_loop_max_tracking_error, w["name"],
+                             w["max_error_t"], w["max_error"] <= a.closed_loop_max_tracking_error))
+    m = cl.worst("peak_motor")
+    frac = m["peak_motor"] / cl.limits["rotor_speed_max"]
+    gm = int(np.argmax(cl.motor[:, names.index(m["name"])]))
+    plan.checks.append(Check("motors", frac, a.closed_loop_max_motor, m["name"], float(cl.t[gm]),
+                             frac <= a.closed_loop_max_motor, unit="of top speed"))
+    tl = cl.worst("peak_tilt")
+    gt = int(np.argmax(cl.tilt[:, names.index(tl["name"])]))
+    plan.checks.append(Check("tilt", tl["peak_tilt"], a.closed_loop_max_tilt, tl["name"], float(cl.t[gt]),
+                             tl["peak_tilt"] <= a.closed_loop_max_tilt, unit="deg"))
+    if len(names) > 1:
+        v, g, pair = closest_pair(a, cl.position, names)
+        plan.checks.append(Check("flown_separation", v, a.separation_horizontal, pair, float(cl.t[g]),
+                                 v >= a.separation_horizontal))
+    return cl
+
+
+def closest_pair(arena: Arena, P: np.ndarray, names: list[str]) -> tuple[float, int, str]:
+    """The smallest ellipsoid distance over samples ``P [G, N, 3]``: value (m), sample, pair."""
+    iu, ju = np.triu_indices(P.shape[1], 1)
+    d = arena.ellipsoid_distance(P[:, iu] - P[:, ju])                   # [G, pairs]
+    g, k = np.unravel_index(int(np.argmin(d)), d.shape)
+    return float(d[g, k]), int(g), f"{names[iu[k]]}-{names[ju[k]]}"
+
+
+@dataclass
+class Budget:
+    """Planned closest approach, what tracking and the start can take away, and the requirement."""
+
+    planned: float
+    planned_pair: str
+    tracking: float
+    tracking_source: str
+    start_spread: float
+    start_speed: float
+    start_source: str
+    required: float
+
+    @property
+    def start(self) -> float:
+        return self.start_spread * self.start_speed
+
+    @property
+    def remaining(self) -> float:
+        return self.planned - self.tracking - self.start
+
+    @property
+    def ok(self) -> bool:
+        return self.remaining >= self.required
+
+    @property
+    def check(self) -> Check:
+        return Check("separation_budget", self.remaining, self.required, self.planned_pair, 0.0, self.ok)
+
+    def as_dict(self) -> dict:
+        return {"planned_closest_m": self.planned, "pair": self.planned_pair, "tracking_m": self.tracking,
+                "tracking_source": self.tracking_source, "start_spread_s": self.start_spread,
+                "start_speed_m_s": self.start_speed, "start_m": self.start, "start_source": self.start_source,
+                "remaining_m": self.remaining, "required_m": self.required, "ok": self.ok}
+
+    def describe(self) -> str:
+        return (f"separation budget: planned closest {self.planned:.3f} m ({self.planned_pair}) "
+                f"- tracking {self.tracking:.3f} m ({self.tracking_source}) "
+                f"- start {self.start:.3f} m ({self.start_spread * 1000:.0f} ms x {self.start_speed:.2f} m/s; "
+                f"{self.start_source}) = {self.remaining:.3f} m "
+                f"{'>=' if self.ok else '<'} required {self.required:g} m "
+                f"({'margin' if self.ok else 'short by'} {abs(self.remaining - self.required):.3f} m)")
+
+
+def separation_budget(plan: Plan) -> Budget:
+    """Planned closest approach (the pieces and the standing fleet, on the
+    ellipsoid) minus the two drones' tracking errors (the closed-loop check's
+    worst, doubled; without the check, twice ``closed_loop.max_tracking_error``)
+    minus what a late start moves a drone (the start spread the upload allows
+    times the plan's peak speed), against ``separation.horizontal``."""
+    from .link import start_spread_allowance
+
+    a, names = plan.arena, plan.names
+    tg = check_grid(plan.duration, a.check_rate)
+    P = np.stack([p.evaluate(tg)[:, :3] for p in plan.polys], axis=1)
+    if len(names) > 1:
+        v, _, pair = closest_pair(a, P, names)
+        sv, _, spair = closest_pair(a, plan.fleet.initial_positions[None], names)
+        if sv < v:
+            v, pair = sv, f"{spair} standing"
+    else:
+        v, pair = math.inf, names[0]
+    if plan.closed is not None:
+        track = 2 * plan.closed.worst("max_error")["max_error"]
+        tsrc = "2 x the closed-loop check's worst"
+    else:
+        track = 2 * a.closed_loop_max_tracking_error
+        tsrc = "2 x closed_loop.max_tracking_error: no closed-loop check"
+    spread, ssrc = start_spread_allowance(plan.fleet, names, a)
+    speed = max(float(np.linalg.norm(p.evaluate(tg, 1)[:, :3], axis=1).max()) for p in plan.polys)
+    return Budget(v, pair, track, tsrc, spread, speed, ssrc, a.separation_horizontal)
 
 
 def check_grid(duration: float, rate: float) -> np.ndarray:
@@ -200,20 +420,23 @@ def check_grid(duration: float, rate: float) -> np.ndarray:
 
 
 def check_plan(polys: list[PiecewisePoly], names: list[str], arena: Arena, times: np.ndarray | None = None,
-               reference: np.ndarray | None = None) -> list[Check]:
-    """Every check on the pieces as flown (evaluated at ``check_rate`` Hz): fit error
-    against ``reference [S, N, 3]`` at ``times`` (when given), peak speed and
-    acceleration, arena bounds, pairwise separation, and the memory size."""
+               reference: np.ndarray | None = None, images: list[bytes] | None = None,
+               trajectory_format: str = "poly4d") -> list[Check]:
+    """Every check on the pieces as flown (evaluated at ``check_rate`` Hz): the
+    memory image's size, fit error against ``reference [S, N, 3]`` at ``times``
+    (when given), peak speed, acceleration and jerk, arena bounds and pairwise
+    separation on the ellipsoid."""
     checks: list[Check] = []
-    n_pieces = max(p.n_pieces for p in polys)
-    worst_p = names[int(np.argmax([p.n_pieces for p in polys]))]
-    checks.append(Check("pieces", n_pieces, TRAJECTORY_MEMORY // PIECE_BYTES, worst_p, 0.0,
-                        n_pieces * PIECE_BYTES <= TRAJECTORY_MEMORY, unit="pieces"))
+    sizes = [len(im) for im in images] if images else [p.n_pieces * PIECE_BYTES for p in polys]
+    k = int(np.argmax(sizes))
+    checks.append(Check("memory", sizes[k], TRAJECTORY_MEMORY, names[k], 0.0, sizes[k] <= TRAJECTORY_MEMORY,
+                        unit=f"bytes ({trajectory_format}, {polys[k].n_pieces} pieces)"))
     dur = max(p.duration for p in polys)
     tg = check_grid(dur, arena.check_rate)
     P = np.stack([p.evaluate(tg)[:, :3] for p in polys], axis=1)          # [G, N, 3]
-    V = np.stack([np.linalg.norm(p.evaluate(tg, 1)[:, :3], axis=1) for p in polys], axis=1)
-    A = np.stack([np.linalg.norm(p.evaluate(tg, 2)[:, :3], axis=1) for p in polys], axis=1)
+
+    def norms(k):
+        return np.stack([np.linalg.norm(p.evaluate(tg, k)[:, :3], axis=1) for p in polys], axis=1)
 
     def worst(name, arr, limit, unit):
         g, i = np.unravel_index(int(np.argmax(arr)), arr.shape)
@@ -226,21 +449,18 @@ def check_plan(polys: list[PiecewisePoly], names: list[str], arena: Arena, times
         g, i = np.unravel_index(int(np.argmax(F)), F.shape)
         checks.append(Check("fit_error", float(F[g, i]), arena.fit_tolerance, names[i], float(times[g]),
                             float(F[g, i]) <= arena.fit_tolerance))
-    worst("speed", V, arena.v_max, "m/s")
-    worst("acceleration", A, arena.a_max, "m/s^2")
+    worst("speed", norms(1), arena.v_max, "m/s")
+    worst("acceleration", norms(2), arena.a_max, "m/s^2")
+    worst("jerk", norms(3), arena.j_max, "m/s^3")
     lo, hi = np.array(arena.bounds_low), np.array(arena.bounds_high)
     out = np.maximum(lo - P, P - hi).max(axis=2)                          # > 0 outside
     g, i = np.unravel_index(int(np.argmax(out)), out.shape)
     checks.append(Check("bounds", float(out[g, i]), 0.0, names[i], float(tg[g]), float(out[g, i]) <= 0,
                         unit="m outside"))
-    N = len(polys)
-    if N > 1:
-        iu, ju = np.triu_indices(N, 1)
-        d = np.linalg.norm(P[:, iu] - P[:, ju], axis=2)                   # [G, pairs]
-        g, k = np.unravel_index(int(np.argmin(d)), d.shape)
-        v = float(d[g, k])
-        checks.append(Check("separation", v, arena.min_separation, f"{names[iu[k]]}-{names[ju[k]]}",
-                            float(tg[g]), v >= arena.min_separation))
+    if len(polys) > 1:
+        v, g, pair = closest_pair(arena, P, names)
+        checks.append(Check("separation", v, arena.separation_horizontal, pair, float(tg[g]),
+                            v >= arena.separation_horizontal))
     return checks
 
 

@@ -177,4 +177,15 @@ def fit_piecewise(t: np.ndarray, y: np.ndarray, durations: np.ndarray, *, start_
     return c / D[:, None, None] ** np.arange(NCOEF)                       # to powers of seconds
 
 
-__all__ = ["PiecewisePoly", "fit_piecewise", "PIECE_BYTES", "CSV_HEADER", "AXES", "NCOEF"]
+__all__ = ["PiecewisePoly", "fit_piecewise", "rest_to_rest", "PIECE_BYTES", "CSV_HEADER", "AXES", "NCOEF"]
+
+
+def rest_to_rest(u, k: int = 0) -> np.ndarray:
+    """The firmware's take-off and landing blend (``poly7_nojerk`` from rest to rest):
+    ``35 u^4 - 84 u^5 + 70 u^6 - 20 u^7`` on ``u`` in [0, 1] (velocity, acceleration
+    and jerk zero at both ends) and its ``k``-th derivative per unit ``u``."""
+    u = np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
+    c = np.array([0, 0, 0, 0, 35, -84, 70, -20], dtype=np.float64)
+    for _ in range(k):
+        c = c[1:] * np.arange(1, len(c))
+    return sum(ci * u ** j for j, ci in enumerate(c)) if len(c) else np.zeros_like(u)
