@@ -394,6 +394,31 @@ def _check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
     _check_out_dir(path.parent)
 
 
+def _print_plan_report(checks, closed, budget, arena, no_check: bool) -> None:
+    """Every check, the closed-loop figures per drone and the separation budget."""
+    for c in checks:
+        if c.name != "separation_budget":
+            print("  " + c.describe())
+    if closed is not None:
+        lim = closed.limits
+        print(f"  closed loop ({closed.model}, {arena.closed_loop_rate:g} Hz, take-off to landing, "
+              f"{closed.seconds:.1f} s): thrust limit {lim['thrust_max']:.3f} N (hover {lim['hover_thrust']:.3f} N), "
+              f"motors up to {lim['rotor_speed_max']:.0f} rad/s")
+        print(f"    times from the trajectory start (take-off at {-closed.timeline['start']:g} s)")
+        print("    drone   max error (m)   at (s)   RMS (m)   peak thrust (N)   peak motor (rad/s)   peak tilt (deg)")
+        for d in closed.per_drone:
+            print(f"    {d['name']:<7} {d['max_error']:>13.4f} {d['max_error_t'] - closed.timeline['start']:>8.2f} {d['rms_error']:>9.4f} "
+                  f"{d['peak_thrust']:>17.3f} {d['peak_motor']:>20.0f} {d['peak_tilt']:>17.1f}")
+        tl = closed.timeline
+        print(f"    departure (first 2 s of the trajectory): largest error "
+              f"{closed.error_in(tl['start'], tl['start'] + 2.0):.4f} m; take-off "
+              f"{closed.error_in(0.0, tl['start']):.4f} m; landing {closed.error_in(tl['end'], tl['done']):.4f} m")
+    elif no_check:
+        print("  closed-loop check skipped (--no-check): tracking, motors, tilt and flown separation were not "
+              "checked; the budget assumes 2 x closed_loop.max_tracking_error")
+    print("  " + budget.describe())
+
+
 def cmd_plan(args) -> int:
     import time
 
@@ -411,21 +436,105 @@ def cmd_plan(args) -> int:
     png = out.with_suffix(".png")
     t0 = time.perf_counter()
     if not args.quiet:
+        c_rep = max(s.avoidance.c_rep, arena.c_rep_min)
         print(f"planning {s.name or s.task}: {len(fleet)} drones ({', '.join(fleet.names)}), policy {s.policy}, "
-              f"open loop, c_rep = {s.avoidance.c_rep:g}, speed limit {arena.speed_margin:g} x v_max", file=sys.stderr)
-    plan = make_plan(s, arena, fleet, epochs=args.epochs)
+              f"open loop, c_rep = {c_rep:g}{' (the arena c_rep_min)' if c_rep != s.avoidance.c_rep else ''}, "
+              f"speed limit {arena.speed_margin:g} x v_max"
+              + ("" if args.no_check or not arena.closed_loop_enabled else "; then the closed-loop check"),
+              file=sys.stderr)
+    plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=False if args.no_check else None)
     write_plan(plan, out)
     import matplotlib.pyplot as plt
     fig = plan_figure(plan)
     write_figure(png, fig)
     plt.close(fig)
     m = plan.margins
-    print(f"plan {out}: {len(plan.names)} drones, {plan.epochs} epochs = {plan.duration:.1f} s, "
-          f"{m['pieces_per_drone']} pieces per drone ({m['pieces_per_drone'] * 132} of 4096 bytes); "
+    print(f"plan {out}: {len(plan.names)} drones, {plan.epochs} epochs = {plan.duration:.1f} s "
+          f"(ramps of {arena.ramp_duration:g} s in and out), {m['pieces_per_drone']} pieces per drone in the "
+          f"{plan.trajectory_format} format ({plan.format_reason}; {max(len(i) for i in plan.images)} of 4096 bytes); "
           f"return {plan.episode_return:.3f} (swarm units); {time.perf_counter() - t0:.1f} s")
-    for c in plan.checks:
-        print("  " + c.describe())
+    _print_plan_report(plan.checks, plan.closed, plan.budget, arena, args.no_check or not arena.closed_loop_enabled)
     print(f"wrote {out} and {png}")
+    return 0
+
+
+def _plan_context(pf, args):
+    """The arena and fleet a plan file is checked against: the files given, else
+    the copies recorded in the plan."""
+    import yaml as _yaml
+
+    from .flight.config import Arena, Fleet
+
+    arena = Arena.load(args.arena) if args.arena else Arena.from_dict(
+        _yaml.safe_load(pf.metadata.get("arena", "")) or {}, "the plan's arena")
+    fleet = Fleet.load(args.fleet) if args.fleet else Fleet.from_dict(
+        _yaml.safe_load(pf.metadata.get("fleet", "")) or {}, "the plan's fleet")
+    return arena, fleet
+
+
+def cmd_check(args) -> int:
+    import types
+
+    from .errors import PlanError
+    from .flight.plan import check_plan, closed_loop_checks, separation_budget
+    from .flight.planfile import read_plan
+    from .flight.preflight import plan_matches_fleet
+
+    pf = read_plan(args.plan, with_poses=False)
+    arena, fleet = _plan_context(pf, args)
+    problems = plan_matches_fleet(pf, fleet, arena.preflight_position_tolerance, arena.takeoff_height)
+    if problems:
+        raise PlanError(f"{args.plan} does not match the fleet it is checked against", problems)
+    names = pf.names
+    polys = [pf.polys[n] for n in names]
+    checks = check_plan(polys, names, arena, images=[pf.images[n] for n in names],
+                        trajectory_format=pf.trajectory_format)
+    closed = None
+    if not args.no_check:
+        closed = closed_loop_checks(polys, names, arena, fleet, checks)
+    budget = separation_budget(polys, names, arena, fleet, closed)
+    checks.append(budget.check)
+    print(f"check {args.plan}: {len(names)} drones, {polys[0].duration:.1f} s, {polys[0].n_pieces} "
+          f"{pf.trajectory_format} pieces per drone; arena {arena.source}, fleet {fleet.source}")
+    _print_plan_report(checks, closed, budget, arena, args.no_check)
+    if args.figure:
+        import matplotlib.pyplot as plt
+
+        from .io import write_figure
+        from .plots import plan_figure
+        view = types.SimpleNamespace(names=names, polys=polys, arena=arena, closed=closed,
+                                     duration=max(p.duration for p in polys))
+        fig = plan_figure(view, title=f"check of {args.plan}")
+        write_figure(Path(args.figure), fig)
+        plt.close(fig)
+        print(f"wrote {args.figure}")
+    failed = [c for c in checks if not c.ok]
+    if failed:
+        raise PlanError(f"{args.plan} failed {len(failed)} check(s): do not fly it",
+                        [c.describe() for c in failed])
+    print(f"{args.plan}: every check passed")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .flight.crazyswarm2 import export_crazyswarm2
+    from .flight.planfile import read_plan
+
+    import yaml as _yaml
+
+    from .io import load_yaml
+
+    pf = read_plan(args.plan, with_poses=False)
+    arena, fleet = _plan_context(pf, args)
+    # the lab's own file (types, firmware parameters, broadcasts) where there is one, else the plan's copy
+    recorded = pf.metadata.get("fleet_file", "")
+    src = args.fleet or (recorded if recorded and Path(recorded).is_file() else None)
+    raw = load_yaml(src, "fleet") if src else _yaml.safe_load(pf.metadata.get("fleet", "")) or {}
+    written = export_crazyswarm2(pf, raw, arena, Path(args.crazyswarm2), plan_path=args.plan)
+    print(f"wrote {len(written)} files to {args.crazyswarm2}: " + ", ".join(p.name for p in written))
+    print(f"fly it with Crazyswarm2: ros2 launch crazyflie launch.py crazyflies_yaml_file:="
+          f"{Path(args.crazyswarm2).resolve() / 'crazyflies.yaml'}, then python3 "
+          f"{Path(args.crazyswarm2) / 'fly_plan.py'}")
     return 0
 
 
@@ -713,10 +822,13 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser("plan", help="make a checked Crazyflie flight plan (MCAP) from the Drake diagram",
                         description="Simulate the scenario's Drake diagram open loop with collision avoidance "
                                     "(one agent per enabled drone of the fleet, starting where the drones stand, "
-                                    "the arena's speed limit), fit each drone Poly4D pieces (C2 joints, at most 31), "
-                                    "check them at the arena's check rate (fit error, speed, acceleration, bounds, "
-                                    "separation of every pair) and, only if every check passes, write PLAN.mcap "
-                                    "and PLAN.png. A failing plan is refused with a report and no file.")
+                                    "the arena's speed limit), ramp the swarm's clock in and out of hover, fit each drone "
+                                    "pieces (C2 joints; Poly4D when 31 hold them, else the firmware's compressed "
+                                    "format), check them at the arena's check rate (fit error, speed, acceleration, "
+                                    "jerk, bounds, ellipsoid separation), fly them through RotorPy's Crazyflie with "
+                                    "an SE(3) controller (tracking error, motors, tilt, flown separation), print the "
+                                    "separation budget and, only if every check passes, write PLAN.mcap and "
+                                    "PLAN.png. A failing plan is refused with a report and no file.")
     pl.add_argument("scenario", metavar="SCENARIO", nargs="?", default=DEFAULT_FLIGHT_SCENARIO,
                     help=f"scenario YAML (default: {DEFAULT_FLIGHT_SCENARIO}, the moving Gaussian with its shipped policy)")
     pl.add_argument("--arena", default=DEFAULT_ARENA, metavar="FILE", help=f"arena file (default: {DEFAULT_ARENA})")
@@ -729,8 +841,35 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--seed", type=_nonneg_int, metavar="S", help="episode seed (default: the scenario's)")
     pl.add_argument("--policy", metavar="P", help="policy file or shipped policy (default: the scenario's)")
     pl.add_argument("--c-rep", type=_nonneg_float, metavar="C", help="repulsion coefficient (default: the scenario's)")
+    pl.add_argument("--no-check", action="store_true",
+                    help="skip the closed-loop check through the quadrotor model (the plan says so; the "
+                         "separation budget then assumes the arena's largest tracking error)")
     pl.add_argument("--quiet", action="store_true", help="no progress messages")
     pl.set_defaults(func=cmd_plan)
+
+    ck = sub.add_parser("check", help="check a plan file: pieces, closed loop through a quadrotor model, budget",
+                        description="Read PLAN.mcap (CRCs and SHA-256 checked), check its pieces as the drones fly "
+                                    "them (memory, speed, acceleration, jerk, bounds, ellipsoid separation), fly "
+                                    "them from where the fleet stands through RotorPy's Crazyflie with an SE(3) "
+                                    "controller (tracking error, motors, tilt, flown separation) and print the "
+                                    "separation budget. Exit status 0 only when every check passes.")
+    ck.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
+    ck.add_argument("--arena", metavar="FILE", help="arena file (default: the copy recorded in the plan)")
+    ck.add_argument("--fleet", metavar="FILE", help="Crazyswarm2 crazyflies.yaml (default: the copy in the plan)")
+    ck.add_argument("--no-check", action="store_true", help="skip the closed-loop flight (pieces and budget only)")
+    ck.add_argument("--figure", metavar="PNG", help="also draw the planned and flown paths and errors")
+    ck.set_defaults(func=cmd_check)
+
+    ex = sub.add_parser("export", help="write a plan for a lab's own stack (Crazyswarm2)",
+                        description="Write a plan for Crazyswarm2: --crazyswarm2 DIR gets each drone's "
+                                    "uav_trajectories CSV, a crazyflies.yaml of exactly the robots in the plan and "
+                                    "fly_plan.py on crazyflie_py (take off, upload, start together, land). DIR must "
+                                    "not exist; nothing is written on any error.")
+    ex.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
+    ex.add_argument("--crazyswarm2", metavar="DIR", required=True, help="folder to create")
+    ex.add_argument("--arena", metavar="FILE", help="arena file (default: the copy recorded in the plan)")
+    ex.add_argument("--fleet", metavar="FILE", help="Crazyswarm2 crazyflies.yaml (default: the copy in the plan)")
+    ex.set_defaults(func=cmd_export)
 
     sw = sub.add_parser("sweep", help="run a grid of evaluations or training runs (local processes or Ray)",
                         description="Run every cell of a sweep file (a scenario, a grid and shared settings; see "

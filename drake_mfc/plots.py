@@ -47,51 +47,80 @@ def snapshots(rollout: dict[str, np.ndarray], space: Space, title: str = "", epo
     return fig
 
 
-def plan_figure(plan):
-    """A flight plan at a glance: the top view of every drone's path in the arena,
-    and the closest pair's separation, the peak speed and the peak acceleration
-    over time against their limits (the pieces as flown, at the check rate)."""
+def plan_figure(plan, title: str | None = None):
+    """A flight plan at a glance: the top view of every drone's planned path
+    (and, where the closed-loop check ran, the path the quadrotor model flew),
+    and over time the closest pair on the separation ellipsoid (planned and
+    flown), the peak speed, the peak acceleration and each drone's tracking
+    error, against their limits. ``plan`` needs ``names``, ``polys``, ``arena``,
+    ``duration`` and ``closed`` (a :class:`~drake_mfc.flight.closedloop.ClosedLoop` or None)."""
     import matplotlib.pyplot as plt
     import numpy as np
 
     from .flight.plan import check_grid, separation_series
 
     a = plan.arena
-    fig = plt.figure(figsize=(12, 6.5))
-    gs = fig.add_gridspec(3, 2, width_ratios=(1.1, 1.4))
+    cl = getattr(plan, "closed", None)
+    rows = 4 if cl is not None else 3
+    fig = plt.figure(figsize=(13, 2.3 * rows + 0.8))
+    gs = fig.add_gridspec(rows, 2, width_ratios=(1.1, 1.4))
     top = fig.add_subplot(gs[:, 0])
     lo, hi = a.bounds_low, a.bounds_high
     top.add_patch(plt.Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, ls="--", color="0.5",
                                 label="arena bounds"))
     tg = check_grid(plan.duration, a.check_rate)
     cmap = plt.get_cmap("tab10")
+    t0 = cl.timeline["start"] if cl is not None else 0.0
     for i, (name, poly) in enumerate(zip(plan.names, plan.polys)):
         p = poly.evaluate(tg)
         c = cmap(i % 10)
-        top.plot(p[:, 0], p[:, 1], lw=1, color=c, label=name)
+        top.plot(p[:, 0], p[:, 1], lw=0.9, color=c, label=name, ls="--" if cl is not None else "-")
+        if cl is not None:
+            m = (cl.t >= t0) & (cl.t <= t0 + plan.duration)
+            top.plot(cl.position[m, i, 0], cl.position[m, i, 1], lw=1.5, color=c, alpha=0.8)
         top.plot(p[0, 0], p[0, 1], "o", color=c, ms=5)
         top.plot(p[-1, 0], p[-1, 1], "s", color=c, ms=4)
     top.set_aspect("equal")
     top.set_xlabel("x (m)")
     top.set_ylabel("y (m)")
-    top.set_title(f"top view ({len(plan.names)} drones, {plan.duration:.0f} s; o start, s end)")
+    top.set_title(f"top view ({len(plan.names)} drones, {plan.duration:.0f} s; o start, s end)"
+                  + ("\ndashed: planned, solid: flown by the quadrotor model" if cl is not None else ""), fontsize=10)
     top.legend(fontsize=7, ncol=2, loc="upper left")
-    ts, sep = separation_series(plan.polys, a.check_rate)
+    ts, sep = separation_series(plan.polys, a.check_rate, a)
     speed = np.max([np.linalg.norm(p.evaluate(tg, 1)[:, :3], axis=1) for p in plan.polys], axis=0)
     acc = np.max([np.linalg.norm(p.evaluate(tg, 2)[:, :3], axis=1) for p in plan.polys], axis=0)
-    for row, (y, lim, label, unit) in enumerate(((sep, a.min_separation, "closest pair", "m"),
-                                                (speed, a.v_max, "peak speed", "m/s"),
-                                                (acc, a.a_max, "peak acceleration", "m/s²"))):
+    panels = [(ts, sep, a.separation_horizontal, "closest pair (ellipsoid, m)", "m"),
+              (tg, speed, a.v_max, "peak speed", "m/s"), (tg, acc, a.a_max, "peak acceleration", "m/s²")]
+    axes = []
+    for row, (x, y, lim, label, unit) in enumerate(panels):
         ax = fig.add_subplot(gs[row, 1])
-        ax.plot(ts if row == 0 else tg, y, lw=1, color="C0", label=label)
+        ax.plot(x, y, lw=1, color="C0", label=label + (" planned" if row == 0 and cl is not None else ""))
+        if row == 0 and cl is not None and len(plan.names) > 1:
+            iu, ju = np.triu_indices(len(plan.names), 1)
+            m = (cl.t >= t0) & (cl.t <= t0 + plan.duration)
+            d = a.ellipsoid_distance(cl.position[m][:, iu] - cl.position[m][:, ju]).min(axis=1)
+            ax.plot(cl.t[m] - t0, d, lw=1, color="C1", label="flown by the model")
         ax.axhline(lim, color="C3", ls="--", lw=1, label=("minimum " if row == 0 else "limit ") + f"{lim:g} {unit}")
         ax.set_ylabel(unit)
         ax.legend(fontsize=8, loc="upper right")
         ax.grid(alpha=0.3)
-        if row == 2:
-            ax.set_xlabel("time from trajectory start (s)")
-    fig.suptitle(f"flight plan: {plan.scenario.name or plan.scenario.task}, seed {plan.seed}, "
-                 f"{plan.polys[0].n_pieces} pieces per drone")
+        axes.append(ax)
+    if cl is not None:
+        ax = fig.add_subplot(gs[3, 1])
+        e = cl.error
+        for i, n in enumerate(plan.names):
+            ax.plot(cl.t - t0, e[:, i], lw=0.8, color=cmap(i % 10))
+        ax.axhline(a.closed_loop_max_tracking_error, color="C3", ls="--", lw=1,
+                   label=f"limit {a.closed_loop_max_tracking_error:g} m")
+        ax.axvspan(-t0, 0, color="0.9", label="take-off, hover")
+        ax.axvspan(plan.duration, cl.t[-1] - t0, color="0.95", label="hover, landing")
+        ax.set_ylabel("tracking error (m)")
+        ax.legend(fontsize=8, loc="upper right")
+        ax.grid(alpha=0.3)
+        axes.append(ax)
+    axes[-1].set_xlabel("time from trajectory start (s)")
+    fig.suptitle(title or f"flight plan: {plan.scenario.name or plan.scenario.task}, seed {plan.seed}, "
+                          f"{plan.polys[0].n_pieces} {plan.trajectory_format} pieces per drone")
     fig.tight_layout()
     return fig
 

@@ -97,20 +97,42 @@ def _cflib_value(k: int, scale: float) -> float:
     return (k + (0.5 if k >= 0 else -0.5)) / scale
 
 
-def cflib_elements(poly: PiecewisePoly) -> list:
-    """cflib's ``CompressedStart`` and ``CompressedSegment`` objects for the
-    trajectory, with the terminating segment cflib does not add."""
+def parse(data: bytes) -> tuple[tuple[int, int, int, int], list[tuple[int, list[list[int]]]]]:
+    """The integers of a memory image: start and segments ``(duration_ms, [x, y, z, yaw] points)``."""
+    data = bytes(data)
+    if len(data) < START_BYTES + 3:
+        raise CompressedError(f"{len(data)} bytes is too short for a compressed trajectory")
+    start = struct.unpack_from("<hhhh", data, 0)
+    off, segments = START_BYTES, []
+    while True:
+        if off + 3 > len(data):
+            raise CompressedError(f"compressed trajectory without its terminating segment (ends at byte {off})")
+        header, ms = struct.unpack_from("<BH", data, off)
+        off += 3
+        if ms == 0:
+            return start, segments
+        axes = []
+        for a in range(4):
+            n = POINTS[(header >> (2 * a)) & 3]
+            if off + 2 * n > len(data):
+                raise CompressedError(f"compressed segment {len(segments)} runs past the end of the data")
+            axes.append(list(struct.unpack_from(f"<{n}h", data, off)))
+            off += 2 * n
+        segments.append((ms, axes))
+
+
+def cflib_elements(image: bytes) -> list:
+    """cflib's ``CompressedStart`` and ``CompressedSegment`` objects that pack to
+    ``image``, with the terminating segment cflib does not add itself."""
     from cflib.crazyflie.mem import CompressedSegment, CompressedStart
 
-    start, segments = encode_segments(poly)
-    yaw_deg10 = math.pi / 1800.0       # cflib: int(degrees(rad) * 10)
-    els = [CompressedStart(*(_cflib_value(v, DISTANCE_SCALE) for v in start[:3]),
-                           _cflib_value(start[3], 1.0) * yaw_deg10)]
+    start, segments = parse(image)
+    yaw = math.pi / 1800.0             # cflib: int(degrees(rad) * 10)
+    els = [CompressedStart(*(_cflib_value(v, DISTANCE_SCALE) for v in start[:3]), _cflib_value(start[3], 1.0) * yaw)]
     for ms, axes in segments:
         xyz = [[_cflib_value(v, DISTANCE_SCALE) for v in pts] for pts in axes[:3]]
-        yaw = [_cflib_value(v, 1.0) * yaw_deg10 for v in axes[3]]
         # cflib: int(duration * 1000.0); give it the middle of the millisecond
-        els.append(CompressedSegment((ms + 0.5) / DURATION_SCALE, *xyz, yaw))
+        els.append(CompressedSegment((ms + 0.5) / DURATION_SCALE, *xyz, [_cflib_value(v, 1.0) * yaw for v in axes[3]]))
     els.append(CompressedSegment(0.0, [], [], [], []))
     return els
 
@@ -173,39 +195,20 @@ def _polyval(p: np.ndarray, t) -> np.float32:
 
 def decode(data: bytes) -> PiecewisePoly:
     """The trajectory the firmware flies from ``data`` (read up to the terminator)."""
-    data = bytes(data)
-    if len(data) < START_BYTES + 3:
-        raise CompressedError(f"{len(data)} bytes is too short for a compressed trajectory")
-    start = struct.unpack_from("<hhhh", data, 0)
-    prev = [_F(start[0] / DISTANCE_SCALE), _F(start[1] / DISTANCE_SCALE), _F(start[2] / DISTANCE_SCALE),
-            _F(start[3] / ANGLE_SCALE)]
+    start, segments = parse(data)
+    if not segments:
+        raise CompressedError("compressed trajectory with no segments")
     scales = (_F(DISTANCE_SCALE),) * 3 + (ANGLE_SCALE,)
-    off = START_BYTES
+    prev = [_F(_F(v) / sc) for v, sc in zip(start, scales)]
     durations, coeffs = [], []
-    while True:
-        if off + 3 > len(data):
-            raise CompressedError(f"compressed trajectory without its terminating segment (ends at byte {off})")
-        header, ms = struct.unpack_from("<BH", data, off)
-        off += 3
-        if ms == 0:
-            break
+    for ms, axes in segments:
         d = _F(ms / DURATION_SCALE)
-        piece = []
-        for a in range(4):
-            n = POINTS[(header >> (2 * a)) & 3]
-            if off + 2 * n > len(data):
-                raise CompressedError(f"compressed segment {len(durations)} runs past the end of the data")
-            vals = struct.unpack_from(f"<{n}h", data, off)
-            off += 2 * n
-            x = [prev[a]] + [_F(_F(v) / scales[a]) for v in vals]
-            piece.append(_polybezier(x, d, n + 1))
-        for a in range(4):
-            prev[a] = _polyval(piece[a], d)
+        piece = [_polybezier([prev[a]] + [_F(_F(v) / scales[a]) for v in axes[a]], d, len(axes[a]) + 1)
+                 for a in range(4)]
+        prev = [_polyval(piece[a], d) for a in range(4)]
         durations.append(d)
         coeffs.append(piece)
-    if not durations:
-        raise CompressedError("compressed trajectory with no segments")
     return PiecewisePoly(np.array(durations, dtype=np.float32), np.array(coeffs, dtype=np.float32))
 
 
-__all__ = ["encode", "decode", "cflib_elements", "size", "bezier_points", "CompressedError", "TERMINATOR"]
+__all__ = ["encode", "decode", "parse", "cflib_elements", "size", "bezier_points", "CompressedError", "TERMINATOR"]

@@ -231,9 +231,11 @@ class Radio:
 
 
 def _smooth(s: float) -> tuple[float, float]:
-    """Minimum-jerk blend 0 -> 1 on s in [0, 1] and its derivative (per unit s)."""
-    s = min(max(s, 0.0), 1.0)
-    return 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5, 30 * s ** 2 - 60 * s ** 3 + 30 * s ** 4
+    """The firmware's take-off / landing blend 0 -> 1 on s in [0, 1] (planner.c:
+    a 7th-order rest-to-rest polynomial) and its derivative (per unit s)."""
+    from .poly import rest_to_rest
+
+    return float(rest_to_rest(s)), float(rest_to_rest(s, 1))
 
 
 class EmulatedCrazyflie:
@@ -817,14 +819,23 @@ class EmulatedCrazyflie:
                 return 0                                     # the firmware silently ignores an undefined id
             if desc["type"] == TRAJ_POLY4D_COMPRESSED and (scale != 1 or rev):
                 return ENOEXEC
-            if desc["type"] != TRAJ_POLY4D:
-                self.errors.append("compressed trajectories are not emulated")
-                return 0
             from .poly import PIECE_BYTES, PiecewisePoly
-            raw = bytes(self.memory[desc["offset"]:desc["offset"] + PIECE_BYTES * desc["n_pieces"]])
-            if len(raw) < PIECE_BYTES * desc["n_pieces"]:
+            if desc["type"] == TRAJ_POLY4D_COMPRESSED:
+                # pptraj_compressed.c: read from the offset up to the zero-duration segment (n_pieces unused)
+                from .compressed import CompressedError, decode
+                try:
+                    poly = decode(bytes(self.memory[desc["offset"]:]))
+                except CompressedError as e:
+                    self.errors.append(f"compressed trajectory {tid}: {e}")
+                    return 0
+            elif desc["type"] == TRAJ_POLY4D:
+                raw = bytes(self.memory[desc["offset"]:desc["offset"] + PIECE_BYTES * desc["n_pieces"]])
+                if len(raw) < PIECE_BYTES * desc["n_pieces"]:
+                    return 0
+                poly = PiecewisePoly.unpack(raw)
+            else:
+                self.errors.append(f"trajectory type {desc['type']} is not emulated")
                 return 0
-            poly = PiecewisePoly.unpack(raw)
             if rev:
                 self.errors.append("reversed trajectories are not emulated")
             shift = np.zeros(3)

@@ -281,9 +281,9 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     plan.timings = {"simulation": t1 - t0, "fit": t2 - t1, "checks": t3 - t2}
     run_closed_loop = arena.closed_loop_enabled if closed_loop is None else closed_loop
     if run_closed_loop and plan.checks[0].ok:
-        plan.closed = closed_loop_checks(plan)
+        plan.closed = closed_loop_checks(plan.polys, plan.names, arena, fleet, plan.checks)
         plan.timings["closed-loop check"] = time.perf_counter() - t3
-    plan.budget = separation_budget(plan)
+    plan.budget = separation_budget(plan.polys, plan.names, arena, fleet, plan.closed)
     plan.checks.append(plan.budget.check)
     failed = [c for c in plan.checks if not c.ok]
     if failed:
@@ -307,28 +307,32 @@ def flown_pieces(poly: PiecewisePoly, fmt: str, name: str = "") -> tuple[Piecewi
     return decode(image), image
 
 
-def closed_loop_checks(plan: Plan):
-    """Fly the plan through the quadrotor model (:mod:`.closedloop`) and append
-    its checks: tracking error, commanded motor speed, tilt, flown separation."""
+def closed_loop_checks(polys: list[PiecewisePoly], names: list[str], arena: Arena, fleet: Fleet,
+                       checks: list[Check]):
+    """Fly the pieces through the quadrotor model (:mod:`.closedloop`) from where
+    the fleet stands and append its checks to ``checks``: tracking error,
+    commanded motor speed, tilt, flown separation. Returns the flight."""
     from .closedloop import fly
 
-    a, names = plan.arena, plan.names
-    cl = fly(plan.polys, names, plan.fleet.initial_positions, a, rate=a.closed_loop_rate)
+    a = arena
+    standing = np.array([fleet.robot(n).initial_position for n in names])
+    cl = fly(polys, names, standing, a, rate=a.closed_loop_rate)
+    t0 = cl.timeline["start"]                     # the checks' times: from the trajectory start, as the pieces'
     w = cl.worst("max_error")
-    plan.checks.append(Check("tracking", w["max_error"], a.closed_loop_max_tracking_error, w["name"],
-                             w["max_error_t"], w["max_error"] <= a.closed_loop_max_tracking_error))
+    checks.append(Check("tracking", w["max_error"], a.closed_loop_max_tracking_error, w["name"],
+                             w["max_error_t"] - t0, w["max_error"] <= a.closed_loop_max_tracking_error))
     m = cl.worst("peak_motor")
     frac = m["peak_motor"] / cl.limits["rotor_speed_max"]
     gm = int(np.argmax(cl.motor[:, names.index(m["name"])]))
-    plan.checks.append(Check("motors", frac, a.closed_loop_max_motor, m["name"], float(cl.t[gm]),
+    checks.append(Check("motors", frac, a.closed_loop_max_motor, m["name"], float(cl.t[gm]) - t0,
                              frac <= a.closed_loop_max_motor, unit="of top speed"))
     tl = cl.worst("peak_tilt")
     gt = int(np.argmax(cl.tilt[:, names.index(tl["name"])]))
-    plan.checks.append(Check("tilt", tl["peak_tilt"], a.closed_loop_max_tilt, tl["name"], float(cl.t[gt]),
+    checks.append(Check("tilt", tl["peak_tilt"], a.closed_loop_max_tilt, tl["name"], float(cl.t[gt]) - t0,
                              tl["peak_tilt"] <= a.closed_loop_max_tilt, unit="deg"))
     if len(names) > 1:
         v, g, pair = closest_pair(a, cl.position, names)
-        plan.checks.append(Check("flown_separation", v, a.separation_horizontal, pair, float(cl.t[g]),
+        checks.append(Check("flown_separation", v, a.separation_horizontal, pair, float(cl.t[g]) - t0,
                                  v >= a.separation_horizontal))
     return cl
 
@@ -385,7 +389,8 @@ class Budget:
                 f"({'margin' if self.ok else 'short by'} {abs(self.remaining - self.required):.3f} m)")
 
 
-def separation_budget(plan: Plan) -> Budget:
+def separation_budget(polys: list[PiecewisePoly], names: list[str], arena: Arena, fleet: Fleet,
+                      closed=None) -> Budget:
     """Planned closest approach (the pieces and the standing fleet, on the
     ellipsoid) minus the two drones' tracking errors (the closed-loop check's
     worst, doubled; without the check, twice ``closed_loop.max_tracking_error``)
@@ -393,24 +398,25 @@ def separation_budget(plan: Plan) -> Budget:
     times the plan's peak speed), against ``separation.horizontal``."""
     from .link import start_spread_allowance
 
-    a, names = plan.arena, plan.names
-    tg = check_grid(plan.duration, a.check_rate)
-    P = np.stack([p.evaluate(tg)[:, :3] for p in plan.polys], axis=1)
+    a = arena
+    tg = check_grid(max(p.duration for p in polys), a.check_rate)
+    P = np.stack([p.evaluate(tg)[:, :3] for p in polys], axis=1)
     if len(names) > 1:
         v, _, pair = closest_pair(a, P, names)
-        sv, _, spair = closest_pair(a, plan.fleet.initial_positions[None], names)
+        standing = np.array([fleet.robot(n).initial_position for n in names])
+        sv, _, spair = closest_pair(a, standing[None], names)
         if sv < v:
             v, pair = sv, f"{spair} standing"
     else:
         v, pair = math.inf, names[0]
-    if plan.closed is not None:
-        track = 2 * plan.closed.worst("max_error")["max_error"]
+    if closed is not None:
+        track = 2 * closed.worst("max_error")["max_error"]
         tsrc = "2 x the closed-loop check's worst"
     else:
         track = 2 * a.closed_loop_max_tracking_error
         tsrc = "2 x closed_loop.max_tracking_error: no closed-loop check"
-    spread, ssrc = start_spread_allowance(plan.fleet, names, a)
-    speed = max(float(np.linalg.norm(p.evaluate(tg, 1)[:, :3], axis=1).max()) for p in plan.polys)
+    spread, ssrc = start_spread_allowance(fleet, names, a)
+    speed = max(float(np.linalg.norm(p.evaluate(tg, 1)[:, :3], axis=1).max()) for p in polys)
     return Budget(v, pair, track, tsrc, spread, speed, ssrc, a.separation_horizontal)
 
 
@@ -464,12 +470,12 @@ def check_plan(polys: list[PiecewisePoly], names: list[str], arena: Arena, times
     return checks
 
 
-def separation_series(polys: list[PiecewisePoly], rate: float) -> tuple[np.ndarray, np.ndarray]:
-    """Times and the closest pair distance at each ``[G]`` (for the figure)."""
+def separation_series(polys: list[PiecewisePoly], rate: float, arena: Arena) -> tuple[np.ndarray, np.ndarray]:
+    """Times and the closest pair's ellipsoid distance (m) at each ``[G]`` (for the figure)."""
     tg = check_grid(max(p.duration for p in polys), rate)
     P = np.stack([p.evaluate(tg)[:, :3] for p in polys], axis=1)
     N = P.shape[1]
     if N < 2:
         return tg, np.full(len(tg), np.inf)
     iu, ju = np.triu_indices(N, 1)
-    return tg, np.linalg.norm(P[:, iu] - P[:, ju], axis=2).min(axis=1)
+    return tg, arena.ellipsoid_distance(P[:, iu] - P[:, ju]).min(axis=1)

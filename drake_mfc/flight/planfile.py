@@ -7,11 +7,15 @@ Per drone ``<name>`` (the fleet's robot name):
 - ``/<name>/path``: one ``nav_msgs/msg/Path`` (log time 0) with the whole path at 10 Hz;
 - ``/<name>/trajectory``: ``crazyflie_interfaces/msg/TrajectoryPolynomialPiece``
   (Crazyswarm2), one message per piece, log time = the piece's start;
-- attachment ``<name>.csv``: the pieces in Crazyswarm's ``uav_trajectories`` CSV.
+- attachment ``<name>.csv``: the pieces in Crazyswarm's ``uav_trajectories`` CSV;
+- attachment ``<name>.traj`` (compressed plans): the trajectory-memory image
+  in the firmware's compressed format, byte for byte what is uploaded (the
+  pieces above are what the firmware rebuilds from it).
 
 Metadata ``drake_mfc_plan``: scenario (YAML), seed, epochs, arena and fleet
 (YAML), versions, the checks' margins (JSON), the robots in order and a
-SHA-256 of each drone's trajectory-memory image. Log times are integer
+SHA-256 of each drone's trajectory-memory image, ``trajectory_format``
+(``poly4d`` or ``compressed``) and why. Log times are integer
 nanoseconds from the plan's start.
 """
 from __future__ import annotations
@@ -21,7 +25,7 @@ import io
 import json
 import struct
 import zlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata as _md
 from pathlib import Path
 
@@ -55,8 +59,8 @@ def _versions() -> dict:
     return out
 
 
-def _sha(poly: PiecewisePoly) -> str:
-    return hashlib.sha256(poly.pack()).hexdigest()
+def _sha(image: bytes) -> str:
+    return hashlib.sha256(image).hexdigest()
 
 
 def _ros2_writer(f):
@@ -107,7 +111,8 @@ def write_plan(plan: Plan, path: str | Path) -> None:
         "fleet_file": plan.fleet.source, "robots": json.dumps(plan.names),
         "versions": json.dumps(_versions()), "margins": json.dumps(plan.margins),
         "episode_return": repr(plan.episode_return), "frame_id": FRAME,
-        "pieces_sha256": json.dumps({n: _sha(p) for n, p in zip(plan.names, plan.polys)}),
+        "pieces_sha256": json.dumps({n: _sha(im) for n, im in zip(plan.names, plan.images)}),
+        "trajectory_format": plan.trajectory_format, "format_reason": plan.format_reason,
     }
     with atomic_open(path, "wb") as f:
         w = _ros2_writer(f)
@@ -134,8 +139,10 @@ def write_plan(plan: Plan, path: str | Path) -> None:
                 ns = int(round(t * 1e9))
                 w.write_message(f"/{name}/pose", s_pose, pose_stamped(ns, FRAME, *p), log_time=ns,
                                 publish_time=ns, sequence=k)
-        for name, poly in zip(plan.names, plan.polys):
+        for name, poly, image in zip(plan.names, plan.polys, plan.images):
             w.add_attachment(0, 0, f"{name}.csv", "text/csv", poly.to_csv().encode())
+            if plan.trajectory_format == "compressed":
+                w.add_attachment(0, 0, f"{name}.traj", "application/octet-stream", image)
         w.finish()
 
 
@@ -174,6 +181,8 @@ class PlanFile:
     polys: dict[str, PiecewisePoly]
     metadata: dict[str, str]
     poses: dict[str, np.ndarray]          # [K, 4]: t (s), x, y, z
+    images: dict[str, bytes] = field(default_factory=dict)   # the trajectory-memory image per drone
+    trajectory_format: str = "poly4d"
 
     @property
     def margins(self) -> dict:
@@ -224,7 +233,10 @@ def read_plan(path: str | Path, with_poses: bool = True) -> PlanFile:
         raise PlanFileError(f"{p}: corrupt or truncated plan file ({type(e).__name__}: {e})") from None
     names = json.loads(meta["robots"])
     sha = json.loads(meta.get("pieces_sha256", "{}"))
-    polys = {}
+    fmt = meta.get("trajectory_format", "poly4d")
+    if fmt not in ("poly4d", "compressed"):
+        raise PlanFileError(f"{p}: unknown trajectory_format {fmt!r} (poly4d or compressed)")
+    polys, images = {}, {}
     for n in names:
         rows = sorted(pieces.get(n, []))
         if not rows:
@@ -234,10 +246,27 @@ def read_plan(path: str | Path, with_poses: bool = True) -> PlanFile:
         poly = PiecewisePoly(np.array([d for _, d, _ in rows], dtype=np.float32),
                              np.array([cs for _, _, cs in rows], dtype=np.float32))
         poly = poly.as_float32()
-        if n in sha and _sha(poly) != sha[n]:
-            raise PlanFileError(f"{p}: {n}'s pieces do not match their recorded SHA-256 (the file was altered)")
+        if fmt == "compressed":
+            from .compressed import CompressedError, decode
+            image = attachments.get(f"{n}.traj")
+            if image is None:
+                raise PlanFileError(f"{p}: compressed plan without the {n}.traj attachment")
+            try:
+                flown = decode(image)
+            except CompressedError as e:
+                raise PlanFileError(f"{p}: {n}.traj: {e}") from None
+            if flown.pack() != poly.pack():
+                raise PlanFileError(f"{p}: {n}.traj and /{n}/trajectory disagree (the pieces are not what the "
+                                    "firmware rebuilds from the image)")
+        else:
+            image = poly.pack()
+        if n not in sha:
+            raise PlanFileError(f"{p}: no SHA-256 recorded for {n}'s trajectory")
+        if _sha(image) != sha[n]:
+            raise PlanFileError(f"{p}: {n}'s trajectory does not match its recorded SHA-256 (the file was altered)")
+        images[n] = image
         csv = attachments.get(f"{n}.csv")
         if csv is not None and PiecewisePoly.from_csv(csv.decode()).as_float32().pack() != poly.pack():
             raise PlanFileError(f"{p}: {n}.csv attachment and /{n}/trajectory disagree")
         polys[n] = poly
-    return PlanFile(names, polys, meta, {k: np.array(sorted(v)) for k, v in poses.items()})
+    return PlanFile(names, polys, meta, {k: np.array(sorted(v)) for k, v in poses.items()}, images, fmt)

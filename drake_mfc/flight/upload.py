@@ -105,22 +105,30 @@ def _poly4d(poly: PiecewisePoly):
     return out
 
 
-def upload_trajectory(link: Link, poly: PiecewisePoly, op_timeout: float, res: DroneResult) -> None:
-    """Write the Poly4D pieces from address 0, read them back byte for byte, define trajectory 1."""
+def upload_trajectory(link: Link, poly: PiecewisePoly, op_timeout: float, res: DroneResult,
+                      image: bytes | None = None, fmt: str = "poly4d") -> None:
+    """Write the trajectory-memory image (Poly4D pieces, or the compressed format's
+    bytes) from address 0 with cflib, read it back byte for byte, define trajectory 1."""
+    from cflib.crazyflie.high_level_commander import HighLevelCommander
     from cflib.crazyflie.mem import MemoryElement
+
+    from .compressed import cflib_elements
 
     cf = link.cf
     mems = cf.mem.get_mems(MemoryElement.TYPE_TRAJ)
     if not mems:
         raise Final("the drone reports no trajectory memory")
     mem = mems[0]
-    image = poly.pack()
+    if fmt == "poly4d":
+        image = poly.pack() if image is None else image
+        mem.trajectory = _poly4d(poly)
+    else:
+        mem.trajectory = cflib_elements(image)
     if mem.size < len(image):
-        raise Final(f"trajectory memory too small: the plan needs {len(image)} bytes ({poly.n_pieces} pieces of 132), "
+        raise Final(f"trajectory memory too small: the plan needs {len(image)} bytes ({poly.n_pieces} {fmt} pieces), "
                      f"the drone has {mem.size}")
-    mem.trajectory = _poly4d(poly)
     if b"".join(p.pack() for p in mem.trajectory) != image:
-        raise Final("internal error: cflib's Poly4D packing differs from the plan's bytes")
+        raise Final(f"internal error: cflib's {fmt} packing differs from the plan's bytes")
     done, failed = threading.Event(), threading.Event()
     mem.write_data(lambda _m, _a: done.set(), lambda _m, _a: (failed.set(), done.set()))
     link.wait(done, op_timeout, f"writing {len(image)} bytes")
@@ -155,7 +163,9 @@ def upload_trajectory(link: Link, poly: PiecewisePoly, op_timeout: float, res: D
         k = next((i for i, (a, b) in enumerate(zip(back, image)) if a != b), min(len(back), len(image)))
         raise Transient(f"read-back mismatch at byte {k} of {len(image)} "
                          f"(wrote 0x{image[k]:02x}, read {('0x%02x' % back[k]) if k < len(back) else 'nothing'})")
-    cf.high_level_commander.define_trajectory(TRAJECTORY_ID, 0, poly.n_pieces)
+    kind = (HighLevelCommander.TRAJECTORY_TYPE_POLY4D if fmt == "poly4d"
+            else HighLevelCommander.TRAJECTORY_TYPE_POLY4D_COMPRESSED)
+    cf.high_level_commander.define_trajectory(TRAJECTORY_ID, 0, poly.n_pieces, type=kind)
     res.bytes, res.pieces = len(image), poly.n_pieces
 
 
@@ -259,7 +269,7 @@ def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, prefligh
         if link.has_param("hlCommander.groupmask"):
             link.set_param("hlCommander.groupmask", FLIGHT_GROUP, op_timeout)
         tel = link.telemetry.get("pose") or link.start_log("pose", POSE_LOG, arena.flight_log_rate, op_timeout)
-        upload_trajectory(link, plan.polys[n], op_timeout, res)
+        upload_trajectory(link, plan.polys[n], op_timeout, res, plan.images.get(n), plan.trajectory_format)
         res.vbat = float(tel.get()["pm.vbat"])
         if not preflight:
             return
