@@ -31,7 +31,8 @@ trajectory_format: auto     # auto (Poly4D when the pieces fit its 31, else comp
 closed_loop:                # the plan flown through RotorPy's Crazyflie with an SE(3) controller
   enabled: true             # --no-check skips it for one run
   rate: 100                 # Hz, controller and model step
-  max_tracking_error: 0.1   # m, largest distance from the reference (< flight.tracking_tolerance)
+  max_tracking_error: 0.05  # m, largest distance from the reference (< flight.tracking_tolerance; twice
+                            # this is what the separation budget allows for tracking under --no-check)
   max_motor: 0.9            # fraction of the motors' top speed the commands may reach (1: saturated)
   max_tilt: 35              # degrees from upright
 preflight:                  # checked on board before any motor turns (upload --start)

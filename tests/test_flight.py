@@ -102,7 +102,7 @@ def test_checks_pass_a_good_plan_and_name_each_violation():
     bad = failing(check_plan([const(2.5, 0)], ["out"], a))
     assert set(bad) == {"bounds"} and abs(bad["bounds"].value - 0.2) < 1e-9
     bad = failing(check_plan([const(0, 0, pieces=32)], ["long"], a))
-    assert set(bad) == {"pieces"}
+    assert set(bad) == {"memory"} and bad["memory"].value == 32 * PIECE_BYTES
     ref_t = np.linspace(0, 2, 201)
     ref = np.zeros((201, 1, 3))
     ref[:, 0, 2] = 1.0
@@ -112,9 +112,10 @@ def test_checks_pass_a_good_plan_and_name_each_violation():
 
 
 def test_a_plan_that_cannot_fit_the_memory_is_refused_with_the_count():
-    with pytest.raises(PlanError, match="needs 50 Poly4D pieces"):
-        piece_layout(ARENA, 100, 2.0)
-    assert len(piece_layout(ARENA, 62, 2.0)) == 31
+    with pytest.raises(PlanError, match="needs 50 Poly4D pieces.*compressed"):
+        piece_layout(ARENA, 100, 2.0, "poly4d")
+    assert len(piece_layout(ARENA, 62, 2.0, "poly4d")) == 31
+    assert len(piece_layout(ARENA, 100, 2.0, "compressed")) == 50
 
 
 # -- plans ---------------------------------------------------------------------
@@ -130,27 +131,33 @@ def test_default_plan_passes_and_starts_where_each_drone_stands(plan):
     want[:, 2] = ARENA.altitude
     assert np.abs(start - want).max() < 1e-6
     m = plan.margins
-    assert m["separation"]["value"] >= ARENA.min_separation
+    assert m["separation"]["value"] >= ARENA.separation_horizontal
     assert m["speed"]["value"] <= ARENA.v_max and m["acceleration"]["value"] <= ARENA.a_max
     assert m["fit_error"]["value"] <= ARENA.fit_tolerance
     # the simulation is the Drake diagram with the arena's speed limit: it never exceeds it
-    v = np.linalg.norm(np.diff(plan.positions, axis=0), axis=2) / np.diff(plan.times)[:, None]
-    assert v.max() <= ARENA.speed_margin * ARENA.v_max + 1e-9
+    # (in the swarm's own clock: the ramps only slow it down)
+    from drake_mfc.flight.plan import warp
+    _, sigma = warp(ARENA, plan.epochs * plan.scenario.avoidance.dt * ARENA.seconds_per_unit)
+    v = np.linalg.norm(np.diff(plan.positions, axis=0), axis=2) / np.diff(sigma(plan.times))[:, None]
+    assert v.max() <= ARENA.speed_margin * ARENA.v_max + 1e-6
 
 
 def test_failing_plan_is_refused_with_a_report_and_no_file(tmp_path):
+    # a limit that only the fitted pieces break (the standing fleet and the simulation pass):
+    # the refusal must come after the simulation, from the checks, and leave no file
     arena = tmp_path / "arena.yaml"
     d = ARENA.to_dict()
-    d["min_separation"] = 0.45
+    d["j_max"] = 2.0
+    d["closed_loop"]["enabled"] = False
     arena.write_text(yaml.safe_dump(d))
     out = tmp_path / "p.mcap"
     assert main(["plan", str(FLIGHT), "--arena", str(arena), "--fleet", str(ROOT / "flight/crazyflies.yaml"),
-                 "--out", str(out), "--quiet"]) == 2
+                 "--out", str(out), "--quiet", "--epochs", "8"]) == 2
     assert not out.exists() and not out.with_suffix(".png").exists()
     with pytest.raises(PlanError) as e:
-        make_plan(Scenario.load(FLIGHT), Arena.from_dict(d), FLEET)
-    assert any("separation: cf" in r and "violated by" in r for r in e.value.report) or \
-        "standing" in str(e.value)
+        make_plan(Scenario.load(FLIGHT), Arena.from_dict(d), FLEET, epochs=8)
+    assert [r for r in e.value.report if r.startswith("jerk: cf") and "violated by" in r]
+    assert "standing" not in str(e.value) and "unstable" not in str(e.value)
 
 
 def test_plan_refuses_an_unstable_simulation():
@@ -172,8 +179,8 @@ def test_mcap_round_trip(plan, tmp_path):
         assert np.diff(poses[:, 0]).max() <= 0.1 + 1e-9                 # 10 Hz or finer
         assert np.abs(poly.evaluate(poses[:, 0])[:, :3] - poses[:, 1:]).max() < 1e-9
         i = plan.names.index(name)
-        idx = np.rint(poses[:, 0] / (plan.times[1] - plan.times[0])).astype(int)
-        assert np.abs(plan.positions[idx, i] - poses[:, 1:]).max() <= ARENA.fit_tolerance
+        sim = np.stack([np.interp(poses[:, 0], plan.times, plan.positions[:, i, a]) for a in range(3)], axis=1)
+        assert np.abs(sim - poses[:, 1:]).max() <= ARENA.fit_tolerance
     assert pf.margins["pieces_per_drone"] == 30
     from mcap.reader import make_reader
     with open(out, "rb") as f:

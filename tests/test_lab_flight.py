@@ -28,7 +28,7 @@ FAST = {"takeoff": {"height": 1.0, "duration": 1.0}, "landing": {"height": 0.0, 
 
 
 def spot(i):
-    return [-0.6 + 0.3 * (i % 5), -0.15 + 0.3 * (i // 5), 0.0]
+    return [-1.0 + 0.5 * (i % 5), -0.25 + 0.5 * (i // 5), 0.0]
 
 
 def write_fleet(tmp_path, base_port, n, *, types=None, all_=None, robot_extra=None, typ="cf21", mocap=None):

@@ -19,9 +19,10 @@ Each drone's tracking is independent of the others (the model has no
 downwash), so the flight is cut into windows of ``WINDOW`` s simulated side by
 side, each starting ``WARMUP`` s early from the reference state (hover
 thrust along the reference acceleration) and kept only after its warm-up;
-the first window starts from the ground. A test pins that the windowed flight
-equals the one simulated straight through (to well under a millimetre): the
-error of the start state decays long before the kept part.
+the first window starts from the ground. The error of a start state decays
+long before the kept part; every seam is checked (where window k-1 ends,
+window k, still in its warm-up, must be within ``SEAM_TOLERANCE``), and a
+flight whose windows disagree (a jump in the plan) is flown straight through.
 """
 from __future__ import annotations
 
@@ -38,6 +39,8 @@ HOVER_BEFORE_START = 0.5
 HOVER_BEFORE_LAND = 0.2
 WINDOW = 2.0
 WARMUP = 2.0
+#: largest position difference (m) at a window seam before the flight is redone straight through
+SEAM_TOLERANCE = 1e-3
 GRAVITY = 9.81
 
 
@@ -89,6 +92,7 @@ class ClosedLoop:
     model: str
     seconds: float = 0.0
     per_drone: list[dict] = field(default_factory=list)
+    windows: str = ""
 
     @property
     def error(self) -> np.ndarray:
@@ -207,12 +211,24 @@ def fly(polys: list[PiecewisePoly], names: list[str], standing: np.ndarray, aren
             lead = k * wn - first[k]
             rows.append(a[lead:lead + wn, k])
         out[key] = np.concatenate(rows, axis=0)[:G]
+    # self-check: where window k-1 ends, window k (in its warm-up) must be where k-1 is; a window that
+    # started from the reference during a large transient (a jump in the plan) is not: fly straight through
+    P = pos.reshape(steps, K, N, 3)
+    seam = max((float(np.abs(P[k * wn - 1 - first[k - 1], k - 1] - P[k * wn - 1 - first[k], k]).max())
+                for k in range(1, K) if k * wn - 1 - first[k] >= 0), default=0.0)
+    if seam > SEAM_TOLERANCE and steps < G:
+        cl = fly(polys, names, standing, arena, rate=rate, window=None)
+        cl.seconds = time.perf_counter() - t_wall
+        cl.windows = f"straight through (windows disagreed by {seam * 1000:.1f} mm at a seam)"
+        return cl
     ref_flat = reference(polys, standing, arena, tg)[0]
     cl = ClosedLoop(list(names), tg, out["pos"], ref_flat, out["thrust"], out["motor"], out["tilt"], tl,
                     {"thrust_max": 4 * k_eta * w_max ** 2, "hover_thrust": mass * GRAVITY,
                      "rotor_speed_max": float(w_max), "mass": mass},
                     model="RotorPy Crazyflie 2.x + SE(3) controller")
     cl.seconds = time.perf_counter() - t_wall
+    cl.windows = (f"{K} windows of {wn / rate:g} s after {wu / rate:g} s warm-up, seams within {seam * 1000:.2f} mm"
+                  if K > 1 else "straight through")
     cl.summarise()
     return cl
 

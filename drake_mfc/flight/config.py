@@ -317,7 +317,7 @@ class Arena:
     trajectory_format: str = "auto"
     closed_loop_enabled: bool = True
     closed_loop_rate: float = 100.0
-    closed_loop_max_tracking_error: float = 0.1
+    closed_loop_max_tracking_error: float = 0.05
     closed_loop_max_motor: float = 0.9
     closed_loop_max_tilt: float = 35.0
     preflight_position_tolerance: float = 0.05
