@@ -54,6 +54,9 @@ def write_fleet(tmp_path, base_port, n, *, types=None, all_=None, robot_extra=No
 def arena_file(tmp_path_factory):
     a = Arena.load(ROOT / "flight/arena.yaml").to_dict()
     a.update(FAST)
+    # a 1-s landing from 1 m needs more thrust than a Crazyflie has (the closed-loop check says so); these
+    # tests are about the upload and the flight protocol, not the plan's realism (tests/test_plan_realism.py)
+    a["closed_loop"]["enabled"] = False
     f = tmp_path_factory.mktemp("arena") / "arena.yaml"
     f.write_text(yaml.safe_dump(a))
     return f
@@ -233,14 +236,14 @@ def test_a_plan_made_for_another_fleet_is_named_and_nothing_is_sent(plans, toc, 
                                                         "cf03": {"initial_position": spot(1)}})
     with pytest.raises(UploadError) as e:
         upload(read_plan(plans(4)), Fleet.load(moved), arena=Arena.load(arena_file), toc_cache=toc)
-    assert set(e.value.failures) == {"cf02", "cf03"} and "0.30 m from its initial_position" in e.value.failures["cf02"]
+    assert set(e.value.failures) == {"cf02", "cf03"} and "0.50 m from its initial_position" in e.value.failures["cf02"]
 
 
 # -- pre-flight checks ----------------------------------------------------------------
 def test_preflight_names_every_drone_and_nobody_takes_off(plans, toc, tmp_path, arena_file, capsys):
     ff = write_fleet(tmp_path, 28200, 5)
     fleet = Fleet.load(ff)
-    faults = {"cf02": Faults(standing_offset=(0.3, 0.0, 0.0)),       # on cf03's spot
+    faults = {"cf02": Faults(standing_offset=(0.5, 0.0, 0.0)),       # on cf03's spot
               "cf03": Faults(battery=3.6), "cf04": Faults(no_positioning=True), "cf05": Faults(tumbled=True)}
     arena = Arena.from_dict({**Arena.load(arena_file).to_dict(), "preflight": {"settle_timeout": 4.0}})
     with EmulatedFleet.for_fleet(fleet, faults) as emu:
@@ -249,7 +252,7 @@ def test_preflight_names_every_drone_and_nobody_takes_off(plans, toc, tmp_path, 
             assert not {"takeoff", "arming_request"} & set(d.kinds())
     f = rep.failures
     assert set(f) == {"cf02", "cf03", "cf04", "cf05"}, f
-    assert "0.30 m from its initial_position" in f["cf02"] and "cf03's spot" in f["cf02"]
+    assert "0.50 m from its initial_position" in f["cf02"] and "cf03's spot" in f["cf02"]
     assert "3.60 V" in f["cf03"] and "voltage_critical 3.7" in f["cf03"]
     assert "did not settle" in f["cf04"]
     assert "tumbled" in f["cf05"]
