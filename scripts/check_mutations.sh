@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Applies each known wrong-model mutation to a copy of the working tree's file, runs the
 # test meant to catch it, restores the file, and says whether the suite caught it.
-# Usage: bash scripts/check_mutations.sh    (about 30 s; exits 1 if any mutation survives)
+# Usage: bash scripts/check_mutations.sh    (about 4 min; exits 1 if any mutation survives)
 set -uo pipefail
 cd "$(dirname "$0")/.."
 survived=0
@@ -34,4 +34,28 @@ mutate drake_mfc/avoidance.py "return space.clip(positions + av.h * vel)" "retur
 mutate drake_mfc/learn/ppo.py "            nv = self.value(self._flat(nxt))" "            nv = self.value(self._flat(nxt)) * (0.0 if done else 1.0)" $P -k bootstraps
 mutate drake_mfc/learn/ppo.py "per = r.repeat_interleave(self.env.agents) if marl else r" "per = (r.repeat_interleave(self.env.agents) * torch.linspace(0.5, 1.5, r.numel() * self.env.agents)) if marl else r" $P -k common
 mutate drake_mfc/tasks/formation.py "return means[comp] + math.sqrt(self.variance) * z" "return means[comp] + self.variance * z" $P -k formation_mixture
+# plan realism (issue 20): each a behaviour a flight plan must keep
+F=tests/test_flight.py
+R=tests/test_plan_realism.py
+mutate drake_mfc/flight/plan.py "    if failed:
+        raise PlanError(f\"the plan failed" "    if False:
+        raise PlanError(f\"the plan failed" $F -k failing_plan
+mutate drake_mfc/flight/poly.py "s = np.clip((t - starts[idx]) / D[idx], 0.0, 1.0)" "s = np.clip((t - starts[idx]) / D[0], 0.0, 1.0)" $R -k unequal_length
+mutate drake_mfc/flight/poly.py "return c / D[:, None, None] ** np.arange(NCOEF)" "return c / D[0] ** np.arange(NCOEF)" $R -k unequal_length
+mutate drake_mfc/flight/plan.py "        full[:, 2, 0] = arena.altitude" "        full[:, 2, 0] = 1.0" $R -k altitude_scale
+mutate drake_mfc/flight/config.py "xy = np.asarray(self.origin) + self.metres_per_unit * np.asarray(swarm_xy, dtype=np.float64)" "xy = np.asarray(swarm_xy, dtype=np.float64)" $R -k altitude_scale
+mutate drake_mfc/flight/plan.py "        p = poly.as_float32()
+        return p, p.pack()" "        return poly, poly.as_float32().pack()" $R -k the_drone_flies
+mutate drake_mfc/flight/plan.py "    n = int(math.ceil(duration * rate))" "    n = int(math.ceil(duration * rate / 10))" $R -k check_rate_sees
+mutate drake_mfc/flight/planfile.py "        if _sha(image) != sha[n]:" "        if False:" $R -k altered_pieces
+mutate drake_mfc/flight/planfile.py "if csv is not None and PiecewisePoly.from_csv(csv.decode()).as_float32().pack() != poly.pack():" "if False:" $R -k altered_pieces
+mutate drake_mfc/flight/config.py "np.linalg.norm(np.asarray(d) / self.radii, axis=-1)" "np.linalg.norm(np.asarray(d), axis=-1)" $R -k ellipsoid
+mutate drake_mfc/flight/compressed.py "    k = int(round(v))" "    k = int(v)" $R -k compressed_image
+mutate drake_mfc/flight/plan.py "        return self.planned - self.tracking - self.start" "        return self.planned - self.tracking" $R -k budget_that_does_not
+mutate drake_mfc/flight/closedloop.py "    if seam > SEAM_TOLERANCE and steps < G:" "    if False:" $R -k windowed
+mutate drake_mfc/flight/plan.py "                             frac <= a.closed_loop_max_motor" "                             True" $R -k 5m_jump
+mutate drake_mfc/flight/crazyswarm2.py "timescale=1.0, reverse=False, relative=False)" "timescale=1.0, reverse=False, relative=True)" $R -k export_crazyswarm2
+mutate drake_mfc/flight/plan.py "    T = sim_duration + R
+" "    T = sim_duration + R / 2
+" $R -k ramp_leaves
 exit $survived
