@@ -423,7 +423,7 @@ def cmd_plan(args) -> int:
     import time
 
     from .flight.config import Arena, Fleet
-    from .flight.plan import make_plan
+    from .flight.plan import make_plan, plan_scenario
     from .flight.planfile import write_plan
     from .io import write_figure
     from .plots import plan_figure
@@ -436,7 +436,7 @@ def cmd_plan(args) -> int:
     png = out.with_suffix(".png")
     t0 = time.perf_counter()
     if not args.quiet:
-        c_rep = max(s.avoidance.c_rep, arena.c_rep_min)
+        c_rep = plan_scenario(s, arena, fleet).avoidance.c_rep
         print(f"planning {s.name or s.task}: {len(fleet)} drones ({', '.join(fleet.names)}), policy {s.policy}, "
               f"open loop, c_rep = {c_rep:g}{' (the arena c_rep_min)' if c_rep != s.avoidance.c_rep else ''}, "
               f"speed limit {arena.speed_margin:g} x v_max"
@@ -472,6 +472,12 @@ def _plan_context(pf, args):
     return arena, fleet
 
 
+def _plan_file_args(p) -> None:
+    p.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
+    p.add_argument("--arena", metavar="FILE", help="arena file (default: the copy recorded in the plan)")
+    p.add_argument("--fleet", metavar="FILE", help="Crazyswarm2 crazyflies.yaml (default: the copy in the plan)")
+
+
 def cmd_check(args) -> int:
     import types
 
@@ -492,7 +498,7 @@ def cmd_check(args) -> int:
     closed = None
     if not args.no_check:
         closed = closed_loop_checks(polys, names, arena, fleet, checks)
-    budget = separation_budget(polys, names, arena, fleet, closed)
+    budget = separation_budget(checks, names, arena, fleet, closed)
     checks.append(budget.check)
     print(f"check {args.plan}: {len(names)} drones, {polys[0].duration:.1f} s, {polys[0].n_pieces} "
           f"{pf.trajectory_format} pieces per drone; arena {arena.source}, fleet {fleet.source}")
@@ -587,18 +593,13 @@ def _mocap_for(fleet, names, args, emulated: bool):
 def cmd_upload(args) -> int:
     import contextlib
 
-    import yaml as _yaml
-
     from .errors import UploadError
-    from .flight.config import Arena, Fleet
     from .flight.link import default_connect_timeout, toc_cache_dir
     from .flight.planfile import read_plan
     from .flight.preflight import plan_matches_fleet
 
     plan = read_plan(args.plan)
-    fleet = Fleet.load(args.fleet)
-    arena = Arena.load(args.arena) if args.arena else Arena.from_dict(_yaml.safe_load(plan.metadata.get("arena", ""))
-                                                                       or {}, "the plan's arena")
+    arena, fleet = _plan_context(plan, args)          # --fleet defaults to flight/crazyflies.yaml here
     toc = toc_cache_dir(args.toc_cache)
     # checked here too (upload checks it again), so that nothing starts, motion capture included
     problems = plan_matches_fleet(plan, fleet, arena.preflight_position_tolerance, arena.takeoff_height)
@@ -853,9 +854,7 @@ def build_parser() -> argparse.ArgumentParser:
                                     "them from where the fleet stands through RotorPy's Crazyflie with an SE(3) "
                                     "controller (tracking error, motors, tilt, flown separation) and print the "
                                     "separation budget. Exit status 0 only when every check passes.")
-    ck.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
-    ck.add_argument("--arena", metavar="FILE", help="arena file (default: the copy recorded in the plan)")
-    ck.add_argument("--fleet", metavar="FILE", help="Crazyswarm2 crazyflies.yaml (default: the copy in the plan)")
+    _plan_file_args(ck)
     ck.add_argument("--no-check", action="store_true", help="skip the closed-loop flight (pieces and budget only)")
     ck.add_argument("--figure", metavar="PNG", help="also draw the planned and flown paths and errors")
     ck.set_defaults(func=cmd_check)
@@ -865,10 +864,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "uav_trajectories CSV, a crazyflies.yaml of exactly the robots in the plan and "
                                     "fly_plan.py on crazyflie_py (take off, upload, start together, land). DIR must "
                                     "not exist; nothing is written on any error.")
-    ex.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
+    _plan_file_args(ex)
     ex.add_argument("--crazyswarm2", metavar="DIR", required=True, help="folder to create")
-    ex.add_argument("--arena", metavar="FILE", help="arena file (default: the copy recorded in the plan)")
-    ex.add_argument("--fleet", metavar="FILE", help="Crazyswarm2 crazyflies.yaml (default: the copy in the plan)")
     ex.set_defaults(func=cmd_export)
 
     sw = sub.add_parser("sweep", help="run a grid of evaluations or training runs (local processes or Ray)",

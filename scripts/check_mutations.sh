@@ -53,7 +53,7 @@ mutate drake_mfc/flight/config.py "np.linalg.norm(np.asarray(d) / self.radii, ax
 mutate drake_mfc/flight/compressed.py "    k = int(round(v))" "    k = int(v)" $R -k compressed_image
 mutate drake_mfc/flight/plan.py "        return self.planned - self.tracking - self.start" "        return self.planned - self.tracking" $R -k budget_that_does_not
 mutate drake_mfc/flight/closedloop.py "    if seam > SEAM_TOLERANCE and steps < G:" "    if False:" $R -k windowed
-mutate drake_mfc/flight/plan.py "                             frac <= a.closed_loop_max_motor" "                             True" $R -k 5m_jump
+mutate drake_mfc/flight/plan.py "                        frac <= a.closed_loop_max_motor," "                        True," $R -k 5m_jump
 mutate drake_mfc/flight/crazyswarm2.py "timescale=1.0, reverse=False, relative=False)" "timescale=1.0, reverse=False, relative=True)" $R -k export_crazyswarm2
 mutate drake_mfc/flight/plan.py "    T = sim_duration + R
 " "    T = sim_duration + R / 2

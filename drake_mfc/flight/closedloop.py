@@ -102,13 +102,12 @@ class ClosedLoop:
         e = self.error
         self.per_drone = []
         for i, n in enumerate(self.names):
-            g = int(np.argmax(e[:, i]))
-            self.per_drone.append({
-                "name": n, "max_error": float(e[g, i]), "max_error_t": float(self.t[g]),
-                "rms_error": float(np.sqrt(np.mean(e[:, i] ** 2))),
-                "peak_thrust": float(self.thrust[:, i].max()),
-                "peak_motor": float(self.motor[:, i].max()),
-                "peak_tilt": float(self.tilt[:, i].max())})
+            d = {"name": n, "rms_error": float(np.sqrt(np.mean(e[:, i] ** 2)))}
+            for key, arr in (("max_error", e), ("peak_thrust", self.thrust), ("peak_motor", self.motor),
+                             ("peak_tilt", self.tilt)):
+                g = int(np.argmax(arr[:, i]))
+                d[key], d[f"{key}_t"] = float(arr[g, i]), float(self.t[g])
+            self.per_drone.append(d)
 
     def worst(self, key: str) -> dict:
         return max(self.per_drone, key=lambda d: d[key])
@@ -204,7 +203,7 @@ def fly(polys: list[PiecewisePoly], names: list[str], standing: np.ndarray, aren
         torch.set_num_threads(threads)
     # keep each window's steps after its warm-up
     out = {}
-    for key, arr in (("pos", pos), ("thrust", thrust), ("motor", motor), ("tilt", tilt)):
+    for key, arr in (("pos", pos), ("ref", ref[0]), ("thrust", thrust), ("motor", motor), ("tilt", tilt)):
         a = arr.reshape((steps, K, N) + arr.shape[2:])
         rows = []
         for k in range(K):
@@ -221,8 +220,7 @@ def fly(polys: list[PiecewisePoly], names: list[str], standing: np.ndarray, aren
         cl.seconds = time.perf_counter() - t_wall
         cl.windows = f"straight through (windows disagreed by {seam * 1000:.1f} mm at a seam)"
         return cl
-    ref_flat = reference(polys, standing, arena, tg)[0]
-    cl = ClosedLoop(list(names), tg, out["pos"], ref_flat, out["thrust"], out["motor"], out["tilt"], tl,
+    cl = ClosedLoop(list(names), tg, out["pos"], out["ref"], out["thrust"], out["motor"], out["tilt"], tl,
                     {"thrust_max": 4 * k_eta * w_max ** 2, "hover_thrust": mass * GRAVITY,
                      "rotor_speed_max": float(w_max), "mass": mass},
                     model="RotorPy Crazyflie 2.x + SE(3) controller")

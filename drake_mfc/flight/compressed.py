@@ -75,9 +75,8 @@ def encode_segments(poly: PiecewisePoly) -> tuple[tuple[int, int, int, int], lis
         raise CompressedError(f"the compressed format stores whole milliseconds from 1 to 65535 per segment; "
                               f"pieces of {', '.join(bad[:3])} s do not fit")
     scales = (DISTANCE_SCALE, DISTANCE_SCALE, DISTANCE_SCALE, float(ANGLE_SCALE))
-    first = poly.coeffs[0, :, 0]
-    start = tuple(_int16(first[a] * scales[a], f"{'xyz'[a] if a < 3 else 'yaw'} start") for a in range(3)) + (
-        _int16(first[3] * scales[3], "yaw start"),)
+    start = tuple(_int16(v * sc, f"{ax} start")
+                  for v, sc, ax in zip(poly.coeffs[0, :, 0], scales, ("x", "y", "z", "yaw")))
     prev_end = list(start)
     segments = []
     for k in range(poly.n_pieces):
@@ -146,18 +145,12 @@ def encode(poly: PiecewisePoly) -> bytes:
     start, segments = encode_segments(poly)
     out = bytearray(struct.pack("<hhhh", *start))
     for ms, axes in segments:
-        if any(len(p) not in (0, 7) for p in axes):
-            raise AssertionError("only constant and 7th-order axes are written")
         header = sum(_type(p) << (2 * a) for a, p in enumerate(axes))
         out += struct.pack("<BH", header, ms)
         for p in axes:
             out += struct.pack(f"<{len(p)}h", *p)
     out += TERMINATOR
     return bytes(out)
-
-
-def size(poly: PiecewisePoly) -> int:
-    return len(encode(poly))
 
 
 def _polybezier(x: list, duration, dim: int) -> np.ndarray:
@@ -211,4 +204,4 @@ def decode(data: bytes) -> PiecewisePoly:
     return PiecewisePoly(np.array(durations, dtype=np.float32), np.array(coeffs, dtype=np.float32))
 
 
-__all__ = ["encode", "decode", "parse", "cflib_elements", "size", "bezier_points", "CompressedError", "TERMINATOR"]
+__all__ = ["encode", "decode", "parse", "cflib_elements", "bezier_points", "CompressedError", "TERMINATOR"]

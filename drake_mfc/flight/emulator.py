@@ -60,6 +60,8 @@ from urllib.parse import urlparse
 import numpy as np
 
 from ..errors import ConfigError
+from .compressed import CompressedError, decode
+from .poly import PIECE_BYTES, PiecewisePoly, rest_to_rest
 
 PROTOCOL_VERSION = 12
 FIRMWARE_VERSION = "2025.02"
@@ -233,8 +235,6 @@ class Radio:
 def _smooth(s: float) -> tuple[float, float]:
     """The firmware's take-off / landing blend 0 -> 1 on s in [0, 1] (planner.c:
     a 7th-order rest-to-rest polynomial) and its derivative (per unit s)."""
-    from .poly import rest_to_rest
-
     return float(rest_to_rest(s)), float(rest_to_rest(s, 1))
 
 
@@ -819,10 +819,8 @@ class EmulatedCrazyflie:
                 return 0                                     # the firmware silently ignores an undefined id
             if desc["type"] == TRAJ_POLY4D_COMPRESSED and (scale != 1 or rev):
                 return ENOEXEC
-            from .poly import PIECE_BYTES, PiecewisePoly
             if desc["type"] == TRAJ_POLY4D_COMPRESSED:
                 # pptraj_compressed.c: read from the offset up to the zero-duration segment (n_pieces unused)
-                from .compressed import CompressedError, decode
                 try:
                     poly = decode(bytes(self.memory[desc["offset"]:]))
                 except CompressedError as e:

@@ -42,6 +42,7 @@ class Check:
     when: float
     ok: bool
     unit: str = "m"
+    detail: str = ""          # a full sentence that replaces the generic description
 
     def describe(self) -> str:
         if self.name == "bounds":
@@ -50,9 +51,8 @@ class Check:
         if self.name == "memory":
             return (f"memory: {self.where} needs {self.value:.0f} {self.unit}; the trajectory memory holds "
                     f"{self.limit:.0f}")
-        if self.name == "separation_budget":
-            return (f"separation budget: {self.value:.4f} m left after tracking and start "
-                    f"({'>=' if self.ok else '<'} required {self.limit:g} m)")
+        if self.detail:
+            return self.detail
         rel = ">=" if self.name in ("separation", "flown_separation") else "<="
         return (f"{self.name}: {self.where} {self.value:.4f} {self.unit} at t = {self.when:.2f} s "
                 f"(limit {rel} {self.limit:g} {self.unit}, {'margin' if self.ok else 'violated by'} "
@@ -283,12 +283,12 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     if run_closed_loop and plan.checks[0].ok:
         plan.closed = closed_loop_checks(plan.polys, plan.names, arena, fleet, plan.checks)
         plan.timings["closed-loop check"] = time.perf_counter() - t3
-    plan.budget = separation_budget(plan.polys, plan.names, arena, fleet, plan.closed)
+    plan.budget = separation_budget(plan.checks, plan.names, arena, fleet, plan.closed)
     plan.checks.append(plan.budget.check)
     failed = [c for c in plan.checks if not c.ok]
     if failed:
         raise PlanError(f"the plan failed {len(failed)} check(s); nothing was written",
-                        [c.describe() for c in failed] + ([plan.budget.describe()] if not plan.budget.ok else []))
+                        [c.describe() for c in failed])
     return plan
 
 
@@ -320,20 +320,18 @@ def closed_loop_checks(polys: list[PiecewisePoly], names: list[str], arena: Aren
     t0 = cl.timeline["start"]                     # the checks' times: from the trajectory start, as the pieces'
     w = cl.worst("max_error")
     checks.append(Check("tracking", w["max_error"], a.closed_loop_max_tracking_error, w["name"],
-                             w["max_error_t"] - t0, w["max_error"] <= a.closed_loop_max_tracking_error))
+                        w["max_error_t"] - t0, w["max_error"] <= a.closed_loop_max_tracking_error))
     m = cl.worst("peak_motor")
     frac = m["peak_motor"] / cl.limits["rotor_speed_max"]
-    gm = int(np.argmax(cl.motor[:, names.index(m["name"])]))
-    checks.append(Check("motors", frac, a.closed_loop_max_motor, m["name"], float(cl.t[gm]) - t0,
-                             frac <= a.closed_loop_max_motor, unit="of top speed"))
+    checks.append(Check("motors", frac, a.closed_loop_max_motor, m["name"], m["peak_motor_t"] - t0,
+                        frac <= a.closed_loop_max_motor, unit="of top speed"))
     tl = cl.worst("peak_tilt")
-    gt = int(np.argmax(cl.tilt[:, names.index(tl["name"])]))
-    checks.append(Check("tilt", tl["peak_tilt"], a.closed_loop_max_tilt, tl["name"], float(cl.t[gt]) - t0,
-                             tl["peak_tilt"] <= a.closed_loop_max_tilt, unit="deg"))
+    checks.append(Check("tilt", tl["peak_tilt"], a.closed_loop_max_tilt, tl["name"], tl["peak_tilt_t"] - t0,
+                        tl["peak_tilt"] <= a.closed_loop_max_tilt, unit="deg"))
     if len(names) > 1:
         v, g, pair = closest_pair(a, cl.position, names)
         checks.append(Check("flown_separation", v, a.separation_horizontal, pair, float(cl.t[g]) - t0,
-                                 v >= a.separation_horizontal))
+                            v >= a.separation_horizontal))
     return cl
 
 
@@ -372,7 +370,8 @@ class Budget:
 
     @property
     def check(self) -> Check:
-        return Check("separation_budget", self.remaining, self.required, self.planned_pair, 0.0, self.ok)
+        return Check("separation_budget", self.remaining, self.required, self.planned_pair, 0.0, self.ok,
+                     detail=self.describe())
 
     def as_dict(self) -> dict:
         return {"planned_closest_m": self.planned, "pair": self.planned_pair, "tracking_m": self.tracking,
@@ -389,26 +388,24 @@ class Budget:
                 f"({'margin' if self.ok else 'short by'} {abs(self.remaining - self.required):.3f} m)")
 
 
-def separation_budget(polys: list[PiecewisePoly], names: list[str], arena: Arena, fleet: Fleet,
-                      closed=None) -> Budget:
-    """Planned closest approach (the pieces and the standing fleet, on the
-    ellipsoid) minus the two drones' tracking errors (the closed-loop check's
-    worst, doubled; without the check, twice ``closed_loop.max_tracking_error``)
-    minus what a late start moves a drone (the start spread the upload allows
-    times the plan's peak speed), against ``separation.horizontal``."""
+def separation_budget(checks: list[Check], names: list[str], arena: Arena, fleet: Fleet, closed=None) -> Budget:
+    """Planned closest approach (the ``separation`` check of the pieces, or the
+    standing fleet where closer; both on the ellipsoid) minus the two drones'
+    tracking errors (the closed-loop check's worst, doubled; without the check,
+    twice ``closed_loop.max_tracking_error``) minus what a late start moves a
+    drone (the start spread the upload allows times the ``speed`` check's peak),
+    against ``separation.horizontal``."""
     from .link import start_spread_allowance
 
     a = arena
-    tg = check_grid(max(p.duration for p in polys), a.check_rate)
-    P = np.stack([p.evaluate(tg)[:, :3] for p in polys], axis=1)
-    if len(names) > 1:
-        v, _, pair = closest_pair(a, P, names)
+    by = {c.name: c for c in checks}
+    v, pair = math.inf, names[0]
+    if "separation" in by:
+        v, pair = by["separation"].value, by["separation"].where
         standing = np.array([fleet.robot(n).initial_position for n in names])
         sv, _, spair = closest_pair(a, standing[None], names)
         if sv < v:
             v, pair = sv, f"{spair} standing"
-    else:
-        v, pair = math.inf, names[0]
     if closed is not None:
         track = 2 * closed.worst("max_error")["max_error"]
         tsrc = "2 x the closed-loop check's worst"
@@ -416,8 +413,7 @@ def separation_budget(polys: list[PiecewisePoly], names: list[str], arena: Arena
         track = 2 * a.closed_loop_max_tracking_error
         tsrc = "2 x closed_loop.max_tracking_error: no closed-loop check"
     spread, ssrc = start_spread_allowance(fleet, names, a)
-    speed = max(float(np.linalg.norm(p.evaluate(tg, 1)[:, :3], axis=1).max()) for p in polys)
-    return Budget(v, pair, track, tsrc, spread, speed, ssrc, a.separation_horizontal)
+    return Budget(v, pair, track, tsrc, spread, by["speed"].value, ssrc, a.separation_horizontal)
 
 
 def check_grid(duration: float, rate: float) -> np.ndarray:
