@@ -371,11 +371,26 @@ def cmd_train(args) -> int:
             shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_kw.items()))
             print(f"train {s.name or s.task}: preset {preset}" + (f" ({shown})" if shown else " (Table I)")
                   + f", {cfg.steps} steps, batch {cfg.train_batch}, lr {cfg.lr:g}", file=sys.stderr)
-    t = train(s, cfg, out, resume=args.resume, progress=not args.quiet, command=command, overwrite=args.overwrite)
-    rows = [r for r in read_progress(out / "progress.csv") if r["mean_return"] == r["mean_return"]]
+    from .learn.run import EVAL_EVERY
+    from .learn.score import EVAL_EPISODES
+
+    t = train(s, cfg, out, resume=args.resume, progress=not args.quiet, command=command, overwrite=args.overwrite,
+              eval_every=EVAL_EVERY if args.eval_every is None else args.eval_every,
+              eval_episodes=EVAL_EPISODES if args.eval_episodes is None else args.eval_episodes,
+              stop_score=args.stop_at_score)
+    all_rows = read_progress(out / "progress.csv")
+    rows = [r for r in all_rows if r["mean_return"] == r["mean_return"]]
     last = rows[-1]["mean_return"] if rows else float("nan")
+    scored = [r for r in all_rows if r["score"] == r["score"]]
+    tail = ""
+    if scored:
+        tail = f", score {scored[-1]['score']:.3f} (best {max(r['score'] for r in scored):.3f})"
+        for goal in (0.8, 0.9):
+            hit = next((r for r in scored if r["score"] >= goal), None)
+            if hit is not None:
+                tail += f"; {goal} first at {hit['steps']} steps, {hit['elapsed_s']:.0f} s"
     print(f"{s.name or s.task}: PPO {cfg.mode}, N = {s.agents}, {t.steps} steps, {t.iteration} train batches, "
-          f"last mean return {last:.3f}")
+          f"last mean return {last:.3f}{tail}")
     print(f"wrote {out}/policy.safetensors, progress.csv, curve.png, config.yaml, checkpoint.safetensors")
     return 0
 
@@ -979,10 +994,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--mode", choices=("mfc", "marl"),
                    help="mfc: one agent acting with per-bin decision rules; marl: N agents sharing a policy "
                         "(default: mfc)")
-    t.add_argument("--preset", choices=("shipped", "paper"),
-                   help="shipped (default): the settings that trained the shipped policies (lr 3e-4; task "
-                        "allocation lambda 0.95; formation and moving Gaussian 50 training target samples); "
-                        "paper: Table I exactly (lr 5e-5). Options given explicitly override the preset")
+    t.add_argument("--preset", choices=("shipped", "paper", "scratch"),
+                   help="shipped (default): the settings that trained the shipped policies (behaviour cloning "
+                        "of the task's rules, then PPO: aggregation lr 3e-4; formation and moving Gaussian "
+                        "lr 3e-5 with 50 training target samples; task allocation lr 3e-5, lambda 0.95; the "
+                        "run prints them); scratch: no warm start, lr 2e-3 and KL target 0.05 (for a task "
+                        "without rules; benchmarks/time_to_score.py); paper: Table I exactly (lr 5e-5, no warm "
+                        "start). Options given explicitly override the preset")
     t.add_argument("--agents", type=_positive_int, metavar="N", help="swarm size (default: the scenario's)")
     t.add_argument("--steps", type=_positive_int, metavar="S",
                    help="environment steps, at least one train batch (default: 1000000)")
@@ -993,7 +1011,19 @@ def build_parser() -> argparse.ArgumentParser:
                         "--checkpoint-every may be given)")
     t.add_argument("--overwrite", action="store_true", help="replace a run already in DIR")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
-    ppo = t.add_argument_group("PPO hyperparameters (defaults: the paper's Table I)")
+    t.add_argument("--eval-every", type=_nonneg_int, metavar="K",
+                   help="score the deterministic policy every K environment steps, after the cloning warm start "
+                        "and at the end: (J - J_zero) / (J_oracle - J_zero) over --eval-episodes fixed episodes at "
+                        "N = 300 with the exact reward, written to progress.csv (score, eval_return) and "
+                        "curve.png; 0: never (default: 50000; may change on --resume)")
+    t.add_argument("--eval-episodes", type=_positive_int, metavar="E",
+                   help="episodes per evaluation, seeds 0..E-1 (default: 20); the zero and oracle references "
+                        "are computed once per scenario and cached (~/.cache/drake-mfc/scores)")
+    t.add_argument("--stop-at-score", type=float, metavar="X",
+                   help="end the run (writing everything) at the first evaluation whose score is at least X, "
+                        "e.g. 0.9 (default: run all --steps)")
+    ppo = t.add_argument_group("PPO hyperparameters (the defaults shown are Table I's, what --preset paper uses; "
+                                "the shipped and scratch presets change some, and the run prints which)")
     d = __import__("drake_mfc.learn.config", fromlist=["PPOConfig"]).PPOConfig()
     for opt, field, typ, hlp in _PPO_OPTIONS:
         default = getattr(d, field)

@@ -20,7 +20,12 @@ INITS = ("none", "rules")
 #: that trained the shipped policies (scripts/shipped_args.sh), per task; the
 #: default of ``drake-mfc train`` (Table I's learning rate learns nothing in
 #: 400k steps here).
-PRESETS = ("shipped", "paper")
+PRESETS = ("shipped", "paper", "scratch")
+#: ``scratch``: no warm start, for a task without rules to clone: Table I with
+#: a 40x learning rate and a 5x KL target (benchmarks/time_to_score.py; at
+#: Table I's rate and target the policy moves too little per batch: the KL
+#: penalty holds each batch near 0.01 nats over a 144-entry action)
+_SCRATCH = {"lr": 2e-3, "kl_target": 0.05, "init": "none"}
 #: formation / moving Gaussian: a close clone (600 episodes, one DAgger round,
 #: 60 passes), then slow PPO (3e-4 moved the clone by a KL of 15 in its first
 #: batch and lowered the score) held near the rules by the cloning term
@@ -65,6 +70,8 @@ def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
         raise ConfigError("preset", name, ", ".join(PRESETS))
     if name == "paper":
         return {}
+    if name == "scratch":
+        return dict(_SCRATCH)
     if mode == "mfc":
         return dict(_SHIPPED.get(task, {"lr": 3e-4}))
     return dict(_MARL.get(task, {"lr": 3e-4}))
@@ -113,6 +120,11 @@ class PPOConfig:
     #: constant factor on the observation inside both networks (1: the paper's
     #: raw histogram fractions; the bin count M makes a uniform histogram all ones)
     obs_scale: float = 1.0
+    #: the policy's initial log standard deviation (the output layer's log-std
+    #: half made this constant; PPO then adapts it per observation). None:
+    #: RLlib's initialisation, about 0 (a standard deviation of 1 over the raw
+    #: range [-1, 1]). Cloning (``init: rules``) sets log(init_std) instead
+    init_log_std: float | None = None
     #: ``rules``: before PPO, clone the task's ``rules`` controller (the policy
     #: mean regresses on its raw decision rules, the value net on the discounted
     #: returns of the same episodes); ``none``: start from RLlib's initialisation
@@ -184,6 +196,10 @@ class PPOConfig:
         if self.steps < self.train_batch:
             raise ConfigError("steps", self.steps, f"at least one train batch ({self.train_batch} steps; "
                                                    "or give a smaller train_batch)")
+        if self.init_log_std is not None and (isinstance(self.init_log_std, bool)
+                                              or not isinstance(self.init_log_std, (int, float))
+                                              or not -20 <= self.init_log_std <= 2):
+            raise ConfigError("init_log_std", self.init_log_std, "a number in [-20, 2] or null")
         if self.target_samples is not None and (isinstance(self.target_samples, bool)
                                                 or not isinstance(self.target_samples, int)
                                                 or self.target_samples < 1):

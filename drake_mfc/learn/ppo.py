@@ -159,9 +159,12 @@ class Trainer:
 
         self.policy = new_policy_net(config.network, self.env, self.view.obs_dim, self.view.act_dim,
                                      config.hidden, self.gen, config.obs_scale)
+        if config.init_log_std is not None:
+            self.policy.set_log_std(float(config.init_log_std))
         self.value = ValueNet(self.view.obs_dim, config.hidden, self.gen, config.obs_scale)
+        # fused: one kernel for all parameters (the per-tensor loop cost ~10 ms a step at 225k parameters)
         self.optim = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()),
-                                      lr=config.lr)
+                                      lr=config.lr, fused=True)
         self.kl_coeff = float(config.kl_coeff)
         self.iteration = 0
         self.steps = 0
@@ -295,7 +298,7 @@ class Trainer:
         M = self.env.space.num_bins
         per_bin = A // M                  # the raw vector is bin-major (rules.py)
         obs_l, lab_l, ret_l, returns = [], [], [], []
-        opt = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()), lr=lr)
+        opt = torch.optim.Adam(list(self.policy.parameters()) + list(self.value.parameters()), lr=lr, fused=True)
         pol_loss = val_loss = 0.0
         for rnd in range(cfg.init_rounds + 1):
             done_eps = 0

@@ -13,6 +13,7 @@ import io
 import json
 import math
 import sys
+import time
 from pathlib import Path
 
 import yaml
@@ -24,9 +25,14 @@ from ..scenario import Scenario
 from .config import PPOConfig
 from .policy import read_safetensors, save_policy, space_header
 from .ppo import BatchStats, Trainer
+from .score import EVAL_EPISODES, Scorer
 
 COLUMNS = ("iteration", "steps", "episodes", "mean_return", "kl", "kl_coeff", "entropy", "value_loss",
-           "policy_loss", "steps_per_s", "wall_s")
+           "policy_loss", "steps_per_s", "wall_s", "elapsed_s", "eval_return", "score")
+#: columns a log written before they existed lacks (read as nan)
+_LATER = ("elapsed_s", "eval_return", "score")
+#: ``train --eval-every`` default: environment steps between evaluations of the score
+EVAL_EVERY = 50_000
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -34,15 +40,28 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
     w = csv.DictWriter(buf, fieldnames=COLUMNS)
     w.writeheader()
     for r in rows:
-        w.writerow({k: r[k] for k in COLUMNS})
+        w.writerow({k: r.get(k, math.nan) for k in COLUMNS})
     with atomic_open(path, "w") as f:
         f.write(buf.getvalue())
 
 
 def read_progress(path: str | Path) -> list[dict]:
+    """The rows of a progress.csv (numbers; columns a log predates read as nan)."""
     with open(path, newline="") as f:
-        return [{k: (float(v) if k not in ("iteration", "steps", "episodes") else int(v)) for k, v in r.items()}
+        rows = [{k: (float(v) if k not in ("iteration", "steps", "episodes") else int(v)) for k, v in r.items()}
                 for r in csv.DictReader(f)]
+    for r in rows:
+        for k in _LATER:
+            r.setdefault(k, math.nan)
+    return rows
+
+
+def first_reaching(rows: list[dict], threshold: float) -> dict | None:
+    """The first row whose evaluated score is at least ``threshold`` (None: never)."""
+    for r in rows:
+        if r.get("score", math.nan) >= threshold:
+            return r
+    return None
 
 
 def curve_figure(rows: list[dict], title: str):
@@ -53,11 +72,20 @@ def curve_figure(rows: list[dict], title: str):
     fig, ax = plt.subplots(figsize=(6, 3.6))
     pts = [(r["steps"], r["mean_return"]) for r in rows if not math.isnan(r["mean_return"])]
     if pts:
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], lw=1.2)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], lw=1.2, label="training episodes' return")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode return")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
+    ev = [(r["steps"], r["score"]) for r in rows if not math.isnan(r.get("score", math.nan))]
+    if ev:
+        ax2 = ax.twinx()
+        ax2.plot([p[0] for p in ev], [p[1] for p in ev], "o-", ms=3, lw=1.2, color="tab:orange",
+                 label="score (deterministic policy, N = 300)")
+        ax2.axhline(0.9, color="tab:orange", lw=0.6, ls=":")
+        ax2.set_ylabel("normalised score (0 zero, 1 oracle)")
+        lines = ax.get_lines()[:1] + ax2.get_lines()[:1]
+        ax.legend(lines, [ln.get_label() for ln in lines], fontsize=8, loc="lower right")
     fig.tight_layout()
     return fig
 
@@ -108,9 +136,23 @@ def resume_settings(out: str | Path) -> tuple[Scenario, PPOConfig]:
 
 
 def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool = False,
-          progress: bool = True, command: str = "", eval_every: int = 0, overwrite: bool = False) -> Trainer:
+          progress: bool = True, command: str = "", eval_every: int = EVAL_EVERY, overwrite: bool = False,
+          eval_episodes: int = EVAL_EPISODES, stop_score: float | None = None) -> Trainer:
     """Train (or continue with ``resume``) and write the run folder. A folder that
-    already holds a run is refused unless ``resume`` or ``overwrite``."""
+    already holds a run is refused unless ``resume`` or ``overwrite``.
+
+    Every ``eval_every`` environment steps (0: never), after the cloning warm
+    start and at the end, the deterministic policy is scored
+    (:mod:`drake_mfc.learn.score`: ``eval_episodes`` fixed episodes at N = 300)
+    and the row of that batch gets ``eval_return`` and ``score``;
+    ``elapsed_s`` is the wall-clock time since the run started (evaluations
+    included; a resumed run continues the count). With ``stop_score`` the run
+    ends (writing everything) at the first evaluation whose score reaches it."""
+    if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 0:
+        raise ConfigError("eval_every", eval_every, "an integer >= 0 (environment steps; 0: no evaluation)")
+    if stop_score is not None and (not eval_every or isinstance(stop_score, bool)
+                                   or not isinstance(stop_score, (int, float)) or not math.isfinite(stop_score)):
+        raise ConfigError("stop_at_score", stop_score, "a finite number, with evaluations on (--eval-every > 0)")
     out = Path(out)
     ckpt = out / "checkpoint.safetensors"
     rows: list[dict] = []
@@ -129,8 +171,8 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
         if saved.replace(steps=config.steps, checkpoint_every=config.checkpoint_every) != config:
             diff = {k: (v, getattr(config, k)) for k, v in saved.to_dict().items()
                     if k not in ("steps", "checkpoint_every") and config.to_dict()[k] != v}
-            raise ConfigError("--resume", sorted(diff), f"the checkpoint's settings {diff} (only --steps and "
-                              "--checkpoint-every may change on resume)")
+            raise ConfigError("--resume", sorted(diff), f"the checkpoint's settings {diff} (only --steps, "
+                              "--checkpoint-every, --eval-every and --eval-episodes may change on resume)")
         trainer = Trainer(scenario, config)
         trainer.load_state(tensors, meta)
         if (out / "progress.csv").is_file():
@@ -140,6 +182,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                                 f"--steps {config.steps}; give a larger --steps to continue")
     else:
         trainer = Trainer(scenario, config)
+    scorer = Scorer(scenario, eval_episodes) if eval_every else None
     out.mkdir(parents=True, exist_ok=True)
     with atomic_open(out / "config.yaml", "w") as f:
         yaml.safe_dump({"command": command, "scenario": scenario.to_dict(), "ppo": config.to_dict()}, f,
@@ -152,6 +195,14 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                desc=f"train {scenario.name or scenario.task}", disable=None if progress else True,
                mininterval=1.0, dynamic_ncols=True)
     last = None
+    clock0 = time.perf_counter() - (rows[-1]["elapsed_s"] if rows and not math.isnan(rows[-1]["elapsed_s"]) else 0.0)
+    score_txt = ""
+
+    def evaluate_into(row: dict) -> None:
+        nonlocal score_txt
+        j, sc = scorer(trainer.policy, config.mode)
+        row["eval_return"], row["score"] = j, sc
+        score_txt = f", score {sc:.3f}"
 
     def write_all():
         _write_csv(out / "progress.csv", rows)
@@ -166,20 +217,32 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
         if config.init == "rules" and not resume:
             s0 = trainer.behaviour_clone()
             rows.append(dict(s0.__dict__))
+            if scorer is not None:
+                evaluate_into(rows[-1])
+            rows[-1]["elapsed_s"] = time.perf_counter() - clock0
             bar.update(min(s0.steps, config.steps))
             bar.write(f"behaviour cloning of the rules controller: {s0.steps} samples from "
                       f"{s0.episodes} episodes (last round's mean return {s0.mean_return:.2f}), policy MSE "
-                      f"{s0.policy_loss:.2e}, value MSE {s0.value_loss:.3g}", file=sys.stderr)
+                      f"{s0.policy_loss:.2e}, value MSE {s0.value_loss:.3g}"
+                      + (f", score {rows[-1]['score']:.3f}" if scorer is not None else "")
+                      + f" ({s0.wall_s:.1f} s)", file=sys.stderr)
             write_all()                     # the clone is a usable policy: keep it if PPO is interrupted
-        while trainer.steps < config.steps:
+        reached = lambda: stop_score is not None and rows and rows[-1].get("score", math.nan) >= stop_score  # noqa: E731
+        while trainer.steps < config.steps and not reached():
             s: BatchStats = trainer.train_batch()
             row = dict(s.__dict__)
             rows.append(row)
             if not math.isnan(s.mean_return):
                 last = s.mean_return
-            bar.update(min(s.steps, config.steps) - bar.n)
-            bar.set_postfix_str(f"return {last:.2f}" if last is not None else "return -", refresh=False)
+            before = trainer.steps - config.fragment * config.num_envs
             done = trainer.steps >= config.steps
+            if scorer is not None and (done or trainer.steps // eval_every > before // eval_every):
+                evaluate_into(row)
+            row["elapsed_s"] = time.perf_counter() - clock0
+            done = done or reached()
+            bar.update(min(s.steps, config.steps) - bar.n)
+            bar.set_postfix_str((f"return {last:.2f}" if last is not None else "return -") + score_txt,
+                                refresh=False)
             if done or (config.checkpoint_every and s.iteration % config.checkpoint_every == 0):
                 write_all()
     finally:

@@ -1,0 +1,151 @@
+"""The score a training run logs (train --eval-every), its cached references,
+--stop-at-score and the presets of time to a good policy (issue 21)."""
+import math
+
+import pytest
+import torch
+
+from drake_mfc.errors import ConfigError
+from drake_mfc.evaluate import evaluate
+from drake_mfc.learn import PPOConfig, load_policy, train
+from drake_mfc.learn import score as score_mod
+from drake_mfc.learn.config import preset_settings
+from drake_mfc.learn.run import COLUMNS, first_reaching, read_progress
+from drake_mfc.learn.score import Scorer, eval_scenario, references
+from drake_mfc.scenario import Scenario
+
+
+def _tiny(**kw):
+    base = dict(steps=800, train_batch=200, num_envs=4, minibatch=50, sgd_iters=1, hidden=(16, 16), lr=3e-4,
+                checkpoint_every=0)
+    base.update(kw)
+    return PPOConfig(**base)
+
+
+def _scn(task="aggregation", steps=8, **kw):
+    return Scenario(task=task, agents=12, steps=steps, name=task, **kw)
+
+
+def test_references_normalise_zero_to_0_and_oracle_to_1():
+    s = _scn()
+    sc = Scorer(s, episodes=3, agents=40)
+    for ctl, want in (("zero", 0.0), ("oracle", 1.0)):
+        from drake_mfc.controllers import make_controller
+        j, v = sc.controller_score(lambda env, c=ctl: make_controller(c, env))
+        assert v == pytest.approx(want, abs=1e-12), ctl
+    assert sc.refs.oracle > sc.refs.zero                      # aggregation: the oracle earns more
+    # the references are the mean returns over seeds 0..episodes-1 at N = agents, closed loop
+    r = evaluate(eval_scenario(s, 40).replace(policy="oracle"), episodes=3, progress=False)
+    assert sc.refs.oracle == pytest.approx(float(r.returns.mean()), abs=1e-12)
+    assert eval_scenario(s.replace(control="open_loop"), 40).control == "closed_loop"
+
+
+def test_references_are_cached_and_keyed_by_the_scenario(tmp_path, monkeypatch):
+    monkeypatch.setenv("DRAKE_MFC_SCORE_CACHE", str(tmp_path))
+    s = _scn()
+    a = references(s, 2, 30)
+    assert len(list(tmp_path.glob("aggregation-*.json"))) == 1
+    import drake_mfc.evaluate as ev
+
+    def boom(*_a, **_k):
+        raise AssertionError("the cached references were recomputed")
+    monkeypatch.setattr(ev, "evaluate", boom)
+    assert references(s, 2, 30) == a                          # read back, not recomputed
+    with pytest.raises(AssertionError, match="recomputed"):   # another task parameter: another key
+        references(s.replace(task_params={"move_cost": 0.5}), 2, 30)
+    with pytest.raises(AssertionError, match="recomputed"):   # other episodes: another key
+        references(s, 3, 30)
+    monkeypatch.undo()
+    monkeypatch.setenv("DRAKE_MFC_SCORE_CACHE", str(tmp_path))
+    (next(tmp_path.glob("aggregation-*.json"))).write_text("{not json")
+    assert references(s, 2, 30) == a                          # unreadable: recomputed, same values
+
+
+def test_training_logs_the_score_on_its_schedule(tmp_path):
+    s = _scn()
+    train(s, _tiny(steps=1600), tmp_path / "r", progress=False, eval_every=400, eval_episodes=2)
+    rows = read_progress(tmp_path / "r" / "progress.csv")
+    scored = [r["steps"] for r in rows if not math.isnan(r["score"])]
+    assert scored == [400, 800, 1200, 1600]
+    assert all(not math.isnan(r["eval_return"]) for r in rows if r["steps"] in scored)
+    el = [r["elapsed_s"] for r in rows]
+    assert all(b > a for a, b in zip(el, el[1:])) and el[0] > 0
+    assert list(rows[0]) == list(COLUMNS)
+    # off: no evaluation at all
+    train(s, _tiny(steps=400), tmp_path / "off", progress=False, eval_every=0)
+    assert all(math.isnan(r["score"]) for r in read_progress(tmp_path / "off" / "progress.csv"))
+
+
+def test_the_logged_score_is_the_saved_policy_on_the_exact_reward_at_n300(tmp_path):
+    """The last row's eval_return is the written policy's mean return over seeds
+    0..E-1 at N = 300 with the scenario's exact W1 (not the training-only 3 samples)."""
+    s = _scn("formation", steps=4)
+    train(s, _tiny(steps=400, target_samples=3), tmp_path / "f", progress=False, eval_every=400, eval_episodes=2)
+    last = read_progress(tmp_path / "f" / "progress.csv")[-1]
+    pol = tmp_path / "f" / "policy.safetensors"
+    r = evaluate(eval_scenario(s).replace(policy=str(pol)), episodes=2, progress=False)
+    assert last["eval_return"] == pytest.approx(float(r.returns.mean()), abs=1e-9)
+    refs = references(s, 2)
+    assert last["score"] == pytest.approx(refs.score(last["eval_return"]), abs=1e-12)
+    assert load_policy(pol).header["steps"] == 400
+
+
+def test_stop_at_score_ends_at_the_first_evaluation_reaching_it(tmp_path):
+    s = _scn()
+    train(s, _tiny(steps=4000), tmp_path / "s", progress=False, eval_every=400, eval_episodes=2, stop_score=-1e9)
+    rows = read_progress(tmp_path / "s" / "progress.csv")
+    assert rows[-1]["steps"] == 400 and first_reaching(rows, -1e9) is rows[-1]
+    assert first_reaching(rows, 1e9) is None
+    with pytest.raises(ConfigError, match="stop_at_score"):
+        train(s, _tiny(), tmp_path / "t", progress=False, eval_every=0, stop_score=0.9)
+    with pytest.raises(ConfigError, match="eval_every"):
+        train(s, _tiny(), tmp_path / "u", progress=False, eval_every=-1)
+
+
+def test_resume_continues_the_clock_and_the_log(tmp_path):
+    s = _scn()
+    train(s, _tiny(steps=400, checkpoint_every=1), tmp_path / "r", progress=False, eval_every=400, eval_episodes=2)
+    first = read_progress(tmp_path / "r" / "progress.csv")
+    train(s, _tiny(steps=800, checkpoint_every=1), tmp_path / "r", resume=True, progress=False, eval_every=400,
+          eval_episodes=2)
+    rows = read_progress(tmp_path / "r" / "progress.csv")
+    clean = lambda rs: [{k: (None if v != v else v) for k, v in r.items()} for r in rs]     # noqa: E731 (nan)
+    assert clean(rows[:len(first)]) == clean(first)
+    assert rows[-1]["elapsed_s"] > first[-1]["elapsed_s"] and rows[-1]["steps"] == 800
+
+
+def test_old_progress_logs_read_with_nan_scores(tmp_path):
+    p = tmp_path / "progress.csv"
+    p.write_text("iteration,steps,episodes,mean_return,kl,kl_coeff,entropy,value_loss,policy_loss,steps_per_s,"
+                 "wall_s\n1,4000,80,-70.0,0.01,0.03,200,1,0.1,8000,0.5\n")
+    r = read_progress(p)[0]
+    assert math.isnan(r["score"]) and math.isnan(r["elapsed_s"]) and r["mean_return"] == -70.0
+
+
+def test_scratch_and_paper_presets():
+    assert preset_settings("paper", "formation") == {}
+    sc = preset_settings("scratch", "aggregation")
+    assert sc["init"] == "none" and sc["lr"] > PPOConfig().lr and sc["kl_target"] > PPOConfig().kl_target
+    PPOConfig(**sc)
+    with pytest.raises(ConfigError, match="preset"):
+        preset_settings("fast", "aggregation")
+
+
+def test_init_log_std_sets_the_initial_standard_deviation():
+    from drake_mfc.learn import Trainer
+
+    t = Trainer(_scn(), _tiny(init_log_std=-1.5))
+    _, ls = t.policy(torch.rand(5, t.view.obs_dim, dtype=torch.float32))
+    assert torch.allclose(ls, torch.full_like(ls, -1.5))
+    _, ls0 = Trainer(_scn(), _tiny()).policy(torch.rand(5, t.view.obs_dim, dtype=torch.float32))
+    assert ls0.abs().max() < 0.2                                # RLlib's initialisation: about 0
+    with pytest.raises(ConfigError, match="init_log_std"):
+        PPOConfig(init_log_std=5.0)
+
+
+def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.setenv("DRAKE_MFC_SCORE_CACHE", str(tmp_path / "x"))
+    assert score_mod.cache_dir() == tmp_path / "x"
+    monkeypatch.delenv("DRAKE_MFC_SCORE_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "y"))
+    assert score_mod.cache_dir() == tmp_path / "y" / "drake-mfc" / "scores"
