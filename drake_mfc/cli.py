@@ -329,6 +329,8 @@ _PPO_OPTIONS = [
      "--init rules: true: the cloning regression counts only the bins that hold agents"),
     ("--bc-coeff", "bc_coeff", _nonneg_float, "weight of a behaviour-cloning term in the PPO loss (squared distance "
                                               "of the policy mean to the rules controller's rules; 0: plain PPO)"),
+    ("--init-log-std", "init_log_std", float, "a policy's initial log standard deviation without a warm start; "
+                                             "None: RLlib's initialisation, about 0"),
     ("--checkpoint-every", "checkpoint_every", _nonneg_int, "train batches between checkpoints (0: only at the end)"),
 ]
 
