@@ -148,6 +148,8 @@ def main():
                    help="per task: stop stable-baselines3 at this many times drake_mfc's wall-clock to the goal "
                         "(default: 10 for aggregation, 5 otherwise, the issue's claims)")
     p.add_argument("--no-sb3", action="store_true", help="only drake_mfc's rows")
+    p.add_argument("--sb3-tasks", nargs="+", default=None,
+                   help="run stable-baselines3 only on these tasks (default: all of --tasks)")
     p.add_argument("--out", default=None, help="also write the table here (Markdown)")
     p.add_argument("--log", default=None, metavar="DIR", help="write each run's evaluations DIR/<run>.csv")
     a = p.parse_args()
@@ -165,7 +167,7 @@ def main():
         scratch = ours(scn, "scratch", a.max_steps, a.eval_every, goal, log)
         shipped = ours(scn, "shipped", a.max_steps, a.eval_every, goal, log)
         base_cell, ratio = "not run", ""
-        if not a.no_sb3:
+        if not a.no_sb3 and (a.sb3_tasks is None or name in a.sb3_tasks):
             try:
                 import stable_baselines3  # noqa: F401
             except ImportError:

@@ -300,6 +300,9 @@ def _widths(text: str) -> tuple[int, ...]:
 #: (option, PPOConfig field, argparse type, help) for every hyperparameter
 _PPO_OPTIONS = [
     ("--lr", "lr", _positive_float, "Adam learning rate (preset shipped: 3e-4; paper, Table I: 5e-5)"),
+    ("--lr-schedule", "lr_schedule", str, "constant, or linear (lr x (1 - steps so far / --steps))"),
+    ("--reward-scale", "reward_scale", _positive_float, "factor on the rewards the value net and GAE see (logged "
+                                                        "returns stay unscaled; 0.01 makes returns of order 1)"),
     ("--gamma", "gamma", _unit_float, "discount factor"),
     ("--lambda", "lam", _unit_float, "GAE lambda"),
     ("--kl-coeff", "kl_coeff", _nonneg_float, "initial KL penalty coefficient"),
@@ -1000,8 +1003,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="shipped (default): the settings that trained the shipped policies (behaviour cloning "
                         "of the task's rules, then PPO: aggregation lr 3e-4; formation and moving Gaussian "
                         "lr 3e-5 with 50 training target samples; task allocation lr 3e-5, lambda 0.95; the "
-                        "run prints them); scratch: no warm start, lr 2e-3 and KL target 0.05 (for a task "
-                        "without rules; benchmarks/time_to_score.py); paper: Table I exactly (lr 5e-5, no warm "
+                        "run prints them; a task without shipped settings trains as scratch); scratch: no warm start, "
+                        "lr 3e-3 decaying linearly, KL target 0.1, lambda 0.95, rewards x 0.01 for the value net, "
+                        "initial log-std 0.5 (benchmarks/time_to_score.py); paper: Table I exactly (lr 5e-5, no warm "
                         "start). Options given explicitly override the preset")
     t.add_argument("--agents", type=_positive_int, metavar="N", help="swarm size (default: the scenario's)")
     t.add_argument("--steps", type=_positive_int, metavar="S",

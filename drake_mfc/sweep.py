@@ -51,7 +51,8 @@ EVAL_KEYS = ("policy", "agents", "c_rep", "max_speed", "control", "seed", "limit
 TRAIN_KEYS = ("seed", "mode", "agents", "steps", "preset", "lr", "gamma", "lam", "kl_coeff", "kl_target", "clip",
               "vf_clip", "vf_coeff", "entropy_coeff", "train_batch", "minibatch", "sgd_iters", "num_envs",
               "target_samples", "obs_scale", "init", "init_episodes", "init_epochs", "init_std",
-              "init_rounds", "init_occupied_only", "bc_coeff", "network", "init_log_std")
+              "init_rounds", "init_occupied_only", "bc_coeff", "network", "init_log_std",
+              "lr_schedule", "reward_scale")
 EVAL_SETTINGS = ("limit_agents", "limit_replicas", "limit_grid", "batch_size")
 RECORD_VERSION = 1
 

@@ -58,4 +58,13 @@ mutate drake_mfc/flight/crazyswarm2.py "timescale=1.0, reverse=False, relative=F
 mutate drake_mfc/flight/plan.py "    T = sim_duration + R
 " "    T = sim_duration + R / 2
 " $R -k ramp_leaves
+# the training score (issue 21): what progress.csv reports
+S=tests/test_training_score.py
+mutate drake_mfc/learn/score.py "return (mean_return - self.zero) / gap" "return (mean_return - self.oracle) / (self.zero - self.oracle)" $S -k normalise
+mutate drake_mfc/learn/score.py "return scenario.replace(agents=agents, control=" "return scenario.replace(control=" $S -k normalise
+mutate drake_mfc/learn/run.py "scorer = Scorer(scenario, eval_episodes)" "scorer = Scorer(trainer.env.scenario, eval_episodes)" $S -k exact_reward
+mutate drake_mfc/learn/run.py "trainer.steps // eval_every > before // eval_every" "trainer.steps // eval_every >= before // eval_every" $S -k schedule
+mutate drake_mfc/learn/run.py 'clock0 = time.perf_counter() - (rows[-1]["elapsed_s"]' 'clock0 = time.perf_counter() - 0 * (rows[-1]["elapsed_s"]' $S -k resume
+mutate drake_mfc/learn/score.py '"episodes": episodes, "model"' '"model"' $S -k cached
+mutate drake_mfc/learn/run.py 'rows[-1].get("score", math.nan) >= stop_score' 'rows[-1].get("score", math.nan) > stop_score + 1e12' $S -k stop_at
 exit $survived

@@ -38,6 +38,8 @@ def test_references_normalise_zero_to_0_and_oracle_to_1():
     r = evaluate(eval_scenario(s, 40).replace(policy="oracle"), episodes=3, progress=False)
     assert sc.refs.oracle == pytest.approx(float(r.returns.mean()), abs=1e-12)
     assert eval_scenario(s.replace(control="open_loop"), 40).control == "closed_loop"
+    # the paper's N = 300 by default, whatever N the run trains at (12 here)
+    assert eval_scenario(s).agents == 300 and eval_scenario(s).seed == 0
 
 
 def test_references_are_cached_and_keyed_by_the_scenario(tmp_path, monkeypatch):
@@ -149,3 +151,39 @@ def test_cache_dir_follows_the_environment(monkeypatch, tmp_path):
     monkeypatch.delenv("DRAKE_MFC_SCORE_CACHE")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "y"))
     assert score_mod.cache_dir() == tmp_path / "y" / "drake-mfc" / "scores"
+
+
+def test_reward_scale_scales_what_the_value_learns_not_the_logged_return():
+    """With a value net that outputs 0, the value targets are the discounted
+    returns: x reward_scale exactly; the episodes' logged returns are unscaled."""
+    from drake_mfc.learn import Trainer
+
+    out = {}
+    for scale in (1.0, 0.5):
+        t = Trainer(_scn(steps=5), _tiny(reward_scale=scale))
+        with torch.no_grad():
+            t.value.net[-1].weight.zero_()
+            t.value.net[-1].bias.zero_()
+        batch, finished = t.rollout()
+        out[scale] = (batch["targets"], finished)
+    assert torch.equal(out[0.5][0], 0.5 * out[1.0][0]) and out[1.0][0].abs().max() > 0
+    assert out[0.5][1] == out[1.0][1] and len(out[1.0][1]) > 0
+    with pytest.raises(ConfigError, match="reward_scale"):
+        PPOConfig(reward_scale=0.0)
+
+
+def test_linear_lr_schedule_and_unknown_tasks_train_from_scratch():
+    from drake_mfc.learn import Trainer
+
+    t = Trainer(_scn(), _tiny(steps=800, lr=1e-3, lr_schedule="linear"))
+    lrs = []
+    for _ in range(4):
+        t.train_batch()
+        lrs.append(t.optim.param_groups[0]["lr"])
+    assert lrs == pytest.approx([1e-3, 1e-3 * 0.75, 1e-3 * 0.5, 1e-3 * 0.25])   # set before each batch
+    c = Trainer(_scn(), _tiny(lr=1e-3))
+    c.train_batch(); c.train_batch()
+    assert c.optim.param_groups[0]["lr"] == 1e-3
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        PPOConfig(lr_schedule="cosine")
+    assert preset_settings("shipped", "a_task_of_my_own") == preset_settings("scratch", "aggregation")

@@ -15,17 +15,24 @@ MODES = ("mfc", "marl")
 #: warm starts: ``none`` (RLlib's initialisation) or ``rules`` (behaviour cloning
 #: of the task's ``rules`` controller, then PPO; MFC only)
 INITS = ("none", "rules")
+LR_SCHEDULES = ("constant", "linear")
 
 #: ``paper``: Table I exactly (the dataclass defaults). ``shipped``: the settings
 #: that trained the shipped policies (scripts/shipped_args.sh), per task; the
 #: default of ``drake-mfc train`` (Table I's learning rate learns nothing in
 #: 400k steps here).
 PRESETS = ("shipped", "paper", "scratch")
-#: ``scratch``: no warm start, for a task without rules to clone: Table I with
-#: a 40x learning rate and a 5x KL target (benchmarks/time_to_score.py; at
-#: Table I's rate and target the policy moves too little per batch: the KL
-#: penalty holds each batch near 0.01 nats over a 144-entry action)
-_SCRATCH = {"lr": 2e-3, "kl_target": 0.05, "init": "none"}
+#: ``scratch``: no warm start, for a task without rules to clone
+#: (benchmarks/time_to_score.py; RESULTS.md "Time to a good policy"). From
+#: Table I: rewards x 0.01 for the value net (its targets were of order -100,
+#: beyond what it learns in a run and where vf_clip zeroes its gradient; this
+#: alone doubled the score at 400k steps), lambda 0.95 (now that the value is
+#: learned), lr 3e-3 and KL target 0.1 (at 5e-5 / 0.01 the KL penalty lets the
+#: 144-entry policy move too little per batch), an initial standard deviation
+#: of e^0.5 (saturating raw entries are reached by clipping: a smaller one
+#: learned slower) and a linear learning-rate decay
+_SCRATCH = {"lr": 3e-3, "kl_target": 0.1, "lam": 0.95, "reward_scale": 0.01, "init_log_std": 0.5,
+            "lr_schedule": "linear", "init": "none"}
 #: formation / moving Gaussian: a close clone (600 episodes, one DAgger round,
 #: 60 passes), then slow PPO (3e-4 moved the clone by a KL of 15 in its first
 #: batch and lowered the score) held near the rules by the cloning term
@@ -73,7 +80,8 @@ def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
     if name == "scratch":
         return dict(_SCRATCH)
     if mode == "mfc":
-        return dict(_SHIPPED.get(task, {"lr": 3e-4}))
+        # a task of the user's own has no shipped settings (and maybe no rules): train from scratch
+        return dict(_SHIPPED.get(task, _SCRATCH))
     return dict(_MARL.get(task, {"lr": 3e-4}))
 
 
@@ -125,6 +133,16 @@ class PPOConfig:
     #: RLlib's initialisation, about 0 (a standard deviation of 1 over the raw
     #: range [-1, 1]). Cloning (``init: rules``) sets log(init_std) instead
     init_log_std: float | None = None
+    #: ``constant``: ``lr`` throughout (the paper's); ``linear``: each train
+    #: batch uses ``lr x (1 - steps so far / steps)``, reaching 0 at ``steps``
+    lr_schedule: str = "constant"
+    #: factor on the rewards the value net and GAE see (1: the paper's). The
+    #: discounted returns here are of order -1 / (1 - gamma) = -100, far outside
+    #: what the value net's output reaches in a run at these learning rates and
+    #: where ``vf_clip`` zeroes the value gradient; 0.01 makes them of order 1.
+    #: The advantages are standardised per batch, so this changes only how well
+    #: the value net learns; logged returns stay unscaled
+    reward_scale: float = 1.0
     #: ``rules``: before PPO, clone the task's ``rules`` controller (the policy
     #: mean regresses on its raw decision rules, the value net on the discounted
     #: returns of the same episodes); ``none``: start from RLlib's initialisation
@@ -161,6 +179,8 @@ class PPOConfig:
             raise ConfigError("network", self.network, ", ".join(NETWORKS))
         if self.network != "mlp" and self.mode != "mfc":
             raise ConfigError("network", self.network, "mlp in MARL mode (binwise emits per-bin rules)")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError("lr_schedule", self.lr_schedule, ", ".join(LR_SCHEDULES))
         if self.init not in INITS:
             raise ConfigError("init", self.init, ", ".join(INITS))
         if self.init != "none" and self.mode != "mfc":
@@ -175,7 +195,7 @@ class PPOConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ConfigError(name, v, f"an integer >= {low}")
-        for name in ("lr", "clip", "vf_clip", "obs_scale", "init_std"):
+        for name in ("lr", "clip", "vf_clip", "obs_scale", "init_std", "reward_scale"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not 0 < v < float("inf"):
                 raise ConfigError(name, v, "a finite number > 0")

@@ -112,8 +112,9 @@ class BinwisePolicy(nn.Module):
         self.in_dim = obs_dim + 2 + D + num_slots * (D + 3)
         self.net = mlp([self.in_dim, *hidden, 4 * D], 0.01, generator)
 
-    def features(self, obs: torch.Tensor) -> torch.Tensor:
-        """Every bin's input ``[B, M, in_dim]`` for observations ``[B, obs_dim]``."""
+    def features(self, obs: torch.Tensor, local_only: bool = False) -> torch.Tensor:
+        """Every bin's input ``[B, M, in_dim]`` for observations ``[B, obs_dim]``
+        (``local_only``: without the leading whole observation)."""
         B, M, D, K = obs.shape[0], self.bins, self.dim, self.num_slots
         c = self.centres.to(obs.dtype)                                      # [M, D]
         slots = obs[:, self.slots_at:].reshape(B, K, D + 2)
@@ -127,12 +128,29 @@ class BinwisePolicy(nn.Module):
         per = per * active[:, None, :, None]                                 # a free slot is all zeros
         per = torch.gather(per, 2, order[..., None].expand(B, M, K, D + 3)).reshape(B, M, K * (D + 3))
         own = torch.stack((obs[:, :M], obs[:, M:2 * M]), -1) * M             # [B, M, 2]
+        loc = torch.cat((own, c[None].expand(B, M, D), per), -1)
+        if local_only:
+            return loc
         glob = (obs * self.obs_scale)[:, None, :].expand(B, M, self.obs_dim)
-        return torch.cat((glob, own, c[None].expand(B, M, D), per), -1)
+        return torch.cat((glob, loc), -1)
+
+    def local_features(self, obs: torch.Tensor) -> torch.Tensor:
+        """The part of :meth:`features` after the whole observation: ``[B, M, in_dim - obs_dim]``."""
+        return self.features(obs, local_only=True)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The network on :meth:`features`, with its first layer split in two:
+        the whole observation is the same for every bin, so its product with
+        the first layer's weight columns is taken once per sample and added to
+        each bin's product of the bin's own columns (the same function as
+        ``net(features(obs))``, a fraction of the multiplications)."""
         lead = obs.shape[:-1]
-        out = self.net(self.features(obs.reshape(-1, self.obs_dim)))        # [B, M, 4D]
+        o = obs.reshape(-1, self.obs_dim)
+        first = self.net[0]
+        w_glob, w_loc = first.weight[:, :self.obs_dim], first.weight[:, self.obs_dim:]
+        g = torch.nn.functional.linear(o * self.obs_scale, w_glob, first.bias)            # [B, H]
+        h = torch.tanh(torch.nn.functional.linear(self.local_features(o), w_loc) + g[:, None, :])
+        out = self.net[2:](h)                                                             # [B, M, 4D]
         n = 2 * self.dim
         mean, log_std = out[..., :n], out[..., n:]
         return mean.reshape(*lead, self.act_dim), log_std.reshape(*lead, self.act_dim)

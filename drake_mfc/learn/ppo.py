@@ -212,7 +212,7 @@ class Trainer:
             per = r.repeat_interleave(self.env.agents) if marl else r
             obs_l.append(o); act_l.append(a); mean_l.append(mean); lstd_l.append(log_std)
             logp_l.append(log_prob(mean, log_std, a)); val_l.append(v); nval_l.append(nv)
-            rew_l.append(per.to(DTYPE)); cut_l.append(torch.full_like(v, bool(done), dtype=torch.bool))
+            rew_l.append(per.to(DTYPE) * cfg.reward_scale); cut_l.append(torch.full_like(v, bool(done), dtype=torch.bool))
             v = nv                    # the state reached is the next step's state
             if done:
                 finished.extend(self.running_return.tolist())
@@ -235,27 +235,39 @@ class Trainer:
         cfg = self.config
         n = batch["obs"].shape[0]
         mb = min(cfg.minibatch, n)
-        sums = {"kl": 0.0, "entropy": 0.0, "value_loss": 0.0, "policy_loss": 0.0}
+        # one [n, columns] table, shuffled once per pass (one gather instead of one per tensor and
+        # minibatch); minibatches are then row slices and the fields column views of it
+        keys = [k for k in ("obs", "actions", "logp", "mean", "log_std", "values", "adv", "targets", "bc")
+                if k in batch]
+        cols = [batch[k].reshape(n, -1) for k in keys]
+        table = torch.cat(cols, dim=1)
+        spans, at = {}, 0
+        for k, c in zip(keys, cols):
+            spans[k] = (at, at + c.shape[1], batch[k].dim() == 1)
+            at += c.shape[1]
+        sums = torch.zeros(4, dtype=torch.float64)          # kl, entropy, value, policy
         count = 0
         for _ in range(cfg.sgd_iters):
             perm = torch.randperm(n, generator=self.gen)
+            shuffled = table[perm]
             for start in range(0, n - mb + 1, mb):
-                idx = perm[start:start + mb]
-                mean, log_std = self.policy(batch["obs"][idx])
-                values = self.value(batch["obs"][idx])
-                t = ppo_loss(mean, log_std, batch["mean"][idx], batch["log_std"][idx], batch["actions"][idx],
-                             batch["logp"][idx], batch["adv"][idx], values, batch["targets"][idx],
-                             self.kl_coeff, cfg.clip, cfg.vf_clip, cfg.vf_coeff, cfg.entropy_coeff)
+                rows = shuffled[start:start + mb]
+                f = {k: (rows[:, a] if vec else rows[:, a:b]) for k, (a, b, vec) in spans.items()}
+                mean, log_std = self.policy(f["obs"])
+                values = self.value(f["obs"])
+                t = ppo_loss(mean, log_std, f["mean"], f["log_std"], f["actions"], f["logp"], f["adv"], values,
+                             f["targets"], self.kl_coeff, cfg.clip, cfg.vf_clip, cfg.vf_coeff, cfg.entropy_coeff)
                 total = t.total
-                if "bc" in batch:
-                    total = total + cfg.bc_coeff * ((mean - batch["bc"][idx]) ** 2).sum(-1).mean()
+                if "bc" in f:
+                    total = total + cfg.bc_coeff * ((mean - f["bc"]) ** 2).sum(-1).mean()
                 self.optim.zero_grad(set_to_none=True)
                 total.backward()
                 self.optim.step()
-                sums["kl"] += float(t.kl.detach()); sums["entropy"] += float(t.entropy.detach())
-                sums["value_loss"] += float(t.value.detach()); sums["policy_loss"] += float(t.policy.detach())
+                sums += torch.stack((t.kl.detach(), t.entropy.detach(), t.value.detach(),
+                                     t.policy.detach())).to(torch.float64)
                 count += 1
-        stats = {k: v / max(1, count) for k, v in sums.items()}
+        kl, ent, vl, pl = (sums / max(1, count)).tolist()
+        stats = {"kl": kl, "entropy": ent, "value_loss": vl, "policy_loss": pl}
         self.kl_coeff = update_kl_coeff(self.kl_coeff, stats["kl"], cfg.kl_target)
         return stats
 
@@ -263,6 +275,10 @@ class Trainer:
         import time
 
         t0 = time.perf_counter()
+        if self.config.lr_schedule == "linear":
+            frac = max(0.0, 1.0 - self.steps / self.config.steps)
+            for g in self.optim.param_groups:
+                g["lr"] = self.config.lr * frac
         batch, finished = self.rollout()
         s = self.update(batch)
         self.iteration += 1
@@ -322,7 +338,7 @@ class Trainer:
                 rew = torch.stack(ep_rew)                                    # [T, B]
                 zero = torch.zeros_like(rew)
                 # discounted returns-to-go: GAE with lambda 1 and zero values
-                ret_l.append(gae(rew, zero, zero, zero.bool(), cfg.gamma, 1.0)[0].to(DTYPE))
+                ret_l.append(gae(rew * cfg.reward_scale, zero, zero, zero.bool(), cfg.gamma, 1.0)[0].to(DTYPE))
                 returns += rew.sum(0).tolist()
                 done_eps += self.env.batch_size
                 self.episodes_done += self.env.batch_size
