@@ -45,8 +45,8 @@ def _nonneg_float(text: str) -> float:
 def _run_options(p: argparse.ArgumentParser, default_episodes: int = 100) -> None:
     p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file, e.g. diagrams/formation.yaml")
     p.add_argument("--policy", metavar="P",
-                   help="policy file (.safetensors) or built-in controller (zero, random, oracle); "
-                        "default: the scenario's policy")
+                   help="policy file (.safetensors), a shipped policy (policies/<task>) or a built-in "
+                        "controller (zero, random, rules, oracle); default: the scenario's policy")
     p.add_argument("--agents", type=_positive_int, metavar="N", help="swarm size (default: the scenario's)")
     p.add_argument("--episodes", type=_positive_int, default=default_episodes, metavar="K",
                    help=f"number of episodes; episode k uses seed S+k (default: {default_episodes})")
@@ -536,8 +536,10 @@ def cmd_check(args) -> int:
         print(f"wrote {args.figure}")
     failed = [c for c in checks if not c.ok]
     if failed:
+        from .flight.plan import remedies
+
         raise PlanError(f"{args.plan} failed {len(failed)} check(s): do not fly it",
-                        [c.describe() for c in failed])
+                        [c.describe() for c in failed] + remedies(failed, arena))
     print(f"{args.plan}: every check passed")
     return 0
 
@@ -1050,6 +1052,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("drake-mfc: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader of our output went away (drake-mfc info --json | head): not an error of ours;
+        # point stdout at devnull so the interpreter's final flush does not fail again
+        import os
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

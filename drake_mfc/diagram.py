@@ -32,7 +32,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink, ZeroOrderHold
 
 from .avoidance import min_distance
-from .evaluate import open_loop_rules, resolve_controller
+from .resolve import open_loop_rules, resolve_controller
 from .scenario import Scenario
 from .systems import (OpenLoopController, PolicyController, PotentialFieldAvoidance, RewardMeter, SwarmPlant,
                       TaskSource)

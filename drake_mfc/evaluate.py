@@ -8,17 +8,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from .controllers import Controller, controller_names, make_controller
 from .env import SwarmEnv
 from .errors import PolicyError
-from .rules import DecisionRules
+from .memory import check_memory
+# re-exported: policy resolution lives in resolve.py and shipped.py, below evaluation
+from .resolve import OpenLoop, open_loop_rules, resolve_controller  # noqa: F401
 from .scenario import Scenario
+from .shipped import PACKAGE_DIR, policy_path, shipped_policies  # noqa: F401
 
 
 @dataclass
@@ -90,93 +91,10 @@ def stability_warning(report: dict) -> str | None:
             "(--max-speed V, scenario key avoidance.max_speed)")
 
 
-class OpenLoop(Controller):
-    """Decentralised open-loop control: the decision rules h_0, h_1, ... fixed
-    beforehand; every agent draws from h_t at its own position only."""
-
-    name = "open_loop"
-
-    def __init__(self, env: SwarmEnv, rules: list[DecisionRules]):
-        super().__init__(env)
-        self.rules = rules
-
-    def act(self, env):
-        return self.rules[env.t]
-
-
-PACKAGE_DIR = Path(__file__).resolve().parent
-
-
-def policy_path(policy: str) -> Path | None:
-    """The file a policy name refers to: an existing path, or a shipped policy
-    named ``policies/<task>`` (or a file under it) inside the package."""
-    p = Path(policy)
-    if p.exists():
-        return p
-    if p.parts and p.parts[0] == "policies":
-        q = PACKAGE_DIR / p
-        if q.is_dir():
-            q = q / "policy.safetensors"
-        if q.exists():
-            return q
-    return None
-
-
-def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
-    """A built-in controller by name, or a trained policy file (checked to fit the scenario)."""
-    if policy in controller_names():
-        return make_controller(policy, env)
-    p = policy_path(policy)
-    if p is None:
-        raise PolicyError(f"policy {policy!r} is neither a built-in controller "
-                          f"({', '.join(controller_names())}), an existing file, nor a shipped policy "
-                          f"(policies/<task>: {', '.join(shipped_policies()) or 'none'})")
-    from .learn.policy import LearnedPolicy, load_policy
-
-    pol = load_policy(p)
-    trained_n = pol.header.get("agents")
-    if pol.mode == "marl" and trained_n is not None and int(trained_n) != env.agents and not _NOTICED.get(str(p)):
-        _NOTICED[str(p)] = True
-        import sys
-        print(f"notice: MARL policy {policy} was trained with N = {trained_n} agents; it runs here with "
-              f"N = {env.agents} (one per-agent network, so it applies, but it learned another swarm)",
-              file=sys.stderr)
-    return LearnedPolicy(env, pol)
-
-
-_NOTICED: dict[str, bool] = {}
-
-
-def shipped_policies() -> list[str]:
-    d = PACKAGE_DIR / "policies"
-    return sorted(f"policies/{q.name}" for q in d.iterdir() if (q / "policy.safetensors").is_file()) if d.is_dir() else []
-
-
-def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:
-    """Roll the policy out once on a large swarm (``scenario.open_loop_agents``,
-    no avoidance, seed ``-(seed + 1)`` so it shares no numbers with the
-    evaluated episodes) and record its decision rules h_0 .. h_{T-1}."""
-    env = SwarmEnv(scenario, agents=scenario.open_loop_agents, avoidance=False)
-    ctl = resolve_controller(policy, env)
-    if not ctl.has_decision_rules:
-        raise PolicyError(f"controller {policy!r} acts with per-agent moves and has no decision rules, "
-                          "so it cannot run open loop; use a policy or the zero/random controllers")
-    env.reset([-(scenario.seed + 1)])
-    ctl.reset(env)
-    rules = []
-    for _ in range(env.horizon):
-        r = ctl.act(env)
-        rules.append(DecisionRules(r.means.clone(), r.variances.clone()))
-        env.step(r, need_reward=False)
-    return rules
-
-
 def evaluate(scenario: Scenario, episodes: int = 10, batch_size: int = 32,
              progress: bool = True, controller=None) -> EvalResult:
     """Run ``episodes`` episodes of ``scenario.policy`` (seeds ``scenario.seed + k``);
     ``controller(env)``, if given, makes the (closed-loop) controller instead."""
-    from .limit import check_memory
-
     check_memory(scenario.agents, min(batch_size, episodes), scenario.space.dim, scenario.avoidance_enabled)
     if scenario.open_loop:
         check_memory(scenario.open_loop_agents, 1, scenario.space.dim, False, "open-loop rollout")

@@ -62,7 +62,10 @@ class MFCEnv(gym.Env):
 
     def __init__(self, task: str = "formation", scenario: Scenario | str | None = None,
                  agents: int | None = None, c_rep: float | None = None, render_mode: str | None = None,
-                 info_positions: bool = False):
+                 info_positions: bool = False, **unknown):
+        if unknown:
+            raise TypeError(f"drake_mfc env: unknown keyword argument(s) {', '.join(sorted(unknown))}; allowed: "
+                            "task, scenario, agents, c_rep, render_mode, info_positions")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r}: allowed None or 'rgb_array'")
         self.render_mode = render_mode

@@ -110,7 +110,7 @@ class SweepSpec:
                "episodes": self.episodes, "seed": self.seed, "settings": self.settings, "version": RECORD_VERSION}
         if self.kind == "evaluate":
             # a policy file's content, not only its name: retraining a policy reruns its cells
-            from .evaluate import policy_path
+            from .shipped import policy_path
 
             f = policy_path(str(cell.get("policy", scn.policy)))
             if f is not None and f.is_dir():

@@ -67,4 +67,22 @@ mutate drake_mfc/learn/run.py "trainer.steps // eval_every > before // eval_ever
 mutate drake_mfc/learn/run.py 'clock0 = time.perf_counter() - (rows[-1]["elapsed_s"]' 'clock0 = time.perf_counter() - 0 * (rows[-1]["elapsed_s"]' $S -k resume
 mutate drake_mfc/learn/score.py '"episodes": episodes, "model"' '"model"' $S -k cached
 mutate drake_mfc/learn/run.py 'rows[-1].get("score", math.nan) >= stop_score' 'rows[-1].get("score", math.nan) > stop_score + 1e12' $S -k stop_at
+# issue 22, section 5: behaviours no earlier test pinned
+Q=tests/test_pins_more.py
+U=tests/test_usability.py
+mutate drake_mfc/limit.py "mu, w, var = _target(task, t)" "mu, w, var = _target(task, t + 1)" $Q -k own_target
+mutate drake_mfc/limit.py "jc -= grid_w1(x, mu, w, var, lo, hi, max(4, grid // 2))" "jc -= grid_w1(x, mu, w, var, lo, hi, grid)" $Q -k own_target
+mutate drake_mfc/limit.py "student_t.ppf(0.975, replicas - 1)" "student_t.ppf(0.95, replicas - 1)" $Q -k 975
+mutate drake_mfc/sweep.py '"episodes": self.episodes, ' '' $Q -k episode_count
+mutate drake_mfc/sweep.py '    if "policy_safetensors_hex" in rec:' '    write_json(out / "cells" / f"{cid}.json", rec)
+    if "policy_safetensors_hex" in rec:' $Q -k after_its_policy
+mutate drake_mfc/controllers.py "return shape + nxt, nxt - now" "return shape + nxt, now - nxt" $Q -k lead_the_target
+mutate drake_mfc/evaluate.py "bad = ratios > av.stable_fraction" "bad = ratios > 2 * av.stable_fraction" $Q -k stability_threshold
+mutate drake_mfc/avoidance.py "scale = np.minimum(av.range, np.sqrt(dmin2_agent))" "scale = np.sqrt(dmin2_agent)" $Q -k stability_threshold
+mutate drake_mfc/cli.py '    _check_output(out, (".mcap",), "--out")
+    png' '    png' $Q -k wrong_suffix
+mutate drake_mfc/gym_env.py "        if unknown:
+            raise TypeError(f\"drake_mfc env:" "        if False:
+            raise TypeError(f\"drake_mfc env:" $U -k keyword_typo
+mutate drake_mfc/learn/run.py 'return [] if found == ["config.yaml"] else found' 'return found' $U -k interrupted
 exit $survived

@@ -288,8 +288,24 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     failed = [c for c in plan.checks if not c.ok]
     if failed:
         raise PlanError(f"the plan failed {len(failed)} check(s); nothing was written",
-                        [c.describe() for c in failed])
+                        [c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))
     return plan
+
+
+#: what a failed separation can be fixed with (check names: pieces, flown paths, the budget)
+_SEPARATION = ("separation", "flown_separation", "separation_budget")
+
+
+def remedies(failed: list[Check], arena: Arena, c_rep: float | None = None) -> list[str]:
+    """What to change for the failed checks that have a known fix (one line each)."""
+    out = []
+    if any(c.name in _SEPARATION for c in failed):
+        rep = f"avoidance.c_rep, now {c_rep:g}" if c_rep is not None else "avoidance.c_rep"
+        out.append(f"to keep the drones further apart: raise the plan's repulsion ({rep}; the arena's c_rep_min "
+                   f"{arena.c_rep_min:g} is its floor), stand the fleet further apart (the fleet's "
+                   f"initial_position), fly fewer drones or a wider space, or, if your drones allow it, lower "
+                   f"separation.horizontal (now {arena.separation_horizontal:g} m)")
+    return out
 
 
 def flown_pieces(poly: PiecewisePoly, fmt: str, name: str = "") -> tuple[PiecewisePoly, bytes]:

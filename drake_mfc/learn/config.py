@@ -16,6 +16,8 @@ MODES = ("mfc", "marl")
 #: of the task's ``rules`` controller, then PPO; MFC only)
 INITS = ("none", "rules")
 LR_SCHEDULES = ("constant", "linear")
+#: policy networks (drake_mfc/learn/networks.py)
+NETWORKS = ("mlp", "binwise")
 
 #: ``paper``: Table I exactly (the dataclass defaults). ``shipped``: the settings
 #: that trained the shipped policies (scripts/shipped_args.sh), per task; the
@@ -173,8 +175,6 @@ class PPOConfig:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ConfigError("mode", self.mode, ", ".join(MODES))
-        from .networks import NETWORKS
-
         if self.network not in NETWORKS:
             raise ConfigError("network", self.network, ", ".join(NETWORKS))
         if self.network != "mlp" and self.mode != "mfc":

@@ -159,7 +159,7 @@ class BinwisePolicy(nn.Module):
         constant_tail(self.net[-1], 2 * self.dim, value)
 
 
-NETWORKS = ("mlp", "binwise")
+from .config import NETWORKS  # noqa: E402,F401  (the names live with the settings, torch-free)
 
 
 class ValueNet(nn.Module):

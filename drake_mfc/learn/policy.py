@@ -254,7 +254,7 @@ class LearnedPolicy(Controller):
 
 def load_policy_named(path_or_name: str) -> "PolicyFile":
     """:func:`load_policy` of a file path or a shipped policy name (``policies/<task>``)."""
-    from ..evaluate import policy_path, shipped_policies
+    from ..shipped import policy_path, shipped_policies
 
     p = policy_path(str(path_or_name))
     if p is None:

@@ -66,7 +66,7 @@ def training_reward_pairs(task: str, swarms: int, states: int, samples: int):
     """(exact, training) rewards ``[2 * swarms * states]`` along oracle and random
     rollouts (N = 300, every third epoch): the exact W1 against the scenario's
     300 target samples and the training reward against ``samples``."""
-    from ..evaluate import resolve_controller
+    from ..resolve import resolve_controller
 
     s = Scenario(task=task, agents=300, name=task)
     fast = training_scenario(s, samples)

@@ -114,9 +114,12 @@ RUN_FILES = ("policy.safetensors", "progress.csv", "checkpoint.safetensors", "co
 
 
 def existing_run(out: str | Path) -> list[str]:
-    """The run files already in ``out`` (empty: nothing to lose)."""
+    """The run files already in ``out`` (empty: nothing to lose). A folder with
+    only the ``config.yaml`` of a run interrupted before it wrote anything else
+    holds nothing to lose: a new run may start there."""
     out = Path(out)
-    return [n for n in RUN_FILES if (out / n).exists()]
+    found = [n for n in RUN_FILES if (out / n).exists()]
+    return [] if found == ["config.yaml"] else found
 
 
 def resume_settings(out: str | Path) -> tuple[Scenario, PPOConfig]:
@@ -124,7 +127,9 @@ def resume_settings(out: str | Path) -> tuple[Scenario, PPOConfig]:
     out = Path(out)
     ckpt = out / "checkpoint.safetensors"
     if not ckpt.is_file():
-        raise DrakeMfcError(f"--resume: no checkpoint at {str(ckpt)!r}")
+        raise DrakeMfcError(f"--resume: no checkpoint at {str(ckpt)!r}" + (
+            " (the run there stopped before its first checkpoint; start it again without --resume)"
+            if (out / "config.yaml").is_file() else ""))
     _, meta = _load_checkpoint(ckpt)
     cfg = PPOConfig.from_dict(meta["config"])
     try:
@@ -165,7 +170,9 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                             "--resume, replace it with --overwrite, or give another --out")
     if resume:
         if not ckpt.is_file():
-            raise DrakeMfcError(f"--resume: no checkpoint at {str(ckpt)!r}")
+            raise DrakeMfcError(f"--resume: no checkpoint at {str(ckpt)!r}" + (
+                " (the run there stopped before its first checkpoint; start it again without --resume)"
+                if (out / "config.yaml").is_file() else ""))
         tensors, meta = _load_checkpoint(ckpt)
         saved = PPOConfig.from_dict(meta["config"])
         if saved.replace(steps=config.steps, checkpoint_every=config.checkpoint_every) != config:

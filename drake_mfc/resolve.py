@@ -1,0 +1,70 @@
+"""Which controller a policy name means (a built-in controller, a policy file
+or a shipped policy), and the decentralised open-loop controller made from a
+policy's decision rules. Below evaluation, the mean-field limit and the Drake
+diagram, which all resolve policies through it."""
+from __future__ import annotations
+
+from .controllers import Controller, controller_names, make_controller
+from .env import SwarmEnv
+from .errors import PolicyError
+from .rules import DecisionRules
+from .scenario import Scenario
+from .shipped import policy_path, shipped_policies
+
+
+class OpenLoop(Controller):
+    """Decentralised open-loop control: the decision rules h_0, h_1, ... fixed
+    beforehand; every agent draws from h_t at its own position only."""
+
+    name = "open_loop"
+
+    def __init__(self, env: SwarmEnv, rules: list[DecisionRules]):
+        super().__init__(env)
+        self.rules = rules
+
+    def act(self, env):
+        return self.rules[env.t]
+
+
+def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
+    """A built-in controller by name, or a trained policy file (checked to fit the scenario)."""
+    if policy in controller_names():
+        return make_controller(policy, env)
+    p = policy_path(policy)
+    if p is None:
+        raise PolicyError(f"policy {policy!r} is neither a built-in controller "
+                          f"({', '.join(controller_names())}), an existing file, nor a shipped policy "
+                          f"(policies/<task>: {', '.join(shipped_policies()) or 'none'})")
+    from .learn.policy import LearnedPolicy, load_policy
+
+    pol = load_policy(p)
+    trained_n = pol.header.get("agents")
+    if pol.mode == "marl" and trained_n is not None and int(trained_n) != env.agents and not _NOTICED.get(str(p)):
+        _NOTICED[str(p)] = True
+        import sys
+        print(f"notice: MARL policy {policy} was trained with N = {trained_n} agents; it runs here with "
+              f"N = {env.agents} (one per-agent network, so it applies, but it learned another swarm)",
+              file=sys.stderr)
+    return LearnedPolicy(env, pol)
+
+
+_NOTICED: dict[str, bool] = {}
+
+
+def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:
+    """Roll the policy out once on a large swarm (``scenario.open_loop_agents``,
+    no avoidance, seed ``-(seed + 1)`` so it shares no numbers with the
+    evaluated episodes) and record its decision rules h_0 .. h_{T-1}."""
+    env = SwarmEnv(scenario, agents=scenario.open_loop_agents, avoidance=False)
+    ctl = resolve_controller(policy, env)
+    if not ctl.has_decision_rules:
+        raise PolicyError(f"controller {policy!r} acts with per-agent moves and has no decision rules, "
+                          "so it cannot run open loop; use a policy or the zero/random controllers")
+    env.reset([-(scenario.seed + 1)])
+    ctl.reset(env)
+    rules = []
+    for _ in range(env.horizon):
+        r = ctl.act(env)
+        rules.append(DecisionRules(r.means.clone(), r.variances.clone()))
+        env.step(r, need_reward=False)
+    return rules

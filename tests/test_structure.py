@@ -1,0 +1,76 @@
+"""The package's import graph has no circle (issue 22, section 4): every import,
+at module level or inside a function, points down."""
+import ast
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "drake_mfc"
+
+
+def import_graph() -> dict[str, set[str]]:
+    mods = {}
+    for f in PKG.rglob("*.py"):
+        name = ".".join(f.relative_to(PKG.parent).with_suffix("").parts)
+        mods[name[:-9] if name.endswith(".__init__") else name] = f
+    graph = {m: set() for m in mods}
+    for m, f in mods.items():
+        pkg = m if f.name == "__init__.py" else m.rsplit(".", 1)[0]
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                if node.level:
+                    base = pkg.split(".")[:len(pkg.split(".")) - node.level + 1]
+                    target = ".".join(base + ([node.module] if node.module else []))
+                else:
+                    target = node.module or ""
+                subs = [f"{target}.{a.name}" for a in node.names]
+                names = [c for c in subs if c in mods]
+                if len(names) < len(subs):        # a name that is not a submodule: the module itself
+                    names.append(target)
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            graph[m].update(n for n in names if n in mods and n != m)
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on, out, counter = {}, {}, [], set(), [], [0]
+
+    def visit(v):
+        index[v] = low[v] = counter[0]
+        counter[0] += 1
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_the_import_graph_has_no_circle():
+    found = cycles(import_graph())
+    assert found == [], f"modules importing each other in a circle: {found}"
+
+
+def test_the_cycle_finder_finds_a_circle():
+    assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    g = import_graph()
+    assert "drake_mfc.resolve" in g["drake_mfc.evaluate"] and "drake_mfc.shipped" in g["drake_mfc.learn.policy"]

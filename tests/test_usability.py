@@ -1,0 +1,76 @@
+"""Rough edges a new user met (issue 22 section 3), each pinned."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_gymnasium_keyword_typo_names_the_allowed_keywords():
+    import gymnasium as gym
+
+    import drake_mfc  # noqa: F401  (registers the ids)
+
+    with pytest.raises(TypeError, match=r"unknown keyword argument\(s\) agnets; allowed: task, scenario, agents"):
+        gym.make("drake_mfc/Aggregation-v0", agnets=30)
+    from drake_mfc.gym_env import MFCEnv
+    with pytest.raises(TypeError, match="render_mode, info_positions"):
+        MFCEnv("aggregation", rendermode="rgb_array")
+
+
+def test_output_piped_into_head_ends_quietly():
+    """drake-mfc info ... --json | head: no BrokenPipeError traceback, exit 0."""
+    cmd = (f"{sys.executable} -m drake_mfc info policies/aggregation --json | head -c 20 >/dev/null; "
+           "echo rc=${PIPESTATUS[0]}")
+    r = subprocess.run(["bash", "-c", cmd], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in r.stderr and "BrokenPipe" not in r.stderr, r.stderr
+    assert "rc=0" in r.stdout
+
+
+def test_policy_help_lists_every_kind_of_policy():
+    from drake_mfc.cli import build_parser
+    from drake_mfc.controllers import controller_names
+
+    p = build_parser()
+    sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
+    for cmd in ("evaluate", "simulate"):
+        text = sub.choices[cmd].format_help()
+        for name in controller_names():
+            assert name in text, (cmd, name)
+        assert "policies/<task>" in text
+
+
+def test_a_run_interrupted_before_its_first_checkpoint_can_start_again(tmp_path):
+    from drake_mfc.errors import DrakeMfcError
+    from drake_mfc.learn import PPOConfig, train
+    from drake_mfc.learn.run import existing_run, resume_settings
+    from drake_mfc.scenario import Scenario
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.yaml").write_text("command: drake-mfc train ...\n")     # all an early interrupt leaves
+    assert existing_run(out) == []
+    with pytest.raises(DrakeMfcError, match="stopped before its first checkpoint; start it again without --resume"):
+        resume_settings(out)
+    s = Scenario(task="aggregation", agents=10, steps=5, name="aggregation")
+    cfg = PPOConfig(steps=200, train_batch=200, num_envs=4, minibatch=50, sgd_iters=1, hidden=(8,))
+    train(s, cfg, out, progress=False, eval_every=0)                       # no --overwrite needed
+    assert existing_run(out) == ["policy.safetensors", "progress.csv", "checkpoint.safetensors", "config.yaml"]
+    with pytest.raises(DrakeMfcError, match="already holds a training run"):
+        train(s, cfg, out, progress=False, eval_every=0)
+
+
+def test_a_separation_refusal_says_what_would_fix_it():
+    from drake_mfc.flight.config import Arena
+    from drake_mfc.flight.plan import Check, remedies
+
+    arena = Arena.load(ROOT / "flight/arena.yaml")
+    bad = Check("separation", 0.2, arena.separation_horizontal, "cf1-cf2", 3.0, False)
+    hint = remedies([bad], arena, c_rep=0.03)
+    assert len(hint) == 1 and "avoidance.c_rep, now 0.03" in hint[0] and "initial_position" in hint[0]
+    assert f"separation.horizontal (now {arena.separation_horizontal:g} m)" in hint[0]
+    for name in ("flown_separation", "separation_budget"):
+        assert remedies([Check(name, 0.2, 0.3, "cf1-cf2", 3.0, False)], arena)
+    assert remedies([Check("speed", 2.0, 1.0, "cf1", 3.0, False)], arena) == []
