@@ -187,3 +187,41 @@ def test_linear_lr_schedule_and_unknown_tasks_train_from_scratch():
     with pytest.raises(ConfigError, match="lr_schedule"):
         PPOConfig(lr_schedule="cosine")
     assert preset_settings("shipped", "a_task_of_my_own") == preset_settings("scratch", "aggregation")
+
+
+def _tb_scalars(folder):
+    """(tag, step, value) of every scalar in the folder's TensorBoard event files (TFRecord framing)."""
+    import struct
+
+    from tensorboardX.proto import event_pb2
+
+    out = []
+    for f in sorted(folder.glob("events.out.tfevents.*")):
+        data = f.read_bytes()
+        i = 0
+        while i < len(data):
+            (n,) = struct.unpack("<Q", data[i:i + 8])
+            ev = event_pb2.Event.FromString(data[i + 12:i + 12 + n])
+            i += 12 + n + 4
+            for v in ev.summary.value:
+                out.append((v.tag, ev.step, v.simple_value))
+    return out
+
+
+def test_tensorboard_events_hold_the_progress_columns(tmp_path):
+    s = _scn()
+    train(s, _tiny(steps=800), tmp_path / "r", progress=False, eval_every=400, eval_episodes=2)
+    rows = read_progress(tmp_path / "r" / "progress.csv")
+    got = {(tag, step): v for tag, step, v in _tb_scalars(tmp_path / "r")}
+    for r in rows:
+        assert got[("train/mean_return", r["steps"])] == pytest.approx(r["mean_return"], rel=1e-6)
+        assert got[("train/kl", r["steps"])] == pytest.approx(r["kl"], rel=1e-6, abs=1e-12)
+        assert got[("time/elapsed_s", r["steps"])] == pytest.approx(r["elapsed_s"], rel=1e-6)
+        if not math.isnan(r["score"]):
+            assert got[("eval/score", r["steps"])] == pytest.approx(r["score"], rel=1e-6)
+        else:
+            assert ("eval/score", r["steps"]) not in got
+    assert {t for t, _ in got} >= {"train/mean_return", "train/entropy", "eval/score", "eval/return"}
+    # --overwrite: the replaced run's events do not mix with the new one's
+    train(s, _tiny(steps=400), tmp_path / "r", progress=False, eval_every=0, overwrite=True)
+    assert max(step for _, step, _ in _tb_scalars(tmp_path / "r")) == 400

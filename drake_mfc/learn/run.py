@@ -4,7 +4,10 @@
 ``DIR/progress.csv`` (one row per train batch), ``DIR/curve.png``,
 ``DIR/policy.safetensors`` (the latest policy, with its JSON header) and
 ``DIR/checkpoint.safetensors`` (everything needed to resume exactly) are all
-written atomically, so an interrupted run leaves only complete files.
+written atomically, so an interrupted run leaves only complete files. Beside
+them ``DIR/events.out.tfevents.*`` holds the same columns as TensorBoard
+scalars (``tensorboard --logdir DIR``; tags ``train/<column>`` and
+``eval/score``, ``eval/return``; the step is the environment step).
 """
 from __future__ import annotations
 
@@ -62,6 +65,37 @@ def first_reaching(rows: list[dict], threshold: float) -> dict | None:
         if r.get("score", math.nan) >= threshold:
             return r
     return None
+
+
+#: progress.csv columns -> TensorBoard tags (not iteration/steps: the step is the x axis)
+TB_TAGS = {"mean_return": "train/mean_return", "kl": "train/kl", "kl_coeff": "train/kl_coeff",
+           "entropy": "train/entropy", "value_loss": "train/value_loss", "policy_loss": "train/policy_loss",
+           "steps_per_s": "time/steps_per_s", "wall_s": "time/batch_s", "elapsed_s": "time/elapsed_s",
+           "episodes": "train/episodes", "eval_return": "eval/return", "score": "eval/score"}
+
+
+class TensorBoardLog:
+    """The rows of progress.csv as TensorBoard scalars in the run folder. A
+    resumed run purges what the interrupted one logged after its checkpoint."""
+
+    def __init__(self, out: Path, resume_step: int | None = None):
+        from tensorboardX import SummaryWriter
+
+        self.writer = SummaryWriter(str(out), purge_step=resume_step + 1 if resume_step is not None else None,
+                                    flush_secs=30)
+
+    def add(self, row: dict) -> None:
+        step = int(row["steps"])
+        for col, tag in TB_TAGS.items():
+            v = row.get(col, math.nan)
+            if isinstance(v, (int, float)) and math.isfinite(v):
+                self.writer.add_scalar(tag, float(v), step, walltime=None)
+
+    def flush(self) -> None:
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
 
 
 def curve_figure(rows: list[dict], title: str):
@@ -191,6 +225,9 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
         trainer = Trainer(scenario, config)
     scorer = Scorer(scenario, eval_episodes) if eval_every else None
     out.mkdir(parents=True, exist_ok=True)
+    if not resume:                                   # a replaced run's TensorBoard events would mix with ours
+        for old in out.glob("events.out.tfevents.*"):
+            old.unlink()
     with atomic_open(out / "config.yaml", "w") as f:
         yaml.safe_dump({"command": command, "scenario": scenario.to_dict(), "ppo": config.to_dict()}, f,
                        sort_keys=False)
@@ -202,6 +239,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                desc=f"train {scenario.name or scenario.task}", disable=None if progress else True,
                mininterval=1.0, dynamic_ncols=True)
     last = None
+    tb = TensorBoardLog(out, trainer.steps if resume else None)
     clock0 = time.perf_counter() - (rows[-1]["elapsed_s"] if rows and not math.isnan(rows[-1]["elapsed_s"]) else 0.0)
     score_txt = ""
 
@@ -213,6 +251,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
 
     def write_all():
         _write_csv(out / "progress.csv", rows)
+        tb.flush()
         save_policy(out / "policy.safetensors", trainer.policy, {**header, "steps": trainer.steps})
         _save_checkpoint(ckpt, trainer)
         fig = curve_figure(rows, title)
@@ -227,6 +266,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
             if scorer is not None:
                 evaluate_into(rows[-1])
             rows[-1]["elapsed_s"] = time.perf_counter() - clock0
+            tb.add(rows[-1])
             bar.update(min(s0.steps, config.steps))
             bar.write(f"behaviour cloning of the rules controller: {s0.steps} samples from "
                       f"{s0.episodes} episodes (last round's mean return {s0.mean_return:.2f}), policy MSE "
@@ -246,6 +286,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
             if scorer is not None and (done or trainer.steps // eval_every > before // eval_every):
                 evaluate_into(row)
             row["elapsed_s"] = time.perf_counter() - clock0
+            tb.add(row)
             done = done or reached()
             bar.update(min(s.steps, config.steps) - bar.n)
             bar.set_postfix_str((f"return {last:.2f}" if last is not None else "return -") + score_txt,
@@ -254,4 +295,5 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                 write_all()
     finally:
         bar.close()
+        tb.close()
     return trainer
