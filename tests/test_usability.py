@@ -74,3 +74,20 @@ def test_a_separation_refusal_says_what_would_fix_it():
     for name in ("flown_separation", "separation_budget"):
         assert remedies([Check(name, 0.2, 0.3, "cf1-cf2", 3.0, False)], arena)
     assert remedies([Check("speed", 2.0, 1.0, "cf1", 3.0, False)], arena) == []
+
+
+def test_help_of_every_command_imports_no_heavy_library():
+    """--help must be instant: no torch, pydrake, numba, matplotlib, cflib, POT
+    or scipy is imported to print it (benchmarks/startup.py times it)."""
+    from drake_mfc.cli import build_parser
+
+    heavy = ("torch", "pydrake", "numba", "matplotlib", "cflib", "ot", "scipy")
+    p = build_parser()
+    sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
+    probe = ("import sys\nfrom drake_mfc.cli import main\n"
+             "try:\n    main(sys.argv[1:])\nexcept SystemExit:\n    pass\n"
+             f"print('HEAVY=' + ','.join(m for m in {heavy!r} if m in sys.modules))\n")
+    for args in [["--help"]] + [[c, "--help"] for c in sorted(sub.choices)]:
+        r = subprocess.run([sys.executable, "-c", probe, *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        line = [ln for ln in r.stdout.splitlines() if ln.startswith("HEAVY=")]
+        assert line == ["HEAVY="], (args, line, r.stderr[-500:])
