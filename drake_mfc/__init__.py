@@ -11,13 +11,17 @@ GYM_IDS = {"aggregation": "drake_mfc/Aggregation-v0", "formation": "drake_mfc/Fo
            "task_allocation": "drake_mfc/TaskAllocation-v0", "moving_gaussian": "drake_mfc/MovingGaussian-v0"}
 
 
+#: any scenario, a task of your own included: ``gym.make(SWARM_ID, scenario="my.yaml")``
+SWARM_ID = "drake_mfc/Swarm-v0"
+
+
 def register_gym_envs() -> None:
     """Register the Gymnasium ids (string entry points: nothing heavy is imported)."""
     try:
         import gymnasium
     except ImportError:          # gymnasium is a dependency; tolerate its absence anyway
         return
-    for task, env_id in GYM_IDS.items():
+    for task, env_id in {**GYM_IDS, None: SWARM_ID}.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(env_id, entry_point="drake_mfc.gym_env:MFCEnv",
                                vector_entry_point="drake_mfc.gym_env:MFCVectorEnv",

@@ -84,7 +84,7 @@ from .rules import V_MIN, DecisionRules
 from .space import project_disk
 
 _CONTROLLERS: dict[str, type["Controller"]] = {}
-_ORACLES: dict[str, type["_OraclePart"]] = {}
+_ORACLES: dict[str, type["OraclePart"]] = {}
 _RULES: dict[str, Callable] = {}
 
 
@@ -150,6 +150,10 @@ class Oracle(Controller):
         super().__init__(env)
         if env.space.dim != 2:
             raise PolicyError("the oracle controllers are written for 2-D spaces")
+        if env.task.name not in _ORACLES:
+            raise PolicyError(f"task {env.task.name!r} has no oracle: register one with "
+                              f"@drake_mfc.controllers.oracle_for({env.task.name!r}) (docs/extending.md); "
+                              f"tasks with an oracle: {', '.join(sorted(_ORACLES))}")
         self.part = _ORACLES[env.task.name](env)
 
     def reset(self, env):
@@ -166,7 +170,7 @@ def oracle_for(task: str) -> Callable:
     return deco
 
 
-class _OraclePart:
+class OraclePart:
     def __init__(self, env: SwarmEnv):
         self.space, self.task = env.space, env.task
 
@@ -202,7 +206,7 @@ def mixture_quantisation(n: int, means, weights, variance: float) -> np.ndarray:
 
 
 @oracle_for("aggregation")
-class _Aggregation(_OraclePart):
+class _Aggregation(OraclePart):
     def act(self, env):
         x = env.positions
         if env.t >= env.horizon - 1:
@@ -211,7 +215,7 @@ class _Aggregation(_OraclePart):
 
 
 @oracle_for("formation")
-class _Formation(_OraclePart):
+class _Formation(OraclePart):
     def reset(self, env):
         q = self.space.clip(torch.from_numpy(mixture_quantisation(
             env.agents, self.task.means, self.task.weights, self.task.variance)).to(env.dtype))
@@ -223,7 +227,7 @@ class _Formation(_OraclePart):
 
 
 @oracle_for("task_allocation")
-class _TaskAllocation(_OraclePart):
+class _TaskAllocation(OraclePart):
     def act(self, env):
         x = env.positions
         tasks = env.task_state["tasks"]
@@ -239,7 +243,7 @@ class _TaskAllocation(_OraclePart):
 
 
 @oracle_for("moving_gaussian")
-class _MovingGaussian(_OraclePart):
+class _MovingGaussian(OraclePart):
     def reset(self, env):
         self.shape = torch.from_numpy(gaussian_quantisation(env.agents, (0.0, 0.0), self.task.variance)).to(env.dtype)
         self.perm: list[np.ndarray | None] = [None] * env.batch_size
@@ -270,6 +274,11 @@ class Rules(Controller):
         if env.space.dim != 2:
             raise PolicyError("the rules controllers are written for 2-D spaces")
         self.task = env.task
+        if env.task.name not in _RULES:
+            raise PolicyError(f"task {env.task.name!r} has no rules controller: register one with "
+                              f"@drake_mfc.controllers.rules_for({env.task.name!r}) (docs/extending.md), or "
+                              f"train with --init none (--preset scratch); tasks with rules: "
+                              f"{', '.join(sorted(_RULES))}")
         self.rule = functools.partial(_RULES[env.task.name], **params) if params else _RULES[env.task.name]
 
     def act(self, env):
@@ -378,3 +387,5 @@ def _task_allocation_rules(ctl: Rules, obs, own_gain: float = 0.4, own_variance:
     gain = torch.where(own, own_gain, 1.0)[..., None] * active.any(1)[:, None, None]
     variance = torch.where(own & active.any(1)[:, None], own_variance, other_variance)[..., None]
     return gain * (goal - c[None]), variance
+
+_OraclePart = OraclePart          # the name before it was public

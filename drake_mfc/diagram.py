@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, System
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink, ZeroOrderHold
 
 from .avoidance import min_distance
@@ -153,14 +153,29 @@ class SwarmDiagram:
         return self.diagram.GetGraphvizString(max_depth=max_depth)
 
 
+#: where :func:`build_diagram` can put a system of the user's own on a wire
+#: (the system's input port 0 takes the wire's signal, its output port 0 goes on):
+#: ``positions``: what the avoidance senses (plant -> avoidance; e.g. sensor noise);
+#: ``velocities``: what the drones fly (avoidance -> plant; e.g. a wind disturbance).
+INSERT_POINTS = ("positions", "velocities")
+
+
 def build_diagram(scenario: Scenario, avoidance: bool | None = None,
-                  avoidance_system=None, log_substeps: bool = False) -> SwarmDiagram:
+                  avoidance_system=None, log_substeps: bool = False, inserts: dict | None = None,
+                  customize=None) -> SwarmDiagram:
     """Compose the diagram of ``scenario`` (its policy, control mode and collision
     avoidance). ``avoidance_system``, a LeafSystem with inputs ``positions`` and
     ``targets`` and outputs ``velocities`` and ``min_distance`` (and optionally
     ``step_stats``), replaces the potential field (it implies avoidance on).
     ``log_substeps`` also logs the positions after every Euler substep (logger
-    ``substeps``; flight plans fit these)."""
+    ``substeps``; flight plans fit these).
+
+    Systems of your own: ``inserts`` maps an :data:`INSERT_POINTS` name to a
+    LeafSystem (or a function of the scenario returning one) placed on that
+    wire; it is added under its own name (``set_name``) or the point's, and
+    needs avoidance on (the wires exist only then). ``customize(builder,
+    systems)`` runs last, before the diagram is built: add and connect
+    anything else (loggers, monitors) to the named systems there."""
     s = scenario
     on = s.avoidance_enabled if avoidance is None else avoidance
     on = on or avoidance_system is not None
@@ -193,13 +208,36 @@ def build_diagram(scenario: Scenario, avoidance: bool | None = None,
     systems["zero_order_hold"] = hold
     b.Connect(ctl.GetOutputPort("targets"), hold.get_input_port())
 
+    inserts = dict(inserts or {})
+    bad = sorted(set(inserts) - set(INSERT_POINTS))
+    if bad:
+        from .errors import ConfigError
+        raise ConfigError("inserts", bad[0], ", ".join(INSERT_POINTS))
+    if inserts and not on:
+        from .errors import ConfigError
+        raise ConfigError("inserts", sorted(inserts), "inserts with collision avoidance on (the positions and "
+                          "velocities wires exist only between the plant and the avoidance)")
+
+    def through(point: str, port):
+        """``port``'s signal, passed through the user's system at ``point`` if there is one."""
+        if point not in inserts:
+            return port
+        made = inserts[point]
+        sys_ = b.AddSystem(made if isinstance(made, System) else made(s))
+        name = sys_.get_name() or point
+        if not sys_.get_name():
+            sys_.set_name(point)
+        systems[name] = sys_
+        b.Connect(port, sys_.get_input_port(0))
+        return sys_.get_output_port(0)
+
     if on:
         av = avoidance_system or PotentialFieldAvoidance(N, s.space, s.avoidance)
         av = b.AddSystem(av)
         systems[av.get_name() or "avoidance"] = av
-        b.Connect(plant.GetOutputPort("positions"), av.GetInputPort("positions"))
+        b.Connect(through("positions", plant.GetOutputPort("positions")), av.GetInputPort("positions"))
         b.Connect(hold.get_output_port(), av.GetInputPort("targets"))
-        b.Connect(av.GetOutputPort("velocities"), plant.GetInputPort("velocities"))
+        b.Connect(through("velocities", av.GetOutputPort("velocities")), plant.GetInputPort("velocities"))
         b.Connect(av.GetOutputPort("min_distance"), plant.GetInputPort("min_distance"))
         if av.HasOutputPort("step_stats"):
             b.Connect(av.GetOutputPort("step_stats"), plant.GetInputPort("step_stats"))
@@ -234,6 +272,8 @@ def build_diagram(scenario: Scenario, avoidance: bool | None = None,
         loggers["substeps"] = LogVectorOutput(plant.GetOutputPort("positions"), b, s.avoidance.h)
     for name, lg in loggers.items():
         lg.set_name(f"{name}_logger")
+    if customize is not None:
+        customize(b, systems)
     diagram = b.Build()
     diagram.set_name(f"{s.name or s.task}_swarm")
     return SwarmDiagram(s, diagram, systems, loggers)
@@ -244,4 +284,4 @@ def simulate(scenario: Scenario, seed: int | None = None, avoidance: bool | None
     return build_diagram(scenario, avoidance).simulate(seed)
 
 
-__all__ = ["Rollout", "SwarmDiagram", "build_diagram", "simulate"]
+__all__ = ["INSERT_POINTS", "Rollout", "SwarmDiagram", "build_diagram", "simulate"]

@@ -28,7 +28,10 @@ IDS = {"aggregation": "Aggregation", "formation": "Formation",
        "task_allocation": "TaskAllocation", "moving_gaussian": "MovingGaussian"}
 
 
-def _scenario(task: str, scenario: Scenario | str | None, **overrides) -> Scenario:
+def _scenario(task: str | None, scenario: Scenario | str | None, **overrides) -> Scenario:
+    if task is None and scenario is None:
+        raise TypeError("drake_mfc/Swarm-v0 needs scenario=: a scenario file or a drake_mfc.Scenario "
+                        "(e.g. gym.make('drake_mfc/Swarm-v0', scenario='diagrams/formation.yaml'))")
     if isinstance(scenario, Scenario):
         s = scenario
     elif scenario is not None:
@@ -60,7 +63,7 @@ class MFCEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, task: str = "formation", scenario: Scenario | str | None = None,
+    def __init__(self, task: str | None = "formation", scenario: Scenario | str | None = None,
                  agents: int | None = None, c_rep: float | None = None, render_mode: str | None = None,
                  info_positions: bool = False, **unknown):
         if unknown:
@@ -126,7 +129,7 @@ class MFCVectorEnv(VectorEnv):
 
     metadata = {"render_modes": [], "autoreset_mode": AutoresetMode.SAME_STEP}
 
-    def __init__(self, num_envs: int = 1, task: str = "formation", scenario: Scenario | str | None = None,
+    def __init__(self, num_envs: int = 1, task: str | None = "formation", scenario: Scenario | str | None = None,
                  agents: int | None = None, c_rep: float | None = None, **unknown):
         if unknown:
             raise TypeError(f"drake_mfc vector env: unknown keyword argument(s) {', '.join(sorted(unknown))}; "

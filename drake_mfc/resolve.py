@@ -27,10 +27,14 @@ class OpenLoop(Controller):
 
 
 def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
-    """A built-in controller by name, or a trained policy file (checked to fit the scenario)."""
+    """A built-in controller by name, a trained policy file (checked to fit the
+    scenario), or a controller of the user's own code: ``module:Class`` or
+    ``path/to/file.py:Class``, a :class:`Controller` subclass made with ``Class(env)``."""
     if policy in controller_names():
         return make_controller(policy, env)
     p = policy_path(policy)
+    if p is None and ":" in policy:
+        return user_controller(policy, env)
     if p is None:
         raise PolicyError(f"policy {policy!r} is neither a built-in controller "
                           f"({', '.join(controller_names())}), an existing file, nor a shipped policy "
@@ -68,3 +72,18 @@ def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:
         rules.append(DecisionRules(r.means.clone(), r.variances.clone()))
         env.step(r, need_reward=False)
     return rules
+
+
+def user_controller(spec: str, env: SwarmEnv) -> Controller:
+    """``module:Class`` / ``file.py:Class``: the user's Controller subclass, made for ``env``."""
+    from .tasks import load_object
+
+    try:
+        cls = load_object(spec, "policy")
+    except Exception as e:                        # a ConfigError naming the spec; policies raise PolicyError
+        raise PolicyError(str(e)) from None
+    if not (isinstance(cls, type) and issubclass(cls, Controller)):
+        raise PolicyError(f"policy {spec!r} is {cls!r}, not a subclass of drake_mfc.controllers.Controller")
+    ctl = cls(env)
+    ctl.name = ctl.name or spec
+    return ctl

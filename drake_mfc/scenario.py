@@ -38,7 +38,7 @@ from typing import Any
 from .avoidance import Avoidance
 from .errors import ConfigError
 from .space import Space
-from .tasks import Task, make_task, task_names
+from .tasks import Task, make_task, task_class, task_names
 
 CONTROL_MODES = ("closed_loop", "open_loop")
 
@@ -78,8 +78,7 @@ class Scenario:
     name: str = ""
 
     def __post_init__(self):
-        if self.task not in task_names():
-            raise ConfigError("task", self.task, ", ".join(task_names()))
+        task_class(self.task)                 # a known name, module:Class or an entry point
         _int("agents", self.agents, 1)
         if self.steps is not None:
             _int("steps", self.steps, 1)

@@ -229,11 +229,12 @@ def initial_swarm_positions(arena: Arena, fleet: Fleet, scenario: Scenario) -> n
 
 
 def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None = None,
-              seed: int | None = None, closed_loop: bool | None = None) -> Plan:
+              seed: int | None = None, closed_loop: bool | None = None, inserts: dict | None = None) -> Plan:
     """Simulate, fit and check; raises :class:`PlanError` with the full report when
     the simulation is unstable or any check fails (nothing is written).
     ``closed_loop`` (default: the arena's ``closed_loop.enabled``) flies the plan
-    through the quadrotor model and adds its checks and the separation budget."""
+    through the quadrotor model and adds its checks and the separation budget.
+    ``inserts``: systems of your own on the diagram's wires (:func:`drake_mfc.diagram.build_diagram`)."""
     import time
 
     from ..diagram import build_diagram
@@ -246,7 +247,7 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     durations = piece_layout(arena, T, dt, fmt)
     x0 = initial_swarm_positions(arena, fleet, s)
     seed = s.seed if seed is None else int(seed)
-    sd = build_diagram(s, log_substeps=True)
+    sd = build_diagram(s, log_substeps=True, inserts=inserts)
     ro = sd.simulate(seed, initial_positions=x0)
     if ro.max_step_ratio is not None and ro.max_step_ratio > s.avoidance.stable_fraction:
         raise PlanError(

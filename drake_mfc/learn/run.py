@@ -224,6 +224,12 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
     else:
         trainer = Trainer(scenario, config)
     scorer = Scorer(scenario, eval_episodes) if eval_every else None
+    if scorer is not None and scorer.refs is None:
+        if stop_score is not None:
+            raise ConfigError("stop_at_score", stop_score, f"none for this task: the score needs an oracle "
+                              f"({scorer.missing})")
+        print(f"notice: no normalised score for {scenario.name or scenario.task} ({scorer.missing}); progress.csv "
+              "logs the evaluated return (eval_return) only", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     if not resume:                                   # a replaced run's TensorBoard events would mix with ours
         for old in out.glob("events.out.tfevents.*"):
@@ -231,7 +237,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
     with atomic_open(out / "config.yaml", "w") as f:
         yaml.safe_dump({"command": command, "scenario": scenario.to_dict(), "ppo": config.to_dict()}, f,
                        sort_keys=False)
-    header = {"mode": config.mode, "task": scenario.task, "space": space_header(scenario.space),
+    header = {"mode": config.mode, "task": scenario.task_obj.name, "space": space_header(scenario.space),
               "agents": scenario.agents, "scenario": scenario.name or scenario.task, "command": command,
               "seed": config.seed}
     title = f"{scenario.name or scenario.task}: PPO {config.mode}, N = {scenario.agents}, seed {config.seed}"

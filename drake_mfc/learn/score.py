@@ -78,12 +78,23 @@ class References:
         return (mean_return - self.zero) / gap
 
 
+def _task_source_hash(scn: Scenario) -> str:
+    """SHA-256 of the file that defines the scenario's task class (a task of the
+    user's own code changes without the package changing)."""
+    import inspect
+
+    try:
+        return hashlib.sha256(Path(inspect.getsourcefile(type(scn.task_obj))).read_bytes()).hexdigest()
+    except (TypeError, OSError):
+        return ""
+
+
 def _key(scn: Scenario, episodes: int) -> str:
     d = scn.to_dict()
     d.pop("name", None)
     d.pop("policy", None)
-    blob = json.dumps({"format": _FORMAT, "scenario": d, "episodes": episodes, "model": _model_source_hash()},
-                      sort_keys=True, default=str)
+    blob = json.dumps({"format": _FORMAT, "scenario": d, "episodes": episodes, "model": _model_source_hash(),
+                       "task_source": _task_source_hash(scn)}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:24]
 
 
@@ -95,7 +106,7 @@ def references(scenario: Scenario, episodes: int = EVAL_EPISODES, agents: int = 
     from ..io import atomic_open
 
     scn = eval_scenario(scenario, agents)
-    path = cache_dir() / f"{scn.task}-{_key(scn, episodes)}.json"
+    path = cache_dir() / f"{scn.task_obj.name}-{_key(scn, episodes)}.json"
     if cache and path.is_file():
         try:
             d = json.loads(path.read_text())
@@ -127,16 +138,24 @@ class Scorer:
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
             from ..errors import ConfigError
             raise ConfigError("eval_episodes", episodes, "an integer >= 1")
+        from ..errors import PolicyError
+
         self.scenario = eval_scenario(scenario, agents)
         self.episodes = episodes
-        self.refs = references(scenario, episodes, agents)
+        #: None when the task has no oracle to normalise by (then only J is measured)
+        self.refs: References | None = None
+        self.missing = ""
+        try:
+            self.refs = references(scenario, episodes, agents)
+        except PolicyError as e:
+            self.missing = str(e)
 
     def __call__(self, net, mode: str) -> tuple[float, float]:
         """(J, score) of a drake_mfc policy network acting with its mean."""
         from .policy import PolicyFile, network_header, space_header
 
         s = self.scenario
-        header = {"mode": mode, "task": s.task, "space": space_header(s.space), **network_header(net)}
+        header = {"mode": mode, "task": s.task_obj.name, "space": space_header(s.space), **network_header(net)}
         pf = PolicyFile(header, net, path="(the policy in training)")
         return self.controller_score(pf.controller)
 
@@ -147,4 +166,4 @@ class Scorer:
 
         r = evaluate(self.scenario, episodes=self.episodes, progress=False, controller=make)
         j = float(r.returns.mean())
-        return j, self.refs.score(j)
+        return j, self.refs.score(j) if self.refs is not None else math.nan

@@ -5,6 +5,12 @@ during an episode lives in a ``TaskState`` (a dict of tensors with a leading
 batch axis), so the environment, the Drake diagram and the controllers can hold
 and copy it. The engine never imports a task module by name: tasks register
 themselves with :func:`register`.
+
+A scenario's ``task`` is a registered name (the four of SPEC), a task of the
+user's own code as ``package.module:Class`` or ``path/to/file.py:Class`` (a
+:class:`Task` subclass; imported on first use, the current folder on the import
+path), or the name of an installed package's entry point in the group
+``drake_mfc.tasks`` (docs/extending.md).
 """
 from __future__ import annotations
 
@@ -20,6 +26,9 @@ from ..space import Space
 TaskState = dict[str, torch.Tensor]
 
 _REGISTRY: dict[str, type["Task"]] = {}
+#: tasks named by ``module:Class`` or an entry point, resolved once
+_LOADED: dict[str, type["Task"]] = {}
+ENTRY_POINT_GROUP = "drake_mfc.tasks"
 
 
 def register(cls: type["Task"]) -> type["Task"]:
@@ -31,11 +40,76 @@ def task_names() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def load_object(spec: str, what: str):
+    """The object ``module:attr`` (an importable module, or a ``.py`` file path)
+    names; ``what`` names the setting in errors."""
+    import importlib
+    import importlib.util
+    import os
+    import sys
+    from pathlib import Path
+
+    mod_name, _, attr = spec.rpartition(":")
+    if not mod_name or not attr:
+        raise ConfigError(what, spec, "module:Name or path/to/file.py:Name")
+    try:
+        if mod_name.endswith(".py"):
+            path = Path(mod_name).expanduser().resolve()
+            if not path.is_file():
+                raise ConfigError(what, spec, f"an existing Python file ({path} does not exist)")
+            key = f"drake_mfc_user_{abs(hash(str(path)))}"
+            module = sys.modules.get(key)
+            if module is None:
+                module_spec = importlib.util.spec_from_file_location(key, path)
+                module = importlib.util.module_from_spec(module_spec)
+                sys.modules[key] = module
+                try:
+                    module_spec.loader.exec_module(module)
+                except BaseException:
+                    del sys.modules[key]
+                    raise
+        else:
+            if os.getcwd() not in sys.path and "" not in sys.path:
+                sys.path.insert(0, os.getcwd())       # the console script does not put "." on the path
+            module = importlib.import_module(mod_name)
+    except ConfigError:
+        raise
+    except ImportError as e:
+        raise ConfigError(what, spec, f"an importable module ({type(e).__name__}: {e})") from None
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise ConfigError(what, spec, f"a name defined in {mod_name}") from None
+
+
+def task_class(name: str) -> type["Task"]:
+    """The task class a scenario's ``task`` names (module docstring)."""
+    if name in _REGISTRY:
+        return _REGISTRY[name]
+    if name in _LOADED:
+        return _LOADED[name]
+    allowed = ", ".join(task_names()) + ", module:Class or file.py:Class of your own code, or an entry point " \
+        f"of the group {ENTRY_POINT_GROUP}"
+    if not isinstance(name, str) or not name:
+        raise ConfigError("task", name, allowed)
+    if ":" in name:
+        cls = load_object(name, "task")
+    else:
+        from importlib.metadata import entry_points
+
+        eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]
+        if not eps:
+            raise ConfigError("task", name, allowed)
+        cls = eps[0].load()
+    if not (isinstance(cls, type) and issubclass(cls, Task) and dataclasses.is_dataclass(cls) and cls.name):
+        raise ConfigError("task", name, "a frozen dataclass subclass of drake_mfc.tasks.Task with a name")
+    _LOADED[name] = cls
+    return cls
+
+
 def make_task(name: str, params: dict[str, Any] | None = None) -> "Task":
     """Task ``name`` with ``params`` (unknown keys and bad values are a ConfigError)."""
-    if name not in _REGISTRY:
-        raise ConfigError("task", name, ", ".join(task_names()))
-    cls = _REGISTRY[name]
+    cls = task_class(name)
     params = dict(params or {})
     known = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(params) - known)
