@@ -79,7 +79,7 @@ mutate drake_mfc/sweep.py '    if "policy_safetensors_hex" in rec:' '    write_j
 mutate drake_mfc/controllers.py "return shape + nxt, nxt - now" "return shape + nxt, now - nxt" $Q -k lead_the_target
 mutate drake_mfc/evaluate.py "bad = ratios > av.stable_fraction" "bad = ratios > 2 * av.stable_fraction" $Q -k stability_threshold
 mutate drake_mfc/avoidance.py "scale = np.minimum(av.range, np.sqrt(dmin2_agent))" "scale = np.sqrt(dmin2_agent)" $Q -k stability_threshold
-mutate drake_mfc/cli.py '    _check_output(out, (".mcap",), "--out")
+mutate drake_mfc/cli/plan.py '    check_output(out, (".mcap",), "--out")
     png' '    png' $Q -k wrong_suffix
 mutate drake_mfc/gym_env.py "        if unknown:
             raise TypeError(f\"drake_mfc env:" "        if False:

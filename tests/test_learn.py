@@ -260,7 +260,7 @@ def test_presets():
     train default reproduces the shipped policies), MARL's what marl_args says."""
     import subprocess
 
-    from drake_mfc.cli import _PPO_OPTIONS
+    from drake_mfc.cli.train import PPO_OPTIONS as _PPO_OPTIONS
     from drake_mfc.learn.config import preset_settings
 
     assert preset_settings("paper", "aggregation") == {} and PPOConfig().lr == 5e-5       # Table I

@@ -74,3 +74,25 @@ def test_the_cycle_finder_finds_a_circle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     g = import_graph()
     assert "drake_mfc.resolve" in g["drake_mfc.evaluate"] and "drake_mfc.shipped" in g["drake_mfc.learn.policy"]
+
+
+def test_one_module_per_command():
+    """drake_mfc/cli/ holds one module per command, each with register(sub) and
+    run(args), all listed in COMMANDS (a file left out of it, or a command whose
+    module is gone, fails here); commands share code only through the private
+    _common/_flight modules, never by importing each other."""
+    import importlib
+
+    from drake_mfc.cli import COMMANDS, build_parser
+
+    files = sorted(f.stem for f in (PKG / "cli").glob("*.py") if not f.name.startswith("_"))
+    assert sorted(COMMANDS) == files
+    graph = import_graph()
+    for name in COMMANDS:
+        mod = importlib.import_module(f"drake_mfc.cli.{name}")
+        assert callable(mod.register) and callable(mod.run), name
+        assert not graph[f"drake_mfc.cli.{name}"] & {f"drake_mfc.cli.{c}" for c in COMMANDS}, name
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert list(sub.choices) == list(COMMANDS)
+    for name, p in sub.choices.items():
+        assert p.get_default("func") is importlib.import_module(f"drake_mfc.cli.{name}").run, name

@@ -51,7 +51,7 @@ def _model_source_hash() -> str:
     h = hashlib.sha256()
     files = sorted(_PACKAGE.glob("*.py")) + sorted((_PACKAGE / "tasks").glob("*.py"))
     for f in files:
-        if f.name in ("cli.py", "__main__.py"):
+        if f.name == "__main__.py":
             continue
         h.update(f.name.encode())
         h.update(f.read_bytes())

@@ -1,0 +1,171 @@
+"""What the commands share: argparse types, the run options, scenario
+resolution, output-folder checks and the printed metrics."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import yaml
+
+from ..errors import DrakeMfcError
+
+
+def int_at_least(low: int):
+    """argparse type: an integer >= low."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"{v} is not allowed; give an integer >= {low}")
+        return v
+    return parse
+
+
+positive_int, nonneg_int = int_at_least(1), int_at_least(0)
+
+
+positive_int, nonneg_int = int_at_least(1), int_at_least(0)
+
+
+def nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not v >= 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"{text} is not allowed; give a finite number >= 0")
+    return v
+
+
+def positive_float(text: str) -> float:
+    v = nonneg_float(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text} is not allowed; give a number > 0")
+    return v
+
+
+def unit_float(text: str) -> float:
+    v = nonneg_float(text)
+    if v > 1:
+        raise argparse.ArgumentTypeError(f"{text} is not allowed; give a number in [0, 1]")
+    return v
+
+
+def run_options(p: argparse.ArgumentParser, default_episodes: int = 100) -> None:
+    p.add_argument("scenario", metavar="SCENARIO", help="scenario YAML file, e.g. diagrams/formation.yaml")
+    p.add_argument("--policy", metavar="P",
+                   help="policy file (.safetensors), a shipped policy (policies/<task>) or a built-in "
+                        "controller (zero, random, rules, oracle); default: the scenario's policy")
+    p.add_argument("--agents", type=positive_int, metavar="N", help="swarm size (default: the scenario's)")
+    p.add_argument("--episodes", type=positive_int, default=default_episodes, metavar="K",
+                   help=f"number of episodes; episode k uses seed S+k (default: {default_episodes})")
+    p.add_argument("--seed", type=nonneg_int, metavar="S", help="seed of episode 0 (default: the scenario's)")
+    p.add_argument("--c-rep", type=nonneg_float, metavar="C",
+                   help="switch potential-field collision avoidance on with repulsion coefficient C")
+    p.add_argument("--no-avoidance", action="store_true", help="switch collision avoidance off")
+    p.add_argument("--max-speed", type=positive_float, metavar="V",
+                   help="avoidance speed limit: saturate each agent's velocity norm at V (swarm units per unit "
+                        "time) before every Euler substep (default: the scenario's avoidance.max_speed, null = none)")
+    p.add_argument("--open-loop", action="store_true",
+                   help="decentralised open-loop control with decision rules fixed by one large-swarm rollout")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def scenario_from_args(args):
+    from ..scenario import Scenario
+
+    if args.c_rep is not None and args.no_avoidance:
+        raise DrakeMfcError("--c-rep and --no-avoidance contradict each other; give one of them")
+    s = Scenario.load(args.scenario)
+    if args.policy is None and getattr(s, "policy_defaulted", False) and not getattr(args, "quiet", False):
+        print(f"notice: {args.scenario} has no 'policy:' key; using the default controller {s.policy!r} "
+              "(give --policy or add policy: to the file)", file=sys.stderr)
+    return s.with_options(agents=args.agents, seed=args.seed, policy=args.policy, c_rep=args.c_rep,
+                          open_loop=True if args.open_loop else None,
+                          avoidance=False if args.no_avoidance else None,
+                          max_speed=getattr(args, "max_speed", None))
+
+
+def check_out_dir(out: Path) -> None:
+    """Refuse an output folder that cannot be one, before any work starts."""
+    import os
+
+    if out.exists() and not out.is_dir():
+        raise DrakeMfcError(f"--out {out}: is a file; give a folder for the outputs")
+    probe = out
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise DrakeMfcError(f"--out {out}: {probe} is not a writable folder")
+
+
+def check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
+    """Refuse a bad output path before any work starts."""
+    if path.suffix not in suffixes:
+        raise DrakeMfcError(f"{option} {path}: give a file ending in {' or '.join(suffixes)}")
+    if path.is_dir():
+        raise DrakeMfcError(f"{option} {path}: is a folder; give a file name")
+    check_out_dir(path.parent)
+
+
+def write_run(out: Path, s, metrics: dict, rollout: dict, title: str) -> None:
+    """metrics.json, rollout.npz, snapshots.png and the resolved scenario.yaml (each atomically)."""
+    from ..io import atomic_open, write_figure, write_json, write_npz
+    from ..plots import snapshots
+
+    write_json(out / "metrics.json", metrics)
+    write_npz(out / "rollout.npz", rollout)
+    with atomic_open(out / "scenario.yaml", "w") as f:
+        yaml.safe_dump(s.to_dict(), f, sort_keys=False)
+    fig = snapshots(rollout, s.space, title)
+    write_figure(out / "snapshots.png", fig)
+    import matplotlib.pyplot as plt
+    plt.close(fig)
+
+
+def print_metrics(s, m: dict) -> None:
+    r, md = m["return"], m["min_distance"]
+    av = ("avoidance off" if s.c_rep is None else f"c_rep = {s.c_rep:g}" + (
+        f", max_speed = {s.avoidance.max_speed:g}" if s.avoidance.max_speed is not None else ""))
+    print(f"{s.name or s.task}: policy {s.policy}, N = {s.agents}, {m['episodes']} episode(s), "
+          f"{'open' if s.open_loop else 'closed'} loop, {av}")
+    if m["episodes"] == 1:
+        print(f"return {r['mean']:.4f} (one episode: no confidence interval)")
+    else:
+        print(f"return {r['mean']:.4f} +- {r['ci95']:.4f} (95% CI), std {r['std']:.4f}")
+    if md["min"] is None or md["min"] == float("inf"):
+        print("min inter-agent distance: none (one agent)")
+    else:
+        print(f"min inter-agent distance: mean {md['mean']:.4f}, min {md['min']:.4f}")
+    a = m.get("avoidance", {})
+    if a.get("enabled") and a.get("max_step_ratio") is not None:
+        print(f"avoidance {'stable' if a['stable'] else 'UNSTABLE'}: largest substep {a['max_step']:.4g}, "
+              f"step ratio {a['max_step_ratio']:.3g} (safe <= {a['stable_fraction']:g})")
+    warn_unstable(m)
+
+
+def warn_unstable(m: dict) -> None:
+    from ..evaluate import stability_warning
+
+    w = stability_warning(m["avoidance"])
+    if w:
+        print(w, file=sys.stderr)
+
+
+def backend_options(p: argparse.ArgumentParser) -> None:
+    """The sweep engine's options, shared by ``sweep`` and ``reproduce``."""
+    p.add_argument("--backend", choices=("local", "ray"), default="local",
+                   help="local: processes on this machine (default); ray: Ray tasks (a local Ray on 127.0.0.1, "
+                        "or an existing cluster with --address)")
+    p.add_argument("--address", metavar="ADDR", help="an existing Ray cluster, e.g. 10.0.0.5:6379 or ray://host:10001")
+    p.add_argument("--workers", type=positive_int, metavar="K", help="parallel cells (default: the cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+DEFAULT_FLIGHT_SCENARIO = "diagrams/moving_gaussian_flight.yaml"
+DEFAULT_ARENA = "flight/arena.yaml"
+DEFAULT_FLEET = "flight/crazyflies.yaml"

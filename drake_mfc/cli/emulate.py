@@ -1,0 +1,87 @@
+"""``drake-mfc emulate``: emulated Crazyflies on loopback UDP."""
+from __future__ import annotations
+
+from ..errors import DrakeMfcError
+from ._common import DEFAULT_FLEET, int_at_least, nonneg_float, nonneg_int, positive_float, positive_int, unit_float
+from ._flight import EMULATED_RADIO_RATE, print_emulated
+
+
+def register(sub) -> None:
+    em = sub.add_parser("emulate", help="emulated Crazyflies on loopback UDP (for dry runs and tests)",
+                        description="Serve emulated Crazyflies on 127.0.0.1 UDP ports that behave like the "
+                                    "firmware (tables of contents of real size, typed parameters, logging, "
+                                    "supervisor arming, Kalman estimator, battery, high-level commander with "
+                                    "replies, flying the uploaded trajectory in real time). Each records what it "
+                                    "received; fault options apply to --faulty drones (default: all).")
+    src = em.add_mutually_exclusive_group()
+    src.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE",
+                     help=f"emulate the robots of this crazyflies.yaml, standing on their initial_position "
+                          f"(default: {DEFAULT_FLEET})")
+    src.add_argument("--drones", type=positive_int, metavar="K", help="emulate K drones cf01.. instead")
+    em.add_argument("--base-port", type=int_at_least(1024), default=19850, metavar="P",
+                    help="with --drones: the first UDP port (default: 19850)")
+    em.add_argument("--rate", type=nonneg_float, default=EMULATED_RADIO_RATE, metavar="R",
+                    help=f"round trips per second the fleet shares, as one Crazyradio (default: "
+                         f"{EMULATED_RADIO_RATE:g}; 0: no limit)")
+    em.add_argument("--loss", type=unit_float, default=0.0, metavar="P", help="drop received packets with probability P")
+    em.add_argument("--delay", type=nonneg_float, default=0.0, metavar="S", help="delay every reply by S seconds")
+    em.add_argument("--silent-after", type=nonneg_int, metavar="N", help="stop answering after N packets")
+    em.add_argument("--memory-size", type=positive_int, default=4096, metavar="B",
+                    help="trajectory memory in bytes (default: 4096)")
+    em.add_argument("--corrupt-readback", action="store_true", help="flip a bit in memory read-backs")
+    em.add_argument("--battery", type=positive_float, default=4.15, metavar="V", help="battery voltage (default: 4.15)")
+    em.add_argument("--refuse-arming", action="store_true", help="refuse the supervisor's arming request")
+    em.add_argument("--wrong-spot", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
+                    help="stand this far (m) from the fleet file's initial_position")
+    em.add_argument("--link-lost-after", type=nonneg_float, metavar="S",
+                    help="go silent S seconds after the trajectory starts")
+    em.add_argument("--drift-after", type=nonneg_float, metavar="S",
+                    help="drift off the plan (0.5 m/s) S seconds after the trajectory starts")
+    em.add_argument("--faulty", nargs="+", metavar="NAME", help="drones the faults apply to (default: all)")
+    em.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    em.add_argument("--record", metavar="FILE.json", help="write what every drone received")
+    em.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import time as _time
+
+    from ..flight.config import Fleet
+    from ..flight.emulator import EmulatedFleet, Faults
+    from ..io import write_json
+
+    if args.drones is not None:
+        robots = [(f"cf{i + 1:02d}", f"udp://127.0.0.1:{args.base_port + i}") for i in range(args.drones)]
+        fleet = None
+    else:
+        fleet = Fleet.load(args.fleet)
+        robots = [(r.name, r.uri) for r in fleet.robots]
+    names = [n for n, _ in robots]
+    faulty = args.faulty or names
+    unknown = sorted(set(faulty) - set(names))
+    if unknown:
+        raise DrakeMfcError(f"--faulty {unknown[0]}: not an emulated drone ({', '.join(names)})")
+    f = Faults(loss=args.loss, delay=args.delay, silent_after=args.silent_after, memory_size=args.memory_size,
+               corrupt_readback=args.corrupt_readback, battery=args.battery, refuse_arming=args.refuse_arming,
+               standing_offset=tuple(args.wrong_spot) if args.wrong_spot else (0.0, 0.0, 0.0),
+               link_lost_after=args.link_lost_after, drift_after=args.drift_after)
+    faults = {n: f for n in faulty} if f != Faults() else {}
+    rate = None if args.rate == 0 else args.rate
+    emu = EmulatedFleet.for_fleet(fleet, faults, rate=rate) if fleet is not None else \
+        EmulatedFleet(robots, faults, rate=rate)
+    with emu:
+        print(f"emulating {len(robots)} Crazyflies: " + ", ".join(f"{n} {u}" for n, u in robots))
+        print("Ctrl-C to stop" + (f" (or after {args.duration:g} s)" if args.duration else ""), flush=True)
+        t_end = _time.monotonic() + args.duration if args.duration else None
+        try:
+            while t_end is None or _time.monotonic() < t_end:
+                _time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        print_emulated(emu)
+        if args.record:
+            write_json(args.record, {n: {**d.summary(), "log": [{"t": e.t, "kind": e.kind, **e.data}
+                                                                 for e in d.events]}
+                                     for n, d in emu.drones.items()})
+            print(f"wrote {args.record}")
+    return 0

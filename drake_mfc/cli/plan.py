@@ -1,0 +1,78 @@
+"""``drake-mfc plan``: a checked Crazyflie flight plan (MCAP) from the Drake diagram."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ._common import (DEFAULT_ARENA, DEFAULT_FLEET, DEFAULT_FLIGHT_SCENARIO, check_output, nonneg_float, nonneg_int,
+                      positive_int)
+from ._flight import print_plan_report
+
+
+def register(sub) -> None:
+    pl = sub.add_parser("plan", help="make a checked Crazyflie flight plan (MCAP) from the Drake diagram",
+                        description="Simulate the scenario's Drake diagram open loop with collision avoidance "
+                                    "(one agent per enabled drone of the fleet, starting where the drones stand, "
+                                    "the arena's speed limit), ramp the swarm's clock in and out of hover, fit each drone "
+                                    "pieces (C2 joints; Poly4D when 31 hold them, else the firmware's compressed "
+                                    "format), check them at the arena's check rate (fit error, speed, acceleration, "
+                                    "jerk, bounds, ellipsoid separation), fly them through RotorPy's Crazyflie with "
+                                    "an SE(3) controller (tracking error, motors, tilt, flown separation), print the "
+                                    "separation budget and, only if every check passes, write PLAN.mcap and "
+                                    "PLAN.png. A failing plan is refused with a report and no file.")
+    pl.add_argument("scenario", metavar="SCENARIO", nargs="?", default=DEFAULT_FLIGHT_SCENARIO,
+                    help=f"scenario YAML (default: {DEFAULT_FLIGHT_SCENARIO}, the moving Gaussian with its shipped policy)")
+    pl.add_argument("--arena", default=DEFAULT_ARENA, metavar="FILE", help=f"arena file (default: {DEFAULT_ARENA})")
+    pl.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE",
+                    help=f"Crazyswarm2 crazyflies.yaml (default: {DEFAULT_FLEET})")
+    pl.add_argument("--out", metavar="PLAN.mcap", help="plan file (default: flight/plans/<scenario>.mcap); "
+                                                        "PLAN.png is written beside it")
+    pl.add_argument("--epochs", type=positive_int, metavar="T", help="decision epochs to plan (default: the "
+                                                                      "scenario's steps)")
+    pl.add_argument("--seed", type=nonneg_int, metavar="S", help="episode seed (default: the scenario's)")
+    pl.add_argument("--policy", metavar="P", help="policy file or shipped policy (default: the scenario's)")
+    pl.add_argument("--c-rep", type=nonneg_float, metavar="C", help="repulsion coefficient (default: the scenario's)")
+    pl.add_argument("--no-check", action="store_true",
+                    help="skip the closed-loop check through the quadrotor model (the plan says so; the "
+                         "separation budget then assumes the arena's largest tracking error)")
+    pl.add_argument("--quiet", action="store_true", help="no progress messages")
+    pl.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import time
+
+    from ..flight.config import Arena, Fleet
+    from ..flight.plan import make_plan, plan_scenario
+    from ..flight.planfile import write_plan
+    from ..io import write_figure
+    from ..plots import plan_figure
+    from ..scenario import Scenario
+
+    arena, fleet = Arena.load(args.arena), Fleet.load(args.fleet)
+    s = Scenario.load(args.scenario).with_options(seed=args.seed, policy=args.policy, c_rep=args.c_rep)
+    out = Path(args.out or Path("flight/plans") / f"{s.name or s.task}.mcap")
+    check_output(out, (".mcap",), "--out")
+    png = out.with_suffix(".png")
+    t0 = time.perf_counter()
+    if not args.quiet:
+        c_rep = plan_scenario(s, arena, fleet).avoidance.c_rep
+        print(f"planning {s.name or s.task}: {len(fleet)} drones ({', '.join(fleet.names)}), policy {s.policy}, "
+              f"open loop, c_rep = {c_rep:g}{' (the arena c_rep_min)' if c_rep != s.avoidance.c_rep else ''}, "
+              f"speed limit {arena.speed_margin:g} x v_max"
+              + ("" if args.no_check or not arena.closed_loop_enabled else "; then the closed-loop check"),
+              file=sys.stderr)
+    plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=False if args.no_check else None)
+    write_plan(plan, out)
+    import matplotlib.pyplot as plt
+    fig = plan_figure(plan)
+    write_figure(png, fig)
+    plt.close(fig)
+    m = plan.margins
+    print(f"plan {out}: {len(plan.names)} drones, {plan.epochs} epochs = {plan.duration:.1f} s "
+          f"(ramps of {arena.ramp_duration:g} s in and out), {m['pieces_per_drone']} pieces per drone in the "
+          f"{plan.trajectory_format} format ({plan.format_reason}; {max(len(i) for i in plan.images)} of 4096 bytes); "
+          f"return {plan.episode_return:.3f} (swarm units); {time.perf_counter() - t0:.1f} s")
+    print_plan_report(plan.checks, plan.closed, plan.budget, arena, args.no_check or not arena.closed_loop_enabled)
+    print(f"wrote {out} and {png}")
+    return 0

@@ -1,0 +1,187 @@
+"""``drake-mfc upload``: a lab flight in steps (set-up, upload, pre-flight, arm, fly, land)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..errors import DrakeMfcError
+from ._common import DEFAULT_FLEET, nonneg_int, positive_float
+from ._flight import EMULATED_RADIO_RATE, plan_context, print_emulated
+
+
+def _emulated_fleet(fleet, faults=None, rate=EMULATED_RADIO_RATE):
+    from ..flight.emulator import EmulatedFleet
+
+    return EmulatedFleet.for_fleet(fleet, faults, rate=rate)
+
+
+def _mocap_for(fleet, names, args, emulated: bool):
+    """The motion-capture forwarder for the robots whose type enables it (None if none)."""
+    from ..flight.config import MocapSystem
+    from ..flight.setup import MocapForwarder
+
+    tracked = [n for n in names if fleet.uses_mocap(n)]
+    if not tracked:
+        return None
+    system = MocapSystem.parse(args.mocap) if args.mocap else fleet.motion_capture
+    if system is None and emulated:
+        bodies = ";".join(f"{n}({x},{y},{z},1,0,0,0)" for n in tracked
+                          for x, y, z in [fleet.robot(n).initial_position])
+        system = MocapSystem("mock", (("rigid_bodies", bodies), ("frequency", "50")))
+    if system is None:
+        raise DrakeMfcError(f"robots {', '.join(tracked)} are positioned by motion capture (robot_types "
+                            "motion_capture.enabled) but no system is given: add --mocap TYPE@HOST or a "
+                            "top-level motion_capture: {type, hostname} to the fleet file")
+    fwd = MocapForwarder(system, tracked)
+    try:
+        fwd.check()
+    except BaseException:
+        fwd.close()
+        raise
+    print(f"motion capture {system.describe()}: tracking {', '.join(tracked)}; forwarding extpose")
+    return fwd
+
+
+def register(sub) -> None:
+    up = sub.add_parser("upload", help="set up the fleet, upload a plan (all or nothing), optionally fly it",
+                        description="Read PLAN.mcap (CRC-checked) and check it was made for the fleet (the same "
+                                    "robots, each starting above its initial_position). Then, for every drone in "
+                                    "parallel: connect (bounded; cflib's TOC cache in --toc-cache), check and set "
+                                    "the fleet file's firmware_params (all, robot type, robot), write the Poly4D "
+                                    "pieces, read them back byte for byte and define the trajectory. --start "
+                                    "adds the pre-flight checks (motion capture forwarded where the robot type "
+                                    "enables it, estimator reset and settled, each drone on its spot, battery, "
+                                    "supervisor), then arms, takes off together, starts every trajectory at once "
+                                    "(one broadcast on a shared radio), watches every drone and lands everyone on "
+                                    "any fault or Ctrl-C, and writes the flown log beside the plan. If any drone "
+                                    "fails, no drone takes off, the exit code is 1 and the report names every "
+                                    "failed drone and why.")
+    up.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
+    up.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE",
+                    help=f"Crazyswarm2 crazyflies.yaml with the drones' URIs (default: {DEFAULT_FLEET})")
+    up.add_argument("--arena", metavar="FILE",
+                    help="arena file with the pre-flight and flight tolerances (default: the one the plan was made "
+                         "with, stored in it)")
+    up.add_argument("--start", action="store_true",
+                    help="after a verified upload: pre-flight checks, arm, take off, fly, land, flown log")
+    up.add_argument("--emulate", action="store_true",
+                    help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
+    up.add_argument("--mocap", metavar="TYPE[@HOST]",
+                    help="motion-capture system for robots whose type enables motion_capture (vicon, optitrack, "
+                         "qualisys, vrpn, ...; default: the fleet file's top-level motion_capture)")
+    up.add_argument("--connect-timeout", type=positive_float, metavar="S",
+                    help="seconds to wait for each connection (default: 10 + 8 per drone sharing a radio, "
+                         "e.g. 90 s for 10 drones on one Crazyradio)")
+    up.add_argument("--toc-cache", metavar="DIR",
+                    help="folder of cflib's table-of-contents cache (default: $DRAKE_MFC_TOC_CACHE or "
+                         "~/.cache/drake-mfc/toc)")
+    up.add_argument("--timeout", type=positive_float, default=20.0, metavar="S",
+                    help="seconds to wait for each step (parameter, write, read-back) (default: 20)")
+    up.add_argument("--retries", type=nonneg_int, default=2, metavar="R",
+                    help="extra attempts per drone after a timeout, lost link or read-back mismatch (default: 2)")
+    up.add_argument("--flown", metavar="FILE.mcap",
+                    help="where to write the flown log (default: PLAN.flown.mcap beside the plan, + .png)")
+    up.add_argument("--sequential", action="store_true", help="one drone after another (default: in parallel)")
+    up.add_argument("--quiet", action="store_true", help="no progress bar")
+    up.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import contextlib
+
+    from ..errors import UploadError
+    from ..flight.link import default_connect_timeout, toc_cache_dir
+    from ..flight.planfile import read_plan
+    from ..flight.preflight import plan_matches_fleet
+
+    plan = read_plan(args.plan)
+    arena, fleet = plan_context(plan, args)          # --fleet defaults to flight/crazyflies.yaml here
+    toc = toc_cache_dir(args.toc_cache)
+    # checked here too (upload checks it again), so that nothing starts, motion capture included
+    problems = plan_matches_fleet(plan, fleet, arena.preflight_position_tolerance, arena.takeoff_height)
+    if problems:
+        raise UploadError(f"{args.plan} was not made for {args.fleet}; nothing was sent", problems)
+    timeout = args.connect_timeout or default_connect_timeout([fleet.robot(n).uri for n in plan.names])
+    emu_ctx = _emulated_fleet(fleet) if args.emulate else contextlib.nullcontext(None)
+    with emu_ctx as emu:
+        if emu is not None:
+            print(f"emulating {len(emu.drones)} Crazyflies on 127.0.0.1 (a dry run: nothing leaves this machine; "
+                  f"one emulated radio at {EMULATED_RADIO_RATE:g} round trips/s)")
+        mocap = _mocap_for(fleet, plan.names, args, emu is not None) if args.start else None
+        try:
+            return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu)
+        finally:
+            if mocap is not None:
+                mocap.close()
+
+
+def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu) -> int:
+    import time as _time
+
+    from ..errors import UploadError
+    from ..flight.fly import fly, tracking_error
+    from ..flight.upload import upload
+
+    print(f"connecting to {len(plan.names)} drones (connect timeout {timeout:g} s, TOC cache {toc})")
+    t0 = _time.monotonic()
+    report, links = upload(plan, fleet, arena=arena, preflight=args.start, connect_timeout=timeout,
+                           op_timeout=args.timeout, retries=args.retries, parallel=not args.sequential,
+                           progress=not args.quiet, keep_links=args.start, toc_cache=toc, mocap=mocap)
+    for r in report.results.values():
+        print("  " + r.describe())
+    if not report.ok:
+        what = "connecting and checking the fleet file" if report.stage == "connect" else \
+            ("set-up and pre-flight checks" if args.start else "set-up and upload")
+        print(f"drake-mfc: {what} failed for {len(report.failures)} of {len(report.results)} drone(s): "
+              + "; ".join(f"{n}: {w}" for n, w in report.failures.items())
+              + "; no drone was told to take off", file=sys.stderr)
+        if emu is not None:
+            print_emulated(emu)
+        return 1
+    print(f"uploaded {len(report.results)} drones in {report.seconds:.2f} s "
+          f"({'parallel' if not args.sequential else 'sequential'}); every plan verified on board"
+          + ("; every pre-flight check passed" if args.start else ""))
+    if not args.start:
+        if emu is not None:
+            print_emulated(emu)
+        return 0
+    print(f"taking off {_time.monotonic() - t0:.1f} s after the upload began")
+    rc, flight = 0, None
+    try:
+        flight = fly(plan, links, fleet, arena)
+    except UploadError as e:
+        flight = getattr(e, "flight", None)
+        print(f"drake-mfc: {e}", file=sys.stderr)
+        rc = 1
+    if flight is not None and any(len(v) for v in flight.samples.values()):
+        _write_flown(args, plan, flight, tracking_error(plan, flight))
+    if rc == 0:
+        print("flight done: every drone landed and stopped; no fault")
+    if emu is not None:
+        print_emulated(emu)
+    return rc
+
+
+def _write_flown(args, plan, flight, errors) -> None:
+    import json
+
+    import matplotlib.pyplot as plt
+
+    from ..flight.planfile import write_flown
+    from ..io import write_figure
+    from ..plots import flown_figure
+
+    out = Path(args.flown) if args.flown else Path(args.plan).with_suffix(".flown.mcap")
+    meta = {"start_method": flight.start_method, "start_spread_s": repr(flight.start_spread),
+            "takeoff_spread_s": repr(flight.takeoff_spread), "faults": json.dumps(flight.faults),
+            "tracking_error_max_m": json.dumps({n: float(e[:, 1].max()) if len(e) else None
+                                                for n, e in errors.items()}),
+            "vbat_min_v": json.dumps({n: float(s[:, 4].min()) if len(s) else None
+                                      for n, s in flight.samples.items()})}
+    write_flown(plan.metadata, plan.names, flight.samples, out, meta)
+    fig = flown_figure(plan, flight, errors)
+    write_figure(out.with_suffix(".png"), fig)
+    plt.close(fig)
+    worst = {n: f"{e[:, 1].max():.3f}" for n, e in errors.items() if len(e)}
+    print(f"wrote the flown log {out} and {out.with_suffix('.png')}; largest tracking error (m): "
+          + ", ".join(f"{n} {v}" for n, v in worst.items()))
