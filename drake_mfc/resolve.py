@@ -49,10 +49,17 @@ def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
         print(f"notice: MARL policy {policy} was trained with N = {trained_n} agents; it runs here with "
               f"N = {env.agents} (one per-agent network, so it applies, but it learned another swarm)",
               file=sys.stderr)
+    changed = pol.task_params_differ(env)
+    if changed and not _NOTICED.get((str(p), tuple(changed))):
+        _NOTICED[(str(p), tuple(changed))] = True
+        import sys
+        print(f"notice: policy {policy} was trained with other task parameters than "
+              f"{env.scenario.name or env.scenario.task} has ({'; '.join(changed)}); it runs, but on a task "
+              "it did not learn (train one on this scenario for a fair result)", file=sys.stderr)
     return LearnedPolicy(env, pol)
 
 
-_NOTICED: dict[str, bool] = {}
+_NOTICED: dict = {}
 
 
 def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:

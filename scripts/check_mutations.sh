@@ -85,4 +85,6 @@ mutate drake_mfc/gym_env.py "        if unknown:
             raise TypeError(f\"drake_mfc env:" "        if False:
             raise TypeError(f\"drake_mfc env:" $U -k keyword_typo
 mutate drake_mfc/learn/run.py 'return [] if found == ["config.yaml"] else found' 'return found' $U -k interrupted
+mutate drake_mfc/learn/policy.py "if k not in skip and json.dumps" "if json.dumps" $U -k changed_task_parameters
+mutate drake_mfc/learn/run.py ', "task_params": scenario.to_dict()["task_params"]}' '}' $U -k changed_task_parameters
 exit $survived

@@ -91,3 +91,36 @@ def test_help_of_every_command_imports_no_heavy_library():
         r = subprocess.run([sys.executable, "-c", probe, *args], cwd=ROOT, capture_output=True, text=True, timeout=60)
         line = [ln for ln in r.stdout.splitlines() if ln.startswith("HEAVY=")]
         assert line == ["HEAVY="], (args, line, r.stderr[-500:])
+
+
+def test_a_policy_on_changed_task_parameters_gets_a_notice(tmp_path, capsys):
+    """A shipped policy (compared with the config.yaml beside it) or a new one
+    (its header's task_params) on a scenario whose task differs says so once;
+    equal parameters, or only the measured reward's target samples, say nothing."""
+    from drake_mfc import resolve
+    from drake_mfc.env import SwarmEnv
+    from drake_mfc.learn import PPOConfig, load_policy, train
+    from drake_mfc.scenario import Scenario
+
+    base = Scenario.load(ROOT / "diagrams" / "moving_gaussian.yaml").replace(agents=20)
+    resolve._NOTICED.clear()
+
+    def notice(s, policy="policies/moving_gaussian"):
+        resolve.resolve_controller(policy, SwarmEnv(s))
+        return capsys.readouterr().err
+
+    assert notice(base) == ""
+    changed = base.replace(task_params={**base.to_dict()["task_params"], "period": 30.0})
+    err = notice(changed)
+    assert "trained with other task parameters" in err and "period: 50.0 -> 30.0" in err
+    assert notice(changed) == ""                                             # once per policy and change
+    assert notice(base.replace(task_params={**base.to_dict()["task_params"], "target_samples": 50})) == ""
+
+    s = Scenario(task="aggregation", agents=10, steps=5, name="aggregation")
+    cfg = PPOConfig(steps=200, train_batch=200, num_envs=4, minibatch=50, sgd_iters=1, hidden=(8,))
+    train(s, cfg, tmp_path / "run", progress=False, eval_every=0)
+    lone = tmp_path / "lone.safetensors"                                     # no config.yaml beside it
+    lone.write_bytes((tmp_path / "run" / "policy.safetensors").read_bytes())
+    assert load_policy(lone).header["task_params"] == {"move_cost": 0.3}
+    assert notice(s, str(lone)) == ""
+    assert "move_cost: 0.3 -> 1.0" in notice(s.replace(task_params={"move_cost": 1.0}), str(lone))

@@ -7,7 +7,13 @@ and one metadata entry ``drake_mfc``, a JSON document::
      "task": ..., "obs_dim": ..., "act_dim": ..., "hidden": [256, 256],
      "activation": "tanh", "obs_scale": 1.0, "space": {...}, "agents": ...,
      "steps": ..., "scenario": ..., "command": ...,
-     "network": "mlp" | "binwise", "slots": [slots_at, count]}
+     "network": "mlp" | "binwise", "slots": [slots_at, count],
+     "task_params": {...}}
+
+``task_params`` (absent in older files) are the task parameters of the
+training scenario; a scenario with other values gets a notice, not a refusal
+(:meth:`PolicyFile.task_params_differ`; older files are compared with the
+``config.yaml`` beside them, where there is one).
 
 ``network`` (absent: ``mlp``) names the policy network: ``mlp`` is RLlib's
 fully connected model (tensors ``net.<i>.*`` of the layers obs_dim -> hidden
@@ -98,6 +104,40 @@ class PolicyFile:
     def controller(self, env: SwarmEnv) -> "LearnedPolicy":
         """This policy as a controller of ``env`` (checked to fit it)."""
         return LearnedPolicy(env, self)
+
+    def trained_task_params(self) -> dict[str, Any] | None:
+        """The task parameters the policy was trained with: the header's, else
+        those of the run's ``config.yaml`` beside the file (shipped policies and
+        run folders have one), else None (not known)."""
+        if isinstance(self.header.get("task_params"), dict):
+            return self.header["task_params"]
+        cfg = Path(self.path).parent / "config.yaml" if self.path else None
+        if cfg is None or not cfg.is_file():
+            return None
+        import yaml
+
+        try:
+            saved = (yaml.safe_load(cfg.read_text()) or {}).get("scenario") or {}
+        except (yaml.YAMLError, OSError, AttributeError):
+            return None
+        if saved.get("task") not in (self.header.get("task"), None) and ":" not in str(saved.get("task")):
+            return None
+        tp = saved.get("task_params")
+        return tp if isinstance(tp, dict) else None
+
+    def task_params_differ(self, env: SwarmEnv) -> list[str]:
+        """``key: trained -> here`` for every task parameter of ``env``'s scenario
+        that differs from the training scenario's (the task's measurement
+        parameters, such as formation's target samples, left out); [] if equal
+        or not known."""
+        trained = self.trained_task_params()
+        if trained is None:
+            return []
+        here = env.scenario.to_dict().get("task_params") or {}
+        skip = set(getattr(env.task, "measurement_params", ()))
+        return [f"{k}: {trained.get(k, '(default)')!r} -> {here.get(k, '(default)')!r}"
+                for k in sorted(set(trained) | set(here))
+                if k not in skip and json.dumps(trained.get(k)) != json.dumps(here.get(k))]
 
     def check_fits(self, env: SwarmEnv) -> None:
         """Refuse a policy made for another task, observation or action size."""

@@ -239,7 +239,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                        sort_keys=False)
     header = {"mode": config.mode, "task": scenario.task_obj.name, "space": space_header(scenario.space),
               "agents": scenario.agents, "scenario": scenario.name or scenario.task, "command": command,
-              "seed": config.seed}
+              "seed": config.seed, "task_params": scenario.to_dict()["task_params"]}
     title = f"{scenario.name or scenario.task}: PPO {config.mode}, N = {scenario.agents}, seed {config.seed}"
     bar = tqdm(total=config.steps, initial=min(trainer.steps, config.steps), unit="step", unit_scale=True,
                desc=f"train {scenario.name or scenario.task}", disable=None if progress else True,

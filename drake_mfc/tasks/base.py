@@ -139,6 +139,9 @@ class Task:
     deterministic_limit: ClassVar[bool] = True
     #: key of the per-epoch record in rollout.npz
     record_key: ClassVar[str | None] = None
+    #: task parameters that set how the reward is measured, not the task (a policy
+    #: trained with other values of these is not warned about)
+    measurement_params: ClassVar[tuple[str, ...]] = ()
 
     def extra_dim(self, space: Space) -> int:
         """Size of the observation extras appended to the histogram."""

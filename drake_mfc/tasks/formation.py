@@ -50,6 +50,7 @@ class Formation(Task):
     name = "formation"
     default_steps = 100
     record_key = "target_samples"
+    measurement_params = ("target_samples",)
 
     target_samples: int = 300
     means: tuple = ((1.0, 0.0), (-1.0, 0.0))

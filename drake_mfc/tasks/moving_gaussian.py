@@ -23,6 +23,7 @@ class MovingGaussian(Task):
     name = "moving_gaussian"
     default_steps = 100
     record_key = "target_samples"
+    measurement_params = ("target_samples",)
 
     radius: float = 1.0
     variance: float = 0.05
