@@ -148,6 +148,8 @@ def main():
                    help="per task: stop stable-baselines3 at this many times drake_mfc's wall-clock to the goal "
                         "(default: 10 for aggregation, 5 otherwise, the issue's claims)")
     p.add_argument("--no-sb3", action="store_true", help="only drake_mfc's rows")
+    p.add_argument("--presets", nargs="+", choices=("scratch", "shipped"), default=["scratch", "shipped"],
+                   help="drake_mfc's runs (default: both; stable-baselines3 needs scratch, its reference)")
     p.add_argument("--sb3-tasks", nargs="+", default=None,
                    help="run stable-baselines3 only on these tasks (default: all of --tasks)")
     p.add_argument("--out", default=None, help="also write the table here (Markdown)")
@@ -164,10 +166,10 @@ def main():
         scn = Scenario.load(ROOT / f"diagrams/{name}.yaml").replace(name=name)
         goal = goal_of(scn)
         scorer = Scorer(scn)
-        scratch = ours(scn, "scratch", a.max_steps, a.eval_every, goal, log)
-        shipped = ours(scn, "shipped", a.max_steps, a.eval_every, goal, log)
+        scratch = ours(scn, "scratch", a.max_steps, a.eval_every, goal, log) if "scratch" in a.presets else None
+        shipped = ours(scn, "shipped", a.max_steps, a.eval_every, goal, log) if "shipped" in a.presets else None
         base_cell, ratio = "not run", ""
-        if not a.no_sb3 and (a.sb3_tasks is None or name in a.sb3_tasks):
+        if scratch is not None and not a.no_sb3 and (a.sb3_tasks is None or name in a.sb3_tasks):
             try:
                 import stable_baselines3  # noqa: F401
             except ImportError:
@@ -183,8 +185,9 @@ def main():
             if scratch["wall"] is not None:
                 ratio = (f"{base['wall'] / scratch['wall']:.1f}x" if base["wall"] is not None else
                          f"> {base['ran_wall'] / scratch['wall']:.1f}x (stopped at {factor:g}x)")
-        clone = f" (cloning {shipped['clone_s']:.0f} s)" if shipped["clone_s"] else ""
-        row = (f"| {name} | {goal} | {_cell(scratch)} | {_cell(shipped)}{clone} | {base_cell} | {ratio} |")
+        clone = f" (cloning {shipped['clone_s']:.0f} s)" if shipped and shipped["clone_s"] else ""
+        row = (f"| {name} | {goal} | {_cell(scratch) if scratch else 'not run'} | "
+               f"{_cell(shipped) if shipped else 'not run'}{clone} | {base_cell} | {ratio} |")
         lines.append(row)
         print(row, flush=True)
     if a.out:

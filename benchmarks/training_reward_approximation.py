@@ -1,4 +1,4 @@
-"""The training-only reward against the exact one (README "Training formation fast").
+"""The training-only reward against the exact one (docs/training.md, "Training formation fast").
 
     python benchmarks/training_reward_approximation.py [--swarms 8] [--states 10] [--samples 50]
 

@@ -37,7 +37,7 @@
     at bin resolution: the jitter spreads the agents that arrive over the
     task's bin instead of leaving them on its edge (variance 1e-6: 0.24, 0.01:
     0.41). With slots only the task's own bin jitters, with variance 0.007,
-    the others stay at the floor 1e-6 (``benchmarks/rules_grid.py``, 150
+    the others stay at the floor 1e-6 (``benchmarks/investigations/rules_grid.py``, 150
     episodes, seeds 1000..: own-bin variance 1e-6: 0.701, 0.005: 0.713, 0.007:
     0.722, 0.01: 0.717, 0.015: 0.708; 0.01 on every bin: 0.67 on 50): arrivals pile on the edge they
     enter by, which is where the agents lose most (their mean distance to
@@ -269,7 +269,7 @@ class Rules(Controller):
 
     def __init__(self, env, **params):
         """``params``: keyword constants of the task's rule (e.g. ``own_gain``,
-        ``own_variance`` for task allocation; what benchmarks/rules_grid.py varies)."""
+        ``own_variance`` for task allocation; what benchmarks/investigations/rules_grid.py varies)."""
         super().__init__(env)
         if env.space.dim != 2:
             raise PolicyError("the rules controllers are written for 2-D spaces")

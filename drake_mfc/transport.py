@@ -7,7 +7,7 @@ the GIL, so a batch is spread over a small thread pool.
 ``w1_single`` calls POT's C++ network simplex (``emd_c``, the solver behind
 ``ot.emd2``) directly with the same inputs ``ot.emd2`` would pass it, which
 gives the same value bit for bit without ``ot.emd2``'s backend dispatch
-(5-50% depending on size, 11% for 300 x 50; ``benchmarks/w1_solver.py``).
+(5-50% depending on size, 11% for 300 x 50; ``benchmarks/investigations/w1_solver.py``).
 POT is pinned in constraints.txt; a test checks the value against ``ot.emd2``.
 """
 from __future__ import annotations

@@ -87,4 +87,5 @@ mutate drake_mfc/gym_env.py "        if unknown:
 mutate drake_mfc/learn/run.py 'return [] if found == ["config.yaml"] else found' 'return found' $U -k interrupted
 mutate drake_mfc/learn/policy.py "if k not in skip and json.dumps" "if json.dumps" $U -k changed_task_parameters
 mutate drake_mfc/learn/run.py ', "task_params": scenario.to_dict()["task_params"]}' '}' $U -k changed_task_parameters
+mutate drake_mfc/flight/plan.py "[c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))" "[c.describe() for c in failed])" $U -k failing_plan
 exit $survived

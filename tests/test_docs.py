@@ -1,7 +1,13 @@
-"""docs/extending.md runs as written (issue 22): every bash and Python block is
-extracted from the file and run in a copy of examples/draw_cover, with a smaller
-training budget than the text's."""
+"""The README and every page of docs/ run as written (issue 22): each page's
+``bash`` and ``python`` blocks are extracted from the file and run in order in a
+scratch copy of the user-facing folders, with smaller budgets where the text's
+would take long (BUDGET, the only change made to them); a ``yaml file=NAME``
+block is written to NAME first. Every other ``drake-mfc`` command the pages show
+(``text`` blocks and inline code without placeholders) is parsed by the command
+line, so a renamed command or option fails here."""
+import os
 import re
+import shlex
 import shutil
 import subprocess
 import sys
@@ -10,48 +16,151 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-DOC = ROOT / "docs" / "extending.md"
-#: the text's budgets -> the test's (the commands are otherwise run as written)
-BUDGET = [(r"--steps 1000000", "--steps 8000"), (r"--episodes 10\b", "--episodes 2")]
+PAGES = ["README.md"] + sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))
+#: where a page's blocks run, inside the scratch copy
+CWD = {"docs/extending.md": "examples/draw_cover"}
+#: the text's budgets -> the test's (regex, replacement); nothing else is changed
+BUDGET = [
+    (r"--steps (400000|1000000|2000000)\b", "--steps 20000"),
+    (r"--episodes 10\b", "--episodes 2"),
+    (r"(drake-mfc evaluate (?:(?!--episodes)[^\n#])*?)(\s*(?:#[^\n]*)?)$", r"\1 --episodes 4\2"),
+    (r"--limit\b(?!-)", "--limit --limit-agents 2000"),
+    (r"agents: \[10, 100, 1000\]", "agents: [10, 20]"),
+    (r"^episodes: 20$", "episodes: 2"),
+]
+FENCE = re.compile(r"^```([\w-]*)([^\n]*)\n(.*?)^```", re.S | re.M)
 
 
-def blocks(text: str) -> list[tuple[str, str]]:
-    return [(m.group(1), m.group(2)) for m in re.finditer(r"```(bash|python)\n(.*?)```", text, re.S)]
+def blocks(text: str) -> list[tuple[str, str, str]]:
+    """(language, info after it, body) of every fenced block, in order."""
+    return [(m.group(1), m.group(2).strip(), m.group(3)) for m in FENCE.finditer(text)]
 
 
-def test_the_doc_has_the_walkthrough_blocks():
-    kinds = [k for k, _ in blocks(DOC.read_text())]
-    assert kinds.count("bash") >= 4 and kinds.count("python") >= 1
+def cut(body: str) -> str:
+    for pat, rep in BUDGET:
+        body = re.sub(pat, rep, body, flags=re.M)
+    return body
 
 
-def test_docs_extending_runs_as_written(tmp_path):
-    work = tmp_path / "examples" / "draw_cover"
-    shutil.copytree(ROOT / "examples" / "draw_cover", work, ignore=shutil.ignore_patterns("runs", "__pycache__"))
-    (tmp_path / "flight").mkdir()
-    for f in ("arena.yaml", "crazyflies.yaml"):
-        shutil.copy(ROOT / "flight" / f, tmp_path / "flight" / f)
-    drake_mfc = [sys.executable, "-m", "drake_mfc"]
-    for k, (kind, body) in enumerate(blocks(DOC.read_text())):
-        if kind == "bash":
-            for line in body.strip().splitlines():
-                for pat, rep in BUDGET:
-                    line = re.sub(pat, rep, line)
-                args = line.split()
-                assert args[0] == "drake-mfc", line
-                r = subprocess.run(drake_mfc + args[1:], cwd=work, capture_output=True, text=True, timeout=600)
-                assert r.returncode == 0, f"{line}\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}"
-        else:
-            script = work / f"_doc_block_{k}.py"
+def workspace(tmp_path: Path) -> Path:
+    work = tmp_path / "work"
+    work.mkdir()
+    shutil.copytree(ROOT / "diagrams", work / "diagrams")
+    shutil.copytree(ROOT / "flight", work / "flight", ignore=shutil.ignore_patterns("plans"))
+    shutil.copytree(ROOT / "examples", work / "examples", ignore=shutil.ignore_patterns("runs", "__pycache__"))
+    return work
+
+
+def run_page(page: str, tmp_path: Path) -> list[str]:
+    work = workspace(tmp_path)
+    cwd = work / CWD.get(page, ".")
+    env = {**os.environ, "DRAKE_MFC_TOC_CACHE": str(tmp_path / "toc"), "MPLBACKEND": "Agg"}
+    # the console script as the user has it, run with this interpreter
+    shim = tmp_path / "bin"
+    shim.mkdir()
+    (shim / "drake-mfc").write_text(f"#!/bin/sh\nexec {shlex.quote(sys.executable)} -m drake_mfc \"$@\"\n")
+    (shim / "drake-mfc").chmod(0o755)
+    env["PATH"] = f"{shim}{os.pathsep}{env['PATH']}"
+    ran = []
+    for k, (lang, info, body) in enumerate(blocks((ROOT / page).read_text())):
+        body = cut(body)
+        if lang == "yaml" and info.startswith("file="):
+            (cwd / info[5:]).write_text(body)
+        elif lang == "bash":
+            if page == "README.md" and "bash scripts/setup.sh" in body:
+                body = quick_start(body)
+            r = subprocess.run(["bash", "-euo", "pipefail", "-c", body], cwd=cwd, env=env, capture_output=True,
+                               text=True, timeout=900)
+            assert r.returncode == 0, f"{page} block {k}:\n{body}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+            ran.append(body)
+        elif lang == "python":
+            script = cwd / f"_doc_block_{k}.py"
             script.write_text(body)
-            r = subprocess.run([sys.executable, script.name], cwd=work, capture_output=True, text=True, timeout=600)
-            assert r.returncode == 0, f"{body}\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}"
-    assert (work / "runs" / "coverage" / "policy.safetensors").is_file()
-    assert (work / "runs" / "coverage.mcap").is_file()
+            r = subprocess.run([sys.executable, script.name], cwd=cwd, env=env, capture_output=True, text=True,
+                               timeout=900)
+            assert r.returncode == 0, f"{page} block {k}:\n{body}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
+            ran.append(body)
+    return ran
 
 
-def test_a_task_in_a_file_outside_the_repository_trains_and_evaluates(tmp_path):
-    """The example's task file copied anywhere: the scenario finds it by path."""
+def quick_start(body: str) -> str:
+    """The README's two set-up commands: the test command must be exactly what
+    CI runs (it cannot run itself here); the main job runs, set-up done."""
+    lines = [ln for ln in body.splitlines() if ln.strip() and not ln.startswith("#")]
+    assert lines == [ln for ln in lines if ln.startswith("bash scripts/setup.sh && ")], lines
+    ci = (ROOT / ".ci" / "run").read_text()
+    assert "bash scripts/setup.sh && python3 -m pytest" in ci and lines[1] == "bash scripts/setup.sh && python3 -m pytest"
+    return lines[0].removeprefix("bash scripts/setup.sh && ")
+
+
+@pytest.mark.parametrize("page", PAGES)
+def test_page_runs_as_written(page, tmp_path):
+    ran = run_page(page, tmp_path)
+    if page in ("README.md", "docs/usage.md", "docs/training.md", "docs/flight.md", "docs/studies.md",
+                "docs/extending.md"):
+        assert ran, f"{page} has no runnable block"
+    work = tmp_path / "work"
+    if page == "README.md":
+        assert (work / "flight" / "plans" / "moving_gaussian_flight.flown.mcap").is_file()     # the main job flew
+        assert (work / "runs" / "agg" / "policy.safetensors").is_file()
+    if page == "docs/extending.md":
+        assert (work / "examples" / "draw_cover" / "runs" / "coverage" / "policy.safetensors").is_file()
+        assert (work / "examples" / "draw_cover" / "runs" / "coverage.mcap").is_file()
+
+
+def shown_commands(text: str) -> list[tuple[str, bool]]:
+    """(command, complete) for every drake-mfc command a page shows but does not
+    run: the lines of ``text`` blocks (complete commands, unless a synopsis with
+    placeholders in [ ], | or ...) and inline code (a command, maybe with some options)."""
+    found = []
+    for lang, _, body in blocks(text):
+        if lang == "text":
+            found += [(ln.strip(), not re.search(r"[\[|]|\.\.\.", ln)) for ln in body.splitlines()
+                      if ln.strip().startswith("drake-mfc ")]
+    prose = FENCE.sub("", text)
+    found += [(" ".join(m.group(1).split()), False) for m in re.finditer(r"`(drake-mfc [^`]+)`", prose)]
+    return found
+
+
+@pytest.mark.parametrize("page", PAGES)
+def test_every_command_shown_exists(page, capsys):
+    """Each shown command names a real subcommand and only its real options; a
+    complete one parses."""
+    from drake_mfc.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    for cmd, complete in shown_commands((ROOT / page).read_text()):
+        argv = shlex.split(cmd.replace("[", " ").replace("]", " ").replace("|", " "), comments=True)[1:]
+        if argv[0].startswith("--"):
+            assert argv[0] in ("--help", "--version"), f"{page}: `{cmd}`"
+            continue
+        assert argv[0] in sub.choices, f"{page}: `{cmd}`: no command {argv[0]!r}"
+        known = set(sub.choices[argv[0]]._option_string_actions)
+        bad = [a.split("=")[0] for a in argv[1:] if a.startswith("-") and a.split("=")[0] not in known
+               and not re.fullmatch(r"-?[0-9.e-]+", a)]
+        assert not bad, f"{page}: `{cmd}`: {argv[0]} has no option {bad}"
+        if complete:
+            try:
+                parser.parse_args(argv)
+            except SystemExit:
+                pytest.fail(f"{page}: `{cmd}` does not parse: {capsys.readouterr().err.strip()}")
+
+
+def test_the_budget_cut_changes_only_budgets():
+    text = "drake-mfc evaluate diagrams/a.yaml --out r   # note\ndrake-mfc evaluate x.yaml --episodes 7\n"
+    assert cut(text) == ("drake-mfc evaluate diagrams/a.yaml --out r --episodes 4   # note\n"
+                         "drake-mfc evaluate x.yaml --episodes 7\n")
+    assert cut("drake-mfc train s.yaml --steps 2000000 --out r") == "drake-mfc train s.yaml --steps 20000 --out r"
+    assert shown_commands("`drake-mfc check p.mcap`\n```text\ndrake-mfc plan [S]\ndrake-mfc plan s.yaml\n```\n") == [
+        ("drake-mfc plan [S]", False), ("drake-mfc plan s.yaml", True), ("drake-mfc check p.mcap", False)]
+
+
+def test_a_task_in_a_file_outside_the_repository_trains_evaluates_and_plans(tmp_path):
+    """The example's task and controller files copied anywhere: the scenario and
+    --policy find them by path; the policy trains and evaluates, the controller plans."""
     shutil.copy(ROOT / "examples" / "draw_cover" / "cover_task.py", tmp_path / "mytask.py")
+    shutil.copy(ROOT / "examples" / "draw_cover" / "cover_ring.py", tmp_path / "myrule.py")
     (tmp_path / "s.yaml").write_text("task: mytask.py:Coverage\nagents: 50\nsteps: 5\npolicy: oracle\n")
     cmd = [sys.executable, "-m", "drake_mfc"]
     r = subprocess.run(cmd + ["train", "s.yaml", "--steps", "2000", "--train-batch", "1000", "--minibatch", "250",
@@ -64,3 +173,35 @@ def test_a_task_in_a_file_outside_the_repository_trains_and_evaluates(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     from drake_mfc.learn import load_policy
     assert load_policy(tmp_path / "run" / "policy.safetensors").header["task"] == "coverage"
+    r = subprocess.run(cmd + ["plan", "s.yaml", "--arena", str(ROOT / "flight" / "arena.yaml"), "--fleet",
+                              str(ROOT / "flight" / "crazyflies.yaml"), "--policy", "myrule.py:TowardsRing",
+                              "--epochs", "4", "--no-check", "--out", "p.mcap", "--quiet"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert (tmp_path / "p.mcap").is_file() and "every check" not in r.stderr
+
+
+def slug(heading: str) -> str:
+    """GitHub's anchor of a heading."""
+    s = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return s.replace(" ", "-")
+
+
+@pytest.mark.parametrize("page", PAGES + ["RESULTS.md", "benchmarks/README.md"])
+def test_every_link_of_a_page_leads_somewhere(page):
+    """Relative links name files that exist and, into a Markdown page, a heading it has."""
+    src = ROOT / page
+    bad = []
+    for m in re.finditer(r"\]\(([^)\s]+)\)", src.read_text()):
+        target = m.group(1)
+        if re.match(r"[a-z]+:", target):
+            continue
+        path, _, anchor = target.partition("#")
+        dest = (src.parent / path).resolve() if path else src
+        if not dest.exists():
+            bad.append(target)
+        elif anchor and dest.suffix == ".md":
+            heads = {slug(h) for h in re.findall(r"^#+ (.*)$", dest.read_text(), re.M)}
+            if anchor not in heads:
+                bad.append(target)
+    assert not bad, f"{page}: links to nothing: {bad}"

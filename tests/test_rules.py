@@ -240,7 +240,7 @@ def test_shipped_policies_load_and_beat_zero(name):
 
 
 def test_rules_constants_can_be_varied_and_evaluated():
-    """Rules(env, **params) passes the rule's constants (benchmarks/rules_grid.py);
+    """Rules(env, **params) passes the rule's constants (benchmarks/investigations/rules_grid.py);
     evaluate(controller=...) runs such a controller, and with no params it is
     exactly --policy rules."""
     from drake_mfc.controllers import Rules

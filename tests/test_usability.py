@@ -124,3 +124,23 @@ def test_a_policy_on_changed_task_parameters_gets_a_notice(tmp_path, capsys):
     assert load_policy(lone).header["task_params"] == {"move_cost": 0.3}
     assert notice(s, str(lone)) == ""
     assert "move_cost: 0.3 -> 1.0" in notice(s.replace(task_params={"move_cost": 1.0}), str(lone))
+
+
+def test_a_failing_plan_is_refused_with_what_would_fix_it(tmp_path, capsys):
+    """The whole path: drake-mfc plan on an arena whose separation the planned
+    swarm cannot keep (0.48 m; its closest pair is 0.459 m) exits 2, names the
+    pair and the remedy, and writes no file."""
+    from drake_mfc.cli import main
+
+    arena = (ROOT / "flight" / "arena.yaml").read_text().replace("horizontal: 0.3 ", "horizontal: 0.48 ")
+    assert "horizontal: 0.48 " in arena
+    (tmp_path / "arena.yaml").write_text(arena)
+    out = tmp_path / "p.mcap"
+    rc = main(["plan", str(ROOT / "diagrams" / "moving_gaussian_flight.yaml"), "--arena", str(tmp_path / "arena.yaml"),
+               "--fleet", str(ROOT / "flight" / "crazyflies.yaml"), "--epochs", "20", "--no-check", "--out", str(out),
+               "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "nothing was written" in err and "separation: cf07-cf08" in err and "limit >= 0.48 m" in err
+    assert "to keep the drones further apart" in err and "now 0.48 m" in err and "avoidance.c_rep, now 0.03" in err
+    assert not out.exists() and not out.with_suffix(".png").exists()

@@ -12,7 +12,7 @@ The fleet file is Crazyswarm2's ``crazyflies.yaml`` as labs keep it::
     all: {firmware_params: {...}, firmware_logging: {...}, broadcasts: {...}}
 
 Disabled robots are skipped. What the flight reads of ``robot_types`` and
-``all`` (and what it ignores) is in the README's flight section. The arena file maps the swarm's box and clock to
+``all`` (and what it ignores) is in docs/flight.md. The arena file maps the swarm's box and clock to
 metres and seconds and holds the flight limits (see ``flight/arena.yaml``).
 """
 from __future__ import annotations
@@ -174,7 +174,7 @@ class Broadcasts:
 @dataclass(frozen=True)
 class Fleet:
     """The enabled robots of a ``crazyflies.yaml``, in file order, with what this
-    tool reads of ``robot_types`` and ``all`` (see the README's flight section)."""
+    tool reads of ``robot_types`` and ``all`` (see docs/flight.md)."""
 
     robots: tuple[Robot, ...]
     source: str = ""

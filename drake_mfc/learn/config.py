@@ -125,7 +125,7 @@ class PPOConfig:
     num_envs: int = 20
     #: training-only override of the formation / moving-Gaussian target sample
     #: count (None: the scenario's). Evaluation always uses the scenario's
-    #: exact W1; see README "Training formation fast"
+    #: exact W1; see docs/training.md, "Training formation fast"
     target_samples: int | None = None
     #: constant factor on the observation inside both networks (1: the paper's
     #: raw histogram fractions; the bin count M makes a uniform histogram all ones)

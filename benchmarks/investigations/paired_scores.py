@@ -2,7 +2,7 @@
 paired difference (same episodes) and its 95% bootstrap interval: the check
 that a policy's score is not an accident of the report's seeds 0..99.
 
-    python benchmarks/paired_scores.py diagrams/task_allocation_slots.yaml \
+    python benchmarks/investigations/paired_scores.py diagrams/task_allocation_slots.yaml \
         --seed 2000 --episodes 300 policies/task_allocation_slots [MORE ...]
 
 Prints the rules' score, then per policy its score and (policy - rules) in

@@ -4,11 +4,11 @@ validation seeds (1000.. by default, never the report's 0..99). The grids
 behind the constants in drake_mfc/controllers.py (RESULTS.md, slots) are runs
 of it:
 
-    python benchmarks/rules_grid.py diagrams/task_allocation_slots.yaml --episodes 150 \
+    python benchmarks/investigations/rules_grid.py diagrams/task_allocation_slots.yaml --episodes 150 \
         --own-variance 1e-6,0.005,0.007,0.01,0.015
-    python benchmarks/rules_grid.py diagrams/task_allocation_slots.yaml --episodes 150 \
+    python benchmarks/investigations/rules_grid.py diagrams/task_allocation_slots.yaml --episodes 150 \
         --own-variance 0.007 --own-gain 0.3,0.4,0.5,0.6
-    python benchmarks/rules_grid.py diagrams/task_allocation.yaml --episodes 100 \
+    python benchmarks/investigations/rules_grid.py diagrams/task_allocation.yaml --episodes 100 \
         --own-variance 0.007,0.01,0.015 --other-variance 1e-6,0.01
 
 Prints zero / oracle / the default rules, then one line per combination.

@@ -2,7 +2,7 @@
 drake_mfc can call POT: ``ot.emd2`` and the direct call to its C++ network
 simplex that ``transport.w1_single`` makes (same value bit for bit).
 
-    python benchmarks/w1_solver.py [--repeats 300]
+    python benchmarks/investigations/w1_solver.py [--repeats 300]
 """
 from __future__ import annotations
 

@@ -4,9 +4,9 @@ rules) pairs, a fresh policy network is fitted to them (Adam, cosine learning
 rate, minibatch 256), optionally with DAgger rounds, and the clone is scored
 against zero / oracle / rules on validation seeds 1000.. (not the report's 0..99).
 
-    python benchmarks/cloning_fidelity.py diagrams/task_allocation.yaml --episodes 3000 \
+    python benchmarks/investigations/cloning_fidelity.py diagrams/task_allocation.yaml --episodes 3000 \
         --epochs 20 --hidden 512,512 --mass-weight [--obs-scale 8] [--rounds 1] [--eval 20]
-    python benchmarks/cloning_fidelity.py diagrams/task_allocation_slots.yaml --network binwise \
+    python benchmarks/investigations/cloning_fidelity.py diagrams/task_allocation_slots.yaml --network binwise \
         --episodes 300 --epochs 20 --hidden 128,128 --mass-weight
 
 Prints the training / held-out MSE per round and the scores. The task-allocation

@@ -3,7 +3,7 @@ controller that acts only through Gaussian decision rules (one mean and
 variance per bin, the action class of the MFC policy), scored against the
 per-agent oracle and the shipped policy on the same episodes.
 
-    python benchmarks/task_allocation_ceiling.py [--episodes 100]
+    python benchmarks/investigations/task_allocation_ceiling.py [--episodes 100]
 
 Why: the shipped task-allocation policy scores 0.15. The oracle collapses the
 whole swarm onto one point per task, and all agents of a bin draw their move

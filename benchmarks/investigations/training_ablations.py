@@ -1,7 +1,7 @@
 """The training ablations the README quotes, rerun: one PPO run per setting, the
 final training return (sampled actions, the last train batch's finished episodes).
 
-    python benchmarks/training_ablations.py [--only NAME ...]
+    python benchmarks/investigations/training_ablations.py [--only NAME ...]
 
 Runs (seed 0, preset shipped unless changed; about 10 minutes on 2 cores):
 - aggregation, 600k steps: lr 3e-4 (shipped) against lr 1e-3;
@@ -22,7 +22,7 @@ from drake_mfc.learn.config import preset_settings
 from drake_mfc.learn.run import read_progress, train
 from drake_mfc.scenario import Scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 RUNS = [  # (name, task, steps, changes)
     ("aggregation lr 3e-4", "aggregation", 600_000, {}),
     ("aggregation lr 1e-3", "aggregation", 600_000, {"lr": 1e-3}),
@@ -58,7 +58,7 @@ def main() -> None:
         done = [r for r in prog if r["mean_return"] == r["mean_return"]]
         rows.append(f"| {name} | {steps:,} | {done[-1]['mean_return']:.2f} | {prog[-1]['kl_coeff']:.3g} | {wall:.0f} |")
         print(rows[-1], flush=True)
-    text = ("# Training ablations\n\n`python benchmarks/training_ablations.py` (seed 0; preset shipped "
+    text = ("# Training ablations\n\n`python benchmarks/investigations/training_ablations.py` (seed 0; preset shipped "
             "unless the row changes it)\n\n" + "\n".join(rows) + "\n")
     Path(a.out).write_text(text)
     print(f"wrote {a.out}")

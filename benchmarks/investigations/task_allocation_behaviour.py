@@ -1,6 +1,6 @@
 """What the task-allocation controllers do (README "Task allocation does not reach the bar").
 
-    python benchmarks/task_allocation_behaviour.py [--episodes 1]
+    python benchmarks/investigations/task_allocation_behaviour.py [--episodes 1]
 
 Episodes seeds 0.. of the scenario file (N = 300): for the shipped policy,
 ``zero`` and ``oracle``, the fraction of agents within 0.5 of an active task
@@ -20,7 +20,7 @@ from drake_mfc.env import SwarmEnv
 from drake_mfc.evaluate import resolve_controller
 from drake_mfc.scenario import Scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def behaviour(s: Scenario, policy: str, seeds: list[int]) -> tuple[float, float, float]:
@@ -56,7 +56,7 @@ def main() -> None:
         n, sp, r = behaviour(s, pol, seeds)
         rows.append(f"| {pol} | {100 * n:.0f}% | {sp:.2f} | {r:.2f} |")
         print(rows[-1], flush=True)
-    text = (f"# Task allocation: what the controllers do\n\n`python benchmarks/task_allocation_behaviour.py "
+    text = (f"# Task allocation: what the controllers do\n\n`python benchmarks/investigations/task_allocation_behaviour.py "
             f"--episodes {a.episodes}` (seeds {seeds[0]}..{seeds[-1]}, N = {s.agents})\n\n" + "\n".join(rows) + "\n")
     Path(a.out).write_text(text)
     print(f"wrote {a.out}")

@@ -8,7 +8,7 @@ an active task, over validation episodes (seeds 1000.. by default):
   mean distance by the task's offset from its bin's centre (the larger and
   the smaller of |offset_x|, |offset_y|).
 
-    python benchmarks/task_allocation_spread.py diagrams/task_allocation_slots.yaml rules oracle \
+    python benchmarks/investigations/task_allocation_spread.py diagrams/task_allocation_slots.yaml rules oracle \
         [policies/task_allocation_slots] [--episodes 20] [--rules-own-variance 1e-6]
 
 The numbers of RESULTS.md ("the agents lose value mostly by spreading") are
