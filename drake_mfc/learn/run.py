@@ -245,7 +245,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                desc=f"train {scenario.name or scenario.task}", disable=None if progress else True,
                mininterval=1.0, dynamic_ncols=True)
     last = None
-    tb = TensorBoardLog(out, trainer.steps if resume else None)
+    tb = None
     clock0 = time.perf_counter() - (rows[-1]["elapsed_s"] if rows and not math.isnan(rows[-1]["elapsed_s"]) else 0.0)
     score_txt = ""
 
@@ -265,7 +265,11 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
         import matplotlib.pyplot as plt
         plt.close(fig)
 
+    def reached() -> bool:
+        return stop_score is not None and bool(rows) and rows[-1].get("score", math.nan) >= stop_score
+
     try:
+        tb = TensorBoardLog(out, trainer.steps if resume else None)
         if config.init == "rules" and not resume:
             s0 = trainer.behaviour_clone()
             rows.append(dict(s0.__dict__))
@@ -280,7 +284,6 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                       + (f", score {rows[-1]['score']:.3f}" if scorer is not None else "")
                       + f" ({s0.wall_s:.1f} s)", file=sys.stderr)
             write_all()                     # the clone is a usable policy: keep it if PPO is interrupted
-        reached = lambda: stop_score is not None and rows and rows[-1].get("score", math.nan) >= stop_score  # noqa: E731
         while trainer.steps < config.steps and not reached():
             s: BatchStats = trainer.train_batch()
             row = dict(s.__dict__)
@@ -301,5 +304,6 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                 write_all()
     finally:
         bar.close()
-        tb.close()
+        if tb is not None:
+            tb.close()
     return trainer
