@@ -88,4 +88,7 @@ mutate drake_mfc/learn/run.py 'return [] if found == ["config.yaml"] else found'
 mutate drake_mfc/learn/policy.py "if k not in skip and json.dumps" "if json.dumps" $U -k changed_task_parameters
 mutate drake_mfc/learn/run.py ', "task_params": scenario.to_dict()["task_params"]}' '}' $U -k changed_task_parameters
 mutate drake_mfc/flight/plan.py "[c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))" "[c.describe() for c in failed])" $U -k failing_plan
+X=tests/test_extending.py
+mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
+mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users
 exit $survived

@@ -54,7 +54,8 @@ def workspace(tmp_path: Path) -> Path:
 def run_page(page: str, tmp_path: Path) -> list[str]:
     work = workspace(tmp_path)
     cwd = work / CWD.get(page, ".")
-    env = {**os.environ, "DRAKE_MFC_TOC_CACHE": str(tmp_path / "toc"), "MPLBACKEND": "Agg"}
+    env = {**os.environ, "DRAKE_MFC_TOC_CACHE": str(tmp_path / "toc"), "DRAKE_MFC_SCORE_CACHE": str(tmp_path / "scores"),
+           "MPLBACKEND": "Agg"}
     # the console script as the user has it, run with this interpreter
     shim = tmp_path / "bin"
     shim.mkdir()
