@@ -4,6 +4,8 @@ policy's decision rules. Below evaluation, the mean-field limit and the Drake
 diagram, which all resolve policies through it."""
 from __future__ import annotations
 
+import sys
+
 from .controllers import Controller, controller_names, make_controller
 from .env import SwarmEnv
 from .errors import PolicyError
@@ -45,21 +47,20 @@ def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
     trained_n = pol.header.get("agents")
     if pol.mode == "marl" and trained_n is not None and int(trained_n) != env.agents and not _NOTICED.get(str(p)):
         _NOTICED[str(p)] = True
-        import sys
         print(f"notice: MARL policy {policy} was trained with N = {trained_n} agents; it runs here with "
               f"N = {env.agents} (one per-agent network, so it applies, but it learned another swarm)",
               file=sys.stderr)
     changed = pol.task_params_differ(env)
     if changed and not _NOTICED.get((str(p), tuple(changed))):
         _NOTICED[(str(p), tuple(changed))] = True
-        import sys
         print(f"notice: policy {policy} was trained with other task parameters than "
               f"{env.scenario.name or env.scenario.task} has ({'; '.join(changed)}); it runs, but on a task "
               "it did not learn (train one on this scenario for a fair result)", file=sys.stderr)
     return LearnedPolicy(env, pol)
 
 
-_NOTICED: dict = {}
+#: notices already given in this process (policy path, or (path, changes))
+_NOTICED: dict[str | tuple[str, tuple[str, ...]], bool] = {}
 
 
 def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:
