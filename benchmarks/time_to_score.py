@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
 import platform
 import tempfile
 import time
@@ -106,6 +107,8 @@ def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: floa
             self.next += eval_every
             _, sc = scorer.controller_score(lambda env: SB3Controller(env, self.model))
             evals.append((self.num_timesteps, time.perf_counter() - t0, sc))
+            if log is not None:                  # after every evaluation: a stopped run keeps its curve
+                _write_log(log / f"{scn.name}_sb3_lr{lr:g}.csv", evals)
             return sc < goal and time.perf_counter() - t0 < max_wall
 
     env = MFCEnv(scn.task, scenario=scn)
@@ -124,10 +127,12 @@ def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: floa
 
 def _write_log(path: Path, rows) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["steps", "elapsed_s", "score"])
         w.writerows(rows)
+    os.replace(tmp, path)
 
 
 def _cell(r: dict) -> str:

@@ -91,4 +91,6 @@ mutate drake_mfc/flight/plan.py "[c.describe() for c in failed] + remedies(faile
 X=tests/test_extending.py
 mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
 mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users
+mutate drake_mfc/learn/run.py "                write_all(final=done)" "                write_all()" tests/test_learn.py -k curve_is_redrawn
+mutate drake_mfc/learn/run.py "if final or time.perf_counter() - drawn >= CURVE_EVERY_S:" "if True:" tests/test_learn.py -k curve_is_redrawn
 exit $survived

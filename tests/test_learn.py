@@ -122,6 +122,32 @@ def test_training_is_deterministic_and_resumes_exactly(small, tmp_path, mode):
         assert (tmp_path / "a" / name).is_file()
 
 
+def test_curve_is_redrawn_at_most_every_interval_and_always_at_the_end(small, tmp_path, monkeypatch):
+    """A checkpoint every batch, five batches: with the interval at 0 every
+    checkpoint redraws the curve; with it out of reach only the first and the
+    last do, and the last one draws every row."""
+    import drake_mfc.learn.run as run_mod
+
+    drawn = []
+    real = run_mod.curve_figure
+
+    def counting(rows, title):
+        drawn.append(len(rows))
+        return real(rows, title)
+
+    monkeypatch.setattr(run_mod, "curve_figure", counting)
+    s = small("aggregation", agents=10, steps=30)
+    cfg = _tiny(steps=1000, checkpoint_every=1)
+    monkeypatch.setattr(run_mod, "CURVE_EVERY_S", 0.0)
+    train(s, cfg, tmp_path / "a", progress=False, eval_every=0)
+    assert drawn == [1, 2, 3, 4, 5]
+    drawn.clear()
+    monkeypatch.setattr(run_mod, "CURVE_EVERY_S", 1e9)
+    train(s, cfg, tmp_path / "b", progress=False, eval_every=0)
+    assert drawn == [1, 5]
+    assert len(read_progress(tmp_path / "b" / "progress.csv")) == 5
+
+
 def test_resume_refuses_changed_settings(small, tmp_path):
     s = small("aggregation", agents=10, steps=30)
     train(s, _tiny(steps=200), tmp_path / "a", progress=False)

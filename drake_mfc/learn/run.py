@@ -36,6 +36,8 @@ COLUMNS = ("iteration", "steps", "episodes", "mean_return", "kl", "kl_coeff", "e
 _LATER = ("elapsed_s", "eval_return", "score")
 #: ``train --eval-every`` default: environment steps between evaluations of the score
 EVAL_EVERY = 50_000
+#: seconds between redraws of curve.png during a run (always drawn after cloning and at the end)
+CURVE_EVERY_S = 30.0
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -255,15 +257,22 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
         row["eval_return"], row["score"] = j, sc
         score_txt = f", score {sc:.3f}"
 
-    def write_all():
+    drawn = -math.inf
+
+    def write_all(final: bool = False):
+        nonlocal drawn
         _write_csv(out / "progress.csv", rows)
         tb.flush()
         save_policy(out / "policy.safetensors", trainer.policy, {**header, "steps": trainer.steps})
         _save_checkpoint(ckpt, trainer)
-        fig = curve_figure(rows, title)
-        write_figure(out / "curve.png", fig)
-        import matplotlib.pyplot as plt
-        plt.close(fig)
+        if final or time.perf_counter() - drawn >= CURVE_EVERY_S:
+            # drawing the curve costs ~0.5 s, a tenth of a 10-batch checkpoint interval on
+            # aggregation: redraw it at most every CURVE_EVERY_S seconds, and at the end
+            fig = curve_figure(rows, title)
+            write_figure(out / "curve.png", fig)
+            import matplotlib.pyplot as plt
+            plt.close(fig)
+            drawn = time.perf_counter()
 
     def reached() -> bool:
         return stop_score is not None and bool(rows) and rows[-1].get("score", math.nan) >= stop_score
@@ -283,7 +292,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                       f"{s0.policy_loss:.2e}, value MSE {s0.value_loss:.3g}"
                       + (f", score {rows[-1]['score']:.3f}" if scorer is not None else "")
                       + f" ({s0.wall_s:.1f} s)", file=sys.stderr)
-            write_all()                     # the clone is a usable policy: keep it if PPO is interrupted
+            write_all(final=True)           # the clone is a usable policy: keep it if PPO is interrupted
         while trainer.steps < config.steps and not reached():
             s: BatchStats = trainer.train_batch()
             row = dict(s.__dict__)
@@ -301,7 +310,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
             bar.set_postfix_str((f"return {last:.2f}" if last is not None else "return -") + score_txt,
                                 refresh=False)
             if done or (config.checkpoint_every and s.iteration % config.checkpoint_every == 0):
-                write_all()
+                write_all(final=done)
     finally:
         bar.close()
         if tb is not None:
