@@ -30,7 +30,6 @@ import argparse
 import csv
 import math
 import os
-import platform
 import tempfile
 import time
 import warnings
@@ -161,8 +160,10 @@ def main():
     p.add_argument("--log", default=None, metavar="DIR", help="write each run's evaluations DIR/<run>.csv")
     a = p.parse_args()
     log = Path(a.log) if a.log else None
+    from readme_timings import machine   # benchmarks/ is the script's folder
+
     lines = [f"# Time to score (first evaluation >= goal; 20 fixed episodes at N = 300, exact reward), "
-             f"{platform.machine()}, {torch.get_num_threads()} torch threads, drake_mfc budget "
+             f"{machine()}; {torch.get_num_threads()} torch threads, drake_mfc budget "
              f"{a.max_steps:,} steps, evaluations every {a.eval_every:,} steps\n",
              "| task | goal | drake_mfc scratch | drake_mfc default preset (cloning) | stable-baselines3 (best lr) | "
              "wall-clock ratio sb3 / scratch |", "|---|---|---|---|---|---|"]

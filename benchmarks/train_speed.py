@@ -20,7 +20,6 @@ Every figure is the median over ``--batches`` batches after one warm-up batch.
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import time
 
@@ -119,7 +118,12 @@ def main():
     p.add_argument("--batches", type=int, default=5)
     p.add_argument("--agents", type=int, nargs="+", default=[300, 3000, 30000])
     a = p.parse_args()
-    print(f"# PPO batch time ({platform.machine()}, {torch.get_num_threads()} torch threads, "
+    units = [n for n, f in (("AVX512-BF16", "_is_avx512_bf16_supported"), ("AMX", "_is_amx_tile_supported"))
+             if getattr(torch.cpu, f, lambda: False)()]
+    from readme_timings import machine   # benchmarks/ is the script's folder
+
+    print(f"# PPO batch time ({machine()}; {torch.get_num_threads()} "
+          f"torch threads, bfloat16 units: {', '.join(units) or 'none (autocast emulates bfloat16)'}; "
           f"median of {a.batches} batches after one warm-up)\n")
     agg = Scenario.load("diagrams/aggregation.yaml")
     cfg = PPOConfig(lr=3e-4)
