@@ -13,6 +13,8 @@ passes, 2 x 256 tanh):
   that loop under bfloat16 autocast;
 - the binwise network's batch time against the mlp's on task_allocation_slots;
 - the cloning warm start of the default preset against PPO's steps/s;
+- what a checkpoint of ``drake-mfc train`` costs (progress.csv, policy,
+  checkpoint, the curve.png redraw);
 - the whole loop's steps/s at N = 300, 3000 and 30000 agents.
 
 Every figure is the median over ``--batches`` batches after one warm-up batch.
@@ -27,6 +29,7 @@ import torch
 
 from drake_mfc.learn import PPOConfig, Trainer
 from drake_mfc.learn.config import preset_key, preset_settings
+from drake_mfc.learn.run import CURVE_EVERY_S
 from drake_mfc.learn.networks import kl_divergence, log_prob
 from drake_mfc.scenario import Scenario
 
@@ -113,6 +116,45 @@ def loop_speed(scn: Scenario, cfg: PPOConfig, batches: int) -> float:
     return (tr.steps - s0) / (time.perf_counter() - t0)
 
 
+def checkpoint_costs(tr: Trainer, repeats: int = 3) -> dict[str, float]:
+    """Median seconds of what ``train`` writes at a checkpoint, for 250 rows of progress."""
+    import tempfile
+    from pathlib import Path
+
+    import matplotlib.pyplot as plt
+
+    from drake_mfc.learn.policy import save_policy
+    from drake_mfc.learn.run import _save_checkpoint, _write_csv
+
+    s = tr.train_batch()
+    rows = [{**s.__dict__, "steps": 4000 * (i + 1), "score": 0.5, "elapsed_s": float(i)} for i in range(250)]
+    out: dict[str, list[float]] = {"progress.csv": [], "policy.safetensors": [], "checkpoint.safetensors": [],
+                                   "curve.png redraw": []}
+    with tempfile.TemporaryDirectory() as d:
+        d = Path(d)
+        for _ in range(repeats):
+            for name, fn in (("progress.csv", lambda: _write_csv(d / "progress.csv", rows)),
+                             ("policy.safetensors", lambda: save_policy(d / "policy.safetensors", tr.policy, {})),
+                             ("checkpoint.safetensors", lambda: _save_checkpoint(d / "checkpoint.safetensors", tr)),
+                             ("curve.png redraw", lambda: _redraw(rows, d / "curve.png"))):
+                t = time.perf_counter()
+                fn()
+                out[name].append(time.perf_counter() - t)
+    plt.close("all")
+    return {k: statistics.median(v) for k, v in out.items()}
+
+
+def _redraw(rows, path) -> None:
+    import matplotlib.pyplot as plt
+
+    from drake_mfc.io import write_figure
+    from drake_mfc.learn.run import curve_figure
+
+    fig = curve_figure(rows, "aggregation")
+    write_figure(path, fig)
+    plt.close(fig)
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--batches", type=int, default=5)
@@ -161,6 +203,15 @@ def main():
     print(f"cloning: {s0.steps:,} steps of the rules in {clone:.1f} s; PPO: {ppo:,.0f} steps/s, so a default "
           f"1,000,000-step run spends {clone:.1f} s cloning and {(1e6 - s0.steps) / ppo:.0f} s in PPO "
           f"({100 * clone / (clone + (1e6 - s0.steps) / ppo):.0f}%)\n", flush=True)
+
+    print("## what a checkpoint costs the run loop (aggregation, 250 rows of progress)\n")
+    ck = checkpoint_costs(tr)
+    print("| part | seconds |")
+    print("|---|---|")
+    for k, v in ck.items():
+        print(f"| {k} | {v:.3f} |")
+    print(f"\ncurve.png is redrawn at most every {CURVE_EVERY_S:.0f} s (at every 10-batch checkpoint it "
+          f"cost {100 * ck['curve.png redraw'] / (parts['batch'] * 10):.0f}% of those 10 batches)\n", flush=True)
 
     print("## cost in N (aggregation, whole loop)\n")
     print("| agents | steps/s | relative to N = 300 |")
