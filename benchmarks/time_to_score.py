@@ -84,7 +84,7 @@ class SB3Controller(Controller):
 
 
 def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: float, eval_every: int, goal: float,
-        log: Path | None) -> dict:
+        log: Path | None, tag: str = "") -> dict:
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from torch import nn
@@ -107,7 +107,7 @@ def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: floa
             _, sc = scorer.controller_score(lambda env: SB3Controller(env, self.model))
             evals.append((self.num_timesteps, time.perf_counter() - t0, sc))
             if log is not None:                  # after every evaluation: a stopped run keeps its curve
-                _write_log(log / f"{scn.name}_sb3_lr{lr:g}.csv", evals)
+                _write_log(log / f"{scn.name}_sb3_lr{lr:g}{tag}.csv", evals)
             return sc < goal and time.perf_counter() - t0 < max_wall
 
     env = MFCEnv(scn.task, scenario=scn)
@@ -117,7 +117,7 @@ def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: floa
                 policy_kwargs=dict(net_arch=dict(pi=list(cfg.hidden), vf=list(cfg.hidden)), activation_fn=nn.Tanh))
     model.learn(total_timesteps=max_steps, callback=Eval())
     if log is not None:
-        _write_log(log / f"{scn.name}_sb3_lr{lr:g}.csv", evals)
+        _write_log(log / f"{scn.name}_sb3_lr{lr:g}{tag}.csv", evals)
     hit = next((e for e in evals if e[2] >= goal), None)
     return {"steps": hit[0] if hit else None, "wall": hit[1] if hit else None,
             "best": max((e[2] for e in evals), default=math.nan), "last": evals[-1][2] if evals else math.nan,
@@ -185,7 +185,7 @@ def main():
             lr = max(grid, key=lambda q: grid[q]["last"])
             ref = scratch["wall"] if scratch["wall"] is not None else scratch["ran_wall"]
             base = grid[lr] if grid[lr]["steps"] is not None else \
-                sb3(scn, scorer, lr, 10 * a.max_steps, factor * ref, a.eval_every, goal, log)
+                sb3(scn, scorer, lr, 10 * a.max_steps, factor * ref, a.eval_every, goal, log, "_capped")
             grid_txt = ", ".join(f"{q:g}: {grid[q]['last']:.3f}" for q in a.sb3_lrs)
             base_cell = f"lr {lr:g} (grid at {a.sb3_grid_steps:,} steps: {grid_txt}): {_cell(base)}"
             if scratch["wall"] is not None:
