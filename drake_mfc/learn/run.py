@@ -266,8 +266,8 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
         save_policy(out / "policy.safetensors", trainer.policy, {**header, "steps": trainer.steps})
         _save_checkpoint(ckpt, trainer)
         if final or time.perf_counter() - drawn >= CURVE_EVERY_S:
-            # drawing the curve costs ~0.5 s, a tenth of a 10-batch checkpoint interval on
-            # aggregation: redraw it at most every CURVE_EVERY_S seconds, and at the end
+            # a redraw costs ~0.3 s (benchmarks/train_speed.py), 3-7% of a 10-batch checkpoint
+            # interval on aggregation: redraw at most every CURVE_EVERY_S seconds, and at the end
             fig = curve_figure(rows, title)
             write_figure(out / "curve.png", fig)
             import matplotlib.pyplot as plt
