@@ -18,8 +18,14 @@ oracle references; its time counts in the wall-clock of both libraries.
 stable-baselines3 is run in two stages so the benchmark ends: each learning
 rate of ``--sb3-lrs`` trains ``--sb3-grid-steps`` steps, the one with the best
 last score then trains from scratch until it reaches the goal or has used
-``--factor`` times drake_mfc's best wall-clock to the goal (then the table says
+``--factor`` times drake_mfc's wall-clock to the goal (then the table says
 the ratio is above the factor: the claim is shown without waiting longer).
+With ``--seeds 0 1 2`` every drake_mfc scratch run and every capped
+stable-baselines3 run is repeated per seed (the grid runs the first seed, the
+default preset too), the cap is ``--factor`` times drake_mfc's median
+wall-clock, and the ratio is of the two medians: a run that did not reach the
+goal counts as longer than any that did, so a median that falls on one is a
+lower bound ("> ..."), and one of drake_mfc's gives no ratio.
 Both libraries use the threads torch is given (``torch.get_num_threads()``).
 Writes a Markdown table to stdout and, with ``--out``, to a file; ``--log DIR``
 keeps every run's evaluations (CSV).
@@ -54,20 +60,41 @@ def goal_of(scn: Scenario) -> float:
     return GOALS.get(preset_key(scn), 0.9)
 
 
-def ours(scn: Scenario, preset: str, max_steps: int, eval_every: int, goal: float, log: Path | None) -> dict:
-    cfg = PPOConfig(steps=max_steps, **preset_settings(preset, preset_key(scn)))
+def _suffix(seed: int) -> str:
+    return f"_seed{seed}" if seed else ""
+
+
+def median_time(runs: list[dict]) -> tuple[float, bool]:
+    """Median wall-clock to the goal of ``runs`` (each with ``wall``, None where the goal was not
+    reached, and ``ran_wall``) and whether it is only a lower bound. A run that did not reach the
+    goal ranks above every run that did, and its time is more than both its ``ran_wall`` and every
+    time that was reached; a median that falls on such a run is that bound."""
+    if not runs:
+        raise ValueError("median_time of no runs")
+    reached = [r["wall"] for r in runs if r["wall"] is not None]
+    top = max(reached, default=0.0)
+    order = sorted(runs, key=lambda r: (r["wall"] is None, r["wall"] if r["wall"] is not None else r["ran_wall"]))
+    n = len(order)
+    mid = order[(n - 1) // 2: n // 2 + 1]          # one run (odd n) or the two middle ones
+    value = sum(r["wall"] if r["wall"] is not None else max(r["ran_wall"], top) for r in mid) / len(mid)
+    return value, any(r["wall"] is None for r in mid)
+
+
+def ours(scn: Scenario, preset: str, max_steps: int, eval_every: int, goal: float, log: Path | None,
+         seed: int = 0) -> dict:
+    cfg = PPOConfig(steps=max_steps, seed=seed, **preset_settings(preset, preset_key(scn)))
     with tempfile.TemporaryDirectory() as d:
         train(scn, cfg, d, progress=False, eval_every=eval_every, stop_score=goal)
         rows = read_progress(Path(d) / "progress.csv")
     if log is not None:
-        _write_log(log / f"{scn.name}_{preset}.csv", [(r["steps"], r["elapsed_s"], r["score"]) for r in rows
-                                                     if not math.isnan(r["score"])])
+        _write_log(log / f"{scn.name}_{preset}{_suffix(seed)}.csv",
+                   [(r["steps"], r["elapsed_s"], r["score"]) for r in rows if not math.isnan(r["score"])])
     hit = first_reaching(rows, goal)
     best = max((r["score"] for r in rows if not math.isnan(r["score"])), default=math.nan)
     clone = rows[0]["wall_s"] if cfg.init != "none" else 0.0
     return {"steps": hit["steps"] if hit else None, "wall": hit["elapsed_s"] if hit else None, "best": best,
             "ran_steps": rows[-1]["steps"], "ran_wall": rows[-1]["elapsed_s"], "clone_s": clone,
-            "lr": cfg.lr}
+            "lr": cfg.lr, "seed": seed}
 
 
 class SB3Controller(Controller):
@@ -84,7 +111,7 @@ class SB3Controller(Controller):
 
 
 def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: float, eval_every: int, goal: float,
-        log: Path | None, tag: str = "") -> dict:
+        log: Path | None, tag: str = "", seed: int = 0) -> dict:
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
     from torch import nn
@@ -107,21 +134,22 @@ def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: floa
             _, sc = scorer.controller_score(lambda env: SB3Controller(env, self.model))
             evals.append((self.num_timesteps, time.perf_counter() - t0, sc))
             if log is not None:                  # after every evaluation: a stopped run keeps its curve
-                _write_log(log / f"{scn.name}_sb3_lr{lr:g}{tag}.csv", evals)
+                _write_log(log / f"{scn.name}_sb3_lr{lr:g}{tag}{_suffix(seed)}.csv", evals)
             return sc < goal and time.perf_counter() - t0 < max_wall
 
     env = MFCEnv(scn.task, scenario=scn)
     model = PPO("MlpPolicy", env, n_steps=cfg.train_batch, batch_size=cfg.minibatch, n_epochs=cfg.sgd_iters,
                 learning_rate=lr, gamma=cfg.gamma, gae_lambda=cfg.lam, clip_range=cfg.clip, vf_coef=cfg.vf_coeff,
-                ent_coef=cfg.entropy_coeff, normalize_advantage=True, seed=0, device="cpu", verbose=0,
+                ent_coef=cfg.entropy_coeff, normalize_advantage=True, seed=seed, device="cpu", verbose=0,
                 policy_kwargs=dict(net_arch=dict(pi=list(cfg.hidden), vf=list(cfg.hidden)), activation_fn=nn.Tanh))
     model.learn(total_timesteps=max_steps, callback=Eval())
     if log is not None:
-        _write_log(log / f"{scn.name}_sb3_lr{lr:g}{tag}.csv", evals)
+        _write_log(log / f"{scn.name}_sb3_lr{lr:g}{tag}{_suffix(seed)}.csv", evals)
     hit = next((e for e in evals if e[2] >= goal), None)
     return {"steps": hit[0] if hit else None, "wall": hit[1] if hit else None,
             "best": max((e[2] for e in evals), default=math.nan), "last": evals[-1][2] if evals else math.nan,
-            "ran_steps": evals[-1][0] if evals else 0, "ran_wall": time.perf_counter() - t0, "lr": lr}
+            "ran_steps": evals[-1][0] if evals else 0, "ran_wall": time.perf_counter() - t0, "lr": lr,
+            "seed": seed}
 
 
 def _write_log(path: Path, rows) -> None:
@@ -140,6 +168,14 @@ def _cell(r: dict) -> str:
     return f"{r['steps']:,} steps, {r['wall']:.0f} s"
 
 
+def _cells(runs: list[dict]) -> str:
+    """One run's cell, or each seed's and the median of several."""
+    if len(runs) == 1:
+        return _cell(runs[0])
+    med, bound = median_time(runs)
+    return "; ".join(f"seed {r['seed']}: {_cell(r)}" for r in runs) + f"; median {'> ' if bound else ''}{med:.0f} s"
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tasks", nargs="+", default=["aggregation", "formation", "moving_gaussian"],
@@ -156,6 +192,9 @@ def main():
                    help="drake_mfc's runs (default: both; stable-baselines3 needs scratch, its reference)")
     p.add_argument("--sb3-tasks", nargs="+", default=None,
                    help="run stable-baselines3 only on these tasks (default: all of --tasks)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0],
+                   help="seeds of drake_mfc's scratch runs and stable-baselines3's capped runs (default: 0); "
+                        "the ratio is of the medians")
     p.add_argument("--out", default=None, help="also write the table here (Markdown)")
     p.add_argument("--log", default=None, metavar="DIR", help="write each run's evaluations DIR/<run>.csv")
     a = p.parse_args()
@@ -172,8 +211,10 @@ def main():
         scn = Scenario.load(ROOT / f"diagrams/{name}.yaml").replace(name=name)
         goal = goal_of(scn)
         scorer = Scorer(scn)
-        scratch = ours(scn, "scratch", a.max_steps, a.eval_every, goal, log) if "scratch" in a.presets else None
-        shipped = ours(scn, "shipped", a.max_steps, a.eval_every, goal, log) if "shipped" in a.presets else None
+        scratch = [ours(scn, "scratch", a.max_steps, a.eval_every, goal, log, seed) for seed in a.seeds] \
+            if "scratch" in a.presets else None
+        shipped = ours(scn, "shipped", a.max_steps, a.eval_every, goal, log, a.seeds[0]) \
+            if "shipped" in a.presets else None
         base_cell, ratio = "not run", ""
         if scratch is not None and not a.no_sb3 and (a.sb3_tasks is None or name in a.sb3_tasks):
             try:
@@ -181,18 +222,21 @@ def main():
             except ImportError:
                 raise SystemExit("stable-baselines3 is not installed: pip install -c constraints.txt -e \".[bench]\"")
             factor = (a.factor[k] if a.factor else (10.0 if name == "aggregation" else 5.0))
-            grid = {lr: sb3(scn, scorer, lr, a.sb3_grid_steps, math.inf, a.eval_every, goal, log) for lr in a.sb3_lrs}
+            grid = {lr: sb3(scn, scorer, lr, a.sb3_grid_steps, math.inf, a.eval_every, goal, log, seed=a.seeds[0])
+                    for lr in a.sb3_lrs}
             lr = max(grid, key=lambda q: grid[q]["last"])
-            ref = scratch["wall"] if scratch["wall"] is not None else scratch["ran_wall"]
-            base = grid[lr] if grid[lr]["steps"] is not None else \
-                sb3(scn, scorer, lr, 10 * a.max_steps, factor * ref, a.eval_every, goal, log, "_capped")
+            ref, ref_bound = median_time(scratch)
+            base = [grid[lr] if seed == a.seeds[0] and grid[lr]["steps"] is not None else
+                    sb3(scn, scorer, lr, 10 * a.max_steps, factor * ref, a.eval_every, goal, log, "_capped", seed)
+                    for seed in a.seeds]
             grid_txt = ", ".join(f"{q:g}: {grid[q]['last']:.3f}" for q in a.sb3_lrs)
-            base_cell = f"lr {lr:g} (grid at {a.sb3_grid_steps:,} steps: {grid_txt}): {_cell(base)}"
-            if scratch["wall"] is not None:
-                ratio = (f"{base['wall'] / scratch['wall']:.1f}x" if base["wall"] is not None else
-                         f"> {base['ran_wall'] / scratch['wall']:.1f}x (stopped at {factor:g}x)")
+            base_cell = f"lr {lr:g} (grid at {a.sb3_grid_steps:,} steps: {grid_txt}): {_cells(base)}"
+            theirs, theirs_bound = median_time(base)
+            if not ref_bound:
+                ratio = (f"> {theirs / ref:.1f}x (stopped at {factor:g}x)" if theirs_bound else
+                         f"{theirs / ref:.1f}x")
         clone = f" (cloning {shipped['clone_s']:.0f} s)" if shipped and shipped["clone_s"] else ""
-        row = (f"| {name} | {goal} | {_cell(scratch) if scratch else 'not run'} | "
+        row = (f"| {name} | {goal} | {_cells(scratch) if scratch else 'not run'} | "
                f"{_cell(shipped) if shipped else 'not run'}{clone} | {base_cell} | {ratio} |")
         lines.append(row)
         print(row, flush=True)

@@ -121,10 +121,8 @@ def checkpoint_costs(tr: Trainer, repeats: int = 3) -> dict[str, float]:
     import tempfile
     from pathlib import Path
 
-    import matplotlib.pyplot as plt
-
     from drake_mfc.learn.policy import save_policy
-    from drake_mfc.learn.run import _save_checkpoint, _write_csv
+    from drake_mfc.learn.run import _save_checkpoint, _write_csv, draw_curve
 
     s = tr.train_batch()
     rows = [{**s.__dict__, "steps": 4000 * (i + 1), "score": 0.5, "elapsed_s": float(i)} for i in range(250)]
@@ -136,23 +134,11 @@ def checkpoint_costs(tr: Trainer, repeats: int = 3) -> dict[str, float]:
             for name, fn in (("progress.csv", lambda: _write_csv(d / "progress.csv", rows)),
                              ("policy.safetensors", lambda: save_policy(d / "policy.safetensors", tr.policy, {})),
                              ("checkpoint.safetensors", lambda: _save_checkpoint(d / "checkpoint.safetensors", tr)),
-                             ("curve.png redraw", lambda: _redraw(rows, d / "curve.png"))):
+                             ("curve.png redraw", lambda: draw_curve(rows, "aggregation", d / "curve.png"))):
                 t = time.perf_counter()
                 fn()
                 out[name].append(time.perf_counter() - t)
-    plt.close("all")
     return {k: statistics.median(v) for k, v in out.items()}
-
-
-def _redraw(rows, path) -> None:
-    import matplotlib.pyplot as plt
-
-    from drake_mfc.io import write_figure
-    from drake_mfc.learn.run import curve_figure
-
-    fig = curve_figure(rows, "aggregation")
-    write_figure(path, fig)
-    plt.close(fig)
 
 
 def main():

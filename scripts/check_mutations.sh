@@ -93,4 +93,8 @@ mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POI
 mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users
 mutate drake_mfc/learn/run.py "                write_all(final=done)" "                write_all()" tests/test_learn.py -k curve_is_redrawn
 mutate drake_mfc/learn/run.py "if final or time.perf_counter() - drawn >= CURVE_EVERY_S:" "if True:" tests/test_learn.py -k curve_is_redrawn
+T=tests/test_training_score.py
+mutate benchmarks/time_to_score.py 'order = sorted(runs, key=lambda r: (r["wall"] is None, ' 'order = sorted(runs, key=lambda r: (False, ' $T -k median_time
+mutate benchmarks/time_to_score.py 'else max(r["ran_wall"], top) for r in mid)' 'else r["ran_wall"] for r in mid)' $T -k median_time
+mutate benchmarks/time_to_score.py 'return value, any(r["wall"] is None for r in mid)' 'return value, mid[0]["wall"] is None' $T -k median_time
 exit $survived

@@ -1,6 +1,7 @@
 """The score a training run logs (train --eval-every), its cached references,
 --stop-at-score and the presets of time to a good policy (issue 21)."""
 import math
+from pathlib import Path
 
 import pytest
 import torch
@@ -225,3 +226,29 @@ def test_tensorboard_events_hold_the_progress_columns(tmp_path):
     # --overwrite: the replaced run's events do not mix with the new one's
     train(s, _tiny(steps=400), tmp_path / "r", progress=False, eval_every=0, overwrite=True)
     assert max(step for _, step, _ in _tb_scalars(tmp_path / "r")) == 400
+
+
+def _time_to_score():
+    import importlib.util
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "time_to_score.py"
+    spec = importlib.util.spec_from_file_location("time_to_score", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_median_time_to_score_ranks_runs_that_missed_the_goal_last():
+    """benchmarks/time_to_score.py --seeds: the ratio is of medians, and a run that never reached the
+    goal (wall None, stopped at ran_wall) is slower than every run that did, even one that took
+    longer than its stop; a median on such a run is only a lower bound, the larger of its stop and
+    the slowest time reached."""
+    median_time = _time_to_score().median_time
+    run = lambda wall, ran: {"wall": wall, "ran_wall": ran}
+    assert median_time([run(300.0, 300.0)]) == (300.0, False)
+    assert median_time([run(None, 50.0), run(200.0, 200.0), run(100.0, 100.0)]) == (200.0, False)
+    assert median_time([run(None, 50.0), run(None, 60.0), run(100.0, 100.0)]) == (100.0, True)
+    assert median_time([run(400.0, 400.0), run(100.0, 100.0), run(200.0, 200.0), run(300.0, 300.0)]) == (250.0, False)
+    assert median_time([run(None, 500.0), run(100.0, 100.0), run(200.0, 200.0), run(None, 90.0)]) == (200.0, True)
+    assert median_time([run(None, 500.0), run(100.0, 100.0), run(None, 300.0)]) == (300.0, True)
+    with pytest.raises(ValueError):
+        median_time([])

@@ -126,6 +126,15 @@ def curve_figure(rows: list[dict], title: str):
     return fig
 
 
+def draw_curve(rows: list[dict], title: str, path: Path) -> None:
+    """Write the learning curve of ``rows`` to ``path`` (PNG, atomically) and free the figure."""
+    import matplotlib.pyplot as plt
+
+    fig = curve_figure(rows, title)
+    write_figure(path, fig)
+    plt.close(fig)
+
+
 def _save_checkpoint(path: Path, trainer: Trainer) -> None:
     from safetensors.torch import save
 
@@ -268,10 +277,7 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
         if final or time.perf_counter() - drawn >= CURVE_EVERY_S:
             # a redraw costs ~0.3 s (benchmarks/train_speed.py), 3-7% of a 10-batch checkpoint
             # interval on aggregation: redraw at most every CURVE_EVERY_S seconds, and at the end
-            fig = curve_figure(rows, title)
-            write_figure(out / "curve.png", fig)
-            import matplotlib.pyplot as plt
-            plt.close(fig)
+            draw_curve(rows, title, out / "curve.png")
             drawn = time.perf_counter()
 
     def reached() -> bool:
