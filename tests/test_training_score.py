@@ -129,6 +129,8 @@ def test_scratch_and_paper_presets():
     assert preset_settings("paper", "formation") == {}
     sc = preset_settings("scratch", "aggregation")
     assert sc["init"] == "none" and sc["lr"] > PPOConfig().lr and sc["kl_target"] > PPOConfig().kl_target
+    # 40 swarms of 100 steps a batch (RESULTS.md "Fewer steps or cheaper steps to 0.9"), not the default 20
+    assert sc["num_envs"] == 40 and PPOConfig(**sc).train_batch == 4000
     PPOConfig(**sc)
     with pytest.raises(ConfigError, match="preset"):
         preset_settings("fast", "aggregation")

@@ -32,9 +32,11 @@ PRESETS = ("shipped", "paper", "scratch")
 #: learned), lr 3e-3 and KL target 0.1 (at 5e-5 / 0.01 the KL penalty lets the
 #: 144-entry policy move too little per batch), an initial standard deviation
 #: of e^0.5 (saturating raw entries are reached by clipping: a smaller one
-#: learned slower) and a linear learning-rate decay
+#: learned slower), a linear learning-rate decay, and 40 swarms of 100 steps
+#: a batch instead of 20 of 200 (aggregation seeds 0, 1, 2 reached 0.9 within
+#: 2M steps with 40, only seed 0 with 20; the rollout is ~45% cheaper)
 _SCRATCH = {"lr": 3e-3, "kl_target": 0.1, "lam": 0.95, "reward_scale": 0.01, "init_log_std": 0.5,
-            "lr_schedule": "linear", "init": "none"}
+            "lr_schedule": "linear", "init": "none", "num_envs": 40}
 #: formation / moving Gaussian: a close clone (600 episodes, one DAgger round,
 #: 60 passes), then slow PPO (3e-4 moved the clone by a KL of 15 in its first
 #: batch and lowered the score) held near the rules by the cloning term
