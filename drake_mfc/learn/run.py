@@ -128,10 +128,9 @@ def curve_figure(rows: list[dict], title: str):
 
 def draw_curve(rows: list[dict], title: str, path: Path) -> None:
     """Write the learning curve of ``rows`` to ``path`` (PNG, atomically) and free the figure."""
-    import matplotlib.pyplot as plt
-
-    fig = curve_figure(rows, title)
+    fig = curve_figure(rows, title)             # selects the Agg backend before pyplot is imported
     write_figure(path, fig)
+    import matplotlib.pyplot as plt
     plt.close(fig)
 
 
