@@ -120,6 +120,7 @@ def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: floa
 
     cfg = PPOConfig()
     evals: list[tuple[int, float, float]] = []
+    log_path = None if log is None else log / f"{scn.name}_sb3_lr{lr:g}{tag}{_suffix(seed)}.csv"
     t0 = time.perf_counter()
 
     class Eval(BaseCallback):
@@ -133,8 +134,8 @@ def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: floa
             self.next += eval_every
             _, sc = scorer.controller_score(lambda env: SB3Controller(env, self.model))
             evals.append((self.num_timesteps, time.perf_counter() - t0, sc))
-            if log is not None:                  # after every evaluation: a stopped run keeps its curve
-                _write_log(log / f"{scn.name}_sb3_lr{lr:g}{tag}{_suffix(seed)}.csv", evals)
+            if log_path is not None:             # after every evaluation: a stopped run keeps its curve
+                _write_log(log_path, evals)
             return sc < goal and time.perf_counter() - t0 < max_wall
 
     env = MFCEnv(scn.task, scenario=scn)
@@ -143,8 +144,8 @@ def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: floa
                 ent_coef=cfg.entropy_coeff, normalize_advantage=True, seed=seed, device="cpu", verbose=0,
                 policy_kwargs=dict(net_arch=dict(pi=list(cfg.hidden), vf=list(cfg.hidden)), activation_fn=nn.Tanh))
     model.learn(total_timesteps=max_steps, callback=Eval())
-    if log is not None:
-        _write_log(log / f"{scn.name}_sb3_lr{lr:g}{tag}{_suffix(seed)}.csv", evals)
+    if log_path is not None:
+        _write_log(log_path, evals)
     hit = next((e for e in evals if e[2] >= goal), None)
     return {"steps": hit[0] if hit else None, "wall": hit[1] if hit else None,
             "best": max((e[2] for e in evals), default=math.nan), "last": evals[-1][2] if evals else math.nan,
