@@ -26,6 +26,8 @@ default preset too), the cap is ``--factor`` times drake_mfc's median
 wall-clock, and the ratio is of the two medians: a run that did not reach the
 goal counts as longer than any that did, so a median that falls on one is a
 lower bound ("> ..."), and one of drake_mfc's gives no ratio.
+``--sb3-grid-steps 0 --sb3-lrs R`` skips the grid and runs rate R (an earlier
+grid's best), so a protocol longer than one sitting can be run seeds at a time.
 Both libraries use the threads torch is given (``torch.get_num_threads()``).
 Writes a Markdown table to stdout and, with ``--out``, to a file; ``--log DIR``
 keeps every run's evaluations (CSV).
@@ -184,7 +186,9 @@ def main():
     p.add_argument("--max-steps", type=int, default=2_000_000, help="step budget of every drake_mfc run")
     p.add_argument("--eval-every", type=int, default=50_000)
     p.add_argument("--sb3-lrs", type=float, nargs="+", default=[3e-4, 1e-3, 3e-3])
-    p.add_argument("--sb3-grid-steps", type=int, default=200_000)
+    p.add_argument("--sb3-grid-steps", type=int, default=200_000,
+                   help="steps of each grid run (0: no grid, the one rate of --sb3-lrs, e.g. an earlier run's "
+                        "best, so a protocol too long for one sitting can be split by seeds)")
     p.add_argument("--factor", type=float, nargs="+", default=None,
                    help="per task: stop stable-baselines3 at this many times drake_mfc's wall-clock to the goal "
                         "(default: 10 for aggregation, 5 otherwise, the issue's claims)")
@@ -199,6 +203,9 @@ def main():
     p.add_argument("--out", default=None, help="also write the table here (Markdown)")
     p.add_argument("--log", default=None, metavar="DIR", help="write each run's evaluations DIR/<run>.csv")
     a = p.parse_args()
+    if a.sb3_grid_steps < 0 or (a.sb3_grid_steps == 0 and len(a.sb3_lrs) != 1):
+        p.error(f"--sb3-grid-steps {a.sb3_grid_steps}: must be > 0 (a grid over --sb3-lrs), or 0 with exactly one "
+                f"--sb3-lrs (got {len(a.sb3_lrs)}: {' '.join(f'{q:g}' for q in a.sb3_lrs)})")
     log = Path(a.log) if a.log else None
     from readme_timings import machine   # benchmarks/ is the script's folder
 
@@ -224,14 +231,15 @@ def main():
                 raise SystemExit("stable-baselines3 is not installed: pip install -c constraints.txt -e \".[bench]\"")
             factor = (a.factor[k] if a.factor else (10.0 if name == "aggregation" else 5.0))
             grid = {lr: sb3(scn, scorer, lr, a.sb3_grid_steps, math.inf, a.eval_every, goal, log, seed=a.seeds[0])
-                    for lr in a.sb3_lrs}
-            lr = max(grid, key=lambda q: grid[q]["last"])
+                    for lr in a.sb3_lrs} if a.sb3_grid_steps else {}
+            lr = max(grid, key=lambda q: grid[q]["last"]) if grid else a.sb3_lrs[0]
             ref, ref_bound = median_time(scratch)
-            base = [grid[lr] if seed == a.seeds[0] and grid[lr]["steps"] is not None else
+            base = [grid[lr] if grid and seed == a.seeds[0] and grid[lr]["steps"] is not None else
                     sb3(scn, scorer, lr, 10 * a.max_steps, factor * ref, a.eval_every, goal, log, "_capped", seed)
                     for seed in a.seeds]
-            grid_txt = ", ".join(f"{q:g}: {grid[q]['last']:.3f}" for q in a.sb3_lrs)
-            base_cell = f"lr {lr:g} (grid at {a.sb3_grid_steps:,} steps: {grid_txt}): {_cells(base)}"
+            grid_txt = (f"grid at {a.sb3_grid_steps:,} steps: " +
+                        ", ".join(f"{q:g}: {grid[q]['last']:.3f}" for q in a.sb3_lrs)) if grid else "given, no grid"
+            base_cell = f"lr {lr:g} ({grid_txt}): {_cells(base)}"
             theirs, theirs_bound = median_time(base)
             if not ref_bound:
                 ratio = (f"> {theirs / ref:.1f}x (stopped at {factor:g}x)" if theirs_bound else

@@ -254,3 +254,16 @@ def test_median_time_to_score_ranks_runs_that_missed_the_goal_last():
     assert median_time([run(None, 500.0), run(100.0, 100.0), run(None, 300.0)]) == (300.0, True)
     with pytest.raises(ValueError):
         median_time([])
+
+
+@pytest.mark.parametrize("args", [["--sb3-grid-steps", "0"], ["--sb3-grid-steps", "0", "--sb3-lrs", "1e-3", "3e-3"],
+                                  ["--sb3-grid-steps", "-5", "--sb3-lrs", "3e-3"]])
+def test_time_to_score_without_a_grid_needs_exactly_one_rate(args, monkeypatch, capsys):
+    """--sb3-grid-steps 0 runs the one --sb3-lrs given, without a grid: with several rates (or a
+    negative count) it stops before any training with an error naming the flag and the rates."""
+    monkeypatch.setattr("sys.argv", ["time_to_score.py", *args])
+    with pytest.raises(SystemExit) as e:
+        _time_to_score().main()
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert "--sb3-grid-steps" in err and "--sb3-lrs" in err
