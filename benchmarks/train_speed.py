@@ -11,7 +11,10 @@ passes, 2 x 256 tanh):
   beside the update a plain torch loop of the same update (the same networks,
   minibatches, clipped surrogate, KL term and clamped value loss, Adam), and
   that loop under bfloat16 autocast;
-- the binwise network's batch time against the mlp's on task_allocation_slots;
+- the binwise network's batch time against the mlp's on task_allocation_slots,
+  and where each one's update spends it (matrix products, tanh and its
+  gradient, the rest; torch's profiler, self time of one update), beside what
+  one float32 tanh costs against a sigmoid on the binwise hidden layer's shape;
 - the cloning warm start of the default preset against PPO's steps/s;
 - what a checkpoint of ``drake-mfc train`` costs (progress.csv, policy,
   checkpoint, the curve.png redraw);
@@ -101,6 +104,40 @@ def plain_update(tr: Trainer, batch: dict, bf16: bool) -> float:
     return time.perf_counter() - t0
 
 
+#: the profiler's names for the update's matrix products and its tanh (forward, gradient)
+MATMUL_OPS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+TANH_OPS = ("aten::tanh", "aten::tanh_backward")
+
+
+def update_shares(tr: Trainer) -> dict[str, float]:
+    """Seconds of self time in one update (after a warm-up update on the same
+    batch), summed into matrix products, tanh forward, tanh gradient and the rest."""
+    from torch.profiler import ProfilerActivity, profile
+
+    batch, _ = tr.rollout()
+    tr.update(batch)                                        # warm-up
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        tr.update(batch)
+    out = {"matrix products": 0.0, "tanh": 0.0, "tanh gradient": 0.0, "rest": 0.0}
+    for ev in prof.key_averages():
+        s = ev.self_cpu_time_total / 1e6
+        key = ("matrix products" if ev.key in MATMUL_OPS else "tanh" if ev.key == TANH_OPS[0]
+               else "tanh gradient" if ev.key == TANH_OPS[1] else "rest")
+        out[key] += s
+    return out
+
+
+def element_ns(fn, x: torch.Tensor, repeats: int = 10) -> float:
+    """Median nanoseconds per element of ``fn(x)``."""
+    fn(x)
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn(x)
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts) / x.numel() * 1e9
+
+
 def median_update(tr: Trainer, batches: int, bf16: bool) -> float:
     batch, _ = tr.rollout()
     plain_update(tr, batch, bf16)                           # warm-up
@@ -178,6 +215,17 @@ def main():
     print(f"| mlp 2 x 256 | {mlp['forward passes']:.3f} | {mlp['update']:.3f} | {mlp['batch']:.3f} |")
     print(f"| binwise 2 x 128 (shipped) | {bw['forward passes']:.3f} | {bw['update']:.3f} | {bw['batch']:.3f} |")
     print(f"\nbinwise / mlp batch time: {bw['batch'] / mlp['batch']:.2f}x\n", flush=True)
+    print("where one update's time goes (self time under torch's profiler, seconds; the profiler adds a little):\n")
+    print("| network | matrix products | tanh | tanh gradient | rest | total |")
+    print("|---|---|---|---|---|---|")
+    for name, net in (("mlp 2 x 256", PPOConfig(**{**kw, "network": "mlp", "hidden": (256, 256)})),
+                      ("binwise 2 x 128 (shipped)", PPOConfig(**kw))):
+        sh = update_shares(Trainer(slots, net))
+        print(f"| {name} | " + " | ".join(f"{v:.3f}" for v in sh.values()) + f" | {sum(sh.values()):.3f} |")
+    h = torch.randn(1000 * 36, 128)                         # a minibatch's binwise hidden layer
+    tanh_ns, sig_ns = element_ns(torch.tanh, h), element_ns(torch.sigmoid, h)
+    print(f"\nfloat32 tanh on [36000, 128]: {tanh_ns:.2f} ns per element, sigmoid {sig_ns:.2f} ns "
+          f"({tanh_ns / sig_ns:.1f}x)\n", flush=True)
 
     print("## cloning warm start of the default preset (aggregation)\n")
     sh = PPOConfig(**preset_settings("shipped", "aggregation"))
