@@ -192,6 +192,10 @@ def main():
     p.add_argument("--factor", type=float, nargs="+", default=None,
                    help="per task: stop stable-baselines3 at this many times drake_mfc's wall-clock to the goal "
                         "(default: 10 for aggregation, 5 otherwise, the issue's claims)")
+    p.add_argument("--sb3-max-wall", type=float, default=math.inf, metavar="SECONDS",
+                   help="also stop each capped stable-baselines3 run after this many seconds, below --factor, so a "
+                        "protocol fits one sitting (the table then says the run stopped at this wall, and the ratio "
+                        "is a lower bound below the factor; default: no such cap)")
     p.add_argument("--no-sb3", action="store_true", help="only drake_mfc's rows")
     p.add_argument("--presets", nargs="+", choices=("scratch", "shipped"), default=["scratch", "shipped"],
                    help="drake_mfc's runs (default: both; stable-baselines3 needs scratch, its reference)")
@@ -203,6 +207,8 @@ def main():
     p.add_argument("--out", default=None, help="also write the table here (Markdown)")
     p.add_argument("--log", default=None, metavar="DIR", help="write each run's evaluations DIR/<run>.csv")
     a = p.parse_args()
+    if not a.sb3_max_wall > 0:
+        p.error(f"--sb3-max-wall {a.sb3_max_wall:g}: must be > 0 seconds")
     if a.sb3_grid_steps < 0 or (a.sb3_grid_steps == 0 and len(a.sb3_lrs) != 1):
         p.error(f"--sb3-grid-steps {a.sb3_grid_steps}: must be > 0 (a grid over --sb3-lrs), or 0 with exactly one "
                 f"--sb3-lrs (got {len(a.sb3_lrs)}: {' '.join(f'{q:g}' for q in a.sb3_lrs)})")
@@ -234,15 +240,18 @@ def main():
                     for lr in a.sb3_lrs} if a.sb3_grid_steps else {}
             lr = max(grid, key=lambda q: grid[q]["last"]) if grid else a.sb3_lrs[0]
             ref, ref_bound = median_time(scratch)
+            cap = min(factor * ref, a.sb3_max_wall)
             base = [grid[lr] if grid and seed == a.seeds[0] and grid[lr]["steps"] is not None else
-                    sb3(scn, scorer, lr, 10 * a.max_steps, factor * ref, a.eval_every, goal, log, "_capped", seed)
+                    sb3(scn, scorer, lr, 10 * a.max_steps, cap, a.eval_every, goal, log, "_capped", seed)
                     for seed in a.seeds]
             grid_txt = (f"grid at {a.sb3_grid_steps:,} steps: " +
                         ", ".join(f"{q:g}: {grid[q]['last']:.3f}" for q in a.sb3_lrs)) if grid else "given, no grid"
             base_cell = f"lr {lr:g} ({grid_txt}): {_cells(base)}"
             theirs, theirs_bound = median_time(base)
             if not ref_bound:
-                ratio = (f"> {theirs / ref:.1f}x (stopped at {factor:g}x)" if theirs_bound else
+                stop = (f"{factor:g}x" if cap == factor * ref else
+                        f"--sb3-max-wall {a.sb3_max_wall:g} s = {cap / ref:.1f}x, below {factor:g}x")
+                ratio = (f"> {theirs / ref:.1f}x (stopped at {stop})" if theirs_bound else
                          f"{theirs / ref:.1f}x")
         clone = f" (cloning {shipped['clone_s']:.0f} s)" if shipped and shipped["clone_s"] else ""
         row = (f"| {name} | {goal} | {_cells(scratch) if scratch else 'not run'} | "
