@@ -2,7 +2,9 @@
 
 W1 uses the Euclidean ground cost (not squared) and uniform weights, as SPEC
 requires for the formation and moving-Gaussian rewards. POT's solver releases
-the GIL, so a batch is spread over a small thread pool.
+the GIL, so a batch is spread over a small thread pool of as many threads as
+torch is given (``torch.get_num_threads()``, at most 8): ``OMP_NUM_THREADS=1``
+or ``torch.set_num_threads(1)`` (a sweep's cells) keeps the W1 on one core too.
 
 ``w1_single`` calls POT's C++ network simplex (``emd_c``, the solver behind
 ``ot.emd2``) directly with the same inputs ``ot.emd2`` would pass it, which
@@ -12,7 +14,6 @@ POT is pinned in constraints.txt; a test checks the value against ``ot.emd2``.
 """
 from __future__ import annotations
 
-import os
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -22,12 +23,21 @@ from ot.lp.emd_wrap import check_result, emd_c
 
 _POOL: ThreadPoolExecutor | None = None
 NUM_ITER_MAX = 10_000_000
+MAX_THREADS = 8
 
 
-def _pool() -> ThreadPoolExecutor:
+def pool_size() -> int:
+    """Threads a batch of W1 problems runs on: torch's thread count, 1 to ``MAX_THREADS``."""
+    return max(1, min(MAX_THREADS, torch.get_num_threads()))
+
+
+def _pool(size: int) -> ThreadPoolExecutor:
+    """The pool of ``size`` threads (rebuilt when torch's thread count changed)."""
     global _POOL
-    if _POOL is None:
-        _POOL = ThreadPoolExecutor(max_workers=max(1, min(8, os.cpu_count() or 1)))
+    if _POOL is None or _POOL._max_workers != size:
+        if _POOL is not None:
+            _POOL.shutdown(wait=False)
+        _POOL = ThreadPoolExecutor(max_workers=size, thread_name_prefix="drake_mfc-w1")
     return _POOL
 
 
@@ -46,10 +56,11 @@ def w1(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """Batched exact W1 ``[B]`` between ``x [B, N, D]`` and ``y [B, S, D]`` (float64)."""
     xn = x.detach().cpu().to(torch.float64).numpy()
     yn = y.detach().cpu().to(torch.float64).numpy()
-    if xn.shape[0] == 1:
-        vals = [w1_single(xn[0], yn[0])]
+    size = pool_size()
+    if xn.shape[0] == 1 or size == 1:
+        vals = [w1_single(a, b) for a, b in zip(xn, yn)]
     else:
-        vals = list(_pool().map(w1_single, xn, yn))
+        vals = list(_pool(size).map(w1_single, xn, yn))
     return torch.tensor(vals, dtype=torch.float64, device=x.device)
 
 

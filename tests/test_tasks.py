@@ -1,5 +1,3 @@
-import math
-
 import numpy as np
 import pytest
 import torch
@@ -29,6 +27,39 @@ def test_w1_equals_independent_exact_assignment():
     assert transport.w1_single(x, y) == pytest.approx(cost[r, c].mean(), rel=1e-10)
     batch = transport.w1(torch.tensor(np.stack([x, y])), torch.tensor(np.stack([y, x])))
     assert torch.allclose(batch, torch.full((2,), cost[r, c].mean()))
+
+
+def test_w1_batch_runs_on_as_many_threads_as_torch_is_given(monkeypatch):
+    """OMP_NUM_THREADS=1 / torch.set_num_threads(1) (a sweep's cells) must keep the W1 on the calling
+    thread; with 2 torch threads the batch is spread over a pool of 2, same values either way."""
+    import threading
+
+    seen = []
+    real = transport.w1_single
+
+    def spy(x, y):
+        seen.append(threading.current_thread().name)
+        return real(x, y)
+
+    monkeypatch.setattr(transport, "w1_single", spy)
+    g = np.random.default_rng(1)
+    x, y = torch.tensor(g.uniform(-2, 2, (6, 40, 2))), torch.tensor(g.normal(0, 0.5, (6, 30, 2)))
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(1)
+        assert transport.pool_size() == 1
+        one = transport.w1(x, y)
+        assert seen == [threading.current_thread().name] * 6
+        seen.clear()
+        torch.set_num_threads(2)
+        assert transport.pool_size() == 2
+        two = transport.w1(x, y)
+        assert transport._POOL._max_workers == 2
+        assert len(seen) == 6 and all(n.startswith("drake_mfc-w1") for n in seen)
+    finally:
+        torch.set_num_threads(before)
+    assert torch.equal(one, two)
+    assert torch.equal(one, torch.tensor([real(a, b) for a, b in zip(x.numpy(), y.numpy())], dtype=torch.float64))
 
 
 def test_w1_unequal_sizes():
