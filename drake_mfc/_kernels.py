@@ -417,7 +417,7 @@ def draw_gaussian(bins, means, variances, keys, u_max, out):
 
 @nb.njit(parallel=True, **_OPTS)
 def aggregation_reward(pos, moves, move_cost, out):
-    """out[b] = -(1/N) sum_i |x_i - xbar| - move_cost (1/N) sum_i |u_i| (SPEC task 1)."""
+    """out[b] = -(1/N) sum_i |x_i - xbar| - move_cost (1/N) sum_i |u_i| (docs/model.md, task 1)."""
     B, N, D = pos.shape
     for b in nb.prange(B):
         c = np.zeros(D)
@@ -453,7 +453,7 @@ def add_clip(x, u, lo, hi, out):
 
 @nb.njit(parallel=True, **_OPTS)
 def task_processing(tasks, pos, radius, out):
-    """out[b, l] = min(1, (1/N) sum_i max(0, 1 - |x_i - x_l| / radius)) (SPEC task 3)."""
+    """out[b, l] = min(1, (1/N) sum_i max(0, 1 - |x_i - x_l| / radius)) (docs/model.md, task 3)."""
     B, K, _ = tasks.shape
     N = pos.shape[1]
     for b in nb.prange(B):

@@ -1,4 +1,4 @@
-"""Artificial-potential-field collision avoidance (SPEC "Collision avoidance").
+"""Artificial-potential-field collision avoidance (docs/model.md, "Collision avoidance").
 
 Between decision epochs t and t+1 (``dt`` = 2 time units) every agent flies
 towards its target ``xhat^i = x_t^i + u_t^i`` with velocity::

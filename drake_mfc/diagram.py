@@ -1,4 +1,4 @@
-"""Build and simulate the Drake diagram of a scenario (DESIGN "The diagram").
+"""Build and simulate the Drake diagram of a scenario (docs/architecture.md, "The diagram").
 
     from drake_mfc import Scenario
     from drake_mfc.diagram import build_diagram, simulate
@@ -41,7 +41,7 @@ from .systems._common import HOLD_OFFSET, TaskStateLayout
 
 @dataclass
 class Rollout:
-    """One simulated episode: the arrays of ``rollout.npz`` (DESIGN)."""
+    """One simulated episode: the arrays of ``rollout.npz`` (docs/architecture.md, "Files")."""
 
     positions: np.ndarray                  # [T+1, N, D] at decision epochs
     moves: np.ndarray                      # [T, N, D]

@@ -1,4 +1,4 @@
-"""One decision epoch of the finite swarm (SPEC "Finite swarm")::
+"""One decision epoch of the finite swarm (docs/model.md, "Dynamics")::
 
     x_{t+1}^i = clip_X(x_t^i + u_t^i + eps_t^i)
 

@@ -1,6 +1,6 @@
 """The batched swarm environment: B swarms of N agents of one scenario, stepped
-together, with an MFC view and a MARL view (SPEC "Mean-field control MDP",
-"MARL baseline").
+together, with an MFC view and a MARL view (docs/model.md,
+"The MFC MDP and the MARL baseline").
 
 All swarms of a batch share the epoch counter t (episodes have a fixed
 length); each has its own seed, and every random number is drawn from the

@@ -1,4 +1,4 @@
-"""The objective J(pi) of the infinite swarm (the mean-field limit, SPEC
+"""The objective J(pi) of the infinite swarm (the mean-field limit, docs/model.md
 mu_{t+1} = T(mu_t)) for the tasks whose limit is deterministic.
 
 Method ``particles``: ``replicas`` independent swarms of ``agents`` particles

@@ -1,4 +1,4 @@
-"""Decision rules: per-bin Gaussians over U (SPEC "Mean-field control MDP").
+"""Decision rules: per-bin Gaussians over U (docs/model.md, "Decision rules").
 
 A policy emits a raw vector ``a`` of ``M * 4`` numbers (144 for the paper's
 6 x 6 grid), laid out bin-major: ``a.reshape(M, 4)[b] = (m_x, m_y, v_x, v_y)``
@@ -10,7 +10,7 @@ mapped affinely::
 
 The paper writes the covariance as diag(sigma1, sigma2) with sigma in
 (0, 0.25]: these are variances, hence ``v_scale = 0.125``. ``v_min`` is the
-small positive floor SPEC leaves open **[choice: 1e-6]**.
+small positive floor the paper leaves open **[choice: 1e-6]**.
 Every agent in bin b draws ``u ~ N(theta_b, diag(v_b))``; the draw is
 radially projected onto U.
 """
@@ -62,7 +62,7 @@ class DecisionRules:
 
 def raw_to_gaussian(raw: torch.Tensor, space: Space, v_scale: float = V_SCALE,
                     v_min: float = V_MIN) -> tuple[torch.Tensor, torch.Tensor]:
-    """The affine map of SPEC on raw parameters ``[..., 2D]`` -> (means, variances) ``[..., D]``."""
+    """The affine map of docs/model.md on raw parameters ``[..., 2D]`` -> (means, variances) ``[..., D]``."""
     D = space.dim
     a = torch.clamp(raw, -1.0, 1.0)
     return space.u_max * a[..., :D], torch.clamp(v_scale * (a[..., D:] + 1.0), min=v_min)

@@ -17,7 +17,7 @@ Example (every key but ``task`` is optional; values shown are the defaults)::
       substeps: 100
       dt: 2.0
       init_min_distance: 0.1
-      max_speed: null          # speed limit before each Euler substep (null: SPEC's formula exactly)
+      max_speed: null          # speed limit before each Euler substep (null: the model's formula exactly)
       stable_fraction: 0.5     # a substep longer than this x min(range, neighbour distance) is unstable
     noise: {std: [0.0, 0.0]}
     space: {low: [-2, -2], high: [2, 2], u_max: 0.2, bins: 6}
@@ -96,7 +96,7 @@ class Scenario:
         if self.control == "open_loop" and not self._task.deterministic_limit:
             raise ConfigError("control", self.control,
                               f"closed_loop for {self.task} (its mean-field limit is random, so open-loop "
-                              "rules computed beforehand do not apply; SPEC)")
+                              "rules computed beforehand do not apply; docs/model.md)")
 
     @property
     def task_obj(self) -> Task:

@@ -1,4 +1,4 @@
-"""The state box X, the action disk U and the histogram of the swarm (SPEC "Spaces").
+"""The state box X, the action disk U and the histogram of the swarm (docs/model.md, "Spaces").
 
 Shapes: positions ``[B, N, D]`` (D = 2, or 3 where cheap), moves ``[B, N, D]``.
 Bins are numbered row-major over the axes, ``b = ix * G + iy`` in 2-D, which is

@@ -1,6 +1,6 @@
 """Sweeps: a grid of independent cells (evaluations or training runs), each
 stored as its own file so a sweep resumes, run as local processes or as Ray
-tasks (DESIGN "Scaling out").
+tasks (docs/architecture.md, "Scaling out").
 
     scenario: diagrams/aggregation.yaml
     grid:                     # every combination is one cell

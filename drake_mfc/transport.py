@@ -1,6 +1,6 @@
 """Exact Wasserstein-1 distances between point clouds (POT's network simplex).
 
-W1 uses the Euclidean ground cost (not squared) and uniform weights, as SPEC
+W1 uses the Euclidean ground cost (not squared) and uniform weights, as docs/model.md
 requires for the formation and moving-Gaussian rewards. POT's solver releases
 the GIL, so a batch is spread over a small thread pool of as many threads as
 torch is given (``torch.get_num_threads()``, at most 8): ``OMP_NUM_THREADS=1``

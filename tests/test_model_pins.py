@@ -20,7 +20,7 @@ SP = Space()
 
 @pytest.mark.parametrize("path", ["fast", "reference"])
 def test_decision_rule_variances_are_variances(path):
-    """u ~ N(theta_b, diag(v_b)): v are variances (SPEC), not standard deviations."""
+    """u ~ N(theta_b, diag(v_b)): v are variances (docs/model.md), not standard deviations."""
     N = 40_000
     means = torch.zeros(1, SP.num_bins, 2)
     means[0, 7] = torch.tensor([0.05, -0.02])

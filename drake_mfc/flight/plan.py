@@ -1,5 +1,5 @@
 """Flight plans: the Drake diagram flown open loop from where the drones stand,
-fitted with Poly4D pieces, checked, and written as MCAP (DESIGN "Flight").
+fitted with Poly4D pieces, checked, and written as MCAP (docs/architecture.md, "Flight").
 
     from drake_mfc.flight import Arena, Fleet, make_plan, write_plan
 

@@ -1,4 +1,4 @@
-"""PPO settings (SPEC "Learning", the paper's Table I) as one validated dataclass.
+"""PPO settings (docs/model.md, "Learning"; the paper's Table I) as one validated dataclass.
 
 Every field is a named option of ``drake-mfc train`` (``--lr`` for ``lr``, and so
 on) and is written into the run folder's ``config.yaml``.
@@ -92,7 +92,7 @@ def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
 @dataclass(frozen=True)
 class PPOConfig:
     #: ``mfc``: one agent observing histograms, acting with the M*2D decision rule;
-    #: ``marl``: the N agents of each swarm share one policy (SPEC "MARL baseline")
+    #: ``marl``: the N agents of each swarm share one policy (docs/model.md, "The MFC MDP and the MARL baseline")
     mode: str = "mfc"
     #: total environment steps (swarm epochs; in MARL one step moves all N agents)
     steps: int = 1_000_000

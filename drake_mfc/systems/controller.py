@@ -83,7 +83,7 @@ class PolicyController(_EpochController):
 
 
 class OpenLoopController(_EpochController):
-    """Decentralised open loop (SPEC): holds the decision rules h_0 .. h_{T-1}
+    """Decentralised open loop (docs/model.md): holds the decision rules h_0 .. h_{T-1}
     computed beforehand (by one rollout of the policy on a large swarm, see
     :func:`drake_mfc.evaluate.open_loop_rules`) and makes every agent draw from
     h_t at its own position only; its one input is ``positions``."""

@@ -1,4 +1,4 @@
-"""PotentialFieldAvoidance: the artificial-potential-field velocities of SPEC."""
+"""PotentialFieldAvoidance: the artificial-potential-field velocities of docs/model.md."""
 from __future__ import annotations
 
 import dataclasses

@@ -23,7 +23,7 @@ class SwarmPlant(LeafSystem, Seeded):
     ``min_distance``) and the largest substep length and step ratio (input
     ``step_stats``, optional: a replacement avoidance system may lack it); without avoidance its update (every epoch, offset 0.01)
     moves every agent to its held target ``clip_X(x + u + eps)`` (input
-    ``targets``), which is the finite-swarm epoch of SPEC.
+    ``targets``), which is the finite-swarm epoch of docs/model.md.
 
     Outputs: ``positions`` (the state) and ``histogram`` (M bin fractions).
     The initial state is ``dynamics.initial_positions`` for the seed, set by

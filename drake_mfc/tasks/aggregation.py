@@ -1,4 +1,4 @@
-"""Aggregation (rendezvous), SPEC task 1, 50 epochs::
+"""Aggregation (rendezvous), task 1 of docs/model.md, 50 epochs::
 
     r_t = -(1/N) sum_i |x_t^i - xbar_t| - move_cost (1/N) sum_i |u_t^i|
 """

@@ -6,7 +6,7 @@ batch axis), so the environment, the Drake diagram and the controllers can hold
 and copy it. The engine never imports a task module by name: tasks register
 themselves with :func:`register`.
 
-A scenario's ``task`` is a registered name (the four of SPEC), a task of the
+A scenario's ``task`` is a registered name (the four of docs/model.md), a task of the
 user's own code as ``package.module:Class`` or ``path/to/file.py:Class`` (a
 :class:`Task` subclass; imported on first use, the current folder on the import
 path), or the name of an installed package's entry point in the group
@@ -135,7 +135,7 @@ class Task:
 
     name: ClassVar[str] = ""
     default_steps: ClassVar[int] = 0
-    #: open-loop control needs a deterministic mean-field limit (SPEC)
+    #: open-loop control needs a deterministic mean-field limit (docs/model.md, "Decentralised open-loop control")
     deterministic_limit: ClassVar[bool] = True
     #: key of the per-epoch record in rollout.npz
     record_key: ClassVar[str | None] = None

@@ -1,4 +1,4 @@
-"""Formation, SPEC task 2, 100 epochs: ``r_t = -W1(mu_t^N, mu*)`` with the exact
+"""Formation, task 2 of docs/model.md, 100 epochs: ``r_t = -W1(mu_t^N, mu*)`` with the exact
 empirical W1 (Euclidean cost) against ``target_samples`` fresh samples of the
 Gaussian mixture ``mu* = sum_k w_k N(m_k, variance I)`` drawn each epoch from
 the episode's streams **[choice]**.

@@ -1,4 +1,4 @@
-"""Moving Gaussian, SPEC task 4 (the flight experiment's variant), 100 epochs::
+"""Moving Gaussian, task 4 of docs/model.md (the flight experiment's variant), 100 epochs::
 
     r_t = -W1(mu_t^N, N(c_t, variance I)),   c_t = radius (cos 2 pi t / period, sin 2 pi t / period)
 

@@ -1,4 +1,4 @@
-"""Task allocation, SPEC task 3, 200 epochs.
+"""Task allocation, task 3 of docs/model.md, 200 epochs.
 
 Each epoch ``Poisson(rate)`` tasks arrive at Uniform(X) locations, admitted
 only while fewer than ``max_tasks`` are active; a new task has ``length``.
