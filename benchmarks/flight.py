@@ -21,10 +21,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     from drake_mfc.flight.config import Arena, Fleet
-    from drake_mfc.flight.emulator import EmulatedFleet
-    from drake_mfc.flight.plan import make_plan
-    from drake_mfc.flight.planfile import read_plan, write_plan
-    from drake_mfc.flight.upload import upload
+    from drake_mfc.flight.twin.emulator import EmulatedFleet
+    from drake_mfc.flight.planning.plan import make_plan
+    from drake_mfc.flight.formats.planfile import read_plan, write_plan
+    from drake_mfc.flight.lab.upload import upload
     from drake_mfc.scenario import Scenario
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

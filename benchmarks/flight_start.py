@@ -23,9 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def one(pf, fleet, arena, cache, rate) -> dict:
-    from drake_mfc.flight.emulator import EmulatedFleet
-    from drake_mfc.flight.fly import fly
-    from drake_mfc.flight.upload import upload
+    from drake_mfc.flight.twin.emulator import EmulatedFleet
+    from drake_mfc.flight.lab.fly import fly
+    from drake_mfc.flight.lab.upload import upload
 
     marks = {}
     with EmulatedFleet.for_fleet(fleet, rate=rate):
@@ -44,8 +44,8 @@ def one(pf, fleet, arena, cache, rate) -> dict:
 
 def main() -> None:
     from drake_mfc.flight.config import Arena, Fleet
-    from drake_mfc.flight.plan import make_plan
-    from drake_mfc.flight.planfile import read_plan, write_plan
+    from drake_mfc.flight.planning.plan import make_plan
+    from drake_mfc.flight.formats.planfile import read_plan, write_plan
     from drake_mfc.scenario import Scenario
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

@@ -56,9 +56,9 @@ def figures(plan) -> dict:
 
 
 def main() -> None:
-    from drake_mfc.flight.closedloop import fly
+    from drake_mfc.flight.planning.closedloop import fly
     from drake_mfc.flight.config import Arena, Fleet
-    from drake_mfc.flight.plan import make_plan
+    from drake_mfc.flight.planning.plan import make_plan
     from drake_mfc.scenario import Scenario
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])

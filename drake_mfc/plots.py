@@ -53,11 +53,11 @@ def plan_figure(plan, title: str | None = None):
     and over time the closest pair on the separation ellipsoid (planned and
     flown), the peak speed, the peak acceleration and each drone's tracking
     error, against their limits. ``plan`` needs ``names``, ``polys``, ``arena``,
-    ``duration`` and ``closed`` (a :class:`~drake_mfc.flight.closedloop.ClosedLoop` or None)."""
+    ``duration`` and ``closed`` (a :class:`~drake_mfc.flight.planning.closedloop.ClosedLoop` or None)."""
     import matplotlib.pyplot as plt
     import numpy as np
 
-    from .flight.plan import check_grid, separation_series
+    from .flight.planning.plan import check_grid, separation_series
 
     a = plan.arena
     cl = getattr(plan, "closed", None)

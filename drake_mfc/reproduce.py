@@ -273,7 +273,7 @@ def fig_flight(out: Path, ctx: dict) -> str:
 
     from .evaluate import evaluate
     from .flight.config import Arena, Fleet
-    from .flight.plan import plan_scenario
+    from .flight.planning.plan import plan_scenario
     from .plots import snapshots
     from .scenario import Scenario
 

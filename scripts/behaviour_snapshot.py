@@ -39,7 +39,7 @@ def helps(cwd: Path) -> dict[str, str]:
 
 def main_job_plan(cwd: Path) -> dict:
     """``drake-mfc plan`` on the built-in defaults, into a scratch folder."""
-    from drake_mfc.flight.planfile import read_plan
+    from drake_mfc.flight.formats.planfile import read_plan
 
     with tempfile.TemporaryDirectory() as tmp:
         plan = Path(tmp) / "plan.mcap"

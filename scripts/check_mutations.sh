@@ -37,25 +37,25 @@ mutate drake_mfc/tasks/formation.py "return means[comp] + math.sqrt(self.varianc
 # plan realism (issue 20): each a behaviour a flight plan must keep
 F=tests/test_flight.py
 R=tests/test_plan_realism.py
-mutate drake_mfc/flight/plan.py "    if failed:
+mutate drake_mfc/flight/planning/plan.py "    if failed:
         raise PlanError(f\"the plan failed" "    if False:
         raise PlanError(f\"the plan failed" $F -k failing_plan
-mutate drake_mfc/flight/poly.py "s = np.clip((t - starts[idx]) / D[idx], 0.0, 1.0)" "s = np.clip((t - starts[idx]) / D[0], 0.0, 1.0)" $R -k unequal_length
-mutate drake_mfc/flight/poly.py "return c / D[:, None, None] ** np.arange(NCOEF)" "return c / D[0] ** np.arange(NCOEF)" $R -k unequal_length
-mutate drake_mfc/flight/plan.py "        full[:, 2, 0] = arena.altitude" "        full[:, 2, 0] = 1.0" $R -k altitude_scale
+mutate drake_mfc/flight/planning/poly.py "s = np.clip((t - starts[idx]) / D[idx], 0.0, 1.0)" "s = np.clip((t - starts[idx]) / D[0], 0.0, 1.0)" $R -k unequal_length
+mutate drake_mfc/flight/planning/poly.py "return c / D[:, None, None] ** np.arange(NCOEF)" "return c / D[0] ** np.arange(NCOEF)" $R -k unequal_length
+mutate drake_mfc/flight/planning/plan.py "        full[:, 2, 0] = arena.altitude" "        full[:, 2, 0] = 1.0" $R -k altitude_scale
 mutate drake_mfc/flight/config.py "xy = np.asarray(self.origin) + self.metres_per_unit * np.asarray(swarm_xy, dtype=np.float64)" "xy = np.asarray(swarm_xy, dtype=np.float64)" $R -k altitude_scale
-mutate drake_mfc/flight/plan.py "        p = poly.as_float32()
+mutate drake_mfc/flight/planning/plan.py "        p = poly.as_float32()
         return p, p.pack()" "        return poly, poly.as_float32().pack()" $R -k the_drone_flies
-mutate drake_mfc/flight/plan.py "    n = int(math.ceil(duration * rate))" "    n = int(math.ceil(duration * rate / 10))" $R -k check_rate_sees
-mutate drake_mfc/flight/planfile.py "        if _sha(image) != sha[n]:" "        if False:" $R -k altered_pieces
-mutate drake_mfc/flight/planfile.py "if csv is not None and PiecewisePoly.from_csv(csv.decode()).as_float32().pack() != poly.pack():" "if False:" $R -k altered_pieces
+mutate drake_mfc/flight/planning/plan.py "    n = int(math.ceil(duration * rate))" "    n = int(math.ceil(duration * rate / 10))" $R -k check_rate_sees
+mutate drake_mfc/flight/formats/planfile.py "        if _sha(image) != sha[n]:" "        if False:" $R -k altered_pieces
+mutate drake_mfc/flight/formats/planfile.py "if csv is not None and PiecewisePoly.from_csv(csv.decode()).as_float32().pack() != poly.pack():" "if False:" $R -k altered_pieces
 mutate drake_mfc/flight/config.py "np.linalg.norm(np.asarray(d) / self.radii, axis=-1)" "np.linalg.norm(np.asarray(d), axis=-1)" $R -k ellipsoid
-mutate drake_mfc/flight/compressed.py "    k = int(round(v))" "    k = int(v)" $R -k compressed_image
-mutate drake_mfc/flight/plan.py "        return self.planned - self.tracking - self.start" "        return self.planned - self.tracking" $R -k budget_that_does_not
-mutate drake_mfc/flight/closedloop.py "    if seam > SEAM_TOLERANCE and steps < G:" "    if False:" $R -k windowed
-mutate drake_mfc/flight/plan.py "                        frac <= a.closed_loop_max_motor," "                        True," $R -k 5m_jump
-mutate drake_mfc/flight/crazyswarm2.py "timescale=1.0, reverse=False, relative=False)" "timescale=1.0, reverse=False, relative=True)" $R -k export_crazyswarm2
-mutate drake_mfc/flight/plan.py "    T = sim_duration + R
+mutate drake_mfc/flight/planning/compressed.py "    k = int(round(v))" "    k = int(v)" $R -k compressed_image
+mutate drake_mfc/flight/planning/plan.py "        return self.planned - self.tracking - self.start" "        return self.planned - self.tracking" $R -k budget_that_does_not
+mutate drake_mfc/flight/planning/closedloop.py "    if seam > SEAM_TOLERANCE and steps < G:" "    if False:" $R -k windowed
+mutate drake_mfc/flight/planning/plan.py "                        frac <= a.closed_loop_max_motor," "                        True," $R -k 5m_jump
+mutate drake_mfc/flight/formats/crazyswarm2.py "timescale=1.0, reverse=False, relative=False)" "timescale=1.0, reverse=False, relative=True)" $R -k export_crazyswarm2
+mutate drake_mfc/flight/planning/plan.py "    T = sim_duration + R
 " "    T = sim_duration + R / 2
 " $R -k ramp_leaves
 # the training score (issue 21): what progress.csv reports
@@ -87,7 +87,7 @@ mutate drake_mfc/gym_env.py "        if unknown:
 mutate drake_mfc/learn/run.py 'return [] if found == ["config.yaml"] else found' 'return found' $U -k interrupted
 mutate drake_mfc/learn/policy.py "if k not in skip and json.dumps" "if json.dumps" $U -k changed_task_parameters
 mutate drake_mfc/learn/run.py ', "task_params": scenario.to_dict()["task_params"]}' '}' $U -k changed_task_parameters
-mutate drake_mfc/flight/plan.py "[c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))" "[c.describe() for c in failed])" $U -k failing_plan
+mutate drake_mfc/flight/planning/plan.py "[c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))" "[c.describe() for c in failed])" $U -k failing_plan
 X=tests/test_extending.py
 mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
 mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users

@@ -11,10 +11,10 @@ import yaml
 from drake_mfc.cli import main
 from drake_mfc.errors import ConfigError, PlanError
 from drake_mfc.flight.config import Arena, Fleet
-from drake_mfc.flight.emulator import EmulatedCrazyflie, EmulatedFleet, Faults
-from drake_mfc.flight.plan import check_plan, make_plan, piece_layout
-from drake_mfc.flight.planfile import PlanFileError, read_plan, write_plan
-from drake_mfc.flight.poly import PIECE_BYTES, PiecewisePoly, fit_piecewise
+from drake_mfc.flight.twin.emulator import EmulatedCrazyflie, EmulatedFleet, Faults
+from drake_mfc.flight.planning.plan import check_plan, make_plan, piece_layout
+from drake_mfc.flight.formats.planfile import PlanFileError, read_plan, write_plan
+from drake_mfc.flight.planning.poly import PIECE_BYTES, PiecewisePoly, fit_piecewise
 from drake_mfc.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -136,7 +136,7 @@ def test_default_plan_passes_and_starts_where_each_drone_stands(plan):
     assert m["fit_error"]["value"] <= ARENA.fit_tolerance
     # the simulation is the Drake diagram with the arena's speed limit: it never exceeds it
     # (in the swarm's own clock: the ramps only slow it down)
-    from drake_mfc.flight.plan import warp
+    from drake_mfc.flight.planning.plan import warp
     _, sigma = warp(ARENA, plan.epochs * plan.scenario.avoidance.dt * ARENA.seconds_per_unit)
     v = np.linalg.norm(np.diff(plan.positions, axis=0), axis=2) / np.diff(sigma(plan.times))[:, None]
     assert v.max() <= ARENA.speed_margin * ARENA.v_max + 1e-6

@@ -12,13 +12,13 @@ import yaml
 from drake_mfc.cli import main
 from drake_mfc.errors import ConfigError, UploadError
 from drake_mfc.flight.config import Arena, Fleet, MocapSystem
-from drake_mfc.flight.emulator import LOG_TOC_SIZE, PARAM_TOC_SIZE, EmulatedCrazyflie, EmulatedFleet, Faults
-from drake_mfc.flight.fly import broadcast_radio
-from drake_mfc.flight.link import Broadcaster, Link, default_connect_timeout, init_cflib, radio_of
-from drake_mfc.flight.plan import make_plan
-from drake_mfc.flight.planfile import read_plan, write_plan
-from drake_mfc.flight.setup import FLIGHT_GROUP, MocapForwarder
-from drake_mfc.flight.upload import upload
+from drake_mfc.flight.twin.emulator import LOG_TOC_SIZE, PARAM_TOC_SIZE, EmulatedCrazyflie, EmulatedFleet, Faults
+from drake_mfc.flight.lab.fly import broadcast_radio
+from drake_mfc.flight.lab.link import Broadcaster, Link, default_connect_timeout, init_cflib, radio_of
+from drake_mfc.flight.planning.plan import make_plan
+from drake_mfc.flight.formats.planfile import read_plan, write_plan
+from drake_mfc.flight.lab.setup import FLIGHT_GROUP, MocapForwarder
+from drake_mfc.flight.lab.upload import upload
 from drake_mfc.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]

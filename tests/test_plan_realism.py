@@ -13,15 +13,15 @@ import yaml
 
 from drake_mfc.cli import main
 from drake_mfc.errors import ConfigError, PlanError
-from drake_mfc.flight import compressed as C
-from drake_mfc.flight.closedloop import fly, reference
+from drake_mfc.flight.planning import compressed as C
+from drake_mfc.flight.planning.closedloop import fly, reference
 from drake_mfc.flight.config import Arena, Fleet
-from drake_mfc.flight.emulator import EmulatedFleet
-from drake_mfc.flight.link import start_spread_allowance
-from drake_mfc.flight.plan import (Plan, check_plan, flown_pieces, make_plan, piece_layout, separation_budget,
+from drake_mfc.flight.twin.emulator import EmulatedFleet
+from drake_mfc.flight.lab.link import start_spread_allowance
+from drake_mfc.flight.planning.plan import (Plan, check_plan, flown_pieces, make_plan, piece_layout, separation_budget,
                                    unwarp, warp)
-from drake_mfc.flight.planfile import PlanFileError, read_plan, write_plan
-from drake_mfc.flight.poly import NCOEF, PiecewisePoly, fit_piecewise, rest_to_rest
+from drake_mfc.flight.formats.planfile import PlanFileError, read_plan, write_plan
+from drake_mfc.flight.planning.poly import NCOEF, PiecewisePoly, fit_piecewise, rest_to_rest
 from drake_mfc.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -96,3 +96,48 @@ def test_one_module_per_command():
     assert list(sub.choices) == list(COMMANDS)
     for name, p in sub.choices.items():
         assert p.get_default("func") is importlib.import_module(f"drake_mfc.cli.{name}").run, name
+
+
+def test_flight_is_planning_formats_lab_and_twin_and_the_old_paths_still_import():
+    """flight/ is split by what runs where (offline planning, files, the live lab,
+    the firmware's twin); no flat module is left behind, and each old path
+    (``drake_mfc.flight.planfile``) gives the moved module itself, with a
+    DeprecationWarning, so a script written for 0.1 keeps working."""
+    import importlib
+    import sys
+    import warnings
+
+    import pytest
+
+    from drake_mfc.flight import MOVED
+
+    flat = sorted(f.stem for f in (PKG / "flight").glob("*.py") if f.stem not in ("__init__", "config"))
+    assert flat == [], f"modules left flat in flight/: {flat}"
+    assert {n.split(".")[0] for n in MOVED.values()} == {"planning", "formats", "lab", "twin"}
+    for old, new in MOVED.items():
+        assert (PKG / "flight" / (new.replace(".", "/") + ".py")).is_file(), new
+    sys.modules.pop("drake_mfc.flight.planfile", None)
+    with pytest.warns(DeprecationWarning, match="formats.planfile"):
+        old = importlib.import_module("drake_mfc.flight.planfile")
+    new = importlib.import_module("drake_mfc.flight.formats.planfile")
+    assert old is new and new.__spec__.name == "drake_mfc.flight.formats.planfile"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        importlib.import_module("drake_mfc.flight.lab.upload")     # the new paths do not warn
+    with pytest.raises(ModuleNotFoundError):
+        importlib.import_module("drake_mfc.flight.no_such_module")
+
+
+def test_only_the_lab_imports_cflib_at_module_level():
+    """Planning, the files and the twin run on a machine without a radio stack:
+    cflib is imported at the top only under flight/lab/ (compressed.cflib_elements
+    imports it inside the function the upload calls)."""
+    bad = []
+    for f in PKG.rglob("*.py"):
+        rel = f.relative_to(PKG).as_posix()
+        for node in ast.parse(f.read_text()).body:
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if any(n.split(".")[0] == "cflib" for n in names) and not rel.startswith("flight/lab/"):
+                bad.append(rel)
+    assert bad == []

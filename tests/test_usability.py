@@ -64,7 +64,7 @@ def test_a_run_interrupted_before_its_first_checkpoint_can_start_again(tmp_path)
 
 def test_a_separation_refusal_says_what_would_fix_it():
     from drake_mfc.flight.config import Arena
-    from drake_mfc.flight.plan import Check, remedies
+    from drake_mfc.flight.planning.plan import Check, remedies
 
     arena = Arena.load(ROOT / "flight/arena.yaml")
     bad = Check("separation", 0.2, arena.separation_horizontal, "cf1-cf2", 3.0, False)

@@ -23,9 +23,9 @@ def run(args) -> int:
     import types
 
     from ..errors import PlanError
-    from ..flight.plan import check_plan, closed_loop_checks, separation_budget
-    from ..flight.planfile import read_plan
-    from ..flight.preflight import plan_matches_fleet
+    from ..flight.planning.plan import check_plan, closed_loop_checks, separation_budget
+    from ..flight.formats.planfile import read_plan
+    from ..flight.lab.preflight import plan_matches_fleet
 
     pf = read_plan(args.plan, with_poses=False)
     arena, fleet = plan_context(pf, args)
@@ -57,7 +57,7 @@ def run(args) -> int:
         print(f"wrote {args.figure}")
     failed = [c for c in checks if not c.ok]
     if failed:
-        from ..flight.plan import remedies
+        from ..flight.planning.plan import remedies
 
         raise PlanError(f"{args.plan} failed {len(failed)} check(s): do not fly it",
                         [c.describe() for c in failed] + remedies(failed, arena))

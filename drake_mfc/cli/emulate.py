@@ -47,7 +47,7 @@ def run(args) -> int:
     import time as _time
 
     from ..flight.config import Fleet
-    from ..flight.emulator import EmulatedFleet, Faults
+    from ..flight.twin.emulator import EmulatedFleet, Faults
     from ..io import write_json
 
     if args.drones is not None:

@@ -18,8 +18,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..flight.crazyswarm2 import export_crazyswarm2
-    from ..flight.planfile import read_plan
+    from ..flight.formats.crazyswarm2 import export_crazyswarm2
+    from ..flight.formats.planfile import read_plan
 
     import yaml as _yaml
 

@@ -43,8 +43,8 @@ def run(args) -> int:
     import time
 
     from ..flight.config import Arena, Fleet
-    from ..flight.plan import make_plan, plan_scenario
-    from ..flight.planfile import write_plan
+    from ..flight.planning.plan import make_plan, plan_scenario
+    from ..flight.formats.planfile import write_plan
     from ..io import write_figure
     from ..plots import plan_figure
     from ..scenario import Scenario

@@ -10,7 +10,7 @@ from ._flight import EMULATED_RADIO_RATE, plan_context, print_emulated
 
 
 def _emulated_fleet(fleet, faults=None, rate=EMULATED_RADIO_RATE):
-    from ..flight.emulator import EmulatedFleet
+    from ..flight.twin.emulator import EmulatedFleet
 
     return EmulatedFleet.for_fleet(fleet, faults, rate=rate)
 
@@ -18,7 +18,7 @@ def _emulated_fleet(fleet, faults=None, rate=EMULATED_RADIO_RATE):
 def _mocap_for(fleet, names, args, emulated: bool):
     """The motion-capture forwarder for the robots whose type enables it (None if none)."""
     from ..flight.config import MocapSystem
-    from ..flight.setup import MocapForwarder
+    from ..flight.lab.setup import MocapForwarder
 
     tracked = [n for n in names if fleet.uses_mocap(n)]
     if not tracked:
@@ -90,9 +90,9 @@ def run(args) -> int:
     import contextlib
 
     from ..errors import UploadError
-    from ..flight.link import default_connect_timeout, toc_cache_dir
-    from ..flight.planfile import read_plan
-    from ..flight.preflight import plan_matches_fleet
+    from ..flight.lab.link import default_connect_timeout, toc_cache_dir
+    from ..flight.formats.planfile import read_plan
+    from ..flight.lab.preflight import plan_matches_fleet
 
     plan = read_plan(args.plan)
     arena, fleet = plan_context(plan, args)          # --fleet defaults to flight/crazyflies.yaml here
@@ -119,8 +119,8 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu) -> int:
     import time as _time
 
     from ..errors import UploadError
-    from ..flight.fly import fly, tracking_error
-    from ..flight.upload import upload
+    from ..flight.lab.fly import fly, tracking_error
+    from ..flight.lab.upload import upload
 
     print(f"connecting to {len(plan.names)} drones (connect timeout {timeout:g} s, TOC cache {toc})")
     t0 = _time.monotonic()
@@ -167,7 +167,7 @@ def _write_flown(args, plan, flight, errors) -> None:
 
     import matplotlib.pyplot as plt
 
-    from ..flight.planfile import write_flown
+    from ..flight.formats.planfile import write_flown
     from ..io import write_figure
     from ..plots import flown_figure
 

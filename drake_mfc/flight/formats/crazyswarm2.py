@@ -26,9 +26,9 @@ from pathlib import Path
 
 import yaml
 
-from ..errors import DrakeMfcError
-from .closedloop import HOVER_BEFORE_LAND, HOVER_BEFORE_START
-from .config import PIECE_BYTES, TRAJECTORY_MEMORY
+from ...errors import DrakeMfcError
+from ..planning.closedloop import HOVER_BEFORE_LAND, HOVER_BEFORE_START
+from ..config import PIECE_BYTES, TRAJECTORY_MEMORY
 
 #: Crazyswarm2's crazyflie/config/crazyflies.yaml defaults, for a plan whose recorded fleet has no types or ``all``
 DEFAULT_TYPE = {"motion_capture": {"enabled": True, "marker": "default_single_marker", "dynamics": "default"},

@@ -5,9 +5,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .config import Fleet
+from ..config import Fleet
 from .link import Link
-from .planfile import PlanFile
+from ..formats.planfile import PlanFile
 from .setup import SV_CAN_BE_ARMED, SV_CAN_FLY, SV_CRASHED, SV_IS_ARMED, SV_LOCKED, SV_TUMBLED
 
 

@@ -27,11 +27,11 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from ..errors import UploadError
-from .config import Arena, Fleet
+from ...errors import UploadError
+from ..config import Arena, Fleet
 from .link import Final, Link, Transient, default_connect_timeout, init_cflib, toc_cache_dir
-from .planfile import PlanFile
-from .poly import PiecewisePoly
+from ..formats.planfile import PlanFile
+from ..planning.poly import PiecewisePoly
 from .preflight import check_spot, estimate_of, plan_matches_fleet, supervisor_problem
 from .setup import (FLIGHT_GROUP, POSE_LOG, MocapForwarder, battery_verdict, check_params, settle_estimator,
                     write_params)
@@ -112,7 +112,7 @@ def upload_trajectory(link: Link, poly: PiecewisePoly, op_timeout: float, res: D
     from cflib.crazyflie.high_level_commander import HighLevelCommander
     from cflib.crazyflie.mem import MemoryElement
 
-    from .compressed import cflib_elements
+    from ..planning.compressed import cflib_elements
 
     cf = link.cf
     mems = cf.mem.get_mems(MemoryElement.TYPE_TRAJ)

@@ -59,9 +59,9 @@ from urllib.parse import urlparse
 
 import numpy as np
 
-from ..errors import ConfigError
-from .compressed import CompressedError, decode
-from .poly import PIECE_BYTES, PiecewisePoly, rest_to_rest
+from ...errors import ConfigError
+from ..planning.compressed import CompressedError, decode
+from ..planning.poly import PIECE_BYTES, PiecewisePoly, rest_to_rest
 
 PROTOCOL_VERSION = 12
 FIRMWARE_VERSION = "2025.02"

@@ -25,11 +25,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import UploadError
-from .config import Arena, Fleet
-from .closedloop import HOVER_BEFORE_LAND, HOVER_BEFORE_START
+from ...errors import UploadError
+from ..config import Arena, Fleet
+from ..planning.closedloop import HOVER_BEFORE_LAND, HOVER_BEFORE_START
 from .link import Broadcaster, Link, broadcast_radio
-from .planfile import PlanFile
+from ..formats.planfile import PlanFile
 from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_LOCKED, SV_TUMBLED
 
 TRAJECTORY_ID = 1

@@ -22,7 +22,7 @@ from collections import deque
 from pathlib import Path
 from urllib.parse import urlparse
 
-from ..errors import ConfigError
+from ...errors import ConfigError
 
 #: seconds a connect may take: a base plus this much per drone sharing its radio (see
 #: :func:`default_connect_timeout`)

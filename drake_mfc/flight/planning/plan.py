@@ -1,7 +1,9 @@
 """Flight plans: the Drake diagram flown open loop from where the drones stand,
 fitted with Poly4D pieces, checked, and written as MCAP (docs/architecture.md, "Flight").
 
-    from drake_mfc.flight import Arena, Fleet, make_plan, write_plan
+    from drake_mfc.flight import Arena, Fleet, make_plan
+    from drake_mfc.flight.formats.planfile import write_plan
+    from drake_mfc.scenario import Scenario
 
     plan = make_plan(Scenario.load("diagrams/moving_gaussian_flight.yaml"),
                      Arena.load("flight/arena.yaml"), Fleet.load("flight/crazyflies.yaml"))
@@ -25,9 +27,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import PlanError
-from ..scenario import Scenario
-from .config import PIECE_BYTES, TRAJECTORY_MEMORY, Arena, Fleet
+from ...errors import PlanError
+from ...scenario import Scenario
+from ..config import PIECE_BYTES, TRAJECTORY_MEMORY, Arena, Fleet
 from .poly import NCOEF, PiecewisePoly, fit_piecewise
 
 
@@ -237,7 +239,7 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     ``inserts``: systems of your own on the diagram's wires (:func:`drake_mfc.diagram.build_diagram`)."""
     import time
 
-    from ..diagram import build_diagram
+    from ...diagram import build_diagram
 
     t0 = time.perf_counter()
     s = plan_scenario(scenario, arena, fleet, epochs)
@@ -412,7 +414,7 @@ def separation_budget(checks: list[Check], names: list[str], arena: Arena, fleet
     twice ``closed_loop.max_tracking_error``) minus what a late start moves a
     drone (the start spread the upload allows times the ``speed`` check's peak),
     against ``separation.horizontal``."""
-    from .link import start_spread_allowance
+    from ..lab.link import start_spread_allowance
 
     a = arena
     by = {c.name: c for c in checks}

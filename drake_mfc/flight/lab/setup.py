@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-from ..errors import DrakeMfcError
-from .config import Fleet, MocapSystem
+from ...errors import DrakeMfcError
+from ..config import Fleet, MocapSystem
 from .link import Final, Link, Transient
 
 #: parameters current firmware may no longer declare (set only where the TOC has them)

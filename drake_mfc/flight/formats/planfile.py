@@ -32,12 +32,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ..errors import DrakeMfcError
-from ..io import atomic_open
-from ..ros_msgs import (PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, TRAJECTORY_PIECE, TRAJECTORY_PIECE_DEF,
+from ...errors import DrakeMfcError
+from ...io import atomic_open
+from ...ros_msgs import (PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, TRAJECTORY_PIECE, TRAJECTORY_PIECE_DEF,
                         duration_msg, path_msg, pose_stamped)
-from .plan import Plan
-from .poly import NCOEF, PiecewisePoly
+from ..planning.plan import Plan
+from ..planning.poly import NCOEF, PiecewisePoly
 
 FRAME = "world"
 POSE_RATE = 20.0
@@ -247,7 +247,7 @@ def read_plan(path: str | Path, with_poses: bool = True) -> PlanFile:
                              np.array([cs for _, _, cs in rows], dtype=np.float32))
         poly = poly.as_float32()
         if fmt == "compressed":
-            from .compressed import CompressedError, decode
+            from ..planning.compressed import CompressedError, decode
             image = attachments.get(f"{n}.traj")
             if image is None:
                 raise PlanFileError(f"{p}: compressed plan without the {n}.traj attachment")
