@@ -1,6 +1,6 @@
 """Wall time of the Drake diagram (``simulate``) against the batched environment
 at B = 1 for the same episodes (same scenario, controller and seeds; the two give
-the same positions, see tests/test_diagram.py).
+the same positions, see tests/diagram/test_diagram.py).
 
     python benchmarks/diagram_overhead.py [--steps 5] [--repeats 3] [--agents 10 100 300 1000]
 

@@ -23,7 +23,7 @@ with ``G = 0x9E3779B97F4A7C15``. The element index ``j`` runs over the
 flattened per-swarm shape, so a swarm's draws do not depend on the batch.
 
 The arithmetic runs on torch ``int64`` tensors (two's complement wrap-around;
-``tests/test_rng.py`` checks it bit for bit against a ``numpy.uint64``
+``tests/core/test_rng.py`` checks it bit for bit against a ``numpy.uint64``
 reference), so streams are available on any torch device.
 """
 from __future__ import annotations

@@ -15,14 +15,14 @@ s = open(f).read()
 assert old in s, f"mutation target not found in {f}"
 open(f, "w").write(s.replace(old, new, 1))
 PY
-    if python3 -m pytest -q -x -p no:cacheprovider "$@" >/dev/null 2>&1; then
+    if python3 -m pytest -q -x -p no:cacheprovider -n 0 "$@" >/dev/null 2>&1; then
         echo "SURVIVED: $f: $new"; survived=1
     else
         echo "caught:   $f: ${new:0:70}"
     fi
     mv "$f.mutbak" "$f"
 }
-P=tests/test_model_pins.py
+P=tests/core/test_formulas.py
 mutate drake_mfc/_kernels.py "sd[m, k] = math.sqrt(variances[bm, m, k])" "sd[m, k] = variances[bm, m, k]" $P -k variances_are
 mutate drake_mfc/rules.py "means + torch.sqrt(variances) * z" "means + variances * z" $P -k variances_are
 mutate drake_mfc/tasks/moving_gaussian.py "math.sqrt(self.variance) * z" "self.variance * z" $P -k moving
@@ -35,8 +35,8 @@ mutate drake_mfc/learn/ppo.py "            nv = self.value(self._flat(nxt))" "  
 mutate drake_mfc/learn/ppo.py "per = r.repeat_interleave(self.env.agents) if marl else r" "per = (r.repeat_interleave(self.env.agents) * torch.linspace(0.5, 1.5, r.numel() * self.env.agents)) if marl else r" $P -k common
 mutate drake_mfc/tasks/formation.py "return means[comp] + math.sqrt(self.variance) * z" "return means[comp] + self.variance * z" $P -k formation_mixture
 # plan realism (issue 20): each a behaviour a flight plan must keep
-F=tests/test_flight.py
-R=tests/test_plan_realism.py
+F=tests/flight/test_planning.py
+R=tests/flight/test_plan_realism.py
 mutate drake_mfc/flight/planning/plan.py "    if failed:
         raise PlanError(f\"the plan failed" "    if False:
         raise PlanError(f\"the plan failed" $F -k failing_plan
@@ -59,7 +59,7 @@ mutate drake_mfc/flight/planning/plan.py "    T = sim_duration + R
 " "    T = sim_duration + R / 2
 " $R -k ramp_leaves
 # the training score (issue 21): what progress.csv reports
-S=tests/test_training_score.py
+S=tests/learn/test_training_score.py
 mutate drake_mfc/learn/score.py "return (mean_return - self.zero) / gap" "return (mean_return - self.oracle) / (self.zero - self.oracle)" $S -k normalise
 mutate drake_mfc/learn/score.py "return scenario.replace(agents=agents, control=" "return scenario.replace(control=" $S -k normalise
 mutate drake_mfc/learn/run.py "scorer = Scorer(scenario, eval_episodes)" "scorer = Scorer(trainer.env.scenario, eval_episodes)" $S -k exact_reward
@@ -68,32 +68,30 @@ mutate drake_mfc/learn/run.py 'clock0 = time.perf_counter() - (rows[-1]["elapsed
 mutate drake_mfc/learn/score.py '"episodes": episodes, "model"' '"model"' $S -k cached
 mutate drake_mfc/learn/run.py 'rows[-1].get("score", math.nan) >= stop_score' 'rows[-1].get("score", math.nan) > stop_score + 1e12' $S -k stop_at
 # issue 22, section 5: behaviours no earlier test pinned
-Q=tests/test_pins_more.py
-U=tests/test_usability.py
-mutate drake_mfc/limit.py "mu, w, var = _target(task, t)" "mu, w, var = _target(task, t + 1)" $Q -k own_target
-mutate drake_mfc/limit.py "jc -= grid_w1(x, mu, w, var, lo, hi, max(4, grid // 2))" "jc -= grid_w1(x, mu, w, var, lo, hi, grid)" $Q -k own_target
-mutate drake_mfc/limit.py "student_t.ppf(0.975, replicas - 1)" "student_t.ppf(0.95, replicas - 1)" $Q -k 975
-mutate drake_mfc/sweep.py '"episodes": self.episodes, ' '' $Q -k episode_count
+mutate drake_mfc/limit.py "mu, w, var = _target(task, t)" "mu, w, var = _target(task, t + 1)" tests/studies/test_limit.py -k own_target
+mutate drake_mfc/limit.py "jc -= grid_w1(x, mu, w, var, lo, hi, max(4, grid // 2))" "jc -= grid_w1(x, mu, w, var, lo, hi, grid)" tests/studies/test_limit.py -k own_target
+mutate drake_mfc/limit.py "student_t.ppf(0.975, replicas - 1)" "student_t.ppf(0.95, replicas - 1)" tests/studies/test_limit.py -k 975
+mutate drake_mfc/sweep.py '"episodes": self.episodes, ' '' tests/studies/test_sweep.py -k episode_count
 mutate drake_mfc/sweep.py '    if "policy_safetensors_hex" in rec:' '    write_json(out / "cells" / f"{cid}.json", rec)
-    if "policy_safetensors_hex" in rec:' $Q -k after_its_policy
-mutate drake_mfc/controllers.py "return shape + nxt, nxt - now" "return shape + nxt, now - nxt" $Q -k lead_the_target
-mutate drake_mfc/evaluate.py "bad = ratios > av.stable_fraction" "bad = ratios > 2 * av.stable_fraction" $Q -k stability_threshold
-mutate drake_mfc/avoidance.py "scale = np.minimum(av.range, np.sqrt(dmin2_agent))" "scale = np.sqrt(dmin2_agent)" $Q -k stability_threshold
+    if "policy_safetensors_hex" in rec:' tests/studies/test_sweep.py -k after_its_policy
+mutate drake_mfc/controllers.py "return shape + nxt, nxt - now" "return shape + nxt, now - nxt" tests/env/test_rules_controller.py -k lead_the_target
+mutate drake_mfc/evaluate.py "bad = ratios > av.stable_fraction" "bad = ratios > 2 * av.stable_fraction" tests/core/test_avoidance.py -k stability_threshold
+mutate drake_mfc/avoidance.py "scale = np.minimum(av.range, np.sqrt(dmin2_agent))" "scale = np.sqrt(dmin2_agent)" tests/core/test_avoidance.py -k stability_threshold
 mutate drake_mfc/cli/plan.py '    check_output(out, (".mcap",), "--out")
-    png' '    png' $Q -k wrong_suffix
+    png' '    png' tests/cli/test_messages.py -k wrong_suffix
 mutate drake_mfc/gym_env.py "        if unknown:
             raise TypeError(f\"drake_mfc env:" "        if False:
-            raise TypeError(f\"drake_mfc env:" $U -k keyword_typo
-mutate drake_mfc/learn/run.py 'return [] if found == ["config.yaml"] else found' 'return found' $U -k interrupted
-mutate drake_mfc/learn/policy.py "if k not in skip and json.dumps" "if json.dumps" $U -k changed_task_parameters
-mutate drake_mfc/learn/run.py ', "task_params": scenario.to_dict()["task_params"]}' '}' $U -k changed_task_parameters
-mutate drake_mfc/flight/planning/plan.py "[c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))" "[c.describe() for c in failed])" $U -k failing_plan
+            raise TypeError(f\"drake_mfc env:" tests/env/test_adapters.py -k keyword_typo
+mutate drake_mfc/learn/run.py 'return [] if found == ["config.yaml"] else found' 'return found' tests/learn/test_ppo.py -k interrupted
+mutate drake_mfc/learn/policy.py "if k not in skip and json.dumps" "if json.dumps" tests/cli/test_messages.py -k changed_task_parameters
+mutate drake_mfc/learn/run.py ', "task_params": scenario.to_dict()["task_params"]}' '}' tests/cli/test_messages.py -k changed_task_parameters
+mutate drake_mfc/flight/planning/plan.py "[c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))" "[c.describe() for c in failed])" tests/flight/test_planning.py -k failing_plan
 X=tests/test_extending.py
 mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
 mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users
-mutate drake_mfc/learn/run.py "                write_all(final=done)" "                write_all()" tests/test_learn.py -k curve_is_redrawn
-mutate drake_mfc/learn/run.py "if final or time.perf_counter() - drawn >= CURVE_EVERY_S:" "if True:" tests/test_learn.py -k curve_is_redrawn
-T=tests/test_training_score.py
+mutate drake_mfc/learn/run.py "                write_all(final=done)" "                write_all()" tests/learn/test_ppo.py -k curve_is_redrawn
+mutate drake_mfc/learn/run.py "if final or time.perf_counter() - drawn >= CURVE_EVERY_S:" "if True:" tests/learn/test_ppo.py -k curve_is_redrawn
+T=tests/learn/test_training_score.py
 mutate benchmarks/time_to_score.py 'order = sorted(runs, key=lambda r: (r["wall"] is None, ' 'order = sorted(runs, key=lambda r: (False, ' $T -k median_time
 mutate benchmarks/time_to_score.py 'else max(r["ran_wall"], top) for r in mid)' 'else r["ran_wall"] for r in mid)' $T -k median_time
 mutate benchmarks/time_to_score.py 'return value, any(r["wall"] is None for r in mid)' 'return value, mid[0]["wall"] is None' $T -k median_time

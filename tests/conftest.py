@@ -27,3 +27,39 @@ def _score_cache(tmp_path_factory):
         os.environ.pop("DRAKE_MFC_SCORE_CACHE", None)
     else:
         os.environ["DRAKE_MFC_SCORE_CACHE"] = old
+
+
+def free_udp_block(n: int, tries: int = 200) -> int:
+    """The first of ``n`` consecutive UDP ports on 127.0.0.1 that are free now,
+    drawn from a range of its own per pytest-xdist worker (gw0: 20000-21499,
+    gw1: 21500-22999, ...; below Linux's ephemeral ports), so tests that serve
+    emulated drones run in parallel without meeting on a port."""
+    import os
+    import random
+    import socket
+
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    lo = 20000 + 1500 * (int(worker[2:]) % 8 if worker[2:].isdigit() else 0)
+    rnd = random.Random()
+    for _ in range(tries):
+        base = rnd.randrange(lo, lo + 1500 - n)
+        socks = []
+        try:
+            for p in range(base, base + n):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError(f"no {n} consecutive free UDP ports in {lo}-{lo + 1499}")
+
+
+@pytest.fixture
+def udp_ports():
+    """``udp_ports(n)``: the first of n consecutive free loopback UDP ports (see
+    :func:`free_udp_block`)."""
+    return free_udp_block

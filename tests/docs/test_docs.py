@@ -14,8 +14,9 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import free_udp_block
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAGES = ["README.md"] + sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs").glob("*.md"))
 #: where a page's blocks run, inside the scratch copy
 CWD = {"docs/extending.md": "examples/draw_cover"}
@@ -48,6 +49,13 @@ def workspace(tmp_path: Path) -> Path:
     shutil.copytree(ROOT / "diagrams", work / "diagrams")
     shutil.copytree(ROOT / "flight", work / "flight", ignore=shutil.ignore_patterns("plans"))
     shutil.copytree(ROOT / "examples", work / "examples", ignore=shutil.ignore_patterns("runs", "__pycache__"))
+    # the copy's drones on free ports of this test's own, so pages that fly run side by side (pytest-xdist);
+    # the pages' commands are unchanged
+    fleet = work / "flight" / "crazyflies.yaml"
+    ports = [int(p) for p in re.findall(r"udp://127\.0\.0\.1:(\d+)", fleet.read_text())]
+    base = free_udp_block(max(ports) - min(ports) + 1)
+    fleet.write_text(re.sub(r"(udp://127\.0\.0\.1:)(\d+)", lambda m: f"{m.group(1)}{base + int(m.group(2)) - min(ports)}",
+                            fleet.read_text()))
     return work
 
 

@@ -1,23 +1,23 @@
 """Flight: Poly4D fit and checks, plans, MCAP round trip, emulator and upload."""
 import dataclasses
 import struct
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from conftest import free_udp_block
 
 from drake_mfc.cli import main
 from drake_mfc.errors import ConfigError, PlanError
 from drake_mfc.flight.config import Arena, Fleet
-from drake_mfc.flight.twin.emulator import EmulatedCrazyflie, EmulatedFleet, Faults
-from drake_mfc.flight.planning.plan import check_plan, make_plan, piece_layout
 from drake_mfc.flight.formats.planfile import PlanFileError, read_plan, write_plan
+from drake_mfc.flight.planning.plan import check_plan, make_plan, piece_layout
 from drake_mfc.flight.planning.poly import PIECE_BYTES, PiecewisePoly, fit_piecewise
+from drake_mfc.flight.twin.emulator import EmulatedCrazyflie, EmulatedFleet
 from drake_mfc.scenario import Scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ARENA = Arena.load(ROOT / "flight/arena.yaml")
 FLEET = Fleet.load(ROOT / "flight/crazyflies.yaml")
 FLIGHT = ROOT / "diagrams/moving_gaussian_flight.yaml"
@@ -238,7 +238,7 @@ def test_arena_validation_names_the_field():
 def test_emulator_binds_loopback_only():
     with pytest.raises(ConfigError, match="loopback"):
         EmulatedFleet([("cf01", "udp://0.0.0.0:29920")])
-    d = EmulatedCrazyflie("x", 29921)
+    d = EmulatedCrazyflie("x", free_udp_block(1))
     try:
         assert d._sock.getsockname()[0] == "127.0.0.1"
     finally:
@@ -247,5 +247,39 @@ def test_emulator_binds_loopback_only():
 
 def test_emulate_command_runs_and_records(tmp_path):
     rec = tmp_path / "rec.json"
-    assert main(["emulate", "--drones", "2", "--base-port", "29930", "--duration", "0.3", "--record", str(rec)]) == 0
+    assert main(["emulate", "--drones", "2", "--base-port", str(free_udp_block(2)), "--duration", "0.3", "--record", str(rec)]) == 0
     assert rec.exists()
+
+
+def test_a_separation_refusal_says_what_would_fix_it():
+    from drake_mfc.flight.config import Arena
+    from drake_mfc.flight.planning.plan import Check, remedies
+
+    arena = Arena.load(ROOT / "flight/arena.yaml")
+    bad = Check("separation", 0.2, arena.separation_horizontal, "cf1-cf2", 3.0, False)
+    hint = remedies([bad], arena, c_rep=0.03)
+    assert len(hint) == 1 and "avoidance.c_rep, now 0.03" in hint[0] and "initial_position" in hint[0]
+    assert f"separation.horizontal (now {arena.separation_horizontal:g} m)" in hint[0]
+    for name in ("flown_separation", "separation_budget"):
+        assert remedies([Check(name, 0.2, 0.3, "cf1-cf2", 3.0, False)], arena)
+    assert remedies([Check("speed", 2.0, 1.0, "cf1", 3.0, False)], arena) == []
+
+
+def test_a_failing_plan_is_refused_with_what_would_fix_it(tmp_path, capsys):
+    """The whole path: drake-mfc plan on an arena whose separation the planned
+    swarm cannot keep (0.48 m; its closest pair is 0.459 m) exits 2, names the
+    pair and the remedy, and writes no file."""
+    from drake_mfc.cli import main
+
+    arena = (ROOT / "flight" / "arena.yaml").read_text().replace("horizontal: 0.3 ", "horizontal: 0.48 ")
+    assert "horizontal: 0.48 " in arena
+    (tmp_path / "arena.yaml").write_text(arena)
+    out = tmp_path / "p.mcap"
+    rc = main(["plan", str(ROOT / "diagrams" / "moving_gaussian_flight.yaml"), "--arena", str(tmp_path / "arena.yaml"),
+               "--fleet", str(ROOT / "flight" / "crazyflies.yaml"), "--epochs", "20", "--no-check", "--out", str(out),
+               "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "nothing was written" in err and "separation: cf07-cf08" in err and "limit >= 0.48 m" in err
+    assert "to keep the drones further apart" in err and "now 0.48 m" in err and "avoidance.c_rep, now 0.03" in err
+    assert not out.exists() and not out.with_suffix(".png").exists()

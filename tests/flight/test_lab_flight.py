@@ -8,20 +8,33 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import free_udp_block
 
 from drake_mfc.cli import main
 from drake_mfc.errors import ConfigError, UploadError
 from drake_mfc.flight.config import Arena, Fleet, MocapSystem
-from drake_mfc.flight.twin.emulator import LOG_TOC_SIZE, PARAM_TOC_SIZE, EmulatedCrazyflie, EmulatedFleet, Faults
-from drake_mfc.flight.lab.fly import broadcast_radio
-from drake_mfc.flight.lab.link import Broadcaster, Link, default_connect_timeout, init_cflib, radio_of
-from drake_mfc.flight.planning.plan import make_plan
 from drake_mfc.flight.formats.planfile import read_plan, write_plan
+from drake_mfc.flight.lab.fly import broadcast_radio
+from drake_mfc.flight.lab.link import (
+    Broadcaster,
+    Link,
+    default_connect_timeout,
+    init_cflib,
+    radio_of,
+)
 from drake_mfc.flight.lab.setup import FLIGHT_GROUP, MocapForwarder
 from drake_mfc.flight.lab.upload import upload
+from drake_mfc.flight.planning.plan import make_plan
+from drake_mfc.flight.twin.emulator import (
+    LOG_TOC_SIZE,
+    PARAM_TOC_SIZE,
+    EmulatedCrazyflie,
+    EmulatedFleet,
+    Faults,
+)
 from drake_mfc.scenario import Scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FLIGHT = ROOT / "diagrams/moving_gaussian_flight.yaml"
 #: short take-off and landing so that a flight test takes seconds
 FAST = {"takeoff": {"height": 1.0, "duration": 1.0}, "landing": {"height": 0.0, "duration": 1.0}}
@@ -55,7 +68,7 @@ def arena_file(tmp_path_factory):
     a = Arena.load(ROOT / "flight/arena.yaml").to_dict()
     a.update(FAST)
     # a 1-s landing from 1 m needs more thrust than a Crazyflie has (the closed-loop check says so); these
-    # tests are about the upload and the flight protocol, not the plan's realism (tests/test_plan_realism.py)
+    # tests are about the upload and the flight protocol, not the plan's realism (tests/flight/test_plan_realism.py)
     a["closed_loop"]["enabled"] = False
     f = tmp_path_factory.mktemp("arena") / "arena.yaml"
     f.write_text(yaml.safe_dump(a))
@@ -88,7 +101,7 @@ def run_upload(plan, fleet_file, toc, arena_file, *extra):
 
 # -- the emulator is the firmware's twin ------------------------------------------
 def test_emulator_serves_tables_of_contents_of_the_firmwares_size(toc):
-    d = EmulatedCrazyflie("x", 28990).start()
+    d = EmulatedCrazyflie("x", free_udp_block(1)).start()
     try:
         init_cflib()
         link = Link(d.uri, toc, 30)
@@ -120,7 +133,7 @@ def test_a_cold_connect_takes_the_radios_time_and_a_warm_cache_saves_it(tmp_path
     """Three drones on one emulated radio at 1000 round trips/s: a connect bounded
     below the TOC download fails naming the connect; the fleet's default succeeds;
     with the TOC cache warm the connect is much faster."""
-    ff = write_fleet(tmp_path, 28900, 3)
+    ff = write_fleet(tmp_path, free_udp_block(3), 3)
     fleet = Fleet.load(ff)
     cache = tmp_path / "toc"
     init_cflib()
@@ -163,7 +176,7 @@ def test_radio_grouping_and_the_fleet_sized_connect_bound():
 
 # -- set-up from the fleet file -----------------------------------------------------
 def test_fleet_params_apply_in_crazyswarm2_order_and_upload_is_byte_exact(plans, toc, tmp_path, arena_file):
-    ff = write_fleet(tmp_path, 28100, 4,
+    ff = write_fleet(tmp_path, free_udp_block(4), 4,
                      types={"cf21": {"battery": {"voltage_warning": 3.8, "voltage_critical": 3.7},
                                      "firmware_params": {"stabilizer": {"controller": 1}}}},
                      all_={"firmware_params": {"commander": {"enHighLevel": 1},
@@ -191,7 +204,7 @@ def test_fleet_params_apply_in_crazyswarm2_order_and_upload_is_byte_exact(plans,
 
 
 def test_an_unknown_parameter_is_named_before_anything_is_written(plans, toc, tmp_path, arena_file, capsys):
-    ff = write_fleet(tmp_path, 28120, 3, all_={"firmware_params": {"kalman": {"noSuchThing": 1},
+    ff = write_fleet(tmp_path, free_udp_block(3), 3, all_={"firmware_params": {"kalman": {"noSuchThing": 1},
                                                                    "stabilizer": {"estimator": 2}}})
     fleet = Fleet.load(ff)
     with EmulatedFleet.for_fleet(fleet) as emu:
@@ -203,18 +216,18 @@ def test_an_unknown_parameter_is_named_before_anything_is_written(plans, toc, tm
 
 
 def test_bad_fleet_and_mocap_input_is_refused_before_anything_is_sent(plans, toc, tmp_path, arena_file, capsys):
-    bad = write_fleet(tmp_path, 28140, 3, types={"cf21": {"battery": {"voltage_warning": 3.8,
+    bad = write_fleet(tmp_path, free_udp_block(3), 3, types={"cf21": {"battery": {"voltage_warning": 3.8,
                                                                       "voltage_critical": "low"}}})
     with pytest.raises(ConfigError, match="voltage_critical"):
         Fleet.load(bad)
     assert run_upload(plans(3), bad, toc, arena_file) == 2
-    inverted = write_fleet(tmp_path, 28141, 3, types={"cf21": {"battery": {"voltage_warning": 3.6,
+    inverted = write_fleet(tmp_path, free_udp_block(3), 3, types={"cf21": {"battery": {"voltage_warning": 3.6,
                                                                            "voltage_critical": 3.7}}})
     with pytest.raises(ConfigError, match="below voltage_warning"):
         Fleet.load(inverted)
     with pytest.raises(ConfigError, match="one of vicon"):
         MocapSystem.parse("kinect@1.2.3.4")
-    mc = write_fleet(tmp_path, 28150, 3, typ="cf21_mocap")
+    mc = write_fleet(tmp_path, free_udp_block(3), 3, typ="cf21_mocap")
     with EmulatedFleet.for_fleet(Fleet.load(mc)) as emu:
         t0 = time.monotonic()
         rc = run_upload(plans(3), mc, toc, arena_file, "--start", "--mocap", "vicon@127.0.0.1")
@@ -224,7 +237,7 @@ def test_bad_fleet_and_mocap_input_is_refused_before_anything_is_sent(plans, toc
 
 
 def test_a_plan_made_for_another_fleet_is_named_and_nothing_is_sent(plans, toc, tmp_path, arena_file, capsys):
-    ten = write_fleet(tmp_path, 28160, 10)
+    ten = write_fleet(tmp_path, free_udp_block(10), 10)
     with EmulatedFleet.for_fleet(Fleet.load(ten)) as emu:
         assert run_upload(plans(4), ten, toc, arena_file, "--start") == 2
         assert all(d.received == 0 for d in emu.drones.values())
@@ -232,7 +245,7 @@ def test_a_plan_made_for_another_fleet_is_named_and_nothing_is_sent(plans, toc, 
     for n in ("cf05", "cf06", "cf07", "cf08", "cf09", "cf10"):
         assert n in err
     assert "has no trajectory" in err
-    moved = write_fleet(tmp_path, 28180, 4, robot_extra={"cf02": {"initial_position": spot(2)},
+    moved = write_fleet(tmp_path, free_udp_block(4), 4, robot_extra={"cf02": {"initial_position": spot(2)},
                                                         "cf03": {"initial_position": spot(1)}})
     with pytest.raises(UploadError) as e:
         upload(read_plan(plans(4)), Fleet.load(moved), arena=Arena.load(arena_file), toc_cache=toc)
@@ -241,7 +254,7 @@ def test_a_plan_made_for_another_fleet_is_named_and_nothing_is_sent(plans, toc, 
 
 # -- pre-flight checks ----------------------------------------------------------------
 def test_preflight_names_every_drone_and_nobody_takes_off(plans, toc, tmp_path, arena_file, capsys):
-    ff = write_fleet(tmp_path, 28200, 5)
+    ff = write_fleet(tmp_path, free_udp_block(5), 5)
     fleet = Fleet.load(ff)
     faults = {"cf02": Faults(standing_offset=(0.5, 0.0, 0.0)),       # on cf03's spot
               "cf03": Faults(battery=3.6), "cf04": Faults(no_positioning=True), "cf05": Faults(tumbled=True)}
@@ -260,7 +273,7 @@ def test_preflight_names_every_drone_and_nobody_takes_off(plans, toc, tmp_path, 
 
 
 def test_low_battery_warning_is_reported_but_flies(plans, toc, tmp_path, arena_file):
-    ff = write_fleet(tmp_path, 28220, 2)
+    ff = write_fleet(tmp_path, free_udp_block(2), 2)
     fleet = Fleet.load(ff)
     with EmulatedFleet.for_fleet(fleet, {"cf01": Faults(battery=3.75)}):
         rep, _ = upload(read_plan(plans(2)), fleet, arena=Arena.load(arena_file), preflight=True, toc_cache=toc,
@@ -272,7 +285,7 @@ def test_motion_capture_positions_the_drones_through_extpos(plans, toc, tmp_path
     """The mock motion-capture system sees cf02 0.2 m off its spot: the extpose
     stream moves cf02's estimate there and the pre-flight names it; the others pass."""
     bodies = ";".join(f"cf{i + 1:02d}({spot(i)[0] + (0.2 if i == 1 else 0)},{spot(i)[1]},0,1,0,0,0)" for i in range(3))
-    ff = write_fleet(tmp_path, 28240, 3, typ="cf21_mocap",
+    ff = write_fleet(tmp_path, free_udp_block(3), 3, typ="cf21_mocap",
                      mocap={"type": "mock", "rigid_bodies": bodies, "frequency": 50})
     fleet = Fleet.load(ff)
     fwd = MocapForwarder(fleet.motion_capture, fleet.names)
@@ -299,7 +312,7 @@ def events(d, kind):
 def test_flight_lands_after_the_plan_and_writes_the_flown_log(plans, toc, tmp_path, arena_file, capsys):
     plan = tmp_path / "p3.mcap"
     plan.write_bytes(plans(3).read_bytes())
-    ff = write_fleet(tmp_path, 28300, 3)
+    ff = write_fleet(tmp_path, free_udp_block(3), 3)
     pf = read_plan(plan)
     duration = max(p.duration for p in pf.polys.values())
     with EmulatedFleet.for_fleet(Fleet.load(ff)) as emu:
@@ -344,7 +357,7 @@ def test_flight_lands_after_the_plan_and_writes_the_flown_log(plans, toc, tmp_pa
                                           ({"cf01": Faults(drift_after=0.2, drift_speed=1.5)}, "left its plan"),
                                           ({"cf03": Faults(refuse_arming=True)}, "refused to arm")])
 def test_a_fault_lands_everyone_and_names_the_drone(plans, toc, tmp_path, arena_file, capsys, fault, cause):
-    ff = write_fleet(tmp_path, 28320, 3)
+    ff = write_fleet(tmp_path, free_udp_block(3), 3)
     (name,) = fault
     with EmulatedFleet.for_fleet(Fleet.load(ff), fault) as emu:
         t0 = time.monotonic()
@@ -363,7 +376,7 @@ def test_a_fault_lands_everyone_and_names_the_drone(plans, toc, tmp_path, arena_
 
 
 def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file):
-    ff = write_fleet(tmp_path, 28340, 3)
+    ff = write_fleet(tmp_path, free_udp_block(3), 3)
     fleet = Fleet.load(ff)
     pf = read_plan(plans(3))
     faults = {n: Faults(loss=0.05, seed=i) for i, n in enumerate(fleet.names)}
@@ -377,7 +390,7 @@ def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file):
 
 
 def test_link_failures_are_named_and_nothing_takes_off(plans, toc, tmp_path, arena_file):
-    ff = write_fleet(tmp_path, 28360, 4)
+    ff = write_fleet(tmp_path, free_udp_block(4), 4)
     fleet = Fleet.load(ff)
     faults = {"cf02": Faults(silent_after=0), "cf03": Faults(memory_size=200), "cf04": Faults(corrupt_readback=True)}
     with EmulatedFleet.for_fleet(fleet, faults) as emu:
@@ -441,7 +454,7 @@ def test_a_shared_radio_starts_every_drone_with_one_broadcast():
 
 
 def test_the_emulator_obeys_group_masks():
-    d = EmulatedCrazyflie("g", 28995)
+    d = EmulatedCrazyflie("g", free_udp_block(1))
     d.armed = True
     d.params["hlCommander.groupmask"] = FLIGHT_GROUP
     takeoff = struct.pack("<BBff?f", 7, 0x01, 1.0, 0.0, True, 1.0)
@@ -454,7 +467,7 @@ def test_the_emulator_obeys_group_masks():
 def test_the_emulator_disarms_after_its_preflight_timeout_only_before_a_flight():
     """The firmware's supervisor.prefltTimeout: armed and not flown within it -> disarmed;
     a drone that has flown since arming stays armed after it lands."""
-    idle, flown = EmulatedCrazyflie("i", 28996), EmulatedCrazyflie("f", 28997)
+    idle, flown = EmulatedCrazyflie("i", free_udp_block(1)), EmulatedCrazyflie("f", free_udp_block(1))
     try:
         for d in (idle, flown):
             d.params["supervisor.prefltTimeout"] = 300

@@ -3,6 +3,7 @@ observation, behaviour cloning and the shipped policies."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -231,7 +232,6 @@ def test_shipped_policies_load_and_beat_zero(name):
     s = Scenario.load(f"diagrams/{name}.yaml").replace(agents=100)
     s = s.replace(steps=min(s.horizon, 40))
     pol = drake_mfc.load_policy(f"policies/{name}")
-    from pathlib import Path
 
     assert not any("checkpoint" in q.name for q in Path(pol.path).parent.iterdir())   # no checkpoint shipped
     j = {p: evaluate(s.replace(policy=p), episodes=3, progress=False).returns.mean()
@@ -262,3 +262,25 @@ def test_rules_constants_can_be_varied_and_evaluated():
     v = evaluate(small.replace(policy="rules"), episodes=2, progress=False,
                  controller=lambda e: Rules(e, own_variance=0.05)).returns
     assert a.tolist() == b.tolist() and v.tolist() != a.tolist()
+
+
+def test_moving_gaussian_rules_lead_the_target_along_its_motion():
+    """Bug: the feed-forward reversed (c_t - c_{t+1}). A swarm standing on the
+    target of epoch t is moved, on average, along c_{t+1} - c_t."""
+    from drake_mfc.controllers import make_controller
+    from drake_mfc.env import SwarmEnv
+
+    s = Scenario(task="moving_gaussian", agents=2000, steps=10, name="mg")
+    env = SwarmEnv(s)
+    env.reset([0])
+    task = s.task_obj
+    for t in (0, 3, 7):
+        c, c1 = task.center(t, 2), task.center(t + 1, 2)
+        g = torch.Generator().manual_seed(t)
+        x = c.reshape(1, 1, 2) + math.sqrt(task.variance) * torch.randn((1, 2000, 2), generator=g, dtype=torch.float64)
+        env.set_state(env.seeds, t, s.space.clip(x), env.task_state)
+        r = make_controller("rules", env).act(env)
+        h = env.observation()[0, :s.space.num_bins]
+        move = (h[:, None] * r.means[0]).sum(0)
+        v = (c1 - c).reshape(2)
+        assert float(move @ v) > 0.5 * float(v @ v), (t, move, v)

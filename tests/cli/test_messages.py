@@ -1,23 +1,26 @@
-"""Rough edges a new user met (issue 22 section 3), each pinned."""
+"""What the command line says: notices, refusals before any work, wording, help
+that starts at once, output piped into head (each a rough edge a new user met)."""
+import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from drake_mfc.cli import main
+from drake_mfc.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
-def test_gymnasium_keyword_typo_names_the_allowed_keywords():
-    import gymnasium as gym
+def test_plan_out_with_a_wrong_suffix_is_refused_before_planning(tmp_path):
+    import subprocess
+    import sys
 
-    import drake_mfc  # noqa: F401  (registers the ids)
-
-    with pytest.raises(TypeError, match=r"unknown keyword argument\(s\) agnets; allowed: task, scenario, agents"):
-        gym.make("drake_mfc/Aggregation-v0", agnets=30)
-    from drake_mfc.gym_env import MFCEnv
-    with pytest.raises(TypeError, match="render_mode, info_positions"):
-        MFCEnv("aggregation", rendermode="rgb_array")
+    r = subprocess.run([sys.executable, "-m", "drake_mfc", "plan", str(ROOT / "diagrams/moving_gaussian_flight.yaml"),
+                        "--out", str(tmp_path / "plan.json")], capture_output=True, text=True, timeout=120)
+    assert r.returncode != 0 and ".mcap" in r.stderr and "plan.json" in r.stderr
+    assert not list(tmp_path.iterdir())
 
 
 def test_output_piped_into_head_ends_quietly():
@@ -40,40 +43,6 @@ def test_policy_help_lists_every_kind_of_policy():
         for name in controller_names():
             assert name in text, (cmd, name)
         assert "policies/<task>" in text
-
-
-def test_a_run_interrupted_before_its_first_checkpoint_can_start_again(tmp_path):
-    from drake_mfc.errors import DrakeMfcError
-    from drake_mfc.learn import PPOConfig, train
-    from drake_mfc.learn.run import existing_run, resume_settings
-    from drake_mfc.scenario import Scenario
-
-    out = tmp_path / "run"
-    out.mkdir()
-    (out / "config.yaml").write_text("command: drake-mfc train ...\n")     # all an early interrupt leaves
-    assert existing_run(out) == []
-    with pytest.raises(DrakeMfcError, match="stopped before its first checkpoint; start it again without --resume"):
-        resume_settings(out)
-    s = Scenario(task="aggregation", agents=10, steps=5, name="aggregation")
-    cfg = PPOConfig(steps=200, train_batch=200, num_envs=4, minibatch=50, sgd_iters=1, hidden=(8,))
-    train(s, cfg, out, progress=False, eval_every=0)                       # no --overwrite needed
-    assert existing_run(out) == ["policy.safetensors", "progress.csv", "checkpoint.safetensors", "config.yaml"]
-    with pytest.raises(DrakeMfcError, match="already holds a training run"):
-        train(s, cfg, out, progress=False, eval_every=0)
-
-
-def test_a_separation_refusal_says_what_would_fix_it():
-    from drake_mfc.flight.config import Arena
-    from drake_mfc.flight.planning.plan import Check, remedies
-
-    arena = Arena.load(ROOT / "flight/arena.yaml")
-    bad = Check("separation", 0.2, arena.separation_horizontal, "cf1-cf2", 3.0, False)
-    hint = remedies([bad], arena, c_rep=0.03)
-    assert len(hint) == 1 and "avoidance.c_rep, now 0.03" in hint[0] and "initial_position" in hint[0]
-    assert f"separation.horizontal (now {arena.separation_horizontal:g} m)" in hint[0]
-    for name in ("flown_separation", "separation_budget"):
-        assert remedies([Check(name, 0.2, 0.3, "cf1-cf2", 3.0, False)], arena)
-    assert remedies([Check("speed", 2.0, 1.0, "cf1", 3.0, False)], arena) == []
 
 
 def test_help_of_every_command_imports_no_heavy_library():
@@ -100,7 +69,6 @@ def test_a_policy_on_changed_task_parameters_gets_a_notice(tmp_path, capsys):
     from drake_mfc import resolve
     from drake_mfc.env import SwarmEnv
     from drake_mfc.learn import PPOConfig, load_policy, train
-    from drake_mfc.scenario import Scenario
 
     base = Scenario.load(ROOT / "diagrams" / "moving_gaussian.yaml").replace(agents=20)
     resolve._NOTICED.clear()
@@ -126,21 +94,52 @@ def test_a_policy_on_changed_task_parameters_gets_a_notice(tmp_path, capsys):
     assert "move_cost: 0.3 -> 1.0" in notice(s.replace(task_params={"move_cost": 1.0}), str(lone))
 
 
-def test_a_failing_plan_is_refused_with_what_would_fix_it(tmp_path, capsys):
-    """The whole path: drake-mfc plan on an arena whose separation the planned
-    swarm cannot keep (0.48 m; its closest pair is 0.459 m) exits 2, names the
-    pair and the remedy, and writes no file."""
-    from drake_mfc.cli import main
+def test_evaluate_refuses_an_output_path_that_is_a_file_before_any_work(tmp_path, capsys):
+    f = tmp_path / "README.md"
+    f.write_text("keep me")
+    assert main(["evaluate", "diagrams/formation.yaml", "--out", str(f), "--quiet"]) == 2
+    assert "is a file" in capsys.readouterr().err and f.read_text() == "keep me"
+    assert main(["simulate", "diagrams/formation.yaml", "--out", str(f), "--quiet"]) == 2
 
-    arena = (ROOT / "flight" / "arena.yaml").read_text().replace("horizontal: 0.3 ", "horizontal: 0.48 ")
-    assert "horizontal: 0.48 " in arena
-    (tmp_path / "arena.yaml").write_text(arena)
-    out = tmp_path / "p.mcap"
-    rc = main(["plan", str(ROOT / "diagrams" / "moving_gaussian_flight.yaml"), "--arena", str(tmp_path / "arena.yaml"),
-               "--fleet", str(ROOT / "flight" / "crazyflies.yaml"), "--epochs", "20", "--no-check", "--out", str(out),
-               "--quiet"])
+
+def test_wording_for_one_episode_and_one_agent(tmp_path, capsys):
+    assert main(["evaluate", "diagrams/aggregation.yaml", "--policy", "zero", "--agents", "1", "--episodes", "1",
+                 "--out", str(tmp_path), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "one episode: no confidence interval" in out and "+- 0.0000" not in out
+    assert "none (one agent)" in out and "c_rep = None" not in out and "avoidance off" in out
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert m["min_distance"]["min"] is None
+
+
+def test_scenario_without_policy_says_the_default(tmp_path, capsys):
+    s = tmp_path / "s.yaml"
+    s.write_text("task: aggregation\nagents: 5\nsteps: 2\n")
+    assert main(["evaluate", str(s), "--episodes", "1", "--out", str(tmp_path / "o")]) == 0
+    assert "no 'policy:' key; using the default controller 'oracle'" in capsys.readouterr().err
+
+
+def test_marl_policy_at_another_n_gives_a_notice(small, tmp_path, capsys):
+    from drake_mfc.learn import PPOConfig, train
+    s = small("aggregation", agents=4, steps=10)
+    train(s, PPOConfig(mode="marl", steps=40, train_batch=20, num_envs=2, minibatch=20, sgd_iters=1,
+                       hidden=(8,), checkpoint_every=0), tmp_path / "run", progress=False)
+    f = tmp_path / "s.yaml"
+    f.write_text("task: aggregation\nagents: 9\nsteps: 3\npolicy: oracle\n")
+    assert main(["evaluate", str(f), "--policy", str(tmp_path / "run" / "policy.safetensors"), "--episodes", "1",
+                 "--out", str(tmp_path / "e"), "--quiet"]) == 0
     err = capsys.readouterr().err
-    assert rc == 2
-    assert "nothing was written" in err and "separation: cf07-cf08" in err and "limit >= 0.48 m" in err
-    assert "to keep the drones further apart" in err and "now 0.48 m" in err and "avoidance.c_rep, now 0.03" in err
-    assert not out.exists() and not out.with_suffix(".png").exists()
+    assert "trained with N = 4" in err and "N = 9" in err
+
+
+def test_version_info_and_quiet_graph(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and "drake-mfc 0.1.0" in capsys.readouterr().out
+    assert main(["info", "policies/formation"]) == 0
+    out = capsys.readouterr().out
+    assert "task: formation" in out and "obs_dim: 36" in out and "command: drake-mfc train" in out
+    assert main(["info", "policies/formation", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["act_dim"] == 144
+    assert main(["graph", "diagrams/formation.yaml", "-o", str(tmp_path / "g.dot"), "--quiet"]) == 0
+    assert capsys.readouterr().out == "" and (tmp_path / "g.dot").exists()

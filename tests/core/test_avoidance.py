@@ -5,8 +5,16 @@ import pytest
 import torch
 
 from drake_mfc import dynamics, rng
-from drake_mfc.avoidance import (Avoidance, fly_epoch, min_distance, repulsion, resample_initial,
-                                 velocities, velocity_reference)
+from drake_mfc.avoidance import (
+    Avoidance,
+    fly_epoch,
+    min_distance,
+    repulsion,
+    resample_initial,
+    velocities,
+    velocity_reference,
+)
+from drake_mfc.scenario import Scenario
 from drake_mfc.space import Space
 
 SP = Space()
@@ -92,7 +100,7 @@ def test_resampling_impossible_says_so():
 
 
 def test_large_swarm_velocities_are_finite():
-    # 20,000 agents through the cell list (memory: tests/test_model_pins.py measures it)
+    # 20,000 agents through the cell list (memory: tests/core/test_formulas.py measures it)
     x = SP.uniform(rng.uniform(rng.as_seeds([4]), 1, 0, (20000, 2)))
     v, d2 = velocities(x, x, Avoidance(), SP)
     assert torch.isfinite(v).all() and float(d2[0]) < 1e-3
@@ -145,3 +153,22 @@ def test_instability_is_detected_and_the_speed_limit_keeps_strong_repulsion_apar
     import json
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["avoidance"]["stable"] is False and m["avoidance"]["max_step"] > 0.1
+
+
+def test_avoidance_stability_threshold_and_its_range_cap():
+    """Bugs: the stability threshold doubled; the min(range, distance) cap removed."""
+    from drake_mfc.avoidance import Avoidance, step_stats
+    from drake_mfc.evaluate import avoidance_report
+
+    av = Avoidance(range=1.0, substeps=10, dt=1.0)                 # h = 0.1
+    vel = np.array([[[2.0, 0.0], [1.0, 0.0]]])                     # steps 0.2 and 0.1
+    d2 = np.array([[4.0, 0.01]])                                   # neighbours 2.0 (> range) and 0.1 away
+    step, ratio = step_stats(vel, d2, av)
+    assert step[0] == pytest.approx(0.2)
+    assert ratio[0] == pytest.approx(max(0.2 / 1.0, 0.1 / 0.1))    # 0.2 / min(1, 2): the range caps the scale
+    vel2 = np.array([[[5.0, 0.0], [0.0, 0.0]]])                    # 0.5 over a 2.0 neighbour: 0.5 / range
+    assert step_stats(vel2, np.array([[4.0, 4.0]]), av)[1][0] == pytest.approx(0.5)
+    s = Scenario(task="aggregation", agents=10, steps=2, name="a", avoidance_enabled=True)
+    frac = s.avoidance.stable_fraction
+    assert avoidance_report(s, np.array([0.1]), np.array([1.2 * frac]))["stable"] is False
+    assert avoidance_report(s, np.array([0.1]), np.array([0.9 * frac]))["stable"] is True

@@ -1,18 +1,29 @@
 """PPO pieces against hand-computed values, policy files, training runs."""
-from pathlib import Path
 import math
 import os
 import pickle
 import subprocess
 import sys
+from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from drake_mfc.env import SwarmEnv
 from drake_mfc.errors import ConfigError, PolicyError
 from drake_mfc.evaluate import evaluate, resolve_controller
-from drake_mfc.learn import PPOConfig, Trainer, gae, load_policy, ppo_loss, save_policy, standardize, train, update_kl_coeff
+from drake_mfc.learn import (
+    PPOConfig,
+    Trainer,
+    gae,
+    load_policy,
+    ppo_loss,
+    save_policy,
+    standardize,
+    train,
+    update_kl_coeff,
+)
 from drake_mfc.learn.networks import GaussianPolicy
 from drake_mfc.learn.run import read_progress
 
@@ -291,7 +302,7 @@ def test_presets():
 
     assert preset_settings("paper", "aggregation") == {} and PPOConfig().lr == 5e-5       # Table I
     opts = {o: (field, typ) for o, field, typ, _ in _PPO_OPTIONS}
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
 
     def parsed(fn, task):
         out = subprocess.run(["bash", "-c", f"source scripts/shipped_args.sh && {fn} {task}"], cwd=root,
@@ -322,7 +333,6 @@ def test_training_reward_approximation_tracks_exact_w1():
     the exact W1 of evaluation (300 samples), along oracle and random rollouts.
     Measured on 8 swarms x 10 states x 2 controllers (README): formation mean
     error -0.049, correlation 0.993; moving Gaussian -0.018, 0.9996."""
-    import numpy as np
     from drake_mfc.learn.ppo import training_reward_pairs
 
     for task in ("formation", "moving_gaussian"):
@@ -330,3 +340,44 @@ def test_training_reward_approximation_tracks_exact_w1():
         assert np.corrcoef(ex, ap)[0, 1] > 0.98, task
         assert np.abs(ap - ex).mean() < 0.1, task
         assert ex.max() - ex.min() > 0.5          # the states span good and bad swarms
+
+
+def test_a_run_interrupted_before_its_first_checkpoint_can_start_again(tmp_path):
+    from drake_mfc.errors import DrakeMfcError
+    from drake_mfc.learn import PPOConfig, train
+    from drake_mfc.learn.run import existing_run, resume_settings
+    from drake_mfc.scenario import Scenario
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.yaml").write_text("command: drake-mfc train ...\n")     # all an early interrupt leaves
+    assert existing_run(out) == []
+    with pytest.raises(DrakeMfcError, match="stopped before its first checkpoint; start it again without --resume"):
+        resume_settings(out)
+    s = Scenario(task="aggregation", agents=10, steps=5, name="aggregation")
+    cfg = PPOConfig(steps=200, train_batch=200, num_envs=4, minibatch=50, sgd_iters=1, hidden=(8,))
+    train(s, cfg, out, progress=False, eval_every=0)                       # no --overwrite needed
+    assert existing_run(out) == ["policy.safetensors", "progress.csv", "checkpoint.safetensors", "config.yaml"]
+    with pytest.raises(DrakeMfcError, match="already holds a training run"):
+        train(s, cfg, out, progress=False, eval_every=0)
+
+
+def test_load_policy_works_with_env_evaluate_and_diagram():
+    import drake_mfc
+    from drake_mfc.diagram import build_diagram
+    from drake_mfc.env import SwarmEnv
+    from drake_mfc.evaluate import evaluate
+    from drake_mfc.scenario import Scenario
+    pol = drake_mfc.load_policy("policies/aggregation")
+    assert pol.mode == "mfc" and pol.header["task"] == "aggregation"
+    s = Scenario.load("diagrams/aggregation.yaml").with_options(agents=30).replace(steps=3)
+    env = SwarmEnv(s)
+    env.reset([0])
+    ctl = pol.controller(env)
+    ctl.reset(env)
+    r0 = float(env.step(ctl.act(env)).reward[0])
+    ev = evaluate(s.with_options(policy=pol.path), episodes=1, progress=False)
+    r = build_diagram(s.with_options(policy=pol.path)).simulate(0)
+    assert ev.rollout["rewards"][0] == pytest.approx(r0) and r.rewards[0] == pytest.approx(r0)
+    with pytest.raises(drake_mfc.errors.PolicyError, match="shipped policy"):
+        drake_mfc.load_policy("policies/nope")

@@ -11,7 +11,7 @@ from drake_mfc.cli import main
 from drake_mfc.controllers import controller_names
 from drake_mfc.tasks import task_names
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def scenario_file(tmp_path, base, **over):

@@ -232,7 +232,7 @@ def test_tensorboard_events_hold_the_progress_columns(tmp_path):
 
 def _time_to_score():
     import importlib.util
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "time_to_score.py"
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "time_to_score.py"
     spec = importlib.util.spec_from_file_location("time_to_score", path)
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

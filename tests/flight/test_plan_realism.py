@@ -1,7 +1,6 @@
 """Plans a flying Crazyflie can follow: the compressed format, the ellipsoid, the
 ramp, the closed-loop check, the separation budget, `check`, Crazyswarm2 export."""
 import dataclasses
-import math
 import struct
 import sys
 import types
@@ -10,21 +9,34 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from conftest import free_udp_block
 
 from drake_mfc.cli import main
 from drake_mfc.errors import ConfigError, PlanError
+from drake_mfc.flight.config import Arena, Fleet
+from drake_mfc.flight.formats.planfile import PlanFileError, read_plan, write_plan
+from drake_mfc.flight.lab.link import start_spread_allowance
 from drake_mfc.flight.planning import compressed as C
 from drake_mfc.flight.planning.closedloop import fly, reference
-from drake_mfc.flight.config import Arena, Fleet
+from drake_mfc.flight.planning.plan import (
+    Plan,
+    check_plan,
+    flown_pieces,
+    make_plan,
+    piece_layout,
+    unwarp,
+    warp,
+)
+from drake_mfc.flight.planning.poly import (
+    NCOEF,
+    PiecewisePoly,
+    fit_piecewise,
+    rest_to_rest,
+)
 from drake_mfc.flight.twin.emulator import EmulatedFleet
-from drake_mfc.flight.lab.link import start_spread_allowance
-from drake_mfc.flight.planning.plan import (Plan, check_plan, flown_pieces, make_plan, piece_layout, separation_budget,
-                                   unwarp, warp)
-from drake_mfc.flight.formats.planfile import PlanFileError, read_plan, write_plan
-from drake_mfc.flight.planning.poly import NCOEF, PiecewisePoly, fit_piecewise, rest_to_rest
 from drake_mfc.scenario import Scenario
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 ARENA = Arena.load(ROOT / "flight/arena.yaml")
 FLEET = Fleet.load(ROOT / "flight/crazyflies.yaml")
 FLIGHT = ROOT / "diagrams/moving_gaussian_flight.yaml"
@@ -330,10 +342,11 @@ def test_compressed_plan_round_trips_with_its_image(tmp_path):
 
 
 def test_compressed_plan_uploads_byte_exact_and_flies_on_the_emulator(tmp_path):
+    base = free_udp_block(2)
     fleet_file = tmp_path / "fleet.yaml"
     spots = [[-0.3, 0.8, 0.0], [1.0, 0.0, 0.0]]
     fleet_file.write_text(yaml.safe_dump({"robots": {
-        f"cf{i + 1:02d}": {"enabled": True, "uri": f"udp://127.0.0.1:{27200 + i}", "initial_position": s,
+        f"cf{i + 1:02d}": {"enabled": True, "uri": f"udp://127.0.0.1:{base + i}", "initial_position": s,
                            "type": "cf21"} for i, s in enumerate(spots)}}))
     fleet = Fleet.load(fleet_file)
     arena = dataclasses.replace(ARENA, takeoff_duration=1.0, landing_duration=1.0)

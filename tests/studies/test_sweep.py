@@ -12,7 +12,7 @@ from drake_mfc.errors import ConfigError
 from drake_mfc.scenario import Scenario
 from drake_mfc.sweep import SweepSpec, run_sweep
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def sweep_file(tmp_path, body: str) -> Path:
@@ -190,3 +190,37 @@ def test_reproduce_smoke(tmp_path):
     # a rerun resumes: every sweep cell is already there
     assert main(["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1", "--quiet",
                  "--only", "open_loop"]) == 0
+
+
+def test_sweep_cell_id_follows_the_episode_count():
+    """Bug: a cell id that leaves out the episode count (a rerun with other
+    episodes would reuse stale cells)."""
+    from drake_mfc.sweep import SweepSpec
+
+    d = {"scenario": str(ROOT / "diagrams/aggregation.yaml"), "grid": {"policy": ["zero"]}, "episodes": 2}
+    a, b = SweepSpec(**d), SweepSpec(**{**d, "episodes": 3})
+    cell = a.cells()[0]
+    assert a.cell_id(cell) != b.cell_id(cell)
+    assert a.cell_id(cell) == SweepSpec(**d).cell_id(cell)
+
+
+def test_a_training_cells_record_is_written_after_its_policy(tmp_path, monkeypatch):
+    """Bug: the record written before the policy (a crash between them leaves a
+    finished-looking cell without its policy)."""
+    from drake_mfc import sweep
+
+    (tmp_path / "cells").mkdir()
+    real = sweep.atomic_open
+
+    def failing(path, mode="w", *a, **k):
+        if str(path).endswith(".safetensors"):
+            raise OSError("disk full")
+        return real(path, mode, *a, **k)
+    monkeypatch.setattr(sweep, "atomic_open", failing)
+    with pytest.raises(OSError):
+        sweep._write_record(tmp_path, "abc", {"kind": "train", "policy_safetensors_hex": b"xy".hex()})
+    assert not (tmp_path / "cells" / "abc.json").exists()
+    monkeypatch.setattr(sweep, "atomic_open", real)
+    sweep._write_record(tmp_path, "abc", {"kind": "train", "policy_safetensors_hex": b"xy".hex()})
+    assert (tmp_path / "cells" / "abc.safetensors").read_bytes() == b"xy"
+    assert (tmp_path / "cells" / "abc.json").is_file()

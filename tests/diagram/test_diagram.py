@@ -1,4 +1,6 @@
 """The Drake diagram against the batched environment, its event ordering, and its exports."""
+import json
+import logging
 import shutil
 import subprocess
 import sys
@@ -11,13 +13,13 @@ import torch
 from drake_mfc.diagram import build_diagram, simulate
 from drake_mfc.errors import PolicyError
 from drake_mfc.evaluate import evaluate
-from drake_mfc.scenario import Scenario
 from drake_mfc.export import agent_names, read_trajectories_mcap
 from drake_mfc.learn import PPOConfig, Trainer, save_policy
+from drake_mfc.scenario import Scenario
 from drake_mfc.systems import PotentialFieldAvoidance
 from drake_mfc.tasks import task_names
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _policy_file(scn, path):
@@ -88,8 +90,8 @@ def test_substep_sees_targets_of_the_same_epoch(small):
     fly to the targets decided at epoch k (one plain loop reproduces it)."""
     from drake_mfc import dynamics
     from drake_mfc.avoidance import fly_epoch
-    from drake_mfc.rules import DecisionRules, draw_moves
     from drake_mfc.rng import Stream, uniform
+    from drake_mfc.rules import DecisionRules, draw_moves
 
     scn = small("aggregation", agents=6, steps=2, policy="random").with_options(c_rep=0.1)
     r = simulate(scn, seed=4)
@@ -142,7 +144,6 @@ def test_simulate_cli_writes_readable_mcap(tmp_path):
     assert p.returncode == 0, p.stderr
     for name in ("metrics.json", "rollout.npz", "trajectories.mcap", "snapshots.png", "scenario.yaml"):
         assert (out / name).is_file(), name
-    import json
     m = json.loads((out / "metrics.json").read_text())
     assert m["episodes"] == 2 and m["seed"] == 7 and m["agents"] == 15
     ro = np.load(out / "rollout.npz")
@@ -254,3 +255,13 @@ def test_substep_logging_and_initial_positions(small):
     last = {int(k): i for i, k in enumerate(j)}
     for k in range(3):                 # the substep log at epoch boundaries is the epoch log
         np.testing.assert_allclose(r.substep_positions[last[k * scn.avoidance.substeps]], r.positions[k], atol=1e-12)
+
+
+def test_meshcat_replay_does_not_announce_a_server(caplog):
+    from drake_mfc.export import meshcat_html
+    from drake_mfc.scenario import Scenario
+    s = Scenario(task="aggregation", agents=3, steps=2)
+    with caplog.at_level(logging.INFO, logger="drake"):
+        html = meshcat_html(np.zeros((3, 3, 2)), s)
+    assert "<html" in html.lower()
+    assert not any("listening" in r.getMessage().lower() for r in caplog.records)
