@@ -1,8 +1,15 @@
 """drake_mfc: learned mean-field control of robot swarms.
 
-The core (space, rules, dynamics, avoidance, tasks, rng) is plain batched torch
-code with a leading swarm axis; the environment, the Drake diagram and the
-flight tools are shells around it.
+- the core: ``space``, ``rules``, ``dynamics``, ``avoidance``, ``tasks/``,
+  ``_kernels``, ``rng``, ``transport`` (optimal transport): plain batched code
+  with a leading swarm axis, never importing pydrake or cflib;
+- the shells: the batched environment (``env``, ``gym_env``, ``marl_env``,
+  ``controllers``, ``evaluate``, ``learn/``), the Drake diagram (``systems/``,
+  ``diagram``) and flight (``flight/``: planning, formats, lab, twin);
+- the studies: ``limit``, ``sweep``, ``reproduce``; the command line: ``cli/``;
+  settings defined once: ``settings``.
+
+docs/architecture.md is the map, with where each kind of change goes.
 """
 __version__ = "0.1.0"
 

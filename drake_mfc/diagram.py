@@ -41,7 +41,8 @@ from .systems._common import HOLD_OFFSET, TaskStateLayout
 
 @dataclass
 class Rollout:
-    """One simulated episode: the arrays of ``rollout.npz`` (docs/architecture.md, "Files")."""
+    """One simulated episode: the arrays of ``rollout.npz`` (docs/architecture.md,
+    "Files other people rely on")."""
 
     positions: np.ndarray                  # [T+1, N, D] at decision epochs
     moves: np.ndarray                      # [T, N, D]

@@ -42,7 +42,8 @@ class EvalResult:
         return avoidance_report(self.scenario, self.max_steps, self.max_ratios)
 
     def metrics(self) -> dict:
-        """The metrics.json document (docs/architecture.md, "Files"). ``std`` is the sample standard
+        """The metrics.json document (docs/architecture.md, "Files other people rely on").
+        ``std`` is the sample standard
         deviation (ddof = 1; 0 for one episode), ``ci95 = 1.96 std / sqrt(K)``."""
         k = self.episodes
         std = float(np.std(self.returns, ddof=1)) if k > 1 else 0.0

@@ -65,7 +65,7 @@ def plan_figure(plan, title: str | None = None):
     fig = plt.figure(figsize=(13, 2.3 * rows + 0.8))
     gs = fig.add_gridspec(rows, 2, width_ratios=(1.1, 1.4))
     top = fig.add_subplot(gs[:, 0])
-    lo, hi = a.bounds_low, a.bounds_high
+    lo, hi = a.bounds.low, a.bounds.high
     top.add_patch(plt.Rectangle((lo[0], lo[1]), hi[0] - lo[0], hi[1] - lo[1], fill=False, ls="--", color="0.5",
                                 label="arena bounds"))
     tg = check_grid(plan.duration, a.check_rate)
@@ -89,7 +89,7 @@ def plan_figure(plan, title: str | None = None):
     ts, sep = separation_series(plan.polys, a.check_rate, a)
     speed = np.max([np.linalg.norm(p.evaluate(tg, 1)[:, :3], axis=1) for p in plan.polys], axis=0)
     acc = np.max([np.linalg.norm(p.evaluate(tg, 2)[:, :3], axis=1) for p in plan.polys], axis=0)
-    panels = [(ts, sep, a.separation_horizontal, "closest pair (ellipsoid, m)", "m"),
+    panels = [(ts, sep, a.separation.horizontal, "closest pair (ellipsoid, m)", "m"),
               (tg, speed, a.v_max, "peak speed", "m/s"), (tg, acc, a.a_max, "peak acceleration", "m/s²")]
     axes = []
     for row, (x, y, lim, label, unit) in enumerate(panels):
@@ -110,8 +110,8 @@ def plan_figure(plan, title: str | None = None):
         e = cl.error
         for i, n in enumerate(plan.names):
             ax.plot(cl.t - t0, e[:, i], lw=0.8, color=cmap(i % 10))
-        ax.axhline(a.closed_loop_max_tracking_error, color="C3", ls="--", lw=1,
-                   label=f"limit {a.closed_loop_max_tracking_error:g} m")
+        ax.axhline(a.closed_loop.max_tracking_error, color="C3", ls="--", lw=1,
+                   label=f"limit {a.closed_loop.max_tracking_error:g} m")
         ax.axvspan(-t0, 0, color="0.9", label="take-off, hover")
         ax.axvspan(plan.duration, cl.t[-1] - t0, color="0.95", label="hover, landing")
         ax.set_ylabel("tracking error (m)")

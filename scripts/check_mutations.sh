@@ -53,7 +53,7 @@ mutate drake_mfc/flight/config.py "np.linalg.norm(np.asarray(d) / self.radii, ax
 mutate drake_mfc/flight/planning/compressed.py "    k = int(round(v))" "    k = int(v)" $R -k compressed_image
 mutate drake_mfc/flight/planning/plan.py "        return self.planned - self.tracking - self.start" "        return self.planned - self.tracking" $R -k budget_that_does_not
 mutate drake_mfc/flight/planning/closedloop.py "    if seam > SEAM_TOLERANCE and steps < G:" "    if False:" $R -k windowed
-mutate drake_mfc/flight/planning/plan.py "                        frac <= a.closed_loop_max_motor," "                        True," $R -k 5m_jump
+mutate drake_mfc/flight/planning/plan.py "                        frac <= a.closed_loop.max_motor," "                        True," $R -k 5m_jump
 mutate drake_mfc/flight/formats/crazyswarm2.py "timescale=1.0, reverse=False, relative=False)" "timescale=1.0, reverse=False, relative=True)" $R -k export_crazyswarm2
 mutate drake_mfc/flight/planning/plan.py "    T = sim_duration + R
 " "    T = sim_duration + R / 2
@@ -89,8 +89,8 @@ mutate drake_mfc/flight/planning/plan.py "[c.describe() for c in failed] + remed
 X=tests/test_extending.py
 mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
 mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users
-mutate drake_mfc/learn/run.py "                write_all(final=done)" "                write_all()" tests/learn/test_ppo.py -k curve_is_redrawn
-mutate drake_mfc/learn/run.py "if final or time.perf_counter() - drawn >= CURVE_EVERY_S:" "if True:" tests/learn/test_ppo.py -k curve_is_redrawn
+mutate drake_mfc/learn/run.py "                run.write_all(final=done)" "                run.write_all()" tests/learn/test_ppo.py -k curve_is_redrawn
+mutate drake_mfc/learn/run.py "if final or time.perf_counter() - self.drawn >= CURVE_EVERY_S:" "if True:" tests/learn/test_ppo.py -k curve_is_redrawn
 T=tests/learn/test_training_score.py
 mutate benchmarks/time_to_score.py 'order = sorted(runs, key=lambda r: (r["wall"] is None, ' 'order = sorted(runs, key=lambda r: (False, ' $T -k median_time
 mutate benchmarks/time_to_score.py 'else max(r["ran_wall"], top) for r in mid)' 'else r["ran_wall"] for r in mid)' $T -k median_time

@@ -9,49 +9,8 @@ from pathlib import Path
 import yaml
 
 from ..errors import DrakeMfcError
-
-
-def int_at_least(low: int):
-    """argparse type: an integer >= low."""
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if v < low:
-            raise argparse.ArgumentTypeError(f"{v} is not allowed; give an integer >= {low}")
-        return v
-    return parse
-
-
-positive_int, nonneg_int = int_at_least(1), int_at_least(0)
-
-
-positive_int, nonneg_int = int_at_least(1), int_at_least(0)
-
-
-def nonneg_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not v >= 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"{text} is not allowed; give a finite number >= 0")
-    return v
-
-
-def positive_float(text: str) -> float:
-    v = nonneg_float(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"{text} is not allowed; give a number > 0")
-    return v
-
-
-def unit_float(text: str) -> float:
-    v = nonneg_float(text)
-    if v > 1:
-        raise argparse.ArgumentTypeError(f"{text} is not allowed; give a number in [0, 1]")
-    return v
+# the argparse types for plain numbers live with the settings' kinds, so a bound is written once
+from ..settings import int_at_least, nonneg_float, nonneg_int, positive_float, positive_int, unit_float  # noqa: F401
 
 
 def run_options(p: argparse.ArgumentParser, default_episodes: int = 100) -> None:

@@ -9,7 +9,7 @@ def print_plan_report(checks, closed, budget, arena, no_check: bool) -> None:
             print("  " + c.describe())
     if closed is not None:
         lim = closed.limits
-        print(f"  closed loop ({closed.model}, {arena.closed_loop_rate:g} Hz, take-off to landing, "
+        print(f"  closed loop ({closed.model}, {arena.closed_loop.rate:g} Hz, take-off to landing, "
               f"{closed.seconds:.1f} s): thrust limit {lim['thrust_max']:.3f} N (hover {lim['hover_thrust']:.3f} N), "
               f"motors up to {lim['rotor_speed_max']:.0f} rad/s")
         print(f"    times from the trajectory start (take-off at {-closed.timeline['start']:g} s)")

@@ -29,7 +29,7 @@ def run(args) -> int:
 
     pf = read_plan(args.plan, with_poses=False)
     arena, fleet = plan_context(pf, args)
-    problems = plan_matches_fleet(pf, fleet, arena.preflight_position_tolerance, arena.takeoff_height)
+    problems = plan_matches_fleet(pf, fleet, arena.preflight.position_tolerance, arena.takeoff.height)
     if problems:
         raise PlanError(f"{args.plan} does not match the fleet it is checked against", problems)
     names = pf.names

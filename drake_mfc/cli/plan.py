@@ -60,7 +60,7 @@ def run(args) -> int:
         print(f"planning {s.name or s.task}: {len(fleet)} drones ({', '.join(fleet.names)}), policy {s.policy}, "
               f"open loop, c_rep = {c_rep:g}{' (the arena c_rep_min)' if c_rep != s.avoidance.c_rep else ''}, "
               f"speed limit {arena.speed_margin:g} x v_max"
-              + ("" if args.no_check or not arena.closed_loop_enabled else "; then the closed-loop check"),
+              + ("" if args.no_check or not arena.closed_loop.enabled else "; then the closed-loop check"),
               file=sys.stderr)
     plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=False if args.no_check else None)
     write_plan(plan, out)
@@ -73,6 +73,6 @@ def run(args) -> int:
           f"(ramps of {arena.ramp_duration:g} s in and out), {m['pieces_per_drone']} pieces per drone in the "
           f"{plan.trajectory_format} format ({plan.format_reason}; {max(len(i) for i in plan.images)} of 4096 bytes); "
           f"return {plan.episode_return:.3f} (swarm units); {time.perf_counter() - t0:.1f} s")
-    print_plan_report(plan.checks, plan.closed, plan.budget, arena, args.no_check or not arena.closed_loop_enabled)
+    print_plan_report(plan.checks, plan.closed, plan.budget, arena, args.no_check or not arena.closed_loop.enabled)
     print(f"wrote {out} and {png}")
     return 0

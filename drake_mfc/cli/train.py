@@ -1,72 +1,20 @@
 """``drake-mfc train``: PPO in MFC or MARL mode, with presets and resumable runs."""
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
 from ..errors import DrakeMfcError
-from ._common import nonneg_float, nonneg_int, positive_float, positive_int, unit_float
+from ._common import nonneg_int, positive_int
 
 
-def parse_bool(text: str) -> bool:
-    t = text.strip().lower()
-    if t in ("true", "yes", "1", "on"):
-        return True
-    if t in ("false", "no", "0", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"{text!r}: give true or false")
+def ppo_options() -> list[tuple[str, str, object, str]]:
+    """(option, PPOConfig field, argparse type, help) for every hyperparameter, in
+    the fields' order: each is defined once, in :class:`drake_mfc.learn.config.PPOConfig`."""
+    from ..learn.config import PPOConfig
+    from ..settings import options
 
-
-def parse_widths(text: str) -> tuple[int, ...]:
-    try:
-        w = tuple(int(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated layer widths, e.g. 256,256") from None
-    if not w or min(w) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: layer widths must be >= 1")
-    return w
-
-
-#: (option, PPOConfig field, argparse type, help) for every hyperparameter
-PPO_OPTIONS = [
-    ("--lr", "lr", positive_float, "Adam learning rate (preset shipped: 3e-4; paper, Table I: 5e-5)"),
-    ("--lr-schedule", "lr_schedule", str, "constant, or linear (lr x (1 - steps so far / --steps))"),
-    ("--reward-scale", "reward_scale", positive_float, "factor on the rewards the value net and GAE see (logged "
-                                                        "returns stay unscaled; 0.01 makes returns of order 1)"),
-    ("--gamma", "gamma", unit_float, "discount factor"),
-    ("--lambda", "lam", unit_float, "GAE lambda"),
-    ("--kl-coeff", "kl_coeff", nonneg_float, "initial KL penalty coefficient"),
-    ("--kl-target", "kl_target", nonneg_float, "KL target of the coefficient adaptation"),
-    ("--clip", "clip", positive_float, "surrogate ratio clip"),
-    ("--vf-clip", "vf_clip", positive_float, "clamp of the squared value error"),
-    ("--vf-coeff", "vf_coeff", nonneg_float, "value loss coefficient"),
-    ("--entropy-coeff", "entropy_coeff", nonneg_float, "entropy bonus coefficient"),
-    ("--train-batch", "train_batch", positive_int, "environment steps per train batch"),
-    ("--minibatch", "minibatch", positive_int, "samples per SGD minibatch"),
-    ("--sgd-iters", "sgd_iters", positive_int, "SGD passes per train batch"),
-    ("--hidden", "hidden", parse_widths, "hidden layer widths of both networks"),
-    ("--network", "network", str, "policy network: mlp (the paper's) or binwise (one network shared by the bins, "
-                                  "reading the task slots as each bin sees them; task_allocation_slots only)"),
-    ("--num-envs", "num_envs", positive_int, "swarms stepped together"),
-    ("--train-target-samples", "target_samples", positive_int,
-     "formation / moving Gaussian: target samples of the training reward (evaluation keeps the scenario's)"),
-    ("--obs-scale", "obs_scale", positive_float, "constant factor on observations inside the networks"),
-    ("--init", "init", str, "warm start: none, or rules (behaviour cloning of the task's rules controller "
-                            "before PPO; MFC only)"),
-    ("--init-episodes", "init_episodes", positive_int, "--init rules: episodes to clone from (their steps count)"),
-    ("--init-std", "init_std", positive_float, "--init rules: action standard deviation after cloning"),
-    ("--init-epochs", "init_epochs", positive_int, "--init rules: passes of the cloning regression"),
-    ("--init-rounds", "init_rounds", nonneg_int, "--init rules: DAgger rounds (episodes acting with the cloned "
-                                                   "policy, labelled by the rules, then a refit)"),
-    ("--init-occupied-only", "init_occupied_only", parse_bool,
-     "--init rules: true: the cloning regression counts only the bins that hold agents"),
-    ("--bc-coeff", "bc_coeff", nonneg_float, "weight of a behaviour-cloning term in the PPO loss (squared distance "
-                                              "of the policy mean to the rules controller's rules; 0: plain PPO)"),
-    ("--init-log-std", "init_log_std", float, "a policy's initial log standard deviation without a warm start; "
-                                             "None: RLlib's initialisation, about 0"),
-    ("--checkpoint-every", "checkpoint_every", nonneg_int, "train batches between checkpoints (0: only at the end)"),
-]
+    return [(opt, f.name, f.metadata["parse"], f.metadata["help"]) for opt, f in options(PPOConfig)]
 
 
 def register(sub) -> None:
@@ -110,8 +58,10 @@ def register(sub) -> None:
                         "e.g. 0.9 (default: run all --steps)")
     ppo = t.add_argument_group("PPO hyperparameters (the defaults shown are Table I's, what --preset paper uses; "
                                 "the shipped and scratch presets change some, and the run prints which)")
-    d = __import__("drake_mfc.learn.config", fromlist=["PPOConfig"]).PPOConfig()
-    for opt, field, typ, hlp in PPO_OPTIONS:
+    from ..learn.config import PPOConfig
+
+    d = PPOConfig()
+    for opt, field, typ, hlp in ppo_options():
         default = getattr(d, field)
         shown = ",".join(map(str, default)) if isinstance(default, tuple) else default
         ppo.add_argument(opt, dest=field, type=typ, default=None, metavar="X",
@@ -127,7 +77,8 @@ def run(args) -> int:
 
     out = Path(args.out)
     command = "drake-mfc " + " ".join(sys.argv[1:] if args.argv is None else args.argv)
-    given = [opt for opt, field, _, _ in PPO_OPTIONS if getattr(args, field) is not None and field != "checkpoint_every"]
+    hyper = ppo_options()
+    given = [opt for opt, field, _, _ in hyper if getattr(args, field) is not None and field != "checkpoint_every"]
     given += [o for o, v in (("--mode", args.mode), ("--seed", args.seed), ("--agents", args.agents),
                              ("--preset", args.preset), ("--overwrite", args.overwrite or None)) if v is not None]
     if args.resume:
@@ -150,7 +101,7 @@ def run(args) -> int:
         preset = args.preset or "shipped"
         preset_kw = preset_settings(preset, preset_key(s), args.mode or "mfc")
         kw = dict(preset_kw)
-        kw.update({field: getattr(args, field) for _, field, _, _ in PPO_OPTIONS if getattr(args, field) is not None})
+        kw.update({field: getattr(args, field) for _, field, _, _ in hyper if getattr(args, field) is not None})
         cfg = PPOConfig(mode=args.mode or "mfc", steps=args.steps if args.steps is not None else 1_000_000,
                         seed=args.seed if args.seed is not None else 0, **kw)
         if not args.quiet:

@@ -98,7 +98,7 @@ def run(args) -> int:
     arena, fleet = plan_context(plan, args)          # --fleet defaults to flight/crazyflies.yaml here
     toc = toc_cache_dir(args.toc_cache)
     # checked here too (upload checks it again), so that nothing starts, motion capture included
-    problems = plan_matches_fleet(plan, fleet, arena.preflight_position_tolerance, arena.takeoff_height)
+    problems = plan_matches_fleet(plan, fleet, arena.preflight.position_tolerance, arena.takeoff.height)
     if problems:
         raise UploadError(f"{args.plan} was not made for {args.fleet}; nothing was sent", problems)
     timeout = args.connect_timeout or default_connect_timeout([fleet.robot(n).uri for n in plan.names])

@@ -5,14 +5,17 @@ imports cflib.
 =================  ==============================================================
 ``config``         the arena (``flight/arena.yaml``) and the fleet (Crazyswarm2's
                    ``crazyflies.yaml``): what planning, the lab and the twin share
+``timeline``       take-off, hover, trajectory, hover, land: the one timeline the
+                   closed-loop check, the watcher and the Crazyswarm2 script keep
 ``planning/``      offline: ``plan`` (diagram -> arena -> fitted pieces -> checks),
                    ``poly`` (Poly4D pieces), ``compressed`` (the firmware's
                    compressed format), ``closedloop`` (the quadrotor-model check)
 ``formats/``       files: ``planfile`` (the plan and flown-log MCAP),
                    ``crazyswarm2`` (Crazyswarm2's CSV and launch files)
-``lab/``           live, over cflib: ``link`` (connect, TOC cache, broadcasts),
-                   ``setup``, ``preflight``, ``upload`` (all-or-nothing), ``fly``
-                   (arm, take off, start, watch, land)
+``lab/``           live: ``radio`` (the seam: a drone link, broadcasts, a
+                   backend and its clock), ``link`` (the cflib backend: connect,
+                   TOC cache, broadcasts), ``setup``, ``preflight``, ``upload``
+                   (all-or-nothing), ``fly`` (arm, take off, start, watch, land)
 ``twin/``          ``emulator``: the firmware's twin on loopback UDP, for tests
                    and ``--emulate``
 =================  ==============================================================

@@ -18,14 +18,16 @@ metres and seconds and holds the flight limits (see ``flight/arena.yaml``).
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .. import settings
 from ..errors import ConfigError
 from ..io import load_yaml
+from ..settings import BOOL, choice, integer, number, section, setting, validate, vector
 
 #: Crazyflie trajectory memory (bytes) and the size of one Poly4D piece
 TRAJECTORY_MEMORY = 4096
@@ -284,129 +286,148 @@ class Fleet:
 
 
 # -- arena -------------------------------------------------------------------
+pos = number(lambda v: v > 0, "a number > 0")
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """The box every plan stays inside (m)."""
+
+    low: tuple[float, float, float] = setting((-2.3, -2.3, 0.0), vector(3))
+    high: tuple[float, float, float] = setting((2.3, 2.3, 2.0), vector(3))
+
+
+@dataclass(frozen=True)
+class Separation:
+    """The ellipsoid every pair stays outside of, planned and flown (m)."""
+
+    horizontal: float = setting(0.3, number(lambda v: 0.1 <= v <= 5, "metres in [0.1, 5]: the ellipsoid's horizontal "
+                                            "radius (Crazyswarm2 and the firmware use 0.3)"))
+    vertical: float = setting(0.9, number(lambda v: 0.1 <= v <= 5, "metres in [0.1, 5]: the ellipsoid's vertical "
+                                          "radius, >= the horizontal for downwash (Crazyswarm2 and the firmware use 0.9)"))
+
+
+@dataclass(frozen=True)
+class Takeoff:
+    height: float = setting(1.0, number())          # = the altitude (checked by the arena)
+    duration: float = setting(3.0, number(lambda v: v > 0, "a number > 0"))
+
+
+@dataclass(frozen=True)
+class Landing:
+    height: float = setting(0.0, number())          # in [0, altitude) (checked by the arena)
+    duration: float = setting(3.0, number(lambda v: v > 0, "a number > 0"))
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """The plan flown through the quadrotor model before any drone flies it."""
+
+    enabled: bool = setting(True, BOOL)
+    rate: float = setting(100.0, number(lambda v: 50 <= v <= 1000,
+                                        "Hz in [50, 1000]: the controller and model step of the closed-loop check"))
+    max_tracking_error: float = setting(0.05, number(lambda v: 0 < v <= 1, "metres in (0, 1]: the largest tracking "
+                                                                            "error the model may show"))
+    max_motor: float = setting(0.9, number(lambda v: 0 < v <= 1, "a fraction in (0, 1] of the motors' top speed that "
+                                                                  "the commanded speeds may reach"))
+    max_tilt: float = setting(35.0, number(lambda v: 0 < v < 90, "degrees in (0, 90) from upright"))
+
+
+@dataclass(frozen=True)
+class Preflight:
+    """Checked on board before any motor turns."""
+
+    position_tolerance: float = setting(0.05, number(lambda v: 0 < v <= 0.5, "metres in (0, 0.5]: how far a drone's "
+                                                                              "estimate may stand from its initial_position"))
+    settle_timeout: float = setting(10.0, number(lambda v: 0 < v <= 120, "seconds in (0, 120] to wait for the "
+                                                                          "estimator to settle after its reset"))
+    settle_variance: float = setting(1e-3, number(lambda v: 0 < v <= 0.1, "m^2 in (0, 0.1]: the Kalman position "
+                                                                           "variances must be below it and steady"))
+
+
+@dataclass(frozen=True)
+class FlightWatch:
+    """Watched in flight."""
+
+    tracking_tolerance: float = setting(0.3, number(lambda v: 0 < v <= 2, "metres in (0, 2]: a drone whose estimate "
+                                                                           "leaves its plan by more lands everyone"))
+    log_rate: float = setting(20.0, number(lambda v: 10 <= v <= 100, "Hz in [10, 100] at which every drone's pose and "
+                                                                      "battery are logged in flight"))
+    link_timeout: float = setting(1.0, number(lambda v: 0 < v <= 10, "seconds in (0, 10]: a drone whose log stream is "
+                                                                      "older than this has lost its link"))
+    max_start_spread: float = setting(0.1, number(lambda v: 0 <= v <= 1, "seconds in [0, 1]: the largest spread of the "
+                                                                          "start packets the plan may meet"))
+
+
 @dataclass(frozen=True)
 class Arena:
     """How the swarm's box and clock map to the flight arena, and the flight limits.
 
     A swarm position ``p`` flies at ``origin + metres_per_unit * p`` (x, y) and
-    ``altitude`` (z); swarm time ``t`` is ``seconds_per_unit * t`` seconds.
+    ``altitude`` (z); swarm time ``t`` is ``seconds_per_unit * t`` seconds. The
+    fields and sections are the file's keys (``flight/arena.yaml``), in the order
+    ``to_dict`` writes them into a plan; each carries its check, so a new setting
+    is one field.
     """
 
-    metres_per_unit: float = 1.0
-    origin: tuple[float, float] = (0.0, 0.0)
-    altitude: float = 1.0
-    seconds_per_unit: float = 0.5
-    bounds_low: tuple[float, float, float] = (-2.3, -2.3, 0.0)
-    bounds_high: tuple[float, float, float] = (2.3, 2.3, 2.0)
-    v_max: float = 1.0
-    a_max: float = 2.0
-    separation_horizontal: float = 0.3
-    separation_vertical: float = 0.9
-    takeoff_height: float = 1.0
-    takeoff_duration: float = 3.0
-    landing_height: float = 0.0
-    landing_duration: float = 3.0
-    epochs_per_piece: int = 2
-    fit_tolerance: float = 0.08
-    fit_smoothing: float = 1e-3
-    speed_margin: float = 0.3
-    check_rate: float = 100.0
-    ramp_duration: float = 2.0
-    c_rep_min: float = 0.03
-    j_max: float = 5.0
-    trajectory_format: str = "auto"
-    closed_loop_enabled: bool = True
-    closed_loop_rate: float = 100.0
-    closed_loop_max_tracking_error: float = 0.05
-    closed_loop_max_motor: float = 0.9
-    closed_loop_max_tilt: float = 35.0
-    preflight_position_tolerance: float = 0.05
-    preflight_settle_timeout: float = 10.0
-    preflight_settle_variance: float = 1e-3
-    flight_tracking_tolerance: float = 0.3
-    flight_log_rate: float = 20.0
-    flight_link_timeout: float = 1.0
-    flight_max_start_spread: float = 0.1
+    metres_per_unit: float = setting(1.0, number(lambda v: v > 0, "a number > 0 (metres per swarm unit)"))
+    origin: tuple[float, float] = setting((0.0, 0.0), vector(2))
+    altitude: float = setting(1.0, number(lambda v: v > 0, "a number > 0 (flight height, m)"))
+    seconds_per_unit: float = setting(0.5, number(lambda v: v > 0, "a number > 0 (seconds per unit of swarm time)"))
+    bounds: Bounds = section(Bounds)
+    v_max: float = setting(1.0, pos)
+    a_max: float = setting(2.0, pos)
+    j_max: float = setting(5.0, number(lambda v: v > 0, "a number > 0 (m/s^3, largest jerk of the pieces)"))
+    separation: Separation = section(Separation)
+    takeoff: Takeoff = section(Takeoff)
+    landing: Landing = section(Landing)
+    epochs_per_piece: int = setting(2, integer(1))
+    fit_tolerance: float = setting(0.08, number(lambda v: v > 0, "a number > 0 (m)"))
+    fit_smoothing: float = setting(1e-3, number(lambda v: v >= 0, "a number >= 0 (weight of the integrated squared "
+                                                                   "acceleration in the fit)"))
+    speed_margin: float = setting(0.3, number(lambda v: 0 < v <= 1, "a number in (0, 1] (the avoidance speed limit as "
+                                                                     "a fraction of v_max)"))
+    check_rate: float = setting(100.0, number(lambda v: v >= 100, "a number >= 100 (Hz)"))
+    ramp_duration: float = setting(2.0, number(lambda v: 0 <= v <= 30, "seconds in [0, 30]: the smooth departure from "
+                                                                        "hover and arrival into it (0: none)"))
+    c_rep_min: float = setting(0.03, number(lambda v: v >= 0, "a number >= 0 (the smallest potential-field repulsion "
+                                                               "a plan simulates with)"))
+    trajectory_format: str = setting("auto", choice(TRAJECTORY_FORMATS, "one of " + ", ".join(TRAJECTORY_FORMATS)))
+    closed_loop: ClosedLoop = section(ClosedLoop)
+    preflight: Preflight = section(Preflight)
+    flight: FlightWatch = section(FlightWatch)
     source: str = field(default="", compare=False)
 
     def __post_init__(self):
-        pos = lambda v: v > 0
-        _number("metres_per_unit", self.metres_per_unit, pos, "a number > 0 (metres per swarm unit)")
-        _number("seconds_per_unit", self.seconds_per_unit, pos, "a number > 0 (seconds per unit of swarm time)")
-        _number("altitude", self.altitude, pos, "a number > 0 (flight height, m)")
-        for k in ("v_max", "a_max", "takeoff_duration", "landing_duration"):
-            _number(k.replace("_", ".", 1) if k.startswith(("takeoff", "landing")) else k,
-                    getattr(self, k), pos, "a number > 0")
-        _number("separation.horizontal", self.separation_horizontal, lambda v: 0.1 <= v <= 5,
-                "metres in [0.1, 5]: the ellipsoid's horizontal radius (Crazyswarm2 and the firmware use 0.3)")
-        _number("separation.vertical", self.separation_vertical, lambda v: 0.1 <= v <= 5,
-                "metres in [0.1, 5]: the ellipsoid's vertical radius, >= the horizontal for downwash "
-                "(Crazyswarm2 and the firmware use 0.9)")
-        if self.separation_vertical < self.separation_horizontal:
-            raise ConfigError("separation.vertical", self.separation_vertical,
-                              f"at least separation.horizontal = {self.separation_horizontal:g} m (a drone's "
+        validate(self)
+        # what one section's values mean for another's
+        sep, fl = self.separation, self.flight
+        if sep.vertical < sep.horizontal:
+            raise ConfigError("separation.vertical", sep.vertical,
+                              f"at least separation.horizontal = {sep.horizontal:g} m (a drone's "
                               "downwash reaches further below it than beside it)")
-        _number("takeoff.height", self.takeoff_height, lambda v: v == self.altitude,
-                f"the flight altitude {self.altitude:g} (the trajectory starts there)")
-        _number("landing.height", self.landing_height, lambda v: 0 <= v < self.altitude,
-                f"a number in [0, altitude = {self.altitude:g})")
-        if isinstance(self.epochs_per_piece, bool) or not isinstance(self.epochs_per_piece, int) \
-                or self.epochs_per_piece < 1:
-            raise ConfigError("epochs_per_piece", self.epochs_per_piece, "an integer >= 1")
-        _number("fit_tolerance", self.fit_tolerance, pos, "a number > 0 (m)")
-        _number("fit_smoothing", self.fit_smoothing, lambda v: v >= 0,
-                "a number >= 0 (weight of the integrated squared acceleration in the fit)")
-        _number("speed_margin", self.speed_margin, lambda v: 0 < v <= 1,
-                "a number in (0, 1] (the avoidance speed limit as a fraction of v_max)")
-        _number("check_rate", self.check_rate, lambda v: v >= 100, "a number >= 100 (Hz)")
-        _number("ramp_duration", self.ramp_duration, lambda v: 0 <= v <= 30,
-                "seconds in [0, 30]: the smooth departure from hover and arrival into it (0: none)")
-        _number("c_rep_min", self.c_rep_min, lambda v: v >= 0,
-                "a number >= 0 (the smallest potential-field repulsion a plan simulates with)")
-        _number("j_max", self.j_max, pos, "a number > 0 (m/s^3, largest jerk of the pieces)")
-        if self.trajectory_format not in TRAJECTORY_FORMATS:
-            raise ConfigError("trajectory_format", self.trajectory_format, "one of " + ", ".join(TRAJECTORY_FORMATS))
-        if not isinstance(self.closed_loop_enabled, bool):
-            raise ConfigError("closed_loop.enabled", self.closed_loop_enabled, "true or false")
-        _number("closed_loop.rate", self.closed_loop_rate, lambda v: 50 <= v <= 1000,
-                "Hz in [50, 1000]: the controller and model step of the closed-loop check")
-        _number("closed_loop.max_tracking_error", self.closed_loop_max_tracking_error, lambda v: 0 < v <= 1,
-                "metres in (0, 1]: the largest tracking error the model may show")
-        _number("closed_loop.max_motor", self.closed_loop_max_motor, lambda v: 0 < v <= 1,
-                "a fraction in (0, 1] of the motors' top speed that the commanded speeds may reach")
-        _number("closed_loop.max_tilt", self.closed_loop_max_tilt, lambda v: 0 < v < 90,
-                "degrees in (0, 90) from upright")
-        _number("preflight.position_tolerance", self.preflight_position_tolerance, lambda v: 0 < v <= 0.5,
-                "metres in (0, 0.5]: how far a drone's estimate may stand from its initial_position")
-        _number("preflight.settle_timeout", self.preflight_settle_timeout, lambda v: 0 < v <= 120,
-                "seconds in (0, 120] to wait for the estimator to settle after its reset")
-        _number("preflight.settle_variance", self.preflight_settle_variance, lambda v: 0 < v <= 0.1,
-                "m^2 in (0, 0.1]: the Kalman position variances must be below it and steady")
-        _number("flight.tracking_tolerance", self.flight_tracking_tolerance, lambda v: 0 < v <= 2,
-                "metres in (0, 2]: a drone whose estimate leaves its plan by more lands everyone")
-        _number("flight.log_rate", self.flight_log_rate, lambda v: 10 <= v <= 100,
-                "Hz in [10, 100] at which every drone's pose and battery are logged in flight")
-        _number("flight.link_timeout", self.flight_link_timeout, lambda v: 0 < v <= 10,
-                "seconds in (0, 10]: a drone whose log stream is older than this has lost its link")
-        _number("flight.max_start_spread", self.flight_max_start_spread, lambda v: 0 <= v <= 1,
-                "seconds in [0, 1]: the largest spread of the start packets the plan may meet")
-        if self.flight_link_timeout < 2.0 / self.flight_log_rate:
-            raise ConfigError("flight.link_timeout", self.flight_link_timeout,
-                              f"at least two log periods (>= {2.0 / self.flight_log_rate:g} s at log_rate "
-                              f"{self.flight_log_rate:g} Hz)")
-        for i, (lo, hi) in enumerate(zip(self.bounds_low, self.bounds_high)):
+        if self.takeoff.height != self.altitude:
+            raise ConfigError("takeoff.height", self.takeoff.height,
+                              f"the flight altitude {self.altitude:g} (the trajectory starts there)")
+        if not 0 <= self.landing.height < self.altitude:
+            raise ConfigError("landing.height", self.landing.height, f"a number in [0, altitude = {self.altitude:g})")
+        if fl.link_timeout < 2.0 / fl.log_rate:
+            raise ConfigError("flight.link_timeout", fl.link_timeout,
+                              f"at least two log periods (>= {2.0 / fl.log_rate:g} s at log_rate "
+                              f"{fl.log_rate:g} Hz)")
+        for i, (lo, hi) in enumerate(zip(self.bounds.low, self.bounds.high)):
             if not lo < hi:
                 raise ConfigError(f"bounds.high[{i}]", hi, f"a number > bounds.low[{i}] = {lo}")
-        if not self.bounds_low[2] <= self.altitude <= self.bounds_high[2]:
+        if not self.bounds.low[2] <= self.altitude <= self.bounds.high[2]:
             raise ConfigError("altitude", self.altitude,
-                              f"a height inside bounds z = [{self.bounds_low[2]}, {self.bounds_high[2]}]")
-        if self.closed_loop_max_tracking_error >= self.flight_tracking_tolerance:
-            raise ConfigError("closed_loop.max_tracking_error", self.closed_loop_max_tracking_error,
-                              f"less than flight.tracking_tolerance = {self.flight_tracking_tolerance:g} m (a plan "
+                              f"a height inside bounds z = [{self.bounds.low[2]}, {self.bounds.high[2]}]")
+        if self.closed_loop.max_tracking_error >= fl.tracking_tolerance:
+            raise ConfigError("closed_loop.max_tracking_error", self.closed_loop.max_tracking_error,
+                              f"less than flight.tracking_tolerance = {fl.tracking_tolerance:g} m (a plan "
                               "the check passes would otherwise be landed in flight)")
-        if self.preflight_position_tolerance >= self.separation_horizontal:
-            raise ConfigError("preflight.position_tolerance", self.preflight_position_tolerance,
-                              f"less than separation.horizontal = {self.separation_horizontal:g} m (a drone on "
+        if self.preflight.position_tolerance >= sep.horizontal:
+            raise ConfigError("preflight.position_tolerance", self.preflight.position_tolerance,
+                              f"less than separation.horizontal = {sep.horizontal:g} m (a drone on "
                               "its neighbour's spot would pass)")
 
     # -- mapping ------------------------------------------------------------
@@ -432,41 +453,25 @@ class Arena:
     @property
     def radii(self) -> np.ndarray:
         """The separation ellipsoid's radii (x, y, z) in metres."""
-        return np.array([self.separation_horizontal, self.separation_horizontal, self.separation_vertical])
+        return np.array([self.separation.horizontal, self.separation.horizontal, self.separation.vertical])
 
     def ellipsoid_distance(self, d: np.ndarray) -> np.ndarray:
         """Pair offsets ``d [..., 3]`` (m) as distances in horizontal metres on the
         separation ellipsoid: ``r_h * |d / radii|``; at least ``separation.horizontal``
         means apart."""
-        return self.separation_horizontal * np.linalg.norm(np.asarray(d) / self.radii, axis=-1)
+        return self.separation.horizontal * np.linalg.norm(np.asarray(d) / self.radii, axis=-1)
 
     @property
     def max_pieces(self) -> int:
         return TRAJECTORY_MEMORY // PIECE_BYTES
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d.pop("source")
-        return {"metres_per_unit": d["metres_per_unit"], "origin": list(d["origin"]), "altitude": d["altitude"],
-                "seconds_per_unit": d["seconds_per_unit"],
-                "bounds": {"low": list(d["bounds_low"]), "high": list(d["bounds_high"])},
-                "v_max": d["v_max"], "a_max": d["a_max"], "j_max": d["j_max"],
-                "separation": {"horizontal": d["separation_horizontal"], "vertical": d["separation_vertical"]},
-                "takeoff": {"height": d["takeoff_height"], "duration": d["takeoff_duration"]},
-                "landing": {"height": d["landing_height"], "duration": d["landing_duration"]},
-                "epochs_per_piece": d["epochs_per_piece"], "fit_tolerance": d["fit_tolerance"],
-                "fit_smoothing": d["fit_smoothing"],
-                "speed_margin": d["speed_margin"], "check_rate": d["check_rate"],
-                "ramp_duration": d["ramp_duration"], "c_rep_min": d["c_rep_min"], "trajectory_format": d["trajectory_format"],
-                "closed_loop": {"enabled": d["closed_loop_enabled"], "rate": d["closed_loop_rate"],
-                                "max_tracking_error": d["closed_loop_max_tracking_error"],
-                                "max_motor": d["closed_loop_max_motor"], "max_tilt": d["closed_loop_max_tilt"]},
-                "preflight": {"position_tolerance": d["preflight_position_tolerance"],
-                              "settle_timeout": d["preflight_settle_timeout"],
-                              "settle_variance": d["preflight_settle_variance"]},
-                "flight": {"tracking_tolerance": d["flight_tracking_tolerance"], "log_rate": d["flight_log_rate"],
-                           "link_timeout": d["flight_link_timeout"],
-                           "max_start_spread": d["flight_max_start_spread"]}}
+        return settings.to_dict(self)
+
+    def merged(self, changes: dict) -> "Arena":
+        """A copy with ``changes`` applied, a nested mapping as in the file:
+        ``arena.merged({"takeoff": {"duration": 1.0}})``."""
+        return settings.merged(self, changes, source=self.source)
 
     @classmethod
     def from_dict(cls, data: Any, source: str = "") -> "Arena":
@@ -476,36 +481,10 @@ class Arena:
             raise ConfigError("min_separation", data["min_separation"],
                               "no longer a key: separation is an ellipsoid, separation: {horizontal: 0.3, "
                               "vertical: 0.9} (m)")
-        flat = {"metres_per_unit", "origin", "altitude", "seconds_per_unit", "v_max", "a_max", "j_max",
-                "epochs_per_piece", "fit_tolerance", "fit_smoothing", "speed_margin", "check_rate", "ramp_duration",
-                "trajectory_format", "c_rep_min"}
-        nested = {"bounds": ("low", "high"), "takeoff": ("height", "duration"), "landing": ("height", "duration"),
-                  "preflight": ("position_tolerance", "settle_timeout", "settle_variance"),
-                  "flight": ("tracking_tolerance", "log_rate", "link_timeout", "max_start_spread"),
-                  "separation": ("horizontal", "vertical"),
-                  "closed_loop": ("enabled", "rate", "max_tracking_error", "max_motor", "max_tilt")}
-        unknown = sorted(set(data) - flat - set(nested))
-        if unknown:
-            raise ConfigError(unknown[0], data[unknown[0]], "one of the keys " + ", ".join(sorted(flat | set(nested))))
-        kw: dict[str, Any] = {k: data[k] for k in flat if k in data}
-        if "origin" in kw:
-            kw["origin"] = _vector("origin", kw["origin"], 2)
-        for sec, keys in nested.items():
-            v = data.get(sec)
-            if v is None:
-                continue
-            if not isinstance(v, dict) or set(v) - set(keys):
-                raise ConfigError(sec, v, "a mapping with the keys " + ", ".join(keys))
-            for k in keys:
-                if k in v:
-                    kw[f"{sec}_{k}" if sec != "bounds" else f"bounds_{k}"] = (
-                        _vector(f"bounds.{k}", v[k], 3) if sec == "bounds" else v[k])
-        if "takeoff_height" not in kw and "altitude" in kw:
-            kw["takeoff_height"] = kw["altitude"]
-        try:
-            return cls(**kw, source=source)
-        except TypeError as e:
-            raise ConfigError("arena", data, str(e)) from None
+        take = data.get("takeoff")
+        if "altitude" in data and (take is None or isinstance(take, dict) and "height" not in take):
+            data = {**data, "takeoff": {**(take or {}), "height": data["altitude"]}}   # take-off to the altitude
+        return settings.from_dict(cls, data, source=source)
 
     @classmethod
     def load(cls, path: str | Path) -> "Arena":

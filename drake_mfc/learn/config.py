@@ -1,7 +1,8 @@
 """PPO settings (docs/model.md, "Learning"; the paper's Table I) as one validated dataclass.
 
-Every field is a named option of ``drake-mfc train`` (``--lr`` for ``lr``, and so
-on) and is written into the run folder's ``config.yaml``.
+Every hyperparameter is a named option of ``drake-mfc train`` (``--lr`` for
+``lr``, and so on), defined with its help, type and bounds in its field; every
+field is written into the run folder's ``config.yaml``.
 """
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..errors import ConfigError
+from ..settings import (BOOL, UNIT, Kind, choice, integer, nonneg_float, number, optional, positive_float,
+                        setting, validate)
 
 MODES = ("mfc", "marl")
 #: warm starts: ``none`` (RLlib's initialisation) or ``rules`` (behaviour cloning
@@ -89,143 +92,158 @@ def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
     return dict(_MARL.get(task, {"lr": 3e-4}))
 
 
+def _widths(text: str) -> tuple[int, ...]:
+    """argparse type of ``--hidden``: comma-separated layer widths."""
+    import argparse
+
+    try:
+        w = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated layer widths, e.g. 256,256") from None
+    if not w or min(w) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: layer widths must be >= 1")
+    return w
+
+
+HIDDEN = Kind(lambda v: isinstance(v, (tuple, list)) and bool(v)
+              and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in v),
+              "a non-empty list of layer widths >= 1, e.g. 256,256", _widths)
+NONNEG_NUMBER = number(lambda v: 0 <= v < float("inf"), "a finite number >= 0", nonneg_float)
+POSITIVE_NUMBER = number(lambda v: 0 < v < float("inf"), "a finite number > 0", positive_float)
+
+
 @dataclass(frozen=True)
 class PPOConfig:
+    """Every PPO setting, defined once: its default, its check and, for the
+    hyperparameters, the ``drake-mfc train`` option and help (the command line is
+    built from these fields, in this order; :func:`drake_mfc.settings.options`)."""
+
     #: ``mfc``: one agent observing histograms, acting with the M*2D decision rule;
     #: ``marl``: the N agents of each swarm share one policy (docs/model.md, "The MFC MDP and the MARL baseline")
-    mode: str = "mfc"
+    mode: str = setting("mfc", choice(MODES))
     #: total environment steps (swarm epochs; in MARL one step moves all N agents)
-    steps: int = 1_000_000
-    seed: int = 0
+    steps: int = setting(1_000_000, integer(1))
+    seed: int = setting(0, integer(0))
     #: Adam learning rate. Table I says 5e-5; at that rate PPO learns nothing
     #: within 1M steps on these tasks (FACTS), the shipped policies use 3e-4
-    lr: float = 5e-5
-    gamma: float = 0.99
-    #: GAE lambda (1: Monte-Carlo returns with value bootstrapping at cuts)
-    lam: float = 1.0
-    #: initial KL coefficient, adapted once per train batch towards ``kl_target``
-    kl_coeff: float = 0.03
-    kl_target: float = 0.01
-    clip: float = 0.2
-    #: the squared value error is clamped at this value (RLlib's vf_clip_param)
-    vf_clip: float = 10.0
-    vf_coeff: float = 1.0
-    entropy_coeff: float = 0.0
-    #: environment steps per train batch (MARL: each step gives N agent samples)
-    train_batch: int = 4000
-    #: samples per SGD minibatch (agent samples in MARL)
-    minibatch: int = 1000
-    #: passes over each train batch
-    sgd_iters: int = 5
-    hidden: tuple[int, ...] = (256, 256)
-    #: the policy network: ``mlp`` (RLlib's fully connected model, the paper's)
-    #: or ``binwise`` (one network shared by the bins, reading each bin's own
-    #: view of the observation's point slots; task_allocation_slots only, MFC
-    #: only). The value network is always the mlp
-    network: str = "mlp"
-    #: swarms stepped together; train_batch / num_envs steps each per batch
-    num_envs: int = 20
-    #: training-only override of the formation / moving-Gaussian target sample
-    #: count (None: the scenario's). Evaluation always uses the scenario's
-    #: exact W1; see docs/training.md, "Training formation fast"
-    target_samples: int | None = None
-    #: constant factor on the observation inside both networks (1: the paper's
-    #: raw histogram fractions; the bin count M makes a uniform histogram all ones)
-    obs_scale: float = 1.0
-    #: the policy's initial log standard deviation (the output layer's log-std
-    #: half made this constant; PPO then adapts it per observation). None:
-    #: RLlib's initialisation, about 0 (a standard deviation of 1 over the raw
-    #: range [-1, 1]). Cloning (``init: rules``) sets log(init_std) instead
-    init_log_std: float | None = None
+    lr: float = setting(5e-5, POSITIVE_NUMBER, option="--lr",
+                        help="Adam learning rate (preset shipped: 3e-4; paper, Table I: 5e-5)")
     #: ``constant``: ``lr`` throughout (the paper's); ``linear``: each train
     #: batch uses ``lr x (1 - steps so far / steps)``, reaching 0 at ``steps``
-    lr_schedule: str = "constant"
+    lr_schedule: str = setting("constant", choice(LR_SCHEDULES), option="--lr-schedule",
+                               help="constant, or linear (lr x (1 - steps so far / --steps))")
     #: factor on the rewards the value net and GAE see (1: the paper's). The
     #: discounted returns here are of order -1 / (1 - gamma) = -100, far outside
     #: what the value net's output reaches in a run at these learning rates and
     #: where ``vf_clip`` zeroes the value gradient; 0.01 makes them of order 1.
     #: The advantages are standardised per batch, so this changes only how well
     #: the value net learns; logged returns stay unscaled
-    reward_scale: float = 1.0
+    reward_scale: float = setting(1.0, POSITIVE_NUMBER, option="--reward-scale",
+                                  help="factor on the rewards the value net and GAE see (logged returns stay "
+                                       "unscaled; 0.01 makes returns of order 1)")
+    gamma: float = setting(0.99, UNIT, option="--gamma", help="discount factor")
+    #: GAE lambda (1: Monte-Carlo returns with value bootstrapping at cuts)
+    lam: float = setting(1.0, UNIT, option="--lambda", help="GAE lambda")
+    #: initial KL coefficient, adapted once per train batch towards ``kl_target``
+    kl_coeff: float = setting(0.03, NONNEG_NUMBER, option="--kl-coeff", help="initial KL penalty coefficient")
+    kl_target: float = setting(0.01, NONNEG_NUMBER, option="--kl-target",
+                               help="KL target of the coefficient adaptation")
+    clip: float = setting(0.2, POSITIVE_NUMBER, option="--clip", help="surrogate ratio clip")
+    #: the squared value error is clamped at this value (RLlib's vf_clip_param)
+    vf_clip: float = setting(10.0, POSITIVE_NUMBER, option="--vf-clip", help="clamp of the squared value error")
+    vf_coeff: float = setting(1.0, NONNEG_NUMBER, option="--vf-coeff", help="value loss coefficient")
+    entropy_coeff: float = setting(0.0, NONNEG_NUMBER, option="--entropy-coeff", help="entropy bonus coefficient")
+    #: environment steps per train batch (MARL: each step gives N agent samples)
+    train_batch: int = setting(4000, integer(1), option="--train-batch", help="environment steps per train batch")
+    #: samples per SGD minibatch (agent samples in MARL)
+    minibatch: int = setting(1000, integer(1), option="--minibatch", help="samples per SGD minibatch")
+    #: passes over each train batch
+    sgd_iters: int = setting(5, integer(1), option="--sgd-iters", help="SGD passes per train batch")
+    hidden: tuple[int, ...] = setting((256, 256), HIDDEN, option="--hidden",
+                                      help="hidden layer widths of both networks")
+    #: the policy network: ``mlp`` (RLlib's fully connected model, the paper's)
+    #: or ``binwise`` (one network shared by the bins, reading each bin's own
+    #: view of the observation's point slots; task_allocation_slots only, MFC
+    #: only). The value network is always the mlp
+    network: str = setting("mlp", choice(NETWORKS), option="--network",
+                           help="policy network: mlp (the paper's) or binwise (one network shared by the bins, "
+                                "reading the task slots as each bin sees them; task_allocation_slots only)")
+    #: swarms stepped together; train_batch / num_envs steps each per batch
+    num_envs: int = setting(20, integer(1), option="--num-envs", help="swarms stepped together")
+    #: training-only override of the formation / moving-Gaussian target sample
+    #: count (None: the scenario's). Evaluation always uses the scenario's
+    #: exact W1; see docs/training.md, "Training formation fast"
+    target_samples: int | None = setting(None, optional(integer(1), "an integer >= 1 or null"),
+                                         option="--train-target-samples",
+                                         help="formation / moving Gaussian: target samples of the training reward "
+                                              "(evaluation keeps the scenario's)")
+    #: constant factor on the observation inside both networks (1: the paper's
+    #: raw histogram fractions; the bin count M makes a uniform histogram all ones)
+    obs_scale: float = setting(1.0, POSITIVE_NUMBER, option="--obs-scale",
+                               help="constant factor on observations inside the networks")
     #: ``rules``: before PPO, clone the task's ``rules`` controller (the policy
     #: mean regresses on its raw decision rules, the value net on the discounted
     #: returns of the same episodes); ``none``: start from RLlib's initialisation
-    init: str = "none"
+    init: str = setting("none", choice(INITS), option="--init",
+                        help="warm start: none, or rules (behaviour cloning of the task's rules controller "
+                             "before PPO; MFC only)")
     #: episodes of the rules controller (plus ``init_std`` exploration) behaviour
     #: cloning learns from; their steps count in ``steps``
-    init_episodes: int = 200
+    init_episodes: int = setting(200, integer(1), option="--init-episodes",
+                                 help="--init rules: episodes to clone from (their steps count)")
     #: the policy's action standard deviation after cloning (PPO then adapts it)
-    init_std: float = 0.1
+    init_std: float = setting(0.1, POSITIVE_NUMBER, option="--init-std",
+                              help="--init rules: action standard deviation after cloning")
     #: passes of the cloning regression over its data
-    init_epochs: int = 30
+    init_epochs: int = setting(30, integer(1), option="--init-epochs",
+                               help="--init rules: passes of the cloning regression")
     #: DAgger rounds after the first fit: ``init_episodes`` more episodes acting
     #: with the cloned policy (plus exploration), labelled by the rules, then a refit
-    init_rounds: int = 0
+    init_rounds: int = setting(0, integer(0), option="--init-rounds",
+                               help="--init rules: DAgger rounds (episodes acting with the cloned policy, labelled "
+                                    "by the rules, then a refit)")
     #: the cloning regression counts only the entries of bins that hold agents
     #: (an empty bin's rule moves no one; frees the network for the bins that
     #: matter, which task allocation needs)
-    init_occupied_only: bool = False
+    init_occupied_only: bool = setting(False, BOOL, option="--init-occupied-only",
+                                       help="--init rules: true: the cloning regression counts only the bins that "
+                                            "hold agents")
     #: weight of a behaviour-cloning term in the PPO loss: the squared distance
     #: (summed over the action's entries, averaged over samples) of the policy
     #: mean to the rules controller's raw decision rules on the batch's
     #: observations (0: plain PPO). Keeps PPO near the cloned
     #: rules while it improves on them; MFC only
-    bc_coeff: float = 0.0
+    bc_coeff: float = setting(0.0, NONNEG_NUMBER, option="--bc-coeff",
+                              help="weight of a behaviour-cloning term in the PPO loss (squared distance of the "
+                                   "policy mean to the rules controller's rules; 0: plain PPO)")
+    #: the policy's initial log standard deviation (the output layer's log-std
+    #: half made this constant; PPO then adapts it per observation). None:
+    #: RLlib's initialisation, about 0 (a standard deviation of 1 over the raw
+    #: range [-1, 1]). Cloning (``init: rules``) sets log(init_std) instead
+    init_log_std: float | None = setting(None, optional(number(lambda v: -20 <= v <= 2),
+                                                        "a number in [-20, 2] or null"),
+                                         option="--init-log-std",
+                                         help="a policy's initial log standard deviation without a warm start; "
+                                              "None: RLlib's initialisation, about 0")
     #: write DIR/checkpoint.safetensors every this many train batches (0: never)
-    checkpoint_every: int = 10
+    checkpoint_every: int = setting(10, integer(0), option="--checkpoint-every",
+                                    help="train batches between checkpoints (0: only at the end)")
 
     def __post_init__(self):
-        if self.mode not in MODES:
-            raise ConfigError("mode", self.mode, ", ".join(MODES))
-        if self.network not in NETWORKS:
-            raise ConfigError("network", self.network, ", ".join(NETWORKS))
+        validate(self)
+        object.__setattr__(self, "hidden", tuple(self.hidden))
+        # what one setting means for another
         if self.network != "mlp" and self.mode != "mfc":
             raise ConfigError("network", self.network, "mlp in MARL mode (binwise emits per-bin rules)")
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ConfigError("lr_schedule", self.lr_schedule, ", ".join(LR_SCHEDULES))
-        if self.init not in INITS:
-            raise ConfigError("init", self.init, ", ".join(INITS))
         if self.init != "none" and self.mode != "mfc":
             raise ConfigError("init", self.init, "none in MARL mode (the rules controller emits per-bin rules)")
-        if not isinstance(self.init_occupied_only, bool):
-            raise ConfigError("init_occupied_only", self.init_occupied_only, "true or false")
-        if self.mode != "mfc" and isinstance(self.bc_coeff, (int, float)) and self.bc_coeff != 0:
+        if self.mode != "mfc" and self.bc_coeff != 0:
             raise ConfigError("bc_coeff", self.bc_coeff, "0 in MARL mode (the rules controller emits per-bin rules)")
-        for name, low in (("steps", 1), ("seed", 0), ("train_batch", 1), ("minibatch", 1),
-                          ("sgd_iters", 1), ("num_envs", 1), ("checkpoint_every", 0),
-                          ("init_episodes", 1), ("init_epochs", 1), ("init_rounds", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ConfigError(name, v, f"an integer >= {low}")
-        for name in ("lr", "clip", "vf_clip", "obs_scale", "init_std", "reward_scale"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not 0 < v < float("inf"):
-                raise ConfigError(name, v, "a finite number > 0")
-        for name in ("kl_coeff", "kl_target", "vf_coeff", "entropy_coeff", "bc_coeff"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not 0 <= v < float("inf"):
-                raise ConfigError(name, v, "a finite number >= 0")
-        for name in ("gamma", "lam"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not 0 <= v <= 1:
-                raise ConfigError(name, v, "a number in [0, 1]")
-        if (not isinstance(self.hidden, (tuple, list)) or not self.hidden
-                or not all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in self.hidden)):
-            raise ConfigError("hidden", self.hidden, "a non-empty list of layer widths >= 1, e.g. 256,256")
-        object.__setattr__(self, "hidden", tuple(self.hidden))
         if self.train_batch < self.num_envs:
             raise ConfigError("train_batch", self.train_batch, f"at least num_envs = {self.num_envs}")
         if self.steps < self.train_batch:
             raise ConfigError("steps", self.steps, f"at least one train batch ({self.train_batch} steps; "
                                                    "or give a smaller train_batch)")
-        if self.init_log_std is not None and (isinstance(self.init_log_std, bool)
-                                              or not isinstance(self.init_log_std, (int, float))
-                                              or not -20 <= self.init_log_std <= 2):
-            raise ConfigError("init_log_std", self.init_log_std, "a number in [-20, 2] or null")
-        if self.target_samples is not None and (isinstance(self.target_samples, bool)
-                                                or not isinstance(self.target_samples, int)
-                                                or self.target_samples < 1):
-            raise ConfigError("target_samples", self.target_samples, "an integer >= 1 or null")
 
     def check_for(self, scenario) -> None:
         """Settings that do not fit this scenario: a minibatch larger than the batch

@@ -184,6 +184,113 @@ def resume_settings(out: str | Path) -> tuple[Scenario, PPOConfig]:
     return scn, cfg
 
 
+def _check_schedule(eval_every, stop_score) -> None:
+    if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 0:
+        raise ConfigError("eval_every", eval_every, "an integer >= 0 (environment steps; 0: no evaluation)")
+    if stop_score is not None and (not eval_every or isinstance(stop_score, bool)
+                                   or not isinstance(stop_score, (int, float)) or not math.isfinite(stop_score)):
+        raise ConfigError("stop_at_score", stop_score, "a finite number, with evaluations on (--eval-every > 0)")
+
+
+def _open_trainer(scenario: Scenario, config: PPOConfig, out: Path, resume: bool,
+                  overwrite: bool) -> tuple[Trainer, list[dict]]:
+    """A fresh trainer, or (``resume``) the checkpoint's with the progress rows up
+    to it; a folder holding another run is refused unless ``overwrite``."""
+    if out.exists() and not out.is_dir():
+        raise DrakeMfcError(f"--out {out}: is a file; give a folder for the run")
+    found = existing_run(out)
+    if found and not resume and not overwrite:
+        raise DrakeMfcError(f"--out {out} already holds a training run ({', '.join(found)}); continue it with "
+                            "--resume, replace it with --overwrite, or give another --out")
+    if not resume:
+        return Trainer(scenario, config), []
+    ckpt = out / "checkpoint.safetensors"
+    if not ckpt.is_file():
+        raise DrakeMfcError(f"--resume: no checkpoint at {str(ckpt)!r}" + (
+            " (the run there stopped before its first checkpoint; start it again without --resume)"
+            if (out / "config.yaml").is_file() else ""))
+    tensors, meta = _load_checkpoint(ckpt)
+    saved = PPOConfig.from_dict(meta["config"])
+    if saved.replace(steps=config.steps, checkpoint_every=config.checkpoint_every) != config:
+        diff = {k: (v, getattr(config, k)) for k, v in saved.to_dict().items()
+                if k not in ("steps", "checkpoint_every") and config.to_dict()[k] != v}
+        raise ConfigError("--resume", sorted(diff), f"the checkpoint's settings {diff} (only --steps, "
+                          "--checkpoint-every, --eval-every and --eval-episodes may change on resume)")
+    trainer = Trainer(scenario, config)
+    trainer.load_state(tensors, meta)
+    rows = []
+    if (out / "progress.csv").is_file():
+        rows = [r for r in read_progress(out / "progress.csv") if r["iteration"] <= trainer.iteration]
+    if trainer.steps >= config.steps:
+        raise DrakeMfcError(f"nothing to do: the checkpoint already has {trainer.steps} steps >= "
+                            f"--steps {config.steps}; give a larger --steps to continue")
+    return trainer, rows
+
+
+class _RunFolder:
+    """What a run writes as it goes: progress rows (with their scores and
+    elapsed time), TensorBoard, the policy, the checkpoint and the curve."""
+
+    def __init__(self, out: Path, scenario: Scenario, config: PPOConfig, trainer: Trainer, rows: list[dict],
+                 scorer, command: str, resume: bool):
+        self.out, self.trainer, self.rows, self.scorer = out, trainer, rows, scorer
+        out.mkdir(parents=True, exist_ok=True)
+        if not resume:                                   # a replaced run's TensorBoard events would mix with ours
+            for old in out.glob("events.out.tfevents.*"):
+                old.unlink()
+        with atomic_open(out / "config.yaml", "w") as f:
+            yaml.safe_dump({"command": command, "scenario": scenario.to_dict(), "ppo": config.to_dict()}, f,
+                           sort_keys=False)
+        self.header = {"mode": config.mode, "task": scenario.task_obj.name, "space": space_header(scenario.space),
+                       "agents": scenario.agents, "scenario": scenario.name or scenario.task, "command": command,
+                       "seed": config.seed, "task_params": scenario.to_dict()["task_params"]}
+        self.title = f"{scenario.name or scenario.task}: PPO {config.mode}, N = {scenario.agents}, seed {config.seed}"
+        self.mode = config.mode
+        # a resumed run continues its elapsed time
+        clock0 = time.perf_counter() - (rows[-1]["elapsed_s"] if rows and not math.isnan(rows[-1]["elapsed_s"]) else 0.0)
+        self.clock0 = clock0
+        self.score_txt = ""
+        self.drawn = -math.inf
+        self.tb = TensorBoardLog(out, trainer.steps if resume else None)
+
+    def add(self, row: dict, evaluate: bool) -> None:
+        """A row of the log, scored first when ``evaluate``; its elapsed time set."""
+        self.rows.append(row)
+        if evaluate:
+            j, sc = self.scorer(self.trainer.policy, self.mode)
+            row["eval_return"], row["score"] = j, sc
+            self.score_txt = f", score {sc:.3f}"
+        row["elapsed_s"] = time.perf_counter() - self.clock0
+        self.tb.add(row)
+
+    def write_all(self, final: bool = False) -> None:
+        _write_csv(self.out / "progress.csv", self.rows)
+        self.tb.flush()
+        save_policy(self.out / "policy.safetensors", self.trainer.policy, {**self.header, "steps": self.trainer.steps})
+        _save_checkpoint(self.out / "checkpoint.safetensors", self.trainer)
+        if final or time.perf_counter() - self.drawn >= CURVE_EVERY_S:
+            # a redraw costs ~0.3 s (benchmarks/train_speed.py), 3-7% of a 10-batch checkpoint
+            # interval on aggregation: redraw at most every CURVE_EVERY_S seconds, and at the end
+            draw_curve(self.rows, self.title, self.out / "curve.png")
+            self.drawn = time.perf_counter()
+
+    def close(self) -> None:
+        self.tb.close()
+
+
+def _clone_rules(trainer: Trainer, run: _RunFolder, bar, config: PPOConfig) -> None:
+    """The warm start: behaviour cloning of the rules controller, logged as row 0 and kept as a policy."""
+    s0 = trainer.behaviour_clone()
+    run.add(dict(s0.__dict__), evaluate=run.scorer is not None)
+    bar.update(min(s0.steps, config.steps))
+    bar.write(f"behaviour cloning of the rules controller: {s0.steps} samples from "
+              f"{s0.episodes} episodes (last round's mean return {s0.mean_return:.2f}), policy MSE "
+              f"{s0.policy_loss:.2e}, value MSE {s0.value_loss:.3g}"
+              + (f", score {run.rows[-1]['score']:.3f}" if run.scorer is not None else "")
+              + f" ({s0.wall_s:.1f} s)", file=sys.stderr)
+    run.write_all(final=True)           # the clone is a usable policy: keep it if PPO is interrupted
+
+
 def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool = False,
           progress: bool = True, command: str = "", eval_every: int = EVAL_EVERY, overwrite: bool = False,
           eval_episodes: int = EVAL_EPISODES, stop_score: float | None = None) -> Trainer:
@@ -197,42 +304,10 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
     ``elapsed_s`` is the wall-clock time since the run started (evaluations
     included; a resumed run continues the count). With ``stop_score`` the run
     ends (writing everything) at the first evaluation whose score reaches it."""
-    if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 0:
-        raise ConfigError("eval_every", eval_every, "an integer >= 0 (environment steps; 0: no evaluation)")
-    if stop_score is not None and (not eval_every or isinstance(stop_score, bool)
-                                   or not isinstance(stop_score, (int, float)) or not math.isfinite(stop_score)):
-        raise ConfigError("stop_at_score", stop_score, "a finite number, with evaluations on (--eval-every > 0)")
+    _check_schedule(eval_every, stop_score)
     out = Path(out)
-    ckpt = out / "checkpoint.safetensors"
-    rows: list[dict] = []
     config.check_for(scenario)
-    if out.exists() and not out.is_dir():
-        raise DrakeMfcError(f"--out {out}: is a file; give a folder for the run")
-    found = existing_run(out)
-    if found and not resume and not overwrite:
-        raise DrakeMfcError(f"--out {out} already holds a training run ({', '.join(found)}); continue it with "
-                            "--resume, replace it with --overwrite, or give another --out")
-    if resume:
-        if not ckpt.is_file():
-            raise DrakeMfcError(f"--resume: no checkpoint at {str(ckpt)!r}" + (
-                " (the run there stopped before its first checkpoint; start it again without --resume)"
-                if (out / "config.yaml").is_file() else ""))
-        tensors, meta = _load_checkpoint(ckpt)
-        saved = PPOConfig.from_dict(meta["config"])
-        if saved.replace(steps=config.steps, checkpoint_every=config.checkpoint_every) != config:
-            diff = {k: (v, getattr(config, k)) for k, v in saved.to_dict().items()
-                    if k not in ("steps", "checkpoint_every") and config.to_dict()[k] != v}
-            raise ConfigError("--resume", sorted(diff), f"the checkpoint's settings {diff} (only --steps, "
-                              "--checkpoint-every, --eval-every and --eval-episodes may change on resume)")
-        trainer = Trainer(scenario, config)
-        trainer.load_state(tensors, meta)
-        if (out / "progress.csv").is_file():
-            rows = [r for r in read_progress(out / "progress.csv") if r["iteration"] <= trainer.iteration]
-        if trainer.steps >= config.steps:
-            raise DrakeMfcError(f"nothing to do: the checkpoint already has {trainer.steps} steps >= "
-                                f"--steps {config.steps}; give a larger --steps to continue")
-    else:
-        trainer = Trainer(scenario, config)
+    trainer, rows = _open_trainer(scenario, config, out, resume, overwrite)
     scorer = Scorer(scenario, eval_episodes) if eval_every else None
     if scorer is not None and scorer.refs is None:
         if stop_score is not None:
@@ -240,84 +315,35 @@ def train(scenario: Scenario, config: PPOConfig, out: str | Path, resume: bool =
                               f"({scorer.missing})")
         print(f"notice: no normalised score for {scenario.name or scenario.task} ({scorer.missing}); progress.csv "
               "logs the evaluated return (eval_return) only", file=sys.stderr)
-    out.mkdir(parents=True, exist_ok=True)
-    if not resume:                                   # a replaced run's TensorBoard events would mix with ours
-        for old in out.glob("events.out.tfevents.*"):
-            old.unlink()
-    with atomic_open(out / "config.yaml", "w") as f:
-        yaml.safe_dump({"command": command, "scenario": scenario.to_dict(), "ppo": config.to_dict()}, f,
-                       sort_keys=False)
-    header = {"mode": config.mode, "task": scenario.task_obj.name, "space": space_header(scenario.space),
-              "agents": scenario.agents, "scenario": scenario.name or scenario.task, "command": command,
-              "seed": config.seed, "task_params": scenario.to_dict()["task_params"]}
-    title = f"{scenario.name or scenario.task}: PPO {config.mode}, N = {scenario.agents}, seed {config.seed}"
     bar = tqdm(total=config.steps, initial=min(trainer.steps, config.steps), unit="step", unit_scale=True,
                desc=f"train {scenario.name or scenario.task}", disable=None if progress else True,
                mininterval=1.0, dynamic_ncols=True)
-    last = None
-    tb = None
-    clock0 = time.perf_counter() - (rows[-1]["elapsed_s"] if rows and not math.isnan(rows[-1]["elapsed_s"]) else 0.0)
-    score_txt = ""
-
-    def evaluate_into(row: dict) -> None:
-        nonlocal score_txt
-        j, sc = scorer(trainer.policy, config.mode)
-        row["eval_return"], row["score"] = j, sc
-        score_txt = f", score {sc:.3f}"
-
-    drawn = -math.inf
-
-    def write_all(final: bool = False):
-        nonlocal drawn
-        _write_csv(out / "progress.csv", rows)
-        tb.flush()
-        save_policy(out / "policy.safetensors", trainer.policy, {**header, "steps": trainer.steps})
-        _save_checkpoint(ckpt, trainer)
-        if final or time.perf_counter() - drawn >= CURVE_EVERY_S:
-            # a redraw costs ~0.3 s (benchmarks/train_speed.py), 3-7% of a 10-batch checkpoint
-            # interval on aggregation: redraw at most every CURVE_EVERY_S seconds, and at the end
-            draw_curve(rows, title, out / "curve.png")
-            drawn = time.perf_counter()
+    run = None
 
     def reached() -> bool:
         return stop_score is not None and bool(rows) and rows[-1].get("score", math.nan) >= stop_score
 
     try:
-        tb = TensorBoardLog(out, trainer.steps if resume else None)
+        run = _RunFolder(out, scenario, config, trainer, rows, scorer, command, resume)
         if config.init == "rules" and not resume:
-            s0 = trainer.behaviour_clone()
-            rows.append(dict(s0.__dict__))
-            if scorer is not None:
-                evaluate_into(rows[-1])
-            rows[-1]["elapsed_s"] = time.perf_counter() - clock0
-            tb.add(rows[-1])
-            bar.update(min(s0.steps, config.steps))
-            bar.write(f"behaviour cloning of the rules controller: {s0.steps} samples from "
-                      f"{s0.episodes} episodes (last round's mean return {s0.mean_return:.2f}), policy MSE "
-                      f"{s0.policy_loss:.2e}, value MSE {s0.value_loss:.3g}"
-                      + (f", score {rows[-1]['score']:.3f}" if scorer is not None else "")
-                      + f" ({s0.wall_s:.1f} s)", file=sys.stderr)
-            write_all(final=True)           # the clone is a usable policy: keep it if PPO is interrupted
+            _clone_rules(trainer, run, bar, config)
+        last = None
         while trainer.steps < config.steps and not reached():
             s: BatchStats = trainer.train_batch()
-            row = dict(s.__dict__)
-            rows.append(row)
             if not math.isnan(s.mean_return):
                 last = s.mean_return
             before = trainer.steps - config.fragment * config.num_envs
             done = trainer.steps >= config.steps
-            if scorer is not None and (done or trainer.steps // eval_every > before // eval_every):
-                evaluate_into(row)
-            row["elapsed_s"] = time.perf_counter() - clock0
-            tb.add(row)
+            run.add(dict(s.__dict__),
+                    evaluate=scorer is not None and (done or trainer.steps // eval_every > before // eval_every))
             done = done or reached()
             bar.update(min(s.steps, config.steps) - bar.n)
-            bar.set_postfix_str((f"return {last:.2f}" if last is not None else "return -") + score_txt,
+            bar.set_postfix_str((f"return {last:.2f}" if last is not None else "return -") + run.score_txt,
                                 refresh=False)
             if done or (config.checkpoint_every and s.iteration % config.checkpoint_every == 0):
-                write_all(final=done)
+                run.write_all(final=done)
     finally:
         bar.close()
-        if tb is not None:
-            tb.close()
+        if run is not None:
+            run.close()
     return trainer

@@ -199,8 +199,8 @@ def test_windowed_closed_loop_equals_the_straight_flight():
     assert abs(a.worst("max_error")["max_error"] - b.worst("max_error")["max_error"]) < 5e-4
     # the reference is the take-off from the spot, the pieces, the landing
     ref = reference(polys, st, ARENA, np.array([0.0, a.timeline["start"] - 0.1, a.timeline["done"]]))[0]
-    assert np.allclose(ref[0], st) and np.allclose(ref[1, :, 2], ARENA.takeoff_height)
-    assert np.allclose(ref[2, :, 2], ARENA.landing_height)
+    assert np.allclose(ref[0], st) and np.allclose(ref[1, :, 2], ARENA.takeoff.height)
+    assert np.allclose(ref[2, :, 2], ARENA.landing.height)
     assert a.worst("max_error")["max_error"] < 0.05 and a.worst("peak_tilt")["peak_tilt"] < 15
 
 
@@ -215,9 +215,9 @@ def test_default_plan_closed_loop_and_budget_agree_with_the_fleet(default_plan):
     assert {"tracking", "motors", "tilt", "flown_separation", "separation_budget", "jerk"} <= set(names)
     assert all(c.ok for c in p.checks)
     b = p.budget
-    assert b.ok and b.remaining >= ARENA.separation_horizontal
+    assert b.ok and b.remaining >= ARENA.separation.horizontal
     assert abs(b.tracking - 2 * p.closed.worst("max_error")["max_error"]) < 1e-12
-    assert abs(b.start - ARENA.flight_max_start_spread * b.start_speed) < 1e-12      # udp fleet: no broadcast
+    assert abs(b.start - ARENA.flight.max_start_spread * b.start_speed) < 1e-12      # udp fleet: no broadcast
     # the departure is no longer the worst part of the flight
     tl = p.closed.timeline
     assert p.closed.error_in(tl["start"], tl["start"] + 2.0) < 0.6 * p.closed.worst("max_error")["max_error"]
@@ -255,8 +255,8 @@ def test_check_rate_sees_an_extreme_between_coarse_samples():
 
 
 def test_altitude_scale_and_origin_are_applied():
-    arena = dataclasses.replace(ARENA, altitude=1.5, takeoff_height=1.5, metres_per_unit=0.8, origin=(0.2, -0.1),
-                                bounds_high=(2.3, 2.3, 2.5), closed_loop_enabled=False)
+    arena = ARENA.merged({"altitude": 1.5, "takeoff": {"height": 1.5}, "metres_per_unit": 0.8, "origin": [0.2, -0.1],
+                          "bounds": {"high": [2.3, 2.3, 2.5]}, "closed_loop": {"enabled": False}})
     fleet = fleet_of([[0.2 - 0.4, -0.1, 0.0], [0.2 + 0.4, -0.1, 0.0]], 27150)
     p = make_plan(Scenario.load(FLIGHT), arena, fleet, epochs=4)
     for poly, st in zip(p.polys, fleet.initial_positions):
@@ -275,7 +275,7 @@ def test_plan_refuses_a_fleet_standing_too_close():
 
 
 def test_a_budget_that_does_not_close_is_refused(tmp_path):
-    arena = dataclasses.replace(ARENA, flight_max_start_spread=1.0)
+    arena = ARENA.merged({"flight": {"max_start_spread": 1.0}})
     with pytest.raises(PlanError) as e:
         make_plan(Scenario.load(FLIGHT), arena, FLEET, epochs=8, closed_loop=False)
     assert any(r.startswith("separation budget:") and "short by" in r for r in e.value.report)
@@ -289,7 +289,7 @@ def test_start_spread_allowance_is_the_broadcast_repeats_on_one_radio():
     s, why = start_spread_allowance(radio, radio.names, ARENA)
     assert abs(s - 0.028) < 1e-12 and "broadcast" in why
     s, why = start_spread_allowance(FLEET, FLEET.names, ARENA)
-    assert s == ARENA.flight_max_start_spread
+    assert s == ARENA.flight.max_start_spread
 
 
 # -- check PLAN.mcap -----------------------------------------------------------------
@@ -349,7 +349,7 @@ def test_compressed_plan_uploads_byte_exact_and_flies_on_the_emulator(tmp_path):
         f"cf{i + 1:02d}": {"enabled": True, "uri": f"udp://127.0.0.1:{base + i}", "initial_position": s,
                            "type": "cf21"} for i, s in enumerate(spots)}}))
     fleet = Fleet.load(fleet_file)
-    arena = dataclasses.replace(ARENA, takeoff_duration=1.0, landing_duration=1.0)
+    arena = ARENA.merged({"takeoff": {"duration": 1.0}, "landing": {"duration": 1.0}})
     plan = handmade_plan([smooth_poly(pieces=40, dur=0.05), hover(1.0, 0.0, pieces=40, dur=0.05)], fleet, arena,
                          fmt="compressed")
     f = tmp_path / "c.mcap"
@@ -424,7 +424,7 @@ def test_export_crazyswarm2_writes_its_formats_and_a_script_on_its_api(tmp_path,
     kinds = [c[0] for c in calls if c[0] != "sleep"]
     assert kinds == ["upload", "upload", "takeoff", "start", "land"]
     assert calls[0][1:] == ("cf01", 1, 0, 3.0) and ("start", 1, 1.0, False, False) in calls
-    assert ("takeoff", ARENA.takeoff_height, ARENA.takeoff_duration) in calls
+    assert ("takeoff", ARENA.takeoff.height, ARENA.takeoff.duration) in calls
     # an existing folder is refused and left as it was; so is a plan Crazyswarm2 cannot upload
     assert main(["export", str(f), "--crazyswarm2", str(out)]) == 2
     long = handmade_plan([hover(-1.0, 0.0, pieces=40, dur=0.5), hover(1.0, 0.0, pieces=40, dur=0.5)], fleet,

@@ -131,7 +131,7 @@ def test_default_plan_passes_and_starts_where_each_drone_stands(plan):
     want[:, 2] = ARENA.altitude
     assert np.abs(start - want).max() < 1e-6
     m = plan.margins
-    assert m["separation"]["value"] >= ARENA.separation_horizontal
+    assert m["separation"]["value"] >= ARENA.separation.horizontal
     assert m["speed"]["value"] <= ARENA.v_max and m["acceleration"]["value"] <= ARENA.a_max
     assert m["fit_error"]["value"] <= ARENA.fit_tolerance
     # the simulation is the Drake diagram with the arena's speed limit: it never exceeds it
@@ -235,6 +235,35 @@ def test_arena_validation_names_the_field():
     assert Arena.from_dict(ARENA.to_dict()) == ARENA
 
 
+def test_every_arena_setting_is_one_field_of_a_section_with_its_check():
+    """The arena is nested sections whose fields are the file's keys: the shipped
+    file round-trips through them, every leaf of it is a
+    field, and a bad value of any leaf is refused naming ``section.key`` (a
+    section's check left out, or a key renamed on one side, fails here)."""
+    import dataclasses
+
+    import yaml
+
+    data = yaml.safe_load((ROOT / "flight/arena.yaml").read_text())
+    arena = Arena.from_dict(data)
+    assert arena.to_dict() == data
+    for key, value in data.items():
+        if isinstance(value, dict):
+            sec = getattr(arena, key)
+            assert dataclasses.is_dataclass(sec) and [f.name for f in dataclasses.fields(sec)] == list(value), key
+            for leaf in value:
+                with pytest.raises(ConfigError, match=rf"^{key}\.{leaf}(\[0\])?: "):
+                    bad = "x" if leaf != "enabled" else 2
+                    Arena.from_dict({**data, key: {**value, leaf: bad if not isinstance(value[leaf], list)
+                                                   else ["x", 0, 0]}})
+            with pytest.raises(ConfigError, match=rf"^{key}: .*a mapping with the keys {', '.join(value)}$"):
+                Arena.from_dict({**data, key: {**value, "no_such_key": 1}})
+    # limits between sections stay checked
+    with pytest.raises(ConfigError, match="closed_loop.max_tracking_error.*flight.tracking_tolerance"):
+        arena.merged({"closed_loop": {"max_tracking_error": 0.4}})
+    assert arena.merged({"takeoff": {"duration": 1.5}}).takeoff.duration == 1.5 and arena.takeoff.duration == 3.0
+
+
 def test_emulator_binds_loopback_only():
     with pytest.raises(ConfigError, match="loopback"):
         EmulatedFleet([("cf01", "udp://0.0.0.0:29920")])
@@ -256,10 +285,10 @@ def test_a_separation_refusal_says_what_would_fix_it():
     from drake_mfc.flight.planning.plan import Check, remedies
 
     arena = Arena.load(ROOT / "flight/arena.yaml")
-    bad = Check("separation", 0.2, arena.separation_horizontal, "cf1-cf2", 3.0, False)
+    bad = Check("separation", 0.2, arena.separation.horizontal, "cf1-cf2", 3.0, False)
     hint = remedies([bad], arena, c_rep=0.03)
     assert len(hint) == 1 and "avoidance.c_rep, now 0.03" in hint[0] and "initial_position" in hint[0]
-    assert f"separation.horizontal (now {arena.separation_horizontal:g} m)" in hint[0]
+    assert f"separation.horizontal (now {arena.separation.horizontal:g} m)" in hint[0]
     for name in ("flown_separation", "separation_budget"):
         assert remedies([Check(name, 0.2, 0.3, "cf1-cf2", 3.0, False)], arena)
     assert remedies([Check("speed", 2.0, 1.0, "cf1", 3.0, False)], arena) == []

@@ -297,11 +297,11 @@ def test_presets():
     train default reproduces the shipped policies), MARL's what marl_args says."""
     import subprocess
 
-    from drake_mfc.cli.train import PPO_OPTIONS as _PPO_OPTIONS
+    from drake_mfc.cli.train import ppo_options
     from drake_mfc.learn.config import preset_settings
 
     assert preset_settings("paper", "aggregation") == {} and PPOConfig().lr == 5e-5       # Table I
-    opts = {o: (field, typ) for o, field, typ, _ in _PPO_OPTIONS}
+    opts = {o: (field, typ) for o, field, typ, _ in ppo_options()}
     root = Path(__file__).resolve().parents[2]
 
     def parsed(fn, task):
@@ -381,3 +381,34 @@ def test_load_policy_works_with_env_evaluate_and_diagram():
     assert ev.rollout["rewards"][0] == pytest.approx(r0) and r.rewards[0] == pytest.approx(r0)
     with pytest.raises(drake_mfc.errors.PolicyError, match="shipped policy"):
         drake_mfc.load_policy("policies/nope")
+
+
+def test_every_ppo_option_is_defined_once_in_its_field():
+    """``drake-mfc train``'s hyperparameter options are built from PPOConfig's
+    fields: each field with an option is on the command line with the field's
+    help, parser and default, and the config refuses a bad value naming the
+    field. A field whose option the command line drops, or an option with its
+    own default, fails here."""
+    import argparse
+    import dataclasses
+
+    from drake_mfc.cli import build_parser
+    from drake_mfc.settings import options
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices["train"]
+    by_opt = {a.option_strings[0]: a for a in sub._actions if a.option_strings}
+    hyper = options(PPOConfig)
+    assert len(hyper) >= 28 and [o for o, _ in hyper][:3] == ["--lr", "--lr-schedule", "--reward-scale"]
+    d = PPOConfig()
+    for opt, f in hyper:
+        a = by_opt[opt]
+        assert a.dest == f.name and a.type is f.metadata["parse"] and a.default is None, opt
+        shown = ",".join(map(str, f.default)) if isinstance(f.default, tuple) else f.default
+        assert a.help == f"{f.metadata['help']} (default: {shown})" and getattr(d, f.name) == f.default, opt
+        if f.metadata["kind"].check("not a value"):
+            continue
+        with pytest.raises(ConfigError, match=rf"^{f.name}: got 'not a value'"):
+            dataclasses.replace(d, **{f.name: "not a value"})
+    with pytest.raises(argparse.ArgumentTypeError, match="give a number > 0"):
+        dict(hyper)["--lr"].metadata["parse"]("0")
+

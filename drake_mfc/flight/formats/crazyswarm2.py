@@ -27,7 +27,7 @@ from pathlib import Path
 import yaml
 
 from ...errors import DrakeMfcError
-from ..planning.closedloop import HOVER_BEFORE_LAND, HOVER_BEFORE_START
+from ..timeline import HOVER_BEFORE_LAND, HOVER_BEFORE_START
 from ..config import PIECE_BYTES, TRAJECTORY_MEMORY
 
 #: Crazyswarm2's crazyflie/config/crazyflies.yaml defaults, for a plan whose recorded fleet has no types or ``all``
@@ -142,11 +142,11 @@ def export_crazyswarm2(pf, raw_fleet: dict, arena, out: Path, plan_path: str = "
             + yaml.safe_dump(fleet, sort_keys=False))
         files.append(tmp / "crazyflies.yaml")
         script = SCRIPT.format(plan=plan_path, yaml_path=str((out / "crazyflies.yaml").resolve()), pieces=n,
-                               duration=duration, height=float(arena.takeoff_height),
-                               takeoff=float(arena.takeoff_duration), robots=list(pf.names), tid=TRAJECTORY_ID,
+                               duration=duration, height=float(arena.takeoff.height),
+                               takeoff=float(arena.takeoff.duration), robots=list(pf.names), tid=TRAJECTORY_ID,
                                hover_start=HOVER_BEFORE_START, hover_land=HOVER_BEFORE_LAND,
-                               land_height=float(arena.landing_height),
-                               land=float(arena.landing_duration))
+                               land_height=float(arena.landing.height),
+                               land=float(arena.landing.duration))
         (tmp / "fly_plan.py").write_text(script)
         os.chmod(tmp / "fly_plan.py", 0o755)
         files.append(tmp / "fly_plan.py")

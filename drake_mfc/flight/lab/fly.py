@@ -6,7 +6,7 @@ watch every drone, land everyone on any fault, and keep the flown log.
   high-level command with EBUSY until then). Arming happens last, since the
   firmware disarms 30 s after arming without a take-off.
 - Start: one broadcast (group mask) where every link shares one Crazyradio
-  channel (:class:`link.Broadcaster`, Crazyswarm2's way); otherwise one packet
+  channel (the backend's :class:`radio.Broadcast`, Crazyswarm2's way); otherwise one packet
   per link back to back, whose spread is measured and held to the arena's
   ``flight.max_start_spread`` (the take-off, sent the same way, is measured
   first, so a fleet that cannot start together lands before its trajectories
@@ -20,19 +20,21 @@ watch every drone, land everyone on any fault, and keep the flown log.
 """
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ...errors import UploadError
 from ..config import Arena, Fleet
-from ..planning.closedloop import HOVER_BEFORE_LAND, HOVER_BEFORE_START
-from .link import Broadcaster, Link, broadcast_radio
 from ..formats.planfile import PlanFile
+from ..timeline import LANDING_SETTLE, flight_timeline
+from .link import CflibBackend
+from .radio import Backend, DroneLink, broadcast_radio
 from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_LOCKED, SV_TUMBLED
 
 TRAJECTORY_ID = 1
+#: seconds each drone has to answer the arming request, and then to report can-fly
+ARM_REPLY_S, CAN_FLY_S = 2.0, 3.0
 
 
 @dataclass
@@ -58,179 +60,229 @@ class _Fault(Exception):
         super().__init__("; ".join(f"{k}: {v}" for k, v in faults.items()))
 
 
-def fly(plan: PlanFile, links: dict[str, Link], fleet: Fleet, arena: Arena, log=print,
-        sleep=time.sleep) -> FlightLog:
+@dataclass
+class Flight:
+    """What the phases share: the drones flying, their links, the plan and the
+    limits, the backend's clock, and the log being written."""
+
+    plan: PlanFile
+    links: dict[str, DroneLink]
+    fleet: Fleet
+    arena: Arena
+    backend: Backend
+    log: object = print
+    sleep: object = None
+    fl: FlightLog = field(default_factory=FlightLog)
+    starts: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.names = [n for n in self.plan.names if n in self.links]
+        self.polys = {n: self.plan.polys[n] for n in self.names}
+        self.duration = max(p.duration for p in self.polys.values())
+        self.stand = {n: np.asarray(self.fleet.robot(n).initial_position, dtype=float) for n in self.names}
+        self.end = {n: self.polys[n].evaluate(np.array([self.polys[n].duration]))[0, :3] for n in self.names}
+        self.clock = self.backend.clock
+        self.sleep = self.sleep or self.clock.sleep
+
+    def send_all(self, what: str, command) -> dict[str, float]:
+        """``command(link)`` to every drone back to back; when each went out."""
+        t = {}
+        for n in self.names:
+            command(self.links[n])
+            t[n] = self.clock.monotonic()
+        self.log(f"{what}: {', '.join(self.names)}")
+        return t
+
+    def expected(self, n: str, phase: str, now: float):
+        """(position the drone should be near, horizontal only?)"""
+        if phase == "takeoff":
+            return self.stand[n], True
+        if phase == "trajectory":
+            tt = min(max(now - self.starts[n], 0.0), self.polys[n].duration)
+            return self.polys[n].evaluate(np.array([tt]))[0, :3], False
+        return self.end[n], True
+
+
+def fault_of(f: Flight, n: str, phase: str) -> str | None:
+    """Why drone ``n`` must end the flight now, or None: a lost link or stale
+    telemetry, a refused high-level command, the supervisor's tumbled / crashed /
+    locked / cannot fly, or an estimate off its plan."""
+    link, arena = f.links[n], f.arena
+    tel = link.telemetry["pose"]
+    if link.lost.is_set():
+        return f"lost the link ({link.lost_why or 'link lost'})"
+    age = tel.age()
+    if age > arena.flight.link_timeout:
+        return f"lost the link (no telemetry for {age:.1f} s)"
+    if link.hl_errors:
+        return f"the high-level commander answered: {link.hl_errors[0]}"
+    s = tel.get()
+    bits = int(s["supervisor.info"])
+    why = None
+    for bit, what in ((SV_TUMBLED, "tumbled"), (SV_CRASHED, "crashed"), (SV_LOCKED, "locked")):
+        if bits >> bit & 1:
+            why = f"the supervisor reports it {what}"
+    if why:
+        return why
+    if not bits >> SV_CAN_FLY & 1:
+        return f"the supervisor no longer lets it fly (state bits 0x{bits:04x}: disarmed?)"
+    tol, h = arena.flight.tracking_tolerance, arena.takeoff.height
+    est = np.array([s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]])
+    want, horizontal = f.expected(n, phase, tel.t_latest)
+    if horizontal:
+        off = float(np.hypot(*(est[:2] - want[:2])))
+        off = max(off, est[2] - (h + tol), -tol - est[2])
+    else:
+        off = float(np.linalg.norm(est - want))
+    if off > tol:
+        return (f"left its plan by {off:.2f} m during the {phase} (tolerance {tol:g} m): estimate "
+                f"({est[0]:.2f}, {est[1]:.2f}, {est[2]:.2f}), plan ({want[0]:.2f}, {want[1]:.2f}, {want[2]:.2f})")
+    return None
+
+
+def watch(f: Flight, seconds: float, phase: str) -> None:
+    """Check every drone at twice the log rate for ``seconds``; :class:`_Fault` naming each faulted one."""
+    t_end = f.clock.monotonic() + seconds
+    while f.clock.monotonic() < t_end:
+        faults = {n: why for n in f.names if (why := fault_of(f, n, phase))}
+        if faults:
+            raise _Fault(faults)
+        f.sleep(min(0.5 / f.arena.flight.log_rate, max(0.0, t_end - f.clock.monotonic())))
+
+
+def arm(f: Flight) -> None:
+    """The supervisor's arming request to every drone; each must succeed and report can-fly."""
+    refused = {}
+    for n in f.names:
+        reply = f.links[n].request_arming(True, ARM_REPLY_S)
+        if reply is not None and not reply[0]:
+            refused[n] = "refused to arm (the supervisor's arming request failed)"
+    if refused:
+        raise _Fault(refused)
+    t_end = f.clock.monotonic() + CAN_FLY_S
+    while True:
+        not_yet = [n for n in f.names
+                   if not int(f.links[n].telemetry["pose"].get()["supervisor.info"]) >> SV_CAN_FLY & 1]
+        if not not_yet:
+            break
+        if f.clock.monotonic() > t_end:
+            raise _Fault({n: f"armed, but the supervisor does not report can-fly within {CAN_FLY_S:g} s"
+                          for n in not_yet})
+        f.sleep(0.02)
+    f.log(f"armed: {', '.join(f.names)}")
+
+
+def take_off(f: Flight) -> None:
+    """Take-off packets one by one; their spread predicts the start's where no broadcast starts them."""
+    a = f.arena
+    t = f.send_all("take off", lambda link: link.takeoff(a.takeoff.height, a.takeoff.duration))
+    f.fl.takeoff_spread = max(t.values()) - min(t.values())
+    if broadcast_radio(f.fleet, f.names) is None and f.fl.takeoff_spread > a.flight.max_start_spread:
+        raise _Fault({"fleet": f"the take-off packets spread over {f.fl.takeoff_spread * 1000:.0f} ms, more than "
+                               f"flight.max_start_spread {a.flight.max_start_spread * 1000:.0f} ms"})
+
+
+def start(f: Flight) -> None:
+    """Every trajectory at once: one broadcast where the radio is shared, else back to back."""
+    fl, b = f.fl, f.fleet.broadcasts
+    uri = broadcast_radio(f.fleet, f.names)
+    if uri is not None:
+        bc = f.backend.broadcaster(uri, b.num_repeats, b.delay_between_repeats_ms)
+        try:
+            t0 = f.clock.monotonic()
+            fl.start_spread = bc.start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP)
+        finally:
+            bc.close()
+        f.starts = {n: t0 for n in f.names}
+        fl.start_method = f"one broadcast on {uri.rsplit('/', 1)[0]}/ (group mask 0x{FLIGHT_GROUP:02x}, " \
+                          f"{b.num_repeats} repeats over {fl.start_spread * 1000:.1f} ms)"
+    else:
+        f.starts = f.send_all("start trajectory", lambda link: link.start_trajectory(TRAJECTORY_ID))
+        fl.start_spread = max(f.starts.values()) - min(f.starts.values())
+        fl.start_method = f"one packet per link (no shared radio to broadcast on), spread " \
+                          f"{fl.start_spread * 1000:.1f} ms"
+    f.log(f"started: {fl.start_method}")
+    if fl.start_spread > f.arena.flight.max_start_spread:
+        raise _Fault({"fleet": f"the start packets spread over {fl.start_spread * 1000:.0f} ms, more than "
+                               f"flight.max_start_spread {f.arena.flight.max_start_spread * 1000:.0f} ms"})
+
+
+def land(f: Flight) -> None:
+    """Land everyone, watched, then stop the motors."""
+    a = f.arena
+    f.send_all("land", lambda link: link.land(a.landing.height, a.landing.duration))
+    watch(f, a.landing.duration + LANDING_SETTLE, "landing")
+    f.send_all("stop", lambda link: link.stop())
+    f.fl.landed = True
+
+
+def abort(f: Flight, faults: dict[str, str]) -> None:
+    """Land, then stop, every drone whatever fails on the way (and through a second Ctrl-C)."""
+    a = f.arena
+    f.fl.faults = faults
+    f.log("aborting the flight: land, then stop, every drone (" + "; ".join(f"{k}: {v}" for k, v in faults.items())
+          + ")")
+    _each(f, lambda link: link.land(a.landing.height, a.landing.duration))
+    try:
+        f.clock.sleep(a.landing.duration + LANDING_SETTLE)
+    except KeyboardInterrupt:
+        pass
+    _each(f, lambda link: link.stop())
+    f.fl.landed = True
+
+
+def finish(f: Flight) -> None:
+    """Disarm every drone, keep what each logged (t from its own start), close every link."""
+    _each(f, lambda link: link.request_arming(False, 0.0))
+    f.clock.sleep(0.1)
+    for n in f.names:
+        tel = f.links[n].telemetry["pose"]
+        with tel.lock:
+            tel.recording = False
+            hist = list(tel.history)
+        t0 = f.starts.get(n, hist[0][0] if hist else 0.0)
+        f.fl.samples[n] = np.array([(t - t0, s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"],
+                                     s["pm.vbat"]) for t, s in hist], dtype=float).reshape(-1, 5)
+        f.links[n].close()
+
+
+def _each(f: Flight, command) -> None:
+    for n in f.names:
+        try:
+            command(f.links[n])
+        except Exception:
+            pass
+
+
+def fly(plan: PlanFile, links: dict[str, DroneLink], fleet: Fleet, arena: Arena, log=print, sleep=None,
+        backend: Backend | None = None) -> FlightLog:
     """Arm, take off, start, watch, land, stop. Raises :class:`UploadError` naming
     every faulted drone (after landing everyone); returns the :class:`FlightLog`
-    (also attached to the error as ``flight``)."""
-    names = [n for n in plan.names if n in links]
-    fl = FlightLog()
-    polys = {n: plan.polys[n] for n in names}
-    duration = max(p.duration for p in polys.values())
-    stand = {n: np.asarray(fleet.robot(n).initial_position, dtype=float) for n in names}
-    end = {n: polys[n].evaluate(np.array([polys[n].duration]))[0, :3] for n in names}
-    tol, h = arena.flight_tracking_tolerance, arena.takeoff_height
-    for n in names:
+    (also attached to the error as ``flight``). ``backend``: what the links came
+    from (its clock and broadcasts; default stock cflib)."""
+    f = Flight(plan, links, fleet, arena, backend or CflibBackend(), log, sleep)
+    tl = flight_timeline(arena, f.duration)
+    for n in f.names:
         tel = links[n].telemetry["pose"]
         with tel.lock:
             tel.history.clear()
             tel.recording = True
-    starts: dict[str, float] = {}
-
-    def send_all(what, fn) -> dict[str, float]:
-        t = {}
-        for n in names:
-            fn(links[n].cf.high_level_commander)
-            t[n] = time.monotonic()
-        log(f"{what}: {', '.join(names)}")
-        return t
-
-    def expected(n: str, phase: str, now: float):
-        """(position the drone should be near, horizontal only?)"""
-        if phase == "takeoff":
-            return stand[n], True
-        if phase == "trajectory":
-            tt = min(max(now - starts[n], 0.0), polys[n].duration)
-            return polys[n].evaluate(np.array([tt]))[0, :3], False
-        return end[n], True
-
-    def check(phase: str) -> None:
-        faults = {}
-        for n in names:
-            link = links[n]
-            tel = link.telemetry["pose"]
-            if link.lost.is_set():
-                faults[n] = f"lost the link ({link.lost_why or 'link lost'})"
-                continue
-            age = tel.age()
-            if age > arena.flight_link_timeout:
-                faults[n] = f"lost the link (no telemetry for {age:.1f} s)"
-                continue
-            if link.hl_errors:
-                faults[n] = f"the high-level commander answered: {link.hl_errors[0]}"
-                continue
-            s = tel.get()
-            bits = int(s["supervisor.info"])
-            for bit, why in ((SV_TUMBLED, "tumbled"), (SV_CRASHED, "crashed"), (SV_LOCKED, "locked")):
-                if bits >> bit & 1:
-                    faults[n] = f"the supervisor reports it {why}"
-            if n in faults:
-                continue
-            if not bits >> SV_CAN_FLY & 1:
-                faults[n] = f"the supervisor no longer lets it fly (state bits 0x{bits:04x}: disarmed?)"
-                continue
-            est = np.array([s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]])
-            want, horizontal = expected(n, phase, tel.t_latest)
-            if horizontal:
-                off = float(np.hypot(*(est[:2] - want[:2])))
-                off = max(off, est[2] - (h + tol), -tol - est[2])
-            else:
-                off = float(np.linalg.norm(est - want))
-            if off > tol:
-                faults[n] = (f"left its plan by {off:.2f} m during the {phase} (tolerance {tol:g} m): estimate "
-                             f"({est[0]:.2f}, {est[1]:.2f}, {est[2]:.2f}), plan ({want[0]:.2f}, {want[1]:.2f}, "
-                             f"{want[2]:.2f})")
-        if faults:
-            raise _Fault(faults)
-
-    def watch(seconds: float, phase: str) -> None:
-        t_end = time.monotonic() + seconds
-        while time.monotonic() < t_end:
-            check(phase)
-            sleep(min(0.5 / arena.flight_log_rate, max(0.0, t_end - time.monotonic())))
-
     try:
-        # -- arm -----------------------------------------------------------------
-        refused = {}
-        for n in names:
-            reply = links[n].request_arming(True, 2.0)
-            if reply is not None and not reply[0]:
-                refused[n] = "refused to arm (the supervisor's arming request failed)"
-        if refused:
-            raise _Fault(refused)
-        t_end = time.monotonic() + 3.0
-        while True:
-            not_yet = [n for n in names if not int(links[n].telemetry["pose"].get()["supervisor.info"]) >> SV_CAN_FLY & 1]
-            if not not_yet:
-                break
-            if time.monotonic() > t_end:
-                raise _Fault({n: "armed, but the supervisor does not report can-fly within 3 s" for n in not_yet})
-            sleep(0.02)
-        log(f"armed: {', '.join(names)}")
-        # -- take off: sent one by one, its spread predicts the start's --------------
-        t = send_all("take off", lambda hl: hl.takeoff(h, arena.takeoff_duration))
-        fl.takeoff_spread = max(t.values()) - min(t.values())
-        uri = broadcast_radio(fleet, names)
-        if uri is None and fl.takeoff_spread > arena.flight_max_start_spread:
-            raise _Fault({"fleet": f"the take-off packets spread over {fl.takeoff_spread * 1000:.0f} ms, more than "
-                                   f"flight.max_start_spread {arena.flight_max_start_spread * 1000:.0f} ms"})
-        watch(arena.takeoff_duration + HOVER_BEFORE_START, "takeoff")
-        # -- start: one broadcast where the radio is shared, else back to back ---------
-        if uri is not None:
-            b = Broadcaster(uri, fleet.broadcasts.num_repeats, fleet.broadcasts.delay_between_repeats_ms)
-            try:
-                t0 = time.monotonic()
-                fl.start_spread = b.start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP)
-            finally:
-                b.close()
-            starts = {n: t0 for n in names}
-            fl.start_method = f"one broadcast on {uri.rsplit('/', 1)[0]}/ (group mask 0x{FLIGHT_GROUP:02x}, " \
-                              f"{fleet.broadcasts.num_repeats} repeats over {fl.start_spread * 1000:.1f} ms)"
-        else:
-            starts = send_all("start trajectory", lambda hl: hl.start_trajectory(TRAJECTORY_ID, 1.0,
-                                                                                  relative_position=False))
-            fl.start_spread = max(starts.values()) - min(starts.values())
-            fl.start_method = f"one packet per link (no shared radio to broadcast on), spread " \
-                              f"{fl.start_spread * 1000:.1f} ms"
-        log(f"started: {fl.start_method}")
-        if fl.start_spread > arena.flight_max_start_spread:
-            raise _Fault({"fleet": f"the start packets spread over {fl.start_spread * 1000:.0f} ms, more than "
-                                   f"flight.max_start_spread {arena.flight_max_start_spread * 1000:.0f} ms"})
-        watch(duration + HOVER_BEFORE_LAND, "trajectory")
-        send_all("land", lambda hl: hl.land(arena.landing_height, arena.landing_duration))
-        watch(arena.landing_duration + 0.5, "landing")
-        send_all("stop", lambda hl: hl.stop())
-        fl.landed = True
+        arm(f)
+        take_off(f)
+        watch(f, tl["start"] - tl["takeoff"], "takeoff")
+        start(f)
+        watch(f, tl["land"] - tl["start"], "trajectory")
+        land(f)
     except (_Fault, KeyboardInterrupt) as e:
-        fl.faults = e.faults if isinstance(e, _Fault) else {"operator": "Ctrl-C"}
-        log("aborting the flight: land, then stop, every drone (" +
-            "; ".join(f"{k}: {v}" for k, v in fl.faults.items()) + ")")
-        for n in names:
-            try:
-                links[n].cf.high_level_commander.land(arena.landing_height, arena.landing_duration)
-            except Exception:
-                pass
-        try:
-            time.sleep(arena.landing_duration + 0.5)
-        except KeyboardInterrupt:
-            pass
-        for n in names:
-            try:
-                links[n].cf.high_level_commander.stop()
-            except Exception:
-                pass
-        fl.landed = True
+        abort(f, e.faults if isinstance(e, _Fault) else {"operator": "Ctrl-C"})
     finally:
-        for n in names:
-            try:
-                links[n].cf.supervisor.send_arming_request(False)
-            except Exception:
-                pass
-        time.sleep(0.1)
-        for n in names:
-            tel = links[n].telemetry["pose"]
-            with tel.lock:
-                tel.recording = False
-                hist = list(tel.history)
-            t0 = starts.get(n, hist[0][0] if hist else 0.0)
-            fl.samples[n] = np.array([(t - t0, s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"],
-                                       s["pm.vbat"]) for t, s in hist], dtype=float).reshape(-1, 5)
-            links[n].close()
-    if fl.faults:
-        err = UploadError("flight aborted, every drone told to land and stop", fl.faults)
-        err.flight = fl
+        finish(f)
+    if f.fl.faults:
+        err = UploadError("flight aborted, every drone told to land and stop", f.fl.faults)
+        err.flight = f.fl
         raise err
-    return fl
+    return f.fl
 
 
 def tracking_error(plan: PlanFile, fl: FlightLog) -> dict[str, np.ndarray]:

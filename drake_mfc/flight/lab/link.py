@@ -1,6 +1,8 @@
-"""The radio link to one Crazyflie: connect (bounded, with a TOC cache that lasts),
-telemetry log blocks, the supervisor's replies and the high-level commander's
-replies (which cflib does not read).
+"""The cflib backend of the radio seam (:mod:`.radio`): the link to one
+Crazyflie over stock cflib: connect (bounded, with a TOC cache that lasts),
+parameters, telemetry log blocks, the trajectory memory, the high-level
+commander (and its replies, which cflib does not read), the supervisor, and
+broadcasts on a Crazyradio channel.
 
 Connecting downloads the parameter and log tables of contents (firmware 2025:
 about 420 parameters and 700 log variables, one round trip an entry) and then
@@ -18,30 +20,12 @@ import os
 import struct
 import threading
 import time
-from collections import deque
 from pathlib import Path
-from urllib.parse import urlparse
 
 from ...errors import ConfigError
-
-#: seconds a connect may take: a base plus this much per drone sharing its radio (see
-#: :func:`default_connect_timeout`)
-CONNECT_BASE_S, CONNECT_PER_DRONE_S = 10.0, 8.0
-HL_ERRNO = {2: "ENOENT", 5: "EIO", 7: "E2BIG", 8: "ENOEXEC (not allowed: e.g. a compressed trajectory "
-            "with time scale != 1)", 12: "ENOMEM", 16: "EBUSY (the supervisor blocks flight: not armed, "
-            "tumbled or locked)", 22: "EINVAL"}
-HL_COMMANDS = {0: "set_group_mask", 1: "takeoff", 2: "land", 3: "stop", 4: "go_to", 5: "start_trajectory",
-               6: "define_trajectory", 7: "takeoff", 8: "land", 9: "takeoff_with_velocity",
-               10: "land_with_velocity", 11: "spiral", 12: "go_to", 13: "start_trajectory"}
-
-
-class Transient(Exception):
-    """A failure worth another attempt (timeout, lost link)."""
-
-
-class Final(Exception):
-    """A failure no retry can fix."""
-
+from .radio import (CONNECT_BASE_S, CONNECT_PER_DRONE_S, HL_COMMANDS, HL_ERRNO, Backend,  # noqa: F401
+                    Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply, broadcast_radio,
+                    default_connect_timeout, hl_reply, radio_of, start_spread_allowance)
 
 def toc_cache_dir(override: str | os.PathLike | None = None) -> Path:
     """Where cflib keeps the tables of contents between runs: ``override``, else
@@ -62,32 +46,6 @@ def toc_cache_dir(override: str | os.PathLike | None = None) -> Path:
     return p
 
 
-def radio_of(uri: str) -> tuple:
-    """Which links share a transport: ``radio://N/CH/RATE/...`` by dongle, channel
-    and data rate (one Crazyradio serves them in turn); every ``udp://`` link to
-    one host as one (the emulator models one radio); anything else on its own."""
-    u = urlparse(uri)
-    if u.scheme == "radio":
-        parts = (u.netloc + u.path).split("/")
-        return ("radio", parts[0], parts[1] if len(parts) > 1 else "", parts[2] if len(parts) > 2 else "")
-    if u.scheme == "udp":
-        return ("udp", u.hostname)
-    return (u.scheme, uri)
-
-
-def default_connect_timeout(uris: list[str]) -> float:
-    """A bound on one drone's connect that fits a fleet on one radio: a cold connect
-    is about 1,540 round trips (two tables of contents and every parameter's value),
-    about 1.5 s a drone at 1,000 round trips a second; drones on one radio wait
-    for each other, so the bound grows with the most drones sharing one:
-    ``10 s + 8 s x that count`` (about 5x the cold time measured on the emulated
-    radio, ``benchmarks/flight_start.py``)."""
-    groups: dict[tuple, int] = {}
-    for u in uris:
-        groups[radio_of(u)] = groups.get(radio_of(u), 0) + 1
-    return CONNECT_BASE_S + CONNECT_PER_DRONE_S * max(groups.values(), default=1)
-
-
 def init_cflib() -> None:
     import cflib.crtp
 
@@ -95,48 +53,15 @@ def init_cflib() -> None:
         cflib.crtp.init_drivers()
 
 
-class Telemetry:
-    """A cflib log block's samples: the latest with its arrival time, and (while
-    ``recording``) every sample as ``(monotonic time, {variable: value})``."""
-
-    def __init__(self, names: list[str]):
-        self.names = list(names)
-        self.lock = threading.Lock()
-        self.latest: dict[str, float] = {}
-        self.t_latest = 0.0
-        self.count = 0
-        self.history: list[tuple[float, dict]] = []
-        self.recording = False
-        self.window: deque = deque(maxlen=10)
-        self.error = ""
-
-    def on_data(self, _ts, data, _conf) -> None:
-        now = time.monotonic()
-        with self.lock:
-            self.latest = dict(data)
-            self.t_latest = now
-            self.count += 1
-            self.window.append(dict(data))
-            if self.recording:
-                self.history.append((now, dict(data)))
-
-    def age(self) -> float:
-        with self.lock:
-            return time.monotonic() - self.t_latest if self.count else float("inf")
-
-    def get(self) -> dict[str, float]:
-        with self.lock:
-            return dict(self.latest)
-
-
-class Link:
-    """One connected Crazyflie with bounded waits."""
+class Link(DroneLink):
+    """One connected Crazyflie over cflib, with bounded waits."""
 
     def __init__(self, uri: str, cache_dir: str | os.PathLike, connect_timeout: float):
         from cflib.crazyflie import Crazyflie
         from cflib.crtp.crtpstack import CRTPPort
 
         self.uri = uri
+        self.clock = Clock()
         self.cf = Crazyflie(rw_cache=str(cache_dir))
         self.lost = threading.Event()
         self.lost_why = ""
@@ -177,18 +102,16 @@ class Link:
 
     # -- replies cflib does not read --------------------------------------------
     def _on_hl(self, pk) -> None:
-        d = bytes(pk.data)
-        if len(d) == 4:                       # the firmware's reply: command, data[1], data[2], errno
-            cmd, err = d[0], d[3]
-            self.hl_replies.append((HL_COMMANDS.get(cmd, str(cmd)), err))
-            if err:
-                self.hl_errors.append(f"{HL_COMMANDS.get(cmd, f'command {cmd}')} refused: "
-                                      f"{HL_ERRNO.get(err, f'errno {err}')}")
+        reply = hl_reply(bytes(pk.data))
+        if reply is not None:
+            self.hl_replies.append(reply[:2])
+            if reply[2]:
+                self.hl_errors.append(reply[2])
 
     def _on_supervisor(self, pk) -> None:
-        d = bytes(pk.data)
-        if pk.channel == 1 and len(d) >= 3 and d[0] == 0x81:
-            self.arm_reply = (bool(d[1]), bool(d[2]))
+        reply = arming_reply(bytes(pk.data)) if pk.channel == 1 else None
+        if reply is not None:
+            self.arm_reply = reply
             self._arm_event.set()
 
     def request_arming(self, arm: bool, timeout: float) -> tuple[bool, bool] | None:
@@ -201,20 +124,15 @@ class Link:
         self._arm_event.wait(timeout)
         return self.arm_reply
 
-    # -- waits ----------------------------------------------------------------
-    def wait(self, ev: threading.Event, timeout: float, what: str) -> None:
-        t_end = time.monotonic() + timeout
-        while not ev.wait(0.02):
-            if self.lost.is_set():
-                raise Transient(f"link lost while {what} ({self.lost_why})")
-            if time.monotonic() > t_end:
-                raise Transient(f"no answer within {timeout:g} s while {what}")
-
+    # -- parameters -------------------------------------------------------------
     def has_param(self, name: str) -> bool:
         return self.cf.param.toc.get_element_by_complete_name(name) is not None
 
     def param_type(self, name: str) -> str:
         return self.cf.param.toc.get_element_by_complete_name(name).ctype
+
+    def param_read_only(self, name: str) -> bool:
+        return self.cf.param.toc.get_element_by_complete_name(name).access == 1
 
     def set_param(self, name: str, value: float, timeout: float) -> float:
         """Write a parameter and wait for the drone's confirmation; returns the value it confirms."""
@@ -248,7 +166,7 @@ class Link:
         conf = LogConfig(name=key, period_in_ms=period)
         for v in variables:
             conf.add_variable(v, self.cf.log.toc.get_element_by_complete_name(v).ctype)
-        tel = Telemetry(variables)
+        tel = Telemetry(variables, self.clock)
         conf.data_received_cb.add_callback(tel.on_data)
         conf.error_cb.add_callback(lambda _c, msg: setattr(tel, "error", str(msg)))
         self.cf.log.add_config(conf)
@@ -265,6 +183,84 @@ class Link:
             time.sleep(0.01)
         return tel
 
+    # -- trajectory memory ------------------------------------------------------------
+    def _trajectory_memory(self):
+        from cflib.crazyflie.mem import MemoryElement
+
+        mems = self.cf.mem.get_mems(MemoryElement.TYPE_TRAJ)
+        if not mems:
+            raise Final("the drone reports no trajectory memory")
+        return mems[0]
+
+    def trajectory_memory_size(self) -> int:
+        return self._trajectory_memory().size
+
+    def write_trajectory(self, image: bytes, poly, fmt: str, timeout: float) -> None:
+        """With cflib's own trajectory elements (Poly4D pieces, or the compressed
+        format's start and segments), checked to pack to exactly ``image``."""
+        from ..planning.compressed import cflib_elements
+
+        mem = self._trajectory_memory()
+        mem.trajectory = _poly4d(poly) if fmt == "poly4d" else cflib_elements(image)
+        if b"".join(p.pack() for p in mem.trajectory) != image:
+            raise Final(f"internal error: cflib's {fmt} packing differs from the plan's bytes")
+        done, failed = threading.Event(), threading.Event()
+        mem.write_data(lambda _m, _a: done.set(), lambda _m, _a: (failed.set(), done.set()))
+        self.wait(done, timeout, f"writing {len(image)} bytes")
+        if failed.is_set():
+            raise Final(f"the drone refused the write of {len(image)} bytes (memory error)")
+
+    def read_trajectory(self, n_bytes: int, timeout: float) -> bytes:
+        cf, mem = self.cf, self._trajectory_memory()
+        got: dict[str, bytes] = {}
+        rd, rfail = threading.Event(), threading.Event()
+
+        def on_read(m, addr, data):
+            if m.id == mem.id:
+                got["data"] = bytes(data)
+                rd.set()
+
+        def on_read_fail(m, addr, data):
+            if m.id == mem.id:
+                rfail.set()
+                rd.set()
+
+        cf.mem.mem_read_cb.add_callback(on_read)
+        cf.mem.mem_read_failed_cb.add_callback(on_read_fail)
+        try:
+            if not cf.mem.read(mem, 0, n_bytes):
+                raise Transient("a read of the trajectory memory was already pending")
+            self.wait(rd, timeout, f"reading back {n_bytes} bytes")
+        finally:
+            cf.mem.mem_read_cb.remove_callback(on_read)
+            cf.mem.mem_read_failed_cb.remove_callback(on_read_fail)
+        if rfail.is_set():
+            raise Final("the drone refused the read-back of the trajectory memory")
+        return got.get("data", b"")
+
+    # -- high-level commander, supervisor, localization ----------------------------------
+    def define_trajectory(self, trajectory_id: int, n_pieces: int, compressed: bool) -> None:
+        from cflib.crazyflie.high_level_commander import HighLevelCommander
+
+        kind = (HighLevelCommander.TRAJECTORY_TYPE_POLY4D_COMPRESSED if compressed
+                else HighLevelCommander.TRAJECTORY_TYPE_POLY4D)
+        self.cf.high_level_commander.define_trajectory(trajectory_id, 0, n_pieces, type=kind)
+
+    def takeoff(self, height_m: float, duration_s: float) -> None:
+        self.cf.high_level_commander.takeoff(height_m, duration_s)
+
+    def land(self, height_m: float, duration_s: float) -> None:
+        self.cf.high_level_commander.land(height_m, duration_s)
+
+    def stop(self) -> None:
+        self.cf.high_level_commander.stop()
+
+    def start_trajectory(self, trajectory_id: int) -> None:
+        self.cf.high_level_commander.start_trajectory(trajectory_id, 1.0, relative_position=False)
+
+    def send_extpose(self, position, quaternion) -> None:
+        self.cf.extpos.send_extpose(*position, *quaternion)
+
     def close(self) -> None:
         try:
             self.cf.close_link()
@@ -272,7 +268,18 @@ class Link:
             pass
 
 
-class Broadcaster:
+def _poly4d(poly):
+    """cflib's Poly4D elements of a :class:`~drake_mfc.flight.planning.poly.PiecewisePoly`."""
+    from cflib.crazyflie.mem import Poly4D
+
+    out = []
+    for k in range(poly.n_pieces):
+        c = poly.coeffs[k]
+        out.append(Poly4D(float(poly.durations[k]), *(Poly4D.Poly([float(v) for v in c[a]]) for a in range(4))))
+    return out
+
+
+class Broadcaster(Broadcast):
     """One packet to every drone on a Crazyradio channel at once: the nRF firmware
     also listens on the broadcast address ``0xFFE7E7E7E7`` without acknowledging,
     so the packet is sent ``repeats`` times (Crazyswarm2's ``broadcasts``
@@ -319,21 +326,16 @@ class Broadcaster:
             pass
 
 
-def broadcast_radio(fleet, names: list[str]) -> str | None:
-    """The URI whose radio every drone shares (one dongle, channel and data rate), or None."""
-    keys = {radio_of(fleet.robot(n).uri) for n in names}
-    if len(keys) == 1 and next(iter(keys))[0] == "radio":
-        return fleet.robot(names[0]).uri
-    return None
+class CflibBackend(Backend):
+    """Stock cflib: Crazyradio links (``radio://``), the emulator and SITL
+    (``udp://``), broadcasts on a Crazyradio channel; real time."""
 
+    def prepare(self) -> None:
+        init_cflib()
 
-def start_spread_allowance(fleet, names: list[str], arena) -> tuple[float, str]:
-    """How far apart in time (s) the drones may start their trajectories, and why:
-    a drone that misses the first copy of the start broadcast takes a repeat
-    (``(num_repeats - 1) * delay_between_repeats_ms``); without a shared radio the
-    upload holds the packets' spread to ``flight.max_start_spread``."""
-    if broadcast_radio(fleet, names) is not None:
-        b = fleet.broadcasts
-        s = (b.num_repeats - 1) * b.delay_between_repeats_ms / 1000.0
-        return s, (f"one start broadcast, {b.num_repeats} repeats {b.delay_between_repeats_ms:g} ms apart")
-    return arena.flight_max_start_spread, "one start packet per link, spread held to flight.max_start_spread"
+    def connect(self, uri: str, cache_dir, connect_timeout: float) -> Link:
+        return Link(uri, cache_dir, connect_timeout)
+
+    def broadcaster(self, uri: str, repeats: int, delay_ms: float) -> Broadcaster:
+        return Broadcaster(uri, repeats, delay_ms)
+

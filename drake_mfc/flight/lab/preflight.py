@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..config import Fleet
-from .link import Link
+from .radio import DroneLink
 from ..formats.planfile import PlanFile
 from .setup import SV_CAN_BE_ARMED, SV_CAN_FLY, SV_CRASHED, SV_IS_ARMED, SV_LOCKED, SV_TUMBLED
 
@@ -72,6 +72,6 @@ def supervisor_problem(bits: int) -> str | None:
     return None
 
 
-def estimate_of(link: Link) -> np.ndarray:
+def estimate_of(link: DroneLink) -> np.ndarray:
     tel = link.telemetry["pose"].get()
     return np.array([tel["stateEstimate.x"], tel["stateEstimate.y"], tel["stateEstimate.z"]], dtype=float)

@@ -25,7 +25,7 @@ import numpy as np
 
 from ...errors import DrakeMfcError
 from ..config import Fleet, MocapSystem
-from .link import Final, Link, Transient
+from .radio import DroneLink, Final, Transient
 
 #: parameters current firmware may no longer declare (set only where the TOC has them)
 DEPRECATED = ("commander.enHighLevel",)
@@ -39,7 +39,7 @@ SV_CAN_BE_ARMED, SV_IS_ARMED, SV_CAN_FLY, SV_IS_FLYING, SV_TUMBLED, SV_LOCKED, S
 FLIGHT_GROUP = 0x80
 
 
-def check_params(link: Link, fleet: Fleet, name: str) -> tuple[list[tuple[str, float]], list[str]]:
+def check_params(link: DroneLink, fleet: Fleet, name: str) -> tuple[list[tuple[str, float]], list[str]]:
     """The fleet file's parameters for one drone checked against its table of
     contents, before anything is written: ``(writes in order, notes)``. Raises
     :class:`Final` naming every parameter the drone lacks, holds read-only, or
@@ -52,11 +52,11 @@ def check_params(link: Link, fleet: Fleet, name: str) -> tuple[list[tuple[str, f
             else:
                 bad.append(f"{where}.firmware_params {pname}: the drone has no such parameter")
             continue
-        el = link.cf.param.toc.get_element_by_complete_name(pname)
-        if el.ctype in INTEGER_TYPES and value != int(value):
-            bad.append(f"{where}.firmware_params {pname} = {value:g}: the drone's parameter is {el.ctype}, "
+        ctype = link.param_type(pname)
+        if ctype in INTEGER_TYPES and value != int(value):
+            bad.append(f"{where}.firmware_params {pname} = {value:g}: the drone's parameter is {ctype}, "
                        "give an integer")
-        elif el.access == 1:
+        elif link.param_read_only(pname):
             bad.append(f"{where}.firmware_params {pname}: read-only on the drone")
         else:
             writes.append((pname, value))
@@ -65,7 +65,7 @@ def check_params(link: Link, fleet: Fleet, name: str) -> tuple[list[tuple[str, f
     return writes, notes
 
 
-def write_params(link: Link, writes: list[tuple[str, float]], timeout: float) -> None:
+def write_params(link: DroneLink, writes: list[tuple[str, float]], timeout: float) -> None:
     """Write checked parameters in order, each confirmed by the drone."""
     for pname, value in writes:
         got = link.set_param(pname, value, timeout)
@@ -73,7 +73,7 @@ def write_params(link: Link, writes: list[tuple[str, float]], timeout: float) ->
             raise Final(f"{pname}: set to {value:g} but the drone confirms {got:g}")
 
 
-def settle_estimator(link: Link, timeout: float, threshold: float, rate_hz: float = 10.0) -> dict:
+def settle_estimator(link: DroneLink, timeout: float, threshold: float, rate_hz: float = 10.0) -> dict:
     """Reset the Kalman estimator and wait until its position variances settle
     (ten samples each below ``threshold`` and spread less than it); returns the
     last variances. Raises :class:`Final` if they do not settle within ``timeout``."""
@@ -82,11 +82,11 @@ def settle_estimator(link: Link, timeout: float, threshold: float, rate_hz: floa
                     "set stabilizer.estimator: 2 in firmware_params)")
     tel = link.telemetry.get("variance") or link.start_log("variance", VARIANCE_LOG, rate_hz, 5.0)
     link.set_param("kalman.resetEstimation", 1, 5.0)
-    time.sleep(0.05)
+    link.clock.sleep(0.05)
     with tel.lock:
         tel.window.clear()
-    t_end = time.monotonic() + timeout
-    while time.monotonic() < t_end:
+    t_end = link.clock.monotonic() + timeout
+    while link.clock.monotonic() < t_end:
         if link.lost.is_set():
             raise Transient(f"link lost while the estimator settled ({link.lost_why})")
         with tel.lock:
@@ -96,7 +96,7 @@ def settle_estimator(link: Link, timeout: float, threshold: float, rate_hz: floa
                      for v in VARIANCE_LOG)
             if ok:
                 return w[-1]
-        time.sleep(0.05)
+        link.clock.sleep(0.05)
     last = tel.get()
     shown = ", ".join(f"{v.split('.')[1]} {last.get(v, float('nan')):.3g}" for v in VARIANCE_LOG)
     raise Final(f"the position estimate did not settle within {timeout:g} s of the estimator reset "
@@ -156,7 +156,7 @@ class MocapForwarder:
         import sys
 
         self.system, self.names, self.rate = system, list(names), float(rate_hz)
-        self.links: dict[str, Link] = {}
+        self.links: dict[str, DroneLink] = {}
         self.poses: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.seen: list[str] = []
         self.frames = 0
@@ -218,7 +218,7 @@ class MocapForwarder:
                 if n in data and not link.lost.is_set():
                     p, q = data[n]
                     try:
-                        link.cf.extpos.send_extpose(*p, *q)
+                        link.send_extpose(p, q)
                         self.sent += 1
                     except Exception:
                         pass
@@ -240,7 +240,7 @@ class MocapForwarder:
         raise DrakeMfcError(f"motion capture {self.system.describe()}: no rigid body named "
                             f"{', '.join(missing)} (it tracks: {', '.join(seen) or 'nothing'})")
 
-    def attach(self, name: str, link: Link) -> None:
+    def attach(self, name: str, link: DroneLink) -> None:
         with self._lock:
             self.links[name] = link
 

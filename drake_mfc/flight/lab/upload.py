@@ -6,7 +6,7 @@ robots, each plan starting above its robot's ``initial_position``;
 thread each, every wait bounded), in two stages so that nothing is written to
 any drone while another one is still unreachable or misconfigured:
 
-1. connect (:class:`link.Link`; cflib's TOC cache in a folder that lasts) and
+1. connect (a :class:`radio.DroneLink` from the backend; with cflib, its TOC cache in a folder that lasts) and
    check the fleet file's ``firmware_params`` against the drone's table of
    contents;
 2. write the parameters (confirmed), start the pose/battery/supervisor log,
@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 
 from ...errors import UploadError
 from ..config import Arena, Fleet
-from .link import Final, Link, Transient, default_connect_timeout, init_cflib, toc_cache_dir
+from .link import CflibBackend, toc_cache_dir
+from .radio import Backend, DroneLink, Final, Transient, default_connect_timeout
 from ..formats.planfile import PlanFile
 from ..planning.poly import PiecewisePoly
 from .preflight import check_spot, estimate_of, plan_matches_fleet, supervisor_problem
@@ -95,77 +96,22 @@ class UploadReport:
         return {n: r.failure for n, r in self.results.items() if not r.ok and r.failure}
 
 
-def _poly4d(poly: PiecewisePoly):
-    from cflib.crazyflie.mem import Poly4D
-
-    out = []
-    for k in range(poly.n_pieces):
-        c = poly.coeffs[k]
-        out.append(Poly4D(float(poly.durations[k]), *(Poly4D.Poly([float(v) for v in c[a]]) for a in range(4))))
-    return out
-
-
-def upload_trajectory(link: Link, poly: PiecewisePoly, op_timeout: float, res: DroneResult,
+def upload_trajectory(link: DroneLink, poly: PiecewisePoly, op_timeout: float, res: DroneResult,
                       image: bytes | None = None, fmt: str = "poly4d") -> None:
     """Write the trajectory-memory image (Poly4D pieces, or the compressed format's
-    bytes) from address 0 with cflib, read it back byte for byte, define trajectory 1."""
-    from cflib.crazyflie.high_level_commander import HighLevelCommander
-    from cflib.crazyflie.mem import MemoryElement
-
-    from ..planning.compressed import cflib_elements
-
-    cf = link.cf
-    mems = cf.mem.get_mems(MemoryElement.TYPE_TRAJ)
-    if not mems:
-        raise Final("the drone reports no trajectory memory")
-    mem = mems[0]
-    if fmt == "poly4d":
-        image = poly.pack() if image is None else image
-        mem.trajectory = _poly4d(poly)
-    else:
-        mem.trajectory = cflib_elements(image)
-    if mem.size < len(image):
+    bytes) from address 0, read it back byte for byte, define trajectory 1."""
+    image = poly.pack() if image is None else image
+    size = link.trajectory_memory_size()
+    if size < len(image):
         raise Final(f"trajectory memory too small: the plan needs {len(image)} bytes ({poly.n_pieces} {fmt} pieces), "
-                     f"the drone has {mem.size}")
-    if b"".join(p.pack() for p in mem.trajectory) != image:
-        raise Final(f"internal error: cflib's {fmt} packing differs from the plan's bytes")
-    done, failed = threading.Event(), threading.Event()
-    mem.write_data(lambda _m, _a: done.set(), lambda _m, _a: (failed.set(), done.set()))
-    link.wait(done, op_timeout, f"writing {len(image)} bytes")
-    if failed.is_set():
-        raise Final(f"the drone refused the write of {len(image)} bytes (memory error)")
-    got: dict[str, bytes] = {}
-    rd, rfail = threading.Event(), threading.Event()
-
-    def on_read(m, addr, data):
-        if m.id == mem.id:
-            got["data"] = bytes(data)
-            rd.set()
-
-    def on_read_fail(m, addr, data):
-        if m.id == mem.id:
-            rfail.set()
-            rd.set()
-
-    cf.mem.mem_read_cb.add_callback(on_read)
-    cf.mem.mem_read_failed_cb.add_callback(on_read_fail)
-    try:
-        if not cf.mem.read(mem, 0, len(image)):
-            raise Transient("a read of the trajectory memory was already pending")
-        link.wait(rd, op_timeout, f"reading back {len(image)} bytes")
-    finally:
-        cf.mem.mem_read_cb.remove_callback(on_read)
-        cf.mem.mem_read_failed_cb.remove_callback(on_read_fail)
-    if rfail.is_set():
-        raise Final("the drone refused the read-back of the trajectory memory")
-    back = got.get("data", b"")
+                    f"the drone has {size}")
+    link.write_trajectory(image, poly, fmt, op_timeout)
+    back = link.read_trajectory(len(image), op_timeout)
     if back != image:
         k = next((i for i, (a, b) in enumerate(zip(back, image)) if a != b), min(len(back), len(image)))
         raise Transient(f"read-back mismatch at byte {k} of {len(image)} "
-                         f"(wrote 0x{image[k]:02x}, read {('0x%02x' % back[k]) if k < len(back) else 'nothing'})")
-    kind = (HighLevelCommander.TRAJECTORY_TYPE_POLY4D if fmt == "poly4d"
-            else HighLevelCommander.TRAJECTORY_TYPE_POLY4D_COMPRESSED)
-    cf.high_level_commander.define_trajectory(TRAJECTORY_ID, 0, poly.n_pieces, type=kind)
+                        f"(wrote 0x{image[k]:02x}, read {('0x%02x' % back[k]) if k < len(back) else 'nothing'})")
+    link.define_trajectory(TRAJECTORY_ID, poly.n_pieces, compressed=fmt != "poly4d")
     res.bytes, res.pieces = len(image), poly.n_pieces
 
 
@@ -196,141 +142,173 @@ def _run_parallel(names: list[str], work, bound: float, results: dict[str, Drone
             results[n].ok = False
 
 
-def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, preflight: bool = False,
-           connect_timeout: float | None = None, op_timeout: float = 20.0, retries: int = 2,
-           parallel: bool = True, progress: bool = True, keep_links: bool = False, toc_cache=None,
-           mocap: MocapForwarder | None = None) -> tuple[UploadReport, dict]:
-    """Set every drone up and upload its pieces (and, with ``preflight``, run the
-    on-board checks); returns the report and (with ``keep_links``, when every
-    drone passed) the open links, for :func:`fly.fly`. Raises :class:`UploadError`
-    when the plan was not made for this fleet (nothing is sent then)."""
-    from tqdm.auto import tqdm
-
-    arena = arena or Arena()
-    problems = plan_matches_fleet(plan, fleet, arena.preflight_position_tolerance, arena.takeoff_height)
-    if problems:
-        raise UploadError(f"the plan was not made for the fleet {fleet.source or ''}".rstrip(), problems)
-    if connect_timeout is None:
-        connect_timeout = default_connect_timeout([fleet.robot(n).uri for n in plan.names])
-    cache = toc_cache_dir(toc_cache)
-    init_cflib()
-    names = list(plan.names)
-    results = {n: DroneResult(n, fleet.robot(n).uri) for n in names}
-    links: dict[str, Link] = {}
-    lock = threading.Lock()
-    t0 = time.monotonic()
-    starts = {n: time.monotonic() for n in names}
-
-    def connect(n: str) -> Link:
-        res = results[n]
-        for attempt in range(retries + 1):
-            try:
-                return Link(res.uri, cache, connect_timeout)
-            except Transient as e:
-                if attempt < retries:
-                    res.retries.append(f"attempt {attempt + 1}: {e}")
-                else:
-                    raise Transient(f"{e} (after {retries + 1} attempts)") from None
-        raise AssertionError("unreachable")
-
-    # -- stage 1: connect, check the parameters against the drone's TOC -------------
-    def stage_connect(n: str) -> None:
-        res = results[n]
+def _retrying(res: DroneResult, retries: int, work, *, after_failure=lambda: None, before_retry=lambda: None):
+    """``work()``, again after each :class:`Transient` (at most ``retries`` more
+    times, each recorded in ``res.retries``); the last one is raised naming the
+    attempts. ``after_failure`` runs after every failed attempt, ``before_retry``
+    before the next (a :class:`Transient` from it ends the retries)."""
+    for attempt in range(retries + 1):
         try:
-            link = connect(n)
-            with lock:
-                links[n] = link
-            res._writes, res.notes = check_params(link, fleet, n)
+            return work()
+        except Transient as e:
+            after_failure()
+            if attempt >= retries:
+                raise Transient(f"{e} (after {retries + 1} attempts)") from None
+            res.retries.append(f"attempt {attempt + 1}: {e}")
+            before_retry()
+    raise AssertionError("unreachable")
+
+
+@dataclass
+class _Upload:
+    """One upload's state: what every drone's stages read and write."""
+
+    plan: PlanFile
+    fleet: Fleet
+    arena: Arena
+    preflight: bool
+    connect_timeout: float
+    op_timeout: float
+    retries: int
+    backend: Backend
+    cache: object
+    mocap: MocapForwarder | None
+
+    def __post_init__(self):
+        self.clock = self.backend.clock
+        self.names = list(self.plan.names)
+        self.results = {n: DroneResult(n, self.fleet.robot(n).uri) for n in self.names}
+        self.links: dict[str, DroneLink] = {}
+        self.lock = threading.Lock()
+        self.starts = {n: self.clock.monotonic() for n in self.names}
+
+    def connect(self, n: str) -> DroneLink:
+        res = self.results[n]
+        return _retrying(res, self.retries, lambda: self.backend.connect(res.uri, self.cache, self.connect_timeout))
+
+    def stage_connect(self, n: str) -> None:
+        """Stage 1: connect, check the fleet file's parameters against the drone's TOC."""
+        res = self.results[n]
+        try:
+            link = self.connect(n)
+            with self.lock:
+                self.links[n] = link
+            res._writes, res.notes = check_params(link, self.fleet, n)
         except (Transient, Final) as e:
             res.error = str(e)
 
-    bar = tqdm(total=2 * len(names), desc="upload", unit="step", disable=None if progress else True, leave=False)
+    def stage_setup(self, n: str) -> None:
+        """Stage 2: set up, upload, (pre-flight); a transient failure is retried on a fresh connection."""
+        res = self.results[n]
 
-    def tick():
-        with lock:
-            bar.update(1)
+        def attempt():
+            res.problems.clear()
+            self.set_up(n, self.links[n])
 
-    bound1 = (retries + 1) * (connect_timeout + 5) + 5
-    _run_parallel(names, stage_connect, bound1, results, parallel, tick)
-    if any(r.error for r in results.values()):
-        bar.close()
-        for link in links.values():
-            link.close()
-        for r in results.values():
-            r.seconds = time.monotonic() - starts[r.name]
-            if not r.error:
-                r.notes.append("connected and checked; nothing written, since another drone failed")
-        return UploadReport(results, time.monotonic() - t0, "connect"), {}
+        def reconnect():
+            link = self.connect(n)
+            with self.lock:
+                self.links[n] = link
 
-    # -- stage 2: set up, upload, (pre-flight) -----------------------------------
-    def set_up(n: str, link: Link) -> None:
-        res = results[n]
-        write_params(link, res._writes, op_timeout)
+        try:
+            _retrying(res, self.retries, attempt, after_failure=lambda: self.links[n].close(),
+                      before_retry=reconnect)
+            res.ok = not res.problems
+        except (Final, Transient) as e:
+            res.error = str(e)
+
+    def set_up(self, n: str, link: DroneLink) -> None:
+        res, arena, op = self.results[n], self.arena, self.op_timeout
+        write_params(link, res._writes, op)
         if link.has_param("hlCommander.groupmask"):
-            link.set_param("hlCommander.groupmask", FLIGHT_GROUP, op_timeout)
-        tel = link.telemetry.get("pose") or link.start_log("pose", POSE_LOG, arena.flight_log_rate, op_timeout)
-        upload_trajectory(link, plan.polys[n], op_timeout, res, plan.images.get(n), plan.trajectory_format)
+            link.set_param("hlCommander.groupmask", FLIGHT_GROUP, op)
+        tel = link.telemetry.get("pose") or link.start_log("pose", POSE_LOG, arena.flight.log_rate, op)
+        upload_trajectory(link, self.plan.polys[n], op, res, self.plan.images.get(n), self.plan.trajectory_format)
         res.vbat = float(tel.get()["pm.vbat"])
-        if not preflight:
-            return
+        if self.preflight:
+            self.check_on_board(n, link)
+
+    def check_on_board(self, n: str, link: DroneLink) -> None:
+        """The pre-flight checks: battery, positioning (motion capture, estimator settled), spot, supervisor."""
+        res, arena, fleet = self.results[n], self.arena, self.fleet
         err, warn = battery_verdict(res.vbat, fleet, n)
         if err:
             res.fail(err)
         if warn:
             res.warnings.append(warn)
-        if mocap is not None and fleet.uses_mocap(n):
-            mocap.attach(n, link)
+        if self.mocap is not None and fleet.uses_mocap(n):
+            self.mocap.attach(n, link)
         try:
-            settle_estimator(link, arena.preflight_settle_timeout, arena.preflight_settle_variance)
+            settle_estimator(link, arena.preflight.settle_timeout, arena.preflight.settle_variance)
         except Final as e:
             res.fail(str(e))
         else:
-            time.sleep(2.5 / arena.flight_log_rate)          # a fresh pose after the settle
+            self.clock.sleep(2.5 / arena.flight.log_rate)          # a fresh pose after the settle
             est = estimate_of(link)
             res.estimate = [float(v) for v in est]
-            spot = check_spot(est, n, fleet, arena.preflight_position_tolerance)
+            spot = check_spot(est, n, fleet, arena.preflight.position_tolerance)
             if spot:
                 res.fail(spot)
         sv = supervisor_problem(int(link.telemetry["pose"].get()["supervisor.info"]))
         if sv:
             res.fail(sv)
 
-    def stage_setup(n: str) -> None:
-        res = results[n]
-        link = links[n]
-        for attempt in range(retries + 1):
-            res.problems.clear()
-            try:
-                set_up(n, link)
-                res.ok = not res.problems
-                return
-            except Final as e:
-                res.error = str(e)
-                return
-            except Transient as e:
-                link.close()
-                if attempt >= retries:
-                    res.error = f"{e} (after {retries + 1} attempts)"
-                    return
-                res.retries.append(f"attempt {attempt + 1}: {e}")
-                try:
-                    link = connect(n)
-                except Transient as e2:
-                    res.error = str(e2)
-                    return
-                with lock:
-                    links[n] = link
-
-    bound2 = (retries + 1) * (connect_timeout + arena.preflight_settle_timeout + 6 * op_timeout) + 5
-    _run_parallel(names, stage_setup, bound2, results, parallel, tick)
-    bar.close()
-    for r in results.values():
-        r.seconds = time.monotonic() - starts[r.name]
-    report = UploadReport(results, time.monotonic() - t0, "setup")
-    if not (keep_links and report.ok):
-        for n, link in links.items():
-            if mocap is not None:
-                mocap.detach(n)
+    def close_all(self) -> None:
+        for n, link in self.links.items():
+            if self.mocap is not None:
+                self.mocap.detach(n)
             link.close()
+
+    def report(self, t0: float, stage: str) -> UploadReport:
+        for r in self.results.values():
+            r.seconds = self.clock.monotonic() - self.starts[r.name]
+        return UploadReport(self.results, self.clock.monotonic() - t0, stage)
+
+
+def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, preflight: bool = False,
+           connect_timeout: float | None = None, op_timeout: float = 20.0, retries: int = 2,
+           parallel: bool = True, progress: bool = True, keep_links: bool = False, toc_cache=None,
+           mocap: MocapForwarder | None = None, backend: Backend | None = None) -> tuple[UploadReport, dict]:
+    """Set every drone up and upload its pieces (and, with ``preflight``, run the
+    on-board checks); returns the report and (with ``keep_links``, when every
+    drone passed) the open links, for :func:`fly.fly`. Raises :class:`UploadError`
+    when the plan was not made for this fleet (nothing is sent then). ``backend``:
+    what carries the packets (:mod:`.radio`; default stock cflib)."""
+    from tqdm.auto import tqdm
+
+    arena = arena or Arena()
+    problems = plan_matches_fleet(plan, fleet, arena.preflight.position_tolerance, arena.takeoff.height)
+    if problems:
+        raise UploadError(f"the plan was not made for the fleet {fleet.source or ''}".rstrip(), problems)
+    if connect_timeout is None:
+        connect_timeout = default_connect_timeout([fleet.robot(n).uri for n in plan.names])
+    cache = toc_cache_dir(toc_cache)
+    backend = backend or CflibBackend()
+    backend.prepare()
+    parallel = parallel and backend.concurrent
+    up = _Upload(plan, fleet, arena, preflight, connect_timeout, op_timeout, retries, backend, cache, mocap)
+    t0 = up.clock.monotonic()
+    bar = tqdm(total=2 * len(up.names), desc="upload", unit="step", disable=None if progress else True, leave=False)
+
+    def tick():
+        with up.lock:
+            bar.update(1)
+
+    bound1 = (retries + 1) * (connect_timeout + 5) + 5
+    _run_parallel(up.names, up.stage_connect, bound1, up.results, parallel, tick)
+    if any(r.error for r in up.results.values()):
+        bar.close()
+        for link in up.links.values():
+            link.close()
+        for r in up.results.values():
+            if not r.error:
+                r.notes.append("connected and checked; nothing written, since another drone failed")
+        return up.report(t0, "connect"), {}
+    bound2 = (retries + 1) * (connect_timeout + arena.preflight.settle_timeout + 6 * op_timeout) + 5
+    _run_parallel(up.names, up.stage_setup, bound2, up.results, parallel, tick)
+    bar.close()
+    report = up.report(t0, "setup")
+    if not (keep_links and report.ok):
+        up.close_all()
         return report, {}
-    return report, links
+    return report, up.links

@@ -32,25 +32,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..timeline import HOVER_BEFORE_LAND, HOVER_BEFORE_START, flight_timeline  # noqa: F401
 from .poly import PiecewisePoly, rest_to_rest
 
-#: what fly.py waits between the take-off's end and the start, and after the trajectory
-HOVER_BEFORE_START = 0.5
-HOVER_BEFORE_LAND = 0.2
 WINDOW = 2.0
 WARMUP = 2.0
 #: largest position difference (m) at a window seam before the flight is redone straight through
 SEAM_TOLERANCE = 1e-3
 GRAVITY = 9.81
-
-
-def flight_timeline(arena, poly_duration: float) -> dict:
-    """Start times (s from the take-off command) of each phase."""
-    t_start = arena.takeoff_duration + HOVER_BEFORE_START
-    t_end = t_start + poly_duration
-    t_land = t_end + HOVER_BEFORE_LAND
-    return {"takeoff": 0.0, "start": t_start, "end": t_end, "land": t_land,
-            "done": t_land + arena.landing_duration}
 
 
 def reference(polys: list[PiecewisePoly], standing: np.ndarray, arena, t: np.ndarray) -> np.ndarray:
@@ -61,15 +50,15 @@ def reference(polys: list[PiecewisePoly], standing: np.ndarray, arena, t: np.nda
     out = np.zeros((3, len(t), N, 3))
     for i, p in enumerate(polys):
         last = p.evaluate(np.array([p.duration]))[0, :3]
-        up = np.array([standing[i, 0], standing[i, 1], arena.takeoff_height])
-        down = np.array([last[0], last[1], arena.landing_height])
+        up = np.array([standing[i, 0], standing[i, 1], arena.takeoff.height])
+        down = np.array([last[0], last[1], arena.landing.height])
         out[0, :, i] = up                                            # hover before the start
         m = (t >= tl["start"]) & (t < tl["start"] + p.duration)
         for k in range(3):
             out[k, m, i] = p.evaluate(t[m] - tl["start"], k)[:, :3]
         out[0, t >= tl["start"] + p.duration, i] = last                # hover after the trajectory
-        for m, t0, d, a, b in (((t < arena.takeoff_duration), 0.0, arena.takeoff_duration, standing[i], up),
-                               ((t >= tl["land"]), tl["land"], arena.landing_duration, last, down)):
+        for m, t0, d, a, b in (((t < arena.takeoff.duration), 0.0, arena.takeoff.duration, standing[i], up),
+                               ((t >= tl["land"]), tl["land"], arena.landing.duration, last, down)):
             u = np.clip((t[m] - t0) / d, 0.0, 1.0)
             for k in range(3):
                 out[k, m, i] = (a if k == 0 else 0.0) + rest_to_rest(u, k)[:, None] * (b - a) / d ** k

@@ -111,7 +111,7 @@ class Plan:
             out["budget"] = self.budget.as_dict()
         if self.closed is not None:
             cl = self.closed
-            out["closed_loop"] = {"model": cl.model, "rate_hz": self.arena.closed_loop_rate,
+            out["closed_loop"] = {"model": cl.model, "rate_hz": self.arena.closed_loop.rate,
                                   "seconds": cl.seconds, "limits": cl.limits, "drones": cl.per_drone,
                                   "departure_error_m": cl.error_in(cl.timeline["start"], cl.timeline["start"] + 2.0)}
         return out
@@ -221,10 +221,10 @@ def initial_swarm_positions(arena: Arena, fleet: Fleet, scenario: Scenario) -> n
     for i in range(len(p)):
         for j in range(i + 1, len(p)):
             d = float(arena.ellipsoid_distance(p[i] - p[j]))
-            if d < arena.separation_horizontal:
+            if d < arena.separation.horizontal:
                 bad.append(f"{fleet.names[i]}-{fleet.names[j]}: standing {np.linalg.norm(p[i] - p[j]):.3f} m "
-                           f"apart, inside the separation ellipsoid (radii {arena.separation_horizontal:g} m "
-                           f"horizontal, {arena.separation_vertical:g} m vertical)")
+                           f"apart, inside the separation ellipsoid (radii {arena.separation.horizontal:g} m "
+                           f"horizontal, {arena.separation.vertical:g} m vertical)")
     if bad:
         raise PlanError("the fleet's initial positions do not fit the arena", bad)
     return x
@@ -282,7 +282,7 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     plan.checks = check_plan(plan.polys, fleet.names, arena, times, pos, images=images, trajectory_format=fmt)
     t3 = time.perf_counter()
     plan.timings = {"simulation": t1 - t0, "fit": t2 - t1, "checks": t3 - t2}
-    run_closed_loop = arena.closed_loop_enabled if closed_loop is None else closed_loop
+    run_closed_loop = arena.closed_loop.enabled if closed_loop is None else closed_loop
     if run_closed_loop and plan.checks[0].ok:
         plan.closed = closed_loop_checks(plan.polys, plan.names, arena, fleet, plan.checks)
         plan.timings["closed-loop check"] = time.perf_counter() - t3
@@ -307,7 +307,7 @@ def remedies(failed: list[Check], arena: Arena, c_rep: float | None = None) -> l
         out.append(f"to keep the drones further apart: raise the plan's repulsion ({rep}; the arena's c_rep_min "
                    f"{arena.c_rep_min:g} is its floor), stand the fleet further apart (the fleet's "
                    f"initial_position), fly fewer drones or a wider space, or, if your drones allow it, lower "
-                   f"separation.horizontal (now {arena.separation_horizontal:g} m)")
+                   f"separation.horizontal (now {arena.separation.horizontal:g} m)")
     return out
 
 
@@ -335,22 +335,22 @@ def closed_loop_checks(polys: list[PiecewisePoly], names: list[str], arena: Aren
 
     a = arena
     standing = np.array([fleet.robot(n).initial_position for n in names])
-    cl = fly(polys, names, standing, a, rate=a.closed_loop_rate)
+    cl = fly(polys, names, standing, a, rate=a.closed_loop.rate)
     t0 = cl.timeline["start"]                     # the checks' times: from the trajectory start, as the pieces'
     w = cl.worst("max_error")
-    checks.append(Check("tracking", w["max_error"], a.closed_loop_max_tracking_error, w["name"],
-                        w["max_error_t"] - t0, w["max_error"] <= a.closed_loop_max_tracking_error))
+    checks.append(Check("tracking", w["max_error"], a.closed_loop.max_tracking_error, w["name"],
+                        w["max_error_t"] - t0, w["max_error"] <= a.closed_loop.max_tracking_error))
     m = cl.worst("peak_motor")
     frac = m["peak_motor"] / cl.limits["rotor_speed_max"]
-    checks.append(Check("motors", frac, a.closed_loop_max_motor, m["name"], m["peak_motor_t"] - t0,
-                        frac <= a.closed_loop_max_motor, unit="of top speed"))
+    checks.append(Check("motors", frac, a.closed_loop.max_motor, m["name"], m["peak_motor_t"] - t0,
+                        frac <= a.closed_loop.max_motor, unit="of top speed"))
     tl = cl.worst("peak_tilt")
-    checks.append(Check("tilt", tl["peak_tilt"], a.closed_loop_max_tilt, tl["name"], tl["peak_tilt_t"] - t0,
-                        tl["peak_tilt"] <= a.closed_loop_max_tilt, unit="deg"))
+    checks.append(Check("tilt", tl["peak_tilt"], a.closed_loop.max_tilt, tl["name"], tl["peak_tilt_t"] - t0,
+                        tl["peak_tilt"] <= a.closed_loop.max_tilt, unit="deg"))
     if len(names) > 1:
         v, g, pair = closest_pair(a, cl.position, names)
-        checks.append(Check("flown_separation", v, a.separation_horizontal, pair, float(cl.t[g]) - t0,
-                            v >= a.separation_horizontal))
+        checks.append(Check("flown_separation", v, a.separation.horizontal, pair, float(cl.t[g]) - t0,
+                            v >= a.separation.horizontal))
     return cl
 
 
@@ -429,10 +429,10 @@ def separation_budget(checks: list[Check], names: list[str], arena: Arena, fleet
         track = 2 * closed.worst("max_error")["max_error"]
         tsrc = "2 x the closed-loop check's worst"
     else:
-        track = 2 * a.closed_loop_max_tracking_error
+        track = 2 * a.closed_loop.max_tracking_error
         tsrc = "2 x closed_loop.max_tracking_error: no closed-loop check"
     spread, ssrc = start_spread_allowance(fleet, names, a)
-    return Budget(v, pair, track, tsrc, spread, by["speed"].value, ssrc, a.separation_horizontal)
+    return Budget(v, pair, track, tsrc, spread, by["speed"].value, ssrc, a.separation.horizontal)
 
 
 def check_grid(duration: float, rate: float) -> np.ndarray:
@@ -473,15 +473,15 @@ def check_plan(polys: list[PiecewisePoly], names: list[str], arena: Arena, times
     worst("speed", norms(1), arena.v_max, "m/s")
     worst("acceleration", norms(2), arena.a_max, "m/s^2")
     worst("jerk", norms(3), arena.j_max, "m/s^3")
-    lo, hi = np.array(arena.bounds_low), np.array(arena.bounds_high)
+    lo, hi = np.array(arena.bounds.low), np.array(arena.bounds.high)
     out = np.maximum(lo - P, P - hi).max(axis=2)                          # > 0 outside
     g, i = np.unravel_index(int(np.argmax(out)), out.shape)
     checks.append(Check("bounds", float(out[g, i]), 0.0, names[i], float(tg[g]), float(out[g, i]) <= 0,
                         unit="m outside"))
     if len(polys) > 1:
         v, g, pair = closest_pair(arena, P, names)
-        checks.append(Check("separation", v, arena.separation_horizontal, pair, float(tg[g]),
-                            v >= arena.separation_horizontal))
+        checks.append(Check("separation", v, arena.separation.horizontal, pair, float(tg[g]),
+                            v >= arena.separation.horizontal))
     return checks
 
 

@@ -60,6 +60,7 @@ from urllib.parse import urlparse
 import numpy as np
 
 from ...errors import ConfigError
+from ..lab.radio import Clock
 from ..planning.compressed import CompressedError, decode
 from ..planning.poly import PIECE_BYTES, PiecewisePoly, rest_to_rest
 
@@ -248,13 +249,15 @@ class EmulatedCrazyflie:
 
     SIM_RATE = 100.0
 
-    def __init__(self, name: str, port: int, faults: Faults | None = None, *,
+    def __init__(self, name: str, port: int | None, faults: Faults | None = None, *,
                  standing=(0.0, 0.0, 0.0), positioning: str = "onboard", radio: Radio | None = None,
                  param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE,
-                 without_params: tuple[str, ...] = ()):
+                 without_params: tuple[str, ...] = (), clock: Clock | None = None):
         if positioning not in ("onboard", "extpos"):
             raise ConfigError("positioning", positioning, "onboard or extpos")
-        self.name, self.port = name, int(port)
+        self.name, self.port = name, None if port is None else int(port)
+        #: its time: real, or a simulated clock that steps it (:meth:`tick`; ``port`` None: no socket, no threads)
+        self.clock = clock or Clock()
         self.faults = faults or Faults()
         self.positioning = positioning
         self.radio = radio or Radio(None)
@@ -269,10 +272,10 @@ class EmulatedCrazyflie:
         self.received = 0
         self.dropped = 0
         self.hl_replies: list[tuple[int, int]] = []
-        self._rng = random.Random(self.faults.seed * 1_000_003 + self.port)
+        self._rng = random.Random(self.faults.seed * 1_000_003 + (self.port or zlib.crc32(name.encode())))
         self._lock = threading.RLock()
         self._stop = threading.Event()
-        self._t0 = time.monotonic()
+        self._t0 = self.clock.monotonic()
         self._addr = None
         # physical state
         self.true_pos = np.asarray(standing, dtype=np.float64) + np.asarray(self.faults.standing_offset)
@@ -295,6 +298,9 @@ class EmulatedCrazyflie:
         self._drift = np.zeros(3)
         self._logs: dict[int, dict] = {}
         self._reset_estimator()
+        self._sock = self._thread = self._sim = None
+        if self.port is None:
+            return
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((LOOPBACK, self.port))
@@ -307,13 +313,13 @@ class EmulatedCrazyflie:
 
     @property
     def uri(self) -> str:
-        return f"udp://{LOOPBACK}:{self.port}"
+        return f"udp://{LOOPBACK}:{self.port}" if self.port is not None else f"twin://{self.name}"
 
     def now(self) -> float:
-        return time.monotonic() - self._t0
+        return self.clock.monotonic() - self._t0
 
     def start(self) -> "EmulatedCrazyflie":
-        if not self._thread.is_alive() and not self._stop.is_set():
+        if self._thread is not None and not self._thread.is_alive() and not self._stop.is_set():
             self._thread.start()
             self._sim.start()
         return self
@@ -321,9 +327,10 @@ class EmulatedCrazyflie:
     def close(self) -> None:
         self._stop.set()
         for th in (self._thread, self._sim):
-            if th.is_alive():
+            if th is not None and th.is_alive():
                 th.join(timeout=2)
-        self._sock.close()
+        if self._sock is not None:
+            self._sock.close()
 
     def record(self, kind: str, **data) -> None:
         with self._lock:
@@ -459,34 +466,40 @@ class EmulatedCrazyflie:
             table.update({"ctrltarget.x": sp[0][0], "ctrltarget.y": sp[0][1], "ctrltarget.z": sp[0][2]})
         return table
 
+    def tick(self, now: float, dt: float) -> list[bytes]:
+        """One step of the firmware at ``now``: the flight, the link-lost fault, and
+        the log data packets due (none while silent or before anyone connected)."""
+        self._step(now, dt)
+        lost = self.faults.link_lost_after
+        if lost is not None and self._traj_started is not None and now - self._traj_started > lost:
+            if not self._silent:
+                self.record("link_lost")
+            self._silent = True
+        if self._silent or self._addr is None:
+            return []
+        with self._lock:
+            due = [(bid, b) for bid, b in self._logs.items() if b["running"] and now >= b["next"]]
+            packets = []
+            values = self._log_values(now) if due else {}
+            for bid, b in due:
+                b["next"] = max(b["next"] + b["period"], now)
+                ts = int(now * 1000) & 0xFFFFFF
+                body = bytes([bid]) + struct.pack("<I", ts)[:3]
+                for vid, fetch in b["vars"]:
+                    g, n, _ = self.log_toc[vid]
+                    val = values.get(f"{g}.{n}", 0)
+                    fmt = LOG_FMT[fetch]
+                    body += struct.pack(fmt, float(val) if fmt in ("<f", "<e") else int(val))
+                packets.append(self._pk(PORT_LOG, 2, body))
+        return packets
+
     def _simulate(self) -> None:
         dt = 1.0 / self.SIM_RATE
         last = self.now()
         while not self._stop.wait(dt):
             now = self.now()
-            self._step(now, now - last)
+            packets = self.tick(now, now - last)
             last = now
-            lost = self.faults.link_lost_after
-            if lost is not None and self._traj_started is not None and now - self._traj_started > lost:
-                if not self._silent:
-                    self.record("link_lost")
-                self._silent = True
-            if self._silent or self._addr is None:
-                continue
-            with self._lock:
-                due = [(bid, b) for bid, b in self._logs.items() if b["running"] and now >= b["next"]]
-                packets = []
-                values = self._log_values(now) if due else {}
-                for bid, b in due:
-                    b["next"] = max(b["next"] + b["period"], now)
-                    ts = int(now * 1000) & 0xFFFFFF
-                    body = bytes([bid]) + struct.pack("<I", ts)[:3]
-                    for vid, fetch in b["vars"]:
-                        g, n, _ = self.log_toc[vid]
-                        val = values.get(f"{g}.{n}", 0)
-                        fmt = LOG_FMT[fetch]
-                        body += struct.pack(fmt, float(val) if fmt in ("<f", "<e") else int(val))
-                    packets.append(self._pk(PORT_LOG, 2, body))
             for p in packets:
                 try:
                     self._sock.sendto(p, self._addr)
@@ -531,31 +544,25 @@ class EmulatedCrazyflie:
         return bytes([(port & 0x0F) << 4 | 0x0C | (channel & 0x03)]) + payload
 
     def _handle(self, header: int, d: bytes) -> list[bytes]:
+        """The replies to one CRTP packet, by port (:data:`SUBSYSTEMS`)."""
         if header == 0xFF:                                   # null packet (cflib's scan probe)
             return [b"\xff"]
         port, ch = (header >> 4) & 0x0F, header & 0x03
-        if port == PORT_LINK and ch == 0:                    # echo (cflib's latency pings)
-            return [self._pk(PORT_LINK, 0, d)]
-        if port == PORT_LINK and ch == 1:
-            return [self._pk(PORT_LINK, 1, b"Bitcraze Crazyflie")]
         if port == PORT_LINK:
-            return []
+            return self._link(ch, d)
         if port == PORT_PLATFORM:
             return self._platform(ch, d)
-        with self._lock:
-            if port == PORT_LOG:
-                return self._log(ch, d)
-            if port == PORT_PARAM:
-                return self._param(ch, d)
-            if port == PORT_MEM:
-                return self._mem(ch, d)
-            if port == PORT_LOC:
-                self._localization(ch, d)
-                return []
-            if port == PORT_SUPERVISOR:
-                return self._supervisor(ch, d)
-            if port == PORT_HL:
-                return self._hl(d)
+        handler = self.SUBSYSTEMS.get(port)
+        if handler is None:
+            return []
+        with self._lock:                                     # the state the simulation thread also steps
+            return handler(self, ch, d) or []
+
+    def _link(self, ch: int, d: bytes) -> list[bytes]:
+        if ch == 0:                                          # echo (cflib's latency pings)
+            return [self._pk(PORT_LINK, 0, d)]
+        if ch == 1:
+            return [self._pk(PORT_LINK, 1, b"Bitcraze Crazyflie")]
         return []
 
     def _platform(self, ch: int, d: bytes) -> list[bytes]:
@@ -852,17 +859,27 @@ class EmulatedCrazyflie:
         self.record("hl_unknown", command=cmd)
         return ENOEXEC
 
+    #: the firmware subsystems behind the state lock, by CRTP port: ``handler(self, channel, payload)``
+    SUBSYSTEMS = {PORT_LOG: lambda self, ch, d: self._log(ch, d),
+                  PORT_PARAM: lambda self, ch, d: self._param(ch, d),
+                  PORT_MEM: lambda self, ch, d: self._mem(ch, d),
+                  PORT_LOC: lambda self, ch, d: self._localization(ch, d),
+                  PORT_SUPERVISOR: lambda self, ch, d: self._supervisor(ch, d),
+                  PORT_HL: lambda self, ch, d: self._hl(d)}
+
 
 class EmulatedFleet:
     """Emulated Crazyflies for a list of ``(name, uri)`` (or :meth:`for_fleet`); a
     context manager. ``faults`` maps a drone name to its :class:`Faults` (others:
     none); ``rate`` packets per second are shared by the whole fleet, as one
-    Crazyradio serves it (None: no limit)."""
+    Crazyradio serves it (None: no limit). With a ``clock`` (a simulated one)
+    the drones serve no socket: :class:`~drake_mfc.flight.twin.backend.TwinBackend`
+    talks to them in process and the clock steps them."""
 
     def __init__(self, robots: list[tuple[str, str]], faults: dict[str, Faults] | None = None, *,
                  standing: dict | None = None, positioning: dict | None = None, rate: float | None = None,
                  param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE,
-                 without_params: tuple[str, ...] = ()):
+                 without_params: tuple[str, ...] = (), clock: Clock | None = None):
         faults, standing, positioning = faults or {}, standing or {}, positioning or {}
         names = [n for n, _ in robots]
         for what, d in (("faults", faults), ("standing", standing), ("positioning", positioning)):
@@ -873,11 +890,12 @@ class EmulatedFleet:
         self.drones: dict[str, EmulatedCrazyflie] = {}
         try:
             for name, uri in robots:
-                _, port = parse_udp_uri(uri)
+                port = None if clock is not None else parse_udp_uri(uri)[1]    # a simulated clock: in process
                 self.drones[name] = EmulatedCrazyflie(
                     name, port, faults.get(name), standing=standing.get(name, (0.0, 0.0, 0.0)),
                     positioning=positioning.get(name, "onboard"), radio=self.radio,
-                    param_toc_size=param_toc_size, log_toc_size=log_toc_size, without_params=without_params)
+                    param_toc_size=param_toc_size, log_toc_size=log_toc_size, without_params=without_params,
+                    clock=clock)
         except BaseException:
             self.close()
             raise

@@ -1,0 +1,273 @@
+"""The radio seam: how the lab code talks to drones, whatever carries the packets.
+
+Set-up, pre-flight, upload and flight (:mod:`.setup`, :mod:`.preflight`,
+:mod:`.upload`, :mod:`.fly`) speak only to the interfaces here, as
+Crazyswarm2's scripts speak to one ``Crazyflie`` class whatever its backend:
+
+- :class:`DroneLink`: one connected drone: its parameters, log blocks
+  (:class:`Telemetry`), trajectory memory, high-level commander, supervisor
+  and localization, each wait bounded;
+- :class:`Broadcast`: one packet to every drone on a radio channel;
+- :class:`Backend`: what opens those (``connect``, ``broadcaster``) and its
+  :class:`Clock` (real time here; a backend may bring a simulated one).
+
+:class:`.link.CflibBackend` is the backend a lab uses (stock cflib: Crazyradio,
+``udp://`` for the emulator and SITL). A second driver is a new Backend with
+its DroneLink; nothing in the phases changes. Also here: which drones share a
+radio (:func:`radio_of`), and what that means for connect bounds and the start.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections import deque
+from urllib.parse import urlparse
+
+#: seconds a connect may take: a base plus this much per drone sharing its radio (see
+#: :func:`default_connect_timeout`)
+CONNECT_BASE_S, CONNECT_PER_DRONE_S = 10.0, 8.0
+
+
+#: the high-level commander's error numbers and command names, as its 4-byte replies carry them
+HL_ERRNO = {2: "ENOENT", 5: "EIO", 7: "E2BIG", 8: "ENOEXEC (not allowed: e.g. a compressed trajectory "
+            "with time scale != 1)", 12: "ENOMEM", 16: "EBUSY (the supervisor blocks flight: not armed, "
+            "tumbled or locked)", 22: "EINVAL"}
+HL_COMMANDS = {0: "set_group_mask", 1: "takeoff", 2: "land", 3: "stop", 4: "go_to", 5: "start_trajectory",
+               6: "define_trajectory", 7: "takeoff", 8: "land", 9: "takeoff_with_velocity",
+               10: "land_with_velocity", 11: "spiral", 12: "go_to", 13: "start_trajectory"}
+
+
+def hl_reply(d: bytes) -> tuple[str, int, str | None] | None:
+    """The firmware's high-level commander reply ``[command, data[1], data[2], errno]``
+    as (command name, errno, error message or None); None for anything else."""
+    if len(d) != 4:
+        return None
+    cmd, err = d[0], d[3]
+    msg = f"{HL_COMMANDS.get(cmd, f'command {cmd}')} refused: {HL_ERRNO.get(err, f'errno {err}')}" if err else None
+    return HL_COMMANDS.get(cmd, str(cmd)), err, msg
+
+
+def arming_reply(d: bytes) -> tuple[bool, bool] | None:
+    """The supervisor's answer to an arming request (channel 1, ``0x81``): (success, is_armed)."""
+    if len(d) >= 3 and d[0] == 0x81:
+        return bool(d[1]), bool(d[2])
+    return None
+
+
+class Transient(Exception):
+    """A failure worth another attempt (timeout, lost link)."""
+
+
+class Final(Exception):
+    """A failure no retry can fix."""
+
+
+class Clock:
+    """Time as the lab code reads and waits on it (real time: ``time``)."""
+
+    def monotonic(self) -> float:
+        return time.monotonic()
+
+    def sleep(self, seconds: float) -> None:
+        time.sleep(seconds)
+
+
+class Telemetry:
+    """A log block's samples: the latest with its arrival time, and (while
+    ``recording``) every sample as ``(monotonic time, {variable: value})``."""
+
+    def __init__(self, names: list[str], clock: Clock | None = None):
+        self.names = list(names)
+        self.clock = clock or Clock()
+        self.lock = threading.Lock()
+        self.latest: dict[str, float] = {}
+        self.t_latest = 0.0
+        self.count = 0
+        self.history: list[tuple[float, dict]] = []
+        self.recording = False
+        self.window: deque = deque(maxlen=10)
+        self.error = ""
+
+    def on_data(self, _ts, data, _conf) -> None:
+        now = self.clock.monotonic()
+        with self.lock:
+            self.latest = dict(data)
+            self.t_latest = now
+            self.count += 1
+            self.window.append(dict(data))
+            if self.recording:
+                self.history.append((now, dict(data)))
+
+    def age(self) -> float:
+        with self.lock:
+            return self.clock.monotonic() - self.t_latest if self.count else float("inf")
+
+    def get(self) -> dict[str, float]:
+        with self.lock:
+            return dict(self.latest)
+
+
+class DroneLink(ABC):
+    """One connected drone. Every wait is bounded; a lost link sets ``lost``
+    (with ``lost_why``); the high-level commander's error replies collect in
+    ``hl_errors``; started log blocks are in ``telemetry`` by key."""
+
+    uri: str
+    clock: Clock
+    lost: threading.Event
+    lost_why: str
+    hl_errors: list[str]
+    telemetry: dict[str, Telemetry]
+
+    def wait(self, ev: threading.Event, timeout: float, what: str) -> None:
+        """Until ``ev`` is set; :class:`Transient` on a lost link or after ``timeout``."""
+        t_end = self.clock.monotonic() + timeout
+        while not ev.wait(0.02):
+            if self.lost.is_set():
+                raise Transient(f"link lost while {what} ({self.lost_why})")
+            if self.clock.monotonic() > t_end:
+                raise Transient(f"no answer within {timeout:g} s while {what}")
+
+    # -- parameters ---------------------------------------------------------------
+    @abstractmethod
+    def has_param(self, name: str) -> bool: ...
+
+    @abstractmethod
+    def param_type(self, name: str) -> str:
+        """The parameter's C type (``uint8_t``, ``float``, ...)."""
+
+    @abstractmethod
+    def param_read_only(self, name: str) -> bool: ...
+
+    @abstractmethod
+    def set_param(self, name: str, value: float, timeout: float) -> float:
+        """Write and wait for the drone's confirmation; returns the value it confirms."""
+
+    # -- logging ------------------------------------------------------------------
+    @abstractmethod
+    def start_log(self, key: str, variables: list[str], rate_hz: float, timeout: float) -> Telemetry:
+        """Start a log block; waits for its first sample (:class:`Final` for a
+        variable the drone lacks or a block it refuses)."""
+
+    # -- trajectory memory --------------------------------------------------------
+    @abstractmethod
+    def trajectory_memory_size(self) -> int:
+        """Bytes of the trajectory memory (:class:`Final` if the drone has none)."""
+
+    @abstractmethod
+    def write_trajectory(self, image: bytes, poly, fmt: str, timeout: float) -> None:
+        """Write ``image`` (the plan's bytes of ``poly`` in ``fmt``: poly4d or
+        compressed) from address 0; :class:`Final` if the drone refuses it."""
+
+    @abstractmethod
+    def read_trajectory(self, n_bytes: int, timeout: float) -> bytes: ...
+
+    # -- high-level commander -----------------------------------------------------
+    @abstractmethod
+    def define_trajectory(self, trajectory_id: int, n_pieces: int, compressed: bool) -> None: ...
+
+    @abstractmethod
+    def takeoff(self, height_m: float, duration_s: float) -> None: ...
+
+    @abstractmethod
+    def land(self, height_m: float, duration_s: float) -> None: ...
+
+    @abstractmethod
+    def stop(self) -> None: ...
+
+    @abstractmethod
+    def start_trajectory(self, trajectory_id: int) -> None:
+        """Start the defined trajectory at absolute positions, time scale 1."""
+
+    # -- supervisor and localization --------------------------------------------------
+    @abstractmethod
+    def request_arming(self, arm: bool, timeout: float) -> tuple[bool, bool] | None:
+        """The supervisor's arming request; ``(success, is_armed)``, or None
+        where the firmware does not answer (protocol < 12)."""
+
+    @abstractmethod
+    def send_extpose(self, position, quaternion) -> None:
+        """A motion-capture pose (m; x, y, z, w)."""
+
+    @abstractmethod
+    def close(self) -> None:
+        """Close the link; never raises."""
+
+
+class Broadcast(ABC):
+    """One packet to every drone listening on a radio channel, repeated."""
+
+    @abstractmethod
+    def start_trajectory(self, trajectory_id: int, group_mask: int) -> float:
+        """Start the trajectory on every drone of ``group_mask``; returns the
+        spread (s) between the first and the last repeat."""
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+
+class Backend(ABC):
+    """Opens links and broadcasts; ``clock`` is the time they all keep.
+    ``concurrent``: whether links may be used from several threads at once (the
+    upload's per-drone threads); a simulated clock steps one at a time."""
+
+    clock: Clock = Clock()
+    concurrent: bool = True
+
+    def prepare(self) -> None:
+        """Once before the first connect (a driver's initialisation)."""
+
+    @abstractmethod
+    def connect(self, uri: str, cache_dir, connect_timeout: float) -> DroneLink:
+        """A connected link; :class:`Transient` when the drone does not answer in time."""
+
+    @abstractmethod
+    def broadcaster(self, uri: str, repeats: int, delay_ms: float) -> Broadcast: ...
+
+
+# -- which drones share a radio ---------------------------------------------------------
+def radio_of(uri: str) -> tuple:
+    """Which links share a transport: ``radio://N/CH/RATE/...`` by dongle, channel
+    and data rate (one Crazyradio serves them in turn); every ``udp://`` link to
+    one host as one (the emulator models one radio); anything else on its own."""
+    u = urlparse(uri)
+    if u.scheme == "radio":
+        parts = (u.netloc + u.path).split("/")
+        return ("radio", parts[0], parts[1] if len(parts) > 1 else "", parts[2] if len(parts) > 2 else "")
+    if u.scheme == "udp":
+        return ("udp", u.hostname)
+    return (u.scheme, uri)
+
+
+def default_connect_timeout(uris: list[str]) -> float:
+    """A bound on one drone's connect that fits a fleet on one radio: a cold connect
+    is about 1,540 round trips (two tables of contents and every parameter's value),
+    about 1.5 s a drone at 1,000 round trips a second; drones on one radio wait
+    for each other, so the bound grows with the most drones sharing one:
+    ``10 s + 8 s x that count`` (about 5x the cold time measured on the emulated
+    radio, ``benchmarks/flight_start.py``)."""
+    groups: dict[tuple, int] = {}
+    for u in uris:
+        groups[radio_of(u)] = groups.get(radio_of(u), 0) + 1
+    return CONNECT_BASE_S + CONNECT_PER_DRONE_S * max(groups.values(), default=1)
+
+
+def broadcast_radio(fleet, names: list[str]) -> str | None:
+    """The URI whose radio every drone shares (one dongle, channel and data rate), or None."""
+    keys = {radio_of(fleet.robot(n).uri) for n in names}
+    if len(keys) == 1 and next(iter(keys))[0] == "radio":
+        return fleet.robot(names[0]).uri
+    return None
+
+
+def start_spread_allowance(fleet, names: list[str], arena) -> tuple[float, str]:
+    """How far apart in time (s) the drones may start their trajectories, and why:
+    a drone that misses the first copy of the start broadcast takes a repeat
+    (``(num_repeats - 1) * delay_between_repeats_ms``); without a shared radio the
+    upload holds the packets' spread to ``flight.max_start_spread``."""
+    if broadcast_radio(fleet, names) is not None:
+        b = fleet.broadcasts
+        s = (b.num_repeats - 1) * b.delay_between_repeats_ms / 1000.0
+        return s, (f"one start broadcast, {b.num_repeats} repeats {b.delay_between_repeats_ms:g} ms apart")
+    return arena.flight.max_start_spread, "one start packet per link, spread held to flight.max_start_spread"
