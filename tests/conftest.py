@@ -6,6 +6,22 @@ from drake_mfc.scenario import Scenario
 torch.set_default_dtype(torch.float64)
 
 
+def pytest_collection_modifyitems(config, items):
+    """Every test not marked ``long`` or ``slow`` is ``quick``: ``pytest -m quick``
+    is the edit-test loop."""
+    for item in items:
+        if item.get_closest_marker("long") is None and item.get_closest_marker("slow") is None:
+            item.add_marker(pytest.mark.quick)
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto``: a worker per core plus one. The lab flights and the docs' flights
+    wait in real time on the emulated drones, so one more worker keeps the cores busy."""
+    import os
+
+    return (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1) + 1
+
+
 @pytest.fixture
 def small():
     """A factory of small scenarios for fast tests."""

@@ -3,6 +3,8 @@ at module level or inside a function, points down."""
 import ast
 from pathlib import Path
 
+import pytest
+
 PKG = Path(__file__).resolve().parents[1] / "drake_mfc"
 
 
@@ -76,6 +78,7 @@ def test_the_cycle_finder_finds_a_circle():
     assert "drake_mfc.resolve" in g["drake_mfc.evaluate"] and "drake_mfc.shipped" in g["drake_mfc.learn.policy"]
 
 
+@pytest.mark.long
 def test_one_module_per_command():
     """drake_mfc/cli/ holds one module per command, each with register(sub) and
     run(args), all listed in COMMANDS (a file left out of it, or a command whose

@@ -13,6 +13,7 @@ from drake_mfc.scenario import Scenario
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@pytest.mark.long
 def test_plan_out_with_a_wrong_suffix_is_refused_before_planning(tmp_path):
     import subprocess
     import sys
@@ -23,6 +24,7 @@ def test_plan_out_with_a_wrong_suffix_is_refused_before_planning(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
+@pytest.mark.long
 def test_output_piped_into_head_ends_quietly():
     """drake-mfc info ... --json | head: no BrokenPipeError traceback, exit 0."""
     cmd = (f"{sys.executable} -m drake_mfc info policies/aggregation --json | head -c 20 >/dev/null; "
@@ -45,6 +47,7 @@ def test_policy_help_lists_every_kind_of_policy():
         assert "policies/<task>" in text
 
 
+@pytest.mark.long
 def test_help_of_every_command_imports_no_heavy_library():
     """--help must be instant: no torch, pydrake, numba, matplotlib, cflib, POT
     or scipy is imported to print it (benchmarks/startup.py times it)."""
@@ -102,6 +105,7 @@ def test_evaluate_refuses_an_output_path_that_is_a_file_before_any_work(tmp_path
     assert main(["simulate", "diagrams/formation.yaml", "--out", str(f), "--quiet"]) == 2
 
 
+@pytest.mark.long
 def test_wording_for_one_episode_and_one_agent(tmp_path, capsys):
     assert main(["evaluate", "diagrams/aggregation.yaml", "--policy", "zero", "--agents", "1", "--episodes", "1",
                  "--out", str(tmp_path), "--quiet"]) == 0
@@ -119,6 +123,7 @@ def test_scenario_without_policy_says_the_default(tmp_path, capsys):
     assert "no 'policy:' key; using the default controller 'oracle'" in capsys.readouterr().err
 
 
+@pytest.mark.long
 def test_marl_policy_at_another_n_gives_a_notice(small, tmp_path, capsys):
     from drake_mfc.learn import PPOConfig, train
     s = small("aggregation", agents=4, steps=10)

@@ -96,6 +96,7 @@ BAD = [
 ]
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("over,needle", BAD)
 def test_bad_scenario_files_exit_2_with_the_field(tmp_path, over, needle):
     f = scenario_file(tmp_path, "formation", **over)

@@ -45,6 +45,7 @@ def test_velocity_of_a_pair_by_hand():
     assert torch.allclose(v.sum(dim=1), torch.zeros(1, 2), atol=1e-12)
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("search", ["brute", "cells"])
 def test_kernels_match_torch_reference(search):
     av = Avoidance(c_rep=0.05, neighbor_search=search)
@@ -82,6 +83,7 @@ def test_min_distance_exact():
     assert math.isinf(float(min_distance(x[:, :1])[0]))
 
 
+@pytest.mark.long
 def test_resampling_reaches_min_distance_and_is_batch_independent():
     seeds = rng.as_seeds([0, 1, 2, 3])
     x = dynamics.initial_positions(seeds, 300, SP, Avoidance())
@@ -134,6 +136,7 @@ def test_step_stats_by_hand():
     assert st.max_ratio[0] == pytest.approx(0.02 * speed / 0.5)
 
 
+@pytest.mark.long
 def test_instability_is_detected_and_the_speed_limit_keeps_strong_repulsion_apart(capsys, tmp_path):
     from drake_mfc.cli import main
     from drake_mfc.evaluate import evaluate

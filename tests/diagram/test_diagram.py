@@ -137,6 +137,7 @@ def _run(*args, timeout=600):
                           timeout=timeout, cwd=ROOT)
 
 
+@pytest.mark.long
 def test_simulate_cli_writes_readable_mcap(tmp_path):
     out = tmp_path / "run"
     p = _run("simulate", "diagrams/moving_gaussian.yaml", "--agents", "15", "--episodes", "2", "--seed", "7",
@@ -166,6 +167,7 @@ def test_simulate_cli_writes_readable_mcap(tmp_path):
     np.testing.assert_allclose(traj["agent_003"][:, :2], ro["positions"][:, 3], atol=0)
 
 
+@pytest.mark.long
 def test_simulate_cli_errors(tmp_path):
     p = _run("simulate", "diagrams/formation.yaml", "--open-loop", "--policy", "oracle", "--out", str(tmp_path))
     assert p.returncode == 2 and "no decision rules" in p.stderr and "Traceback" not in p.stderr
@@ -174,6 +176,7 @@ def test_simulate_cli_errors(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.long
 def test_graph_cli(tmp_path):
     p = _run("graph", "diagrams/task_allocation.yaml", "--c-rep", "0.01", "-o", str(tmp_path / "g.dot"))
     assert p.returncode == 0, p.stderr
@@ -203,6 +206,7 @@ def _chromium():
     return None
 
 
+@pytest.mark.long
 @pytest.mark.skipif(_chromium() is None, reason="needs Chromium (scripts/setup.sh installs it)")
 def test_meshcat_replay_renders_offline_in_headless_chromium(tmp_path):
     p = _run("simulate", "diagrams/formation.yaml", "--agents", "12", "--html", "--quiet", "--out", str(tmp_path))
@@ -223,6 +227,7 @@ def test_meshcat_replay_renders_offline_in_headless_chromium(tmp_path):
     assert img.reshape(-1, 3).std(axis=0).mean() > 10                          # not a blank page
 
 
+@pytest.mark.long
 def test_example_script_runs(tmp_path):
     p = subprocess.run([sys.executable, str(ROOT / "examples" / "build_and_simulate.py"), "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=600, cwd=ROOT)

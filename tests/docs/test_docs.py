@@ -102,6 +102,7 @@ def quick_start(body: str) -> str:
     return lines[0].removeprefix("bash scripts/setup.sh && ")
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("page", PAGES)
 def test_page_runs_as_written(page, tmp_path):
     ran = run_page(page, tmp_path)
@@ -165,6 +166,7 @@ def test_the_budget_cut_changes_only_budgets():
         ("drake-mfc plan [S]", False), ("drake-mfc plan s.yaml", True), ("drake-mfc check p.mcap", False)]
 
 
+@pytest.mark.long
 def test_a_task_in_a_file_outside_the_repository_trains_evaluates_and_plans(tmp_path):
     """The example's task and controller files copied anywhere: the scenario and
     --policy find them by path; the policy trains and evaluates, the controller plans."""

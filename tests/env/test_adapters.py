@@ -56,6 +56,7 @@ def test_gymnasium_keyword_typo_names_the_allowed_keywords():
         MFCEnv("aggregation", rendermode="rgb_array")
 
 
+@pytest.mark.long
 def test_import_drake_mfc_registers_gymnasium_ids():
     code = ("import drake_mfc, gymnasium as gym; e = gym.make('drake_mfc/TaskAllocation-v0', agents=7); "
             "print(e.reset(seed=1)[0].shape)")

@@ -100,6 +100,7 @@ def run_upload(plan, fleet_file, toc, arena_file, *extra):
 
 
 # -- the emulator is the firmware's twin ------------------------------------------
+@pytest.mark.long
 def test_emulator_serves_tables_of_contents_of_the_firmwares_size(toc):
     d = EmulatedCrazyflie("x", free_udp_block(1)).start()
     try:
@@ -129,6 +130,7 @@ def test_emulator_serves_tables_of_contents_of_the_firmwares_size(toc):
         d.close()
 
 
+@pytest.mark.long
 def test_a_cold_connect_takes_the_radios_time_and_a_warm_cache_saves_it(tmp_path):
     """Three drones on one emulated radio at 1000 round trips/s: a connect bounded
     below the TOC download fails naming the connect; the fleet's default succeeds;
@@ -175,6 +177,7 @@ def test_radio_grouping_and_the_fleet_sized_connect_bound():
 
 
 # -- set-up from the fleet file -----------------------------------------------------
+@pytest.mark.long
 def test_fleet_params_apply_in_crazyswarm2_order_and_upload_is_byte_exact(plans, toc, tmp_path, arena_file):
     ff = write_fleet(tmp_path, free_udp_block(4), 4,
                      types={"cf21": {"battery": {"voltage_warning": 3.8, "voltage_critical": 3.7},
@@ -203,6 +206,7 @@ def test_fleet_params_apply_in_crazyswarm2_order_and_upload_is_byte_exact(plans,
             assert any("enHighLevel" in note and "deprecated" in note for note in rep.results[n].notes)
 
 
+@pytest.mark.long
 def test_an_unknown_parameter_is_named_before_anything_is_written(plans, toc, tmp_path, arena_file, capsys):
     ff = write_fleet(tmp_path, free_udp_block(3), 3, all_={"firmware_params": {"kalman": {"noSuchThing": 1},
                                                                    "stabilizer": {"estimator": 2}}})
@@ -215,6 +219,7 @@ def test_an_unknown_parameter_is_named_before_anything_is_written(plans, toc, tm
     assert "kalman.noSuchThing" in err and "no such parameter" in err and "cf01" in err and "cf03" in err
 
 
+@pytest.mark.long
 def test_bad_fleet_and_mocap_input_is_refused_before_anything_is_sent(plans, toc, tmp_path, arena_file, capsys):
     bad = write_fleet(tmp_path, free_udp_block(3), 3, types={"cf21": {"battery": {"voltage_warning": 3.8,
                                                                       "voltage_critical": "low"}}})
@@ -253,6 +258,7 @@ def test_a_plan_made_for_another_fleet_is_named_and_nothing_is_sent(plans, toc, 
 
 
 # -- pre-flight checks ----------------------------------------------------------------
+@pytest.mark.long
 def test_preflight_names_every_drone_and_nobody_takes_off(plans, toc, tmp_path, arena_file, capsys):
     ff = write_fleet(tmp_path, free_udp_block(5), 5)
     fleet = Fleet.load(ff)
@@ -272,6 +278,7 @@ def test_preflight_names_every_drone_and_nobody_takes_off(plans, toc, tmp_path, 
     assert rep.results["cf01"].ok
 
 
+@pytest.mark.long
 def test_low_battery_warning_is_reported_but_flies(plans, toc, tmp_path, arena_file):
     ff = write_fleet(tmp_path, free_udp_block(2), 2)
     fleet = Fleet.load(ff)
@@ -281,6 +288,7 @@ def test_low_battery_warning_is_reported_but_flies(plans, toc, tmp_path, arena_f
     assert rep.ok and any("voltage_warning 3.8" in w for w in rep.results["cf01"].warnings)
 
 
+@pytest.mark.long
 def test_motion_capture_positions_the_drones_through_extpos(plans, toc, tmp_path, arena_file):
     """The mock motion-capture system sees cf02 0.2 m off its spot: the extpose
     stream moves cf02's estimate there and the pre-flight names it; the others pass."""
@@ -309,6 +317,7 @@ def events(d, kind):
     return [e for e in d.events if e.kind == kind]
 
 
+@pytest.mark.long
 def test_flight_lands_after_the_plan_and_writes_the_flown_log(plans, toc, tmp_path, arena_file, capsys):
     plan = tmp_path / "p3.mcap"
     plan.write_bytes(plans(3).read_bytes())
@@ -353,6 +362,7 @@ def test_flight_lands_after_the_plan_and_writes_the_flown_log(plans, toc, tmp_pa
         assert np.abs(rows[m, 1:] - want).max() < 0.1             # the flown pose follows the plan
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("fault, cause", [({"cf02": Faults(link_lost_after=0.3)}, "lost the link"),
                                           ({"cf01": Faults(drift_after=0.2, drift_speed=1.5)}, "left its plan"),
                                           ({"cf03": Faults(refuse_arming=True)}, "refused to arm")])
@@ -375,6 +385,7 @@ def test_a_fault_lands_everyone_and_names_the_drone(plans, toc, tmp_path, arena_
     assert f"{name}: {cause}" in err.err and "flight done" not in err.out
 
 
+@pytest.mark.long
 def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file):
     ff = write_fleet(tmp_path, free_udp_block(3), 3)
     fleet = Fleet.load(ff)
@@ -389,6 +400,7 @@ def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file):
             assert bytes(emu[n].memory[:264]) == pf.polys[n].pack()   # ... and resent until byte-exact
 
 
+@pytest.mark.long
 def test_link_failures_are_named_and_nothing_takes_off(plans, toc, tmp_path, arena_file):
     ff = write_fleet(tmp_path, free_udp_block(4), 4)
     fleet = Fleet.load(ff)

@@ -117,6 +117,7 @@ def _tiny(**kw):
     return PPOConfig(**base)
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("mode", ["mfc", "marl"])
 def test_training_is_deterministic_and_resumes_exactly(small, tmp_path, mode):
     s = small("aggregation", agents=10, steps=30)
@@ -133,6 +134,7 @@ def test_training_is_deterministic_and_resumes_exactly(small, tmp_path, mode):
         assert (tmp_path / "a" / name).is_file()
 
 
+@pytest.mark.long
 def test_curve_is_redrawn_at_most_every_interval_and_always_at_the_end(small, tmp_path, monkeypatch):
     """A checkpoint every batch, five batches: with the interval at 0 every
     checkpoint redraws the curve; with it out of reach only the first and the
@@ -241,6 +243,7 @@ def test_corrupt_or_pickled_files_never_execute(tmp_path):
         load_policy(tmp_path / "short.safetensors")
 
 
+@pytest.mark.long
 def test_train_cli_writes_run_and_errors_cleanly(tmp_path):
     scn = tmp_path / "agg.yaml"
     scn.write_text("task: aggregation\nagents: 10\nsteps: 20\n")
@@ -280,6 +283,7 @@ def test_train_cli_writes_run_and_errors_cleanly(tmp_path):
     assert [r["steps"] for r in read_progress(tmp_path / "run" / "progress.csv")] == [100, 200]
 
 
+@pytest.mark.long
 def test_train_refuses_what_it_would_change_silently(tmp_path):
     scn = tmp_path / "agg.yaml"
     scn.write_text("task: aggregation\nagents: 10\nsteps: 20\n")
@@ -328,6 +332,7 @@ def test_short_training_improves_aggregation(tmp_path):
     assert rows[-1]["mean_return"] > rows[0]["mean_return"] + 8.0      # about +16 measured
 
 
+@pytest.mark.long
 def test_training_reward_approximation_tracks_exact_w1():
     """The training-only reward (exact W1 against fewer target samples) against
     the exact W1 of evaluation (300 samples), along oracle and random rollouts.

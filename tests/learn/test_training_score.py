@@ -64,6 +64,7 @@ def test_references_are_cached_and_keyed_by_the_scenario(tmp_path, monkeypatch):
     assert references(s, 2, 30) == a                          # unreadable: recomputed, same values
 
 
+@pytest.mark.long
 def test_training_logs_the_score_on_its_schedule(tmp_path):
     s = _scn()
     train(s, _tiny(steps=1600), tmp_path / "r", progress=False, eval_every=400, eval_episodes=2)
@@ -79,6 +80,7 @@ def test_training_logs_the_score_on_its_schedule(tmp_path):
     assert all(math.isnan(r["score"]) for r in read_progress(tmp_path / "off" / "progress.csv"))
 
 
+@pytest.mark.long
 def test_the_logged_score_is_the_saved_policy_on_the_exact_reward_at_n300(tmp_path):
     """The last row's eval_return is the written policy's mean return over seeds
     0..E-1 at N = 300 with the scenario's exact W1 (not the training-only 3 samples)."""
@@ -105,6 +107,7 @@ def test_stop_at_score_ends_at_the_first_evaluation_reaching_it(tmp_path):
         train(s, _tiny(), tmp_path / "u", progress=False, eval_every=-1)
 
 
+@pytest.mark.long
 def test_resume_continues_the_clock_and_the_log(tmp_path):
     s = _scn()
     train(s, _tiny(steps=400, checkpoint_every=1), tmp_path / "r", progress=False, eval_every=400, eval_episodes=2)
@@ -211,6 +214,7 @@ def _tb_scalars(folder):
     return out
 
 
+@pytest.mark.long
 def test_tensorboard_events_hold_the_progress_columns(tmp_path):
     s = _scn()
     train(s, _tiny(steps=800), tmp_path / "r", progress=False, eval_every=400, eval_episodes=2)

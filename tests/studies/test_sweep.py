@@ -35,6 +35,7 @@ def rows(path):
     return list(csv.DictReader(open(path)))
 
 
+@pytest.mark.long
 def test_sweep_runs_every_cell_resumes_and_redoes_a_broken_one(tmp_path):
     spec = SweepSpec.load(sweep_file(tmp_path, SMALL))
     assert len(spec.cells()) == 8
@@ -67,6 +68,7 @@ def test_sweep_runs_every_cell_resumes_and_redoes_a_broken_one(tmp_path):
     assert strip(rows(out / "results.csv")) == strip(r)
 
 
+@pytest.mark.long
 def test_sweep_parallel_processes_give_the_same_cells(tmp_path):
     spec = SweepSpec.load(sweep_file(tmp_path, SMALL))
     run_sweep(spec, tmp_path / "one", workers=1, progress=False)
@@ -101,6 +103,7 @@ def test_sweep_file_validation(tmp_path):
     assert main(["sweep", str(sweep_file(tmp_path, SMALL.replace("agents:", "agnets:"))), "--quiet"]) == 2
 
 
+@pytest.mark.long
 def test_training_cells(tmp_path):
     body = f"""scenario: {ROOT / 'diagrams/aggregation.yaml'}
 kind: train
@@ -117,6 +120,7 @@ settings: {{steps: 40, init: none, train_batch: 20, num_envs: 2, minibatch: 20, 
     assert load_policy(tmp_path / "out" / r[0]["policy"]).header["task"] == "aggregation"
 
 
+@pytest.mark.long
 def test_ray_backend_on_loopback_gives_the_same_cells(tmp_path):
     import importlib.util
     if importlib.util.find_spec("ray") is None:
@@ -142,6 +146,7 @@ def test_ray_backend_on_loopback_gives_the_same_cells(tmp_path):
 
 
 # -- the mean-field limit ---------------------------------------------------------------
+@pytest.mark.long
 def test_limit_of_the_zero_policy_is_the_closed_form():
     """The zero policy keeps mu_0 = Uniform([-2, 2]^2): every epoch's aggregation
     reward is -E|x| = -2 (sqrt 2 + ln(1 + sqrt 2)) / 3, no move cost."""
@@ -163,6 +168,7 @@ def test_grid_w1_of_the_target_against_itself_and_a_shift():
         pytest.approx(0.5, abs=0.03)
 
 
+@pytest.mark.long
 def test_evaluate_limit_in_metrics_and_memory_refusal(tmp_path, capsys):
     assert main(["evaluate", str(ROOT / "diagrams/aggregation.yaml"), "--policy", "zero", "--episodes", "2",
                  "--limit", "--limit-agents", "20000", "--out", str(tmp_path), "--quiet"]) == 0
@@ -176,6 +182,7 @@ def test_evaluate_limit_in_metrics_and_memory_refusal(tmp_path, capsys):
                  "--agents", "5", "--quiet", "--out", str(tmp_path / "ta")]) == 2
 
 
+@pytest.mark.long
 def test_reproduce_smoke(tmp_path):
     """A reduced reproduce: every figure, two small N, 1 episode per cell."""
     assert main(["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1",

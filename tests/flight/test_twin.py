@@ -1,0 +1,116 @@
+"""The twin backend: the lab flight in process on a simulated clock, against the
+same firmware model the cflib path flies over UDP."""
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import free_udp_block
+
+from drake_mfc.errors import UploadError
+from drake_mfc.flight.config import Arena, Fleet
+from drake_mfc.flight.formats.planfile import read_plan, write_plan
+from drake_mfc.flight.lab.fly import fly, tracking_error
+from drake_mfc.flight.lab.upload import upload
+from drake_mfc.flight.planning.plan import make_plan
+from drake_mfc.flight.twin.backend import SimClock, TwinBackend
+from drake_mfc.flight.twin.emulator import EmulatedFleet, Faults
+from drake_mfc.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+FLEET = Fleet.load(ROOT / "flight/crazyflies.yaml")
+ARENA = Arena.load(ROOT / "flight/arena.yaml")
+#: short take-off and landing, no closed-loop check: these tests are about the protocol
+FAST = ARENA.merged({"takeoff": {"duration": 1.0}, "landing": {"duration": 1.0}, "closed_loop": {"enabled": False}})
+
+
+@pytest.fixture(scope="module")
+def short_plan(tmp_path_factory):
+    """4 epochs (2 s) for the default ten drones."""
+    p = tmp_path_factory.mktemp("twin") / "short.mcap"
+    write_plan(make_plan(Scenario.load(ROOT / "diagrams/moving_gaussian_flight.yaml"), FAST, FLEET, epochs=4), p)
+    return read_plan(p)
+
+
+def test_the_sim_clock_ends_each_sleep_on_time_and_steps_every_drone():
+    clock, seen = SimClock(step=0.01), []
+    clock.add(lambda now, dt: seen.append(dt))
+    for s in (0.025, 1e-13, 0.3, 0.0):
+        t0 = clock.monotonic()
+        clock.sleep(s)
+        assert clock.monotonic() == t0 + s           # never short of the target (a watch loop would spin)
+    assert abs(sum(seen) - 0.325) < 1e-12 and max(seen) <= 0.01 + 1e-15
+
+
+@pytest.mark.long
+def test_the_default_plan_flies_on_the_twin_faster_than_real_time(tmp_path):
+    """The README's flight (ten drones, the 62-s plan) through upload, pre-flight
+    and fly on the twin: every drone passes, starts, tracks its plan within 5 cm
+    and lands, in simulated time longer than the wall time it took."""
+    plan_file = tmp_path / "plan.mcap"
+    write_plan(make_plan(Scenario.load(ROOT / "diagrams/moving_gaussian_flight.yaml"), ARENA, FLEET,
+                         closed_loop=False), plan_file)
+    plan = read_plan(plan_file)
+    b = TwinBackend(FLEET)
+    t0 = time.perf_counter()
+    rep, links = upload(plan, FLEET, arena=ARENA, preflight=True, keep_links=True, progress=False, backend=b,
+                        toc_cache=tmp_path / "toc")
+    assert rep.ok, rep.failures
+    fl = fly(plan, links, FLEET, ARENA, backend=b, log=lambda m: None)
+    wall = time.perf_counter() - t0
+    assert fl.ok and fl.start_spread <= ARENA.flight.max_start_spread
+    assert b.clock.monotonic() > max(p.duration for p in plan.polys.values()) + ARENA.takeoff.duration
+    assert b.clock.monotonic() > wall
+    err = tracking_error(plan, fl)
+    assert set(err) == set(FLEET.names) and max(e[:, 1].max() for e in err.values()) < 0.05
+    for n in FLEET.names:
+        kinds = b[n].kinds()
+        assert [k for k in kinds if k in ("takeoff", "start_trajectory", "land", "stop")] == [
+            "takeoff", "start_trajectory", "land", "stop"], n
+        assert not b[n].flying and b[n].true_pos[2] < 0.05, n
+
+
+@pytest.mark.long
+def test_twin_and_cflib_leave_the_same_firmware_state(short_plan, tmp_path):
+    """The same upload through stock cflib over UDP and through the twin: every
+    drone ends with the same trajectory memory, definitions and parameters, and
+    the same parameter writes in the same order (the twin speaks the packets
+    cflib sends, so a change on one side only fails here)."""
+    base = free_udp_block(len(FLEET.names))
+    udp = Fleet.from_dict({"robots": {n: {"enabled": True, "uri": f"udp://127.0.0.1:{base + i}",
+                                          "initial_position": list(FLEET.robot(n).initial_position), "type": "cf21"}
+                                      for i, n in enumerate(FLEET.names)},
+                           "robot_types": {"cf21": {"motion_capture": {"enabled": False}}}})
+    with EmulatedFleet.for_fleet(udp) as emu:
+        rep, _ = upload(short_plan, udp, arena=FAST, preflight=True, progress=False, toc_cache=tmp_path / "toc")
+        assert rep.ok, rep.failures
+        wire = {n: (bytes(emu[n].memory), emu[n].trajectories, dict(emu[n].params),
+                    [e.data["name"] for e in emu[n].events if e.kind == "param_set"]) for n in FLEET.names}
+    b = TwinBackend(udp)
+    rep, _ = upload(short_plan, udp, arena=FAST, preflight=True, progress=False, backend=b,
+                    toc_cache=tmp_path / "toc")
+    assert rep.ok, rep.failures
+    for n in FLEET.names:
+        twin = (bytes(b[n].memory), b[n].trajectories, dict(b[n].params),
+                [e.data["name"] for e in b[n].events if e.kind == "param_set"])
+        assert twin == wire[n], n
+
+
+@pytest.mark.parametrize("fault,says", [(Faults(drift_after=0.5, drift_speed=2.0), "left its plan"),
+                                        (Faults(link_lost_after=0.5), "lost the link"),
+                                        (Faults(refuse_arming=True), "refused to arm")])
+def test_a_fault_on_the_twin_lands_every_drone_and_names_the_one(short_plan, fault, says):
+    b = TwinBackend(FLEET, {"cf04": fault})
+    rep, links = upload(short_plan, FLEET, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
+    assert rep.ok, rep.failures
+    with pytest.raises(UploadError) as e:
+        fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
+    assert says in e.value.failures["cf04"] and set(e.value.failures) == {"cf04"}
+    assert e.value.flight.landed
+    for n in FLEET.names:
+        if n == "cf04" and says == "lost the link":
+            continue                       # silent: it hears nothing more
+        kinds = b[n].kinds()
+        assert "land" in kinds or "takeoff" not in kinds, n     # every drone that rose was told to land
+        assert kinds.count("stop") >= 1 or "takeoff" not in kinds, n
+    assert np.isfinite(b.clock.monotonic())
