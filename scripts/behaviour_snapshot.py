@@ -39,18 +39,25 @@ def helps(cwd: Path) -> dict[str, str]:
 
 def main_job_plan(cwd: Path) -> dict:
     """``drake-mfc plan`` on the built-in defaults, into a scratch folder."""
-    from drake_mfc.flight.formats.planfile import read_plan
+    try:
+        from drake_mfc.flight.formats.planfile import read_plan
+    except ImportError:                      # a checkout from before flight/ was split
+        from drake_mfc.flight.planfile import read_plan
 
     with tempfile.TemporaryDirectory() as tmp:
         plan = Path(tmp) / "plan.mcap"
         r = _run(["plan", "--out", str(plan)], cwd)
         # the two wall-clock figures: the plan's time and the closed-loop check's
         report = re.sub(r"(swarm units\); |take-off to landing, )\d+(\.\d+)? s", r"\1<t> s",
-                        r.stdout.replace(str(plan), "PLAN"))
+                        r.stdout.replace(str(plan.with_suffix(".png")), "PLAN.png").replace(str(plan), "PLAN"))
         doc = {"returncode": r.returncode, "report": report}
         if r.returncode == 0:
             p = read_plan(plan)
             doc["metadata"] = {k: v for k, v in p.metadata.items() if k not in ("versions", "created")}
+            margins = json.loads(doc["metadata"].get("margins", "{}"))
+            if isinstance(margins.get("closed_loop"), dict):
+                margins["closed_loop"]["seconds"] = "<t>"          # the check's wall time
+            doc["metadata"]["margins"] = margins
             doc["images_sha256"] = {n: hashlib.sha256(p.images[n]).hexdigest() for n in p.names}
             doc["png_bytes"] = plan.with_suffix(".png").stat().st_size > 0
     return doc

@@ -1,5 +1,13 @@
-import pytest
-import torch
+import os
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # in parallel, one thread each (torch, numba, OpenMP; the commands the tests run inherit it): the
+    # workers share the cores, and spinning thread pools on oversubscribed cores cost more than they give
+    for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 from drake_mfc.scenario import Scenario
 
@@ -8,10 +16,16 @@ torch.set_default_dtype(torch.float64)
 
 def pytest_collection_modifyitems(config, items):
     """Every test not marked ``long`` or ``slow`` is ``quick``: ``pytest -m quick``
-    is the edit-test loop."""
+    is the edit-test loop. The longest tests go first (``@pytest.mark.long(seconds)``:
+    measured serially on two cores), so that in parallel none starts last."""
+    def seconds(item) -> float:
+        m = item.get_closest_marker("long")
+        return float(m.args[0]) if m is not None and m.args else 2.0 if m is not None else 0.0
+
     for item in items:
         if item.get_closest_marker("long") is None and item.get_closest_marker("slow") is None:
             item.add_marker(pytest.mark.quick)
+    items.sort(key=seconds, reverse=True)            # stable: the file order within equal weights
 
 
 def pytest_xdist_auto_num_workers(config):

@@ -176,7 +176,7 @@ def test_simulate_cli_errors(tmp_path):
     assert not any(tmp_path.iterdir())
 
 
-@pytest.mark.long
+@pytest.mark.long(16)
 def test_graph_cli(tmp_path):
     p = _run("graph", "diagrams/task_allocation.yaml", "--c-rep", "0.01", "-o", str(tmp_path / "g.dot"))
     assert p.returncode == 0, p.stderr
@@ -206,7 +206,7 @@ def _chromium():
     return None
 
 
-@pytest.mark.long
+@pytest.mark.long(13)
 @pytest.mark.skipif(_chromium() is None, reason="needs Chromium (scripts/setup.sh installs it)")
 def test_meshcat_replay_renders_offline_in_headless_chromium(tmp_path):
     p = _run("simulate", "diagrams/formation.yaml", "--agents", "12", "--html", "--quiet", "--out", str(tmp_path))

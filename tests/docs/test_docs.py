@@ -59,7 +59,14 @@ def workspace(tmp_path: Path) -> Path:
     return work
 
 
-def run_page(page: str, tmp_path: Path) -> list[str]:
+def runnable(page: str) -> list[int]:
+    """The indices of a page's bash and python blocks."""
+    return [k for k, (lang, _, _) in enumerate(blocks((ROOT / page).read_text())) if lang in ("bash", "python")]
+
+
+def run_page(page: str, tmp_path: Path, only: int | None = None) -> list[str]:
+    """Run the page's blocks in order (``only``: that block alone; every
+    ``yaml file=`` block is still written) in a scratch workspace."""
     work = workspace(tmp_path)
     cwd = work / CWD.get(page, ".")
     env = {**os.environ, "DRAKE_MFC_TOC_CACHE": str(tmp_path / "toc"), "DRAKE_MFC_SCORE_CACHE": str(tmp_path / "scores"),
@@ -73,6 +80,8 @@ def run_page(page: str, tmp_path: Path) -> list[str]:
     ran = []
     for k, (lang, info, body) in enumerate(blocks((ROOT / page).read_text())):
         body = cut(body)
+        if only is not None and k != only and lang != "yaml":
+            continue
         if lang == "yaml" and info.startswith("file="):
             (cwd / info[5:]).write_text(body)
         elif lang == "bash":
@@ -102,20 +111,45 @@ def quick_start(body: str) -> str:
     return lines[0].removeprefix("bash scripts/setup.sh && ")
 
 
-@pytest.mark.long
-@pytest.mark.parametrize("page", PAGES)
-def test_page_runs_as_written(page, tmp_path):
-    ran = run_page(page, tmp_path)
+#: pages whose blocks do not build on each other: each block is a test of its own, so they run side by
+#: side; a block there that needs an earlier one fails on its own
+BLOCKWISE = ("README.md",)
+#: what a page's blocks must leave behind (path in the workspace, a text its block holds)
+LEAVES = {"README.md": [("flight/plans/moving_gaussian_flight.flown.mcap", "--emulate --start"),   # the main job flew
+                        ("runs/agg/policy.safetensors", "--out runs/agg\n")],
+          "docs/extending.md": [("examples/draw_cover/runs/coverage/policy.safetensors", "--out runs/coverage\n"),
+                                ("examples/draw_cover/runs/coverage.mcap", "--out runs/coverage.mcap")]}
+#: measured serially on two cores (the longest start first)
+PAGE_SECONDS = {"README.md": 290, "docs/flight.md": 150, "docs/extending.md": 100, "docs/usage.md": 75,
+                "docs/studies.md": 36, "docs/training.md": 34}
+CASES = [pytest.param(p, None, id=p, marks=pytest.mark.long(PAGE_SECONDS.get(p, 2))) for p in PAGES
+         if p not in BLOCKWISE]
+CASES += [pytest.param(p, k, id=f"{p}#{k}", marks=pytest.mark.long(120 if k == runnable(p)[0] else 60))
+          for p in BLOCKWISE for k in runnable(p)]
+
+
+@pytest.mark.parametrize("page,block", CASES)
+def test_page_runs_as_written(page, block, tmp_path):
+    ran = run_page(page, tmp_path, block)
     if page in ("README.md", "docs/usage.md", "docs/training.md", "docs/flight.md", "docs/studies.md",
                 "docs/extending.md"):
         assert ran, f"{page} has no runnable block"
     work = tmp_path / "work"
-    if page == "README.md":
-        assert (work / "flight" / "plans" / "moving_gaussian_flight.flown.mcap").is_file()     # the main job flew
-        assert (work / "runs" / "agg" / "policy.safetensors").is_file()
-    if page == "docs/extending.md":
-        assert (work / "examples" / "draw_cover" / "runs" / "coverage" / "policy.safetensors").is_file()
-        assert (work / "examples" / "draw_cover" / "runs" / "coverage.mcap").is_file()
+    for path, made_by in LEAVES.get(page, []):
+        if any(made_by in cut(body) + "\n" for body in ran):
+            assert (work / path).is_file(), f"{page}: no {path}"
+
+
+def test_every_block_of_a_blockwise_page_is_run_and_each_leaves_what_it_should():
+    """Splitting a page into its blocks runs every block once, and every file a
+    page must leave is made by exactly one of its blocks (else its check would
+    never run)."""
+    for page in BLOCKWISE:
+        assert [c.values[1] for c in CASES if c.values[0] == page] == runnable(page) and len(runnable(page)) >= 4
+    for page, leaves in LEAVES.items():
+        bodies = [cut(blocks((ROOT / page).read_text())[k][2]) + "\n" for k in runnable(page)]
+        for path, made_by in leaves:
+            assert sum(made_by in b for b in bodies) == 1, (page, path)
 
 
 def shown_commands(text: str) -> list[tuple[str, bool]]:
@@ -166,7 +200,7 @@ def test_the_budget_cut_changes_only_budgets():
         ("drake-mfc plan [S]", False), ("drake-mfc plan s.yaml", True), ("drake-mfc check p.mcap", False)]
 
 
-@pytest.mark.long
+@pytest.mark.long(18)
 def test_a_task_in_a_file_outside_the_repository_trains_evaluates_and_plans(tmp_path):
     """The example's task and controller files copied anywhere: the scenario and
     --policy find them by path; the policy trains and evaluates, the controller plans."""

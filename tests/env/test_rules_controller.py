@@ -154,7 +154,7 @@ def test_slots_option_is_validated_and_gym_bounds_cover_positions():
     assert g.observation_space.contains(obs)
 
 
-@pytest.mark.long
+@pytest.mark.long(78)
 @pytest.mark.parametrize("occupied_only", [False, True])
 def test_behaviour_cloning_reproduces_the_rules(tmp_path, occupied_only):
     """--init rules: the cloned policy's decision rules are close to the rules
@@ -187,7 +187,7 @@ def test_behaviour_cloning_reproduces_the_rules(tmp_path, occupied_only):
     assert max(err) < 0.02, err                    # u_max is 0.2
 
 
-@pytest.mark.long
+@pytest.mark.long(32)
 def test_bc_term_holds_ppo_near_the_rules():
     """--bc-coeff: the same PPO batches from the same initialisation end closer
     to the rules controller with the behaviour-cloning term than without it."""

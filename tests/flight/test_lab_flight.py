@@ -317,7 +317,7 @@ def events(d, kind):
     return [e for e in d.events if e.kind == kind]
 
 
-@pytest.mark.long
+@pytest.mark.long(16)
 def test_flight_lands_after_the_plan_and_writes_the_flown_log(plans, toc, tmp_path, arena_file, capsys):
     plan = tmp_path / "p3.mcap"
     plan.write_bytes(plans(3).read_bytes())
@@ -400,7 +400,7 @@ def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file):
             assert bytes(emu[n].memory[:264]) == pf.polys[n].pack()   # ... and resent until byte-exact
 
 
-@pytest.mark.long
+@pytest.mark.long(15)
 def test_link_failures_are_named_and_nothing_takes_off(plans, toc, tmp_path, arena_file):
     ff = write_fleet(tmp_path, free_udp_block(4), 4)
     fleet = Fleet.load(ff)

@@ -182,7 +182,7 @@ def test_fit_with_pieces_of_unequal_length_uses_each_pieces_duration():
 
 
 # -- the closed loop ----------------------------------------------------------------
-@pytest.mark.long
+@pytest.mark.long(83)
 def test_windowed_closed_loop_equals_the_straight_flight():
     fleet = fleet_of([[-0.5, 0.0, 0.0], [0.5, 0.0, 0.0]])
     polys = [flown_pieces(smooth_poly(pieces=4), "poly4d")[0], hover(0.5, 0.0, pieces=8)]
@@ -210,7 +210,7 @@ def default_plan():
     return make_plan(Scenario.load(FLIGHT), ARENA, FLEET)
 
 
-@pytest.mark.long
+@pytest.mark.long(28)
 def test_default_plan_closed_loop_and_budget_agree_with_the_fleet(default_plan):
     p = default_plan
     names = {c.name: c for c in p.checks}
@@ -296,7 +296,7 @@ def test_start_spread_allowance_is_the_broadcast_repeats_on_one_radio():
 
 
 # -- check PLAN.mcap -----------------------------------------------------------------
-@pytest.mark.long
+@pytest.mark.long(40)
 def test_check_passes_a_hover_and_refuses_a_5m_jump(tmp_path, capsys):
     fleet = fleet_of([[-1.8, -1.8, 0.0], [1.0, 1.8, 0.0]], 27170)
     ok = tmp_path / "hover.mcap"
@@ -345,7 +345,7 @@ def test_compressed_plan_round_trips_with_its_image(tmp_path):
         read_plan(tmp_path / "d.mcap")
 
 
-@pytest.mark.long
+@pytest.mark.long(18)
 def test_compressed_plan_uploads_byte_exact_and_flies_on_the_emulator(tmp_path):
     base = free_udp_block(2)
     fleet_file = tmp_path / "fleet.yaml"

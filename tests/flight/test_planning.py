@@ -124,7 +124,7 @@ def plan():
     return make_plan(Scenario.load(FLIGHT), ARENA, FLEET)
 
 
-@pytest.mark.long
+@pytest.mark.long(10)
 def test_default_plan_passes_and_starts_where_each_drone_stands(plan):
     assert plan.ok and len(plan.polys) == 10 and plan.polys[0].n_pieces == 30
     start = np.array([p.evaluate([0.0])[0, :3] for p in plan.polys])

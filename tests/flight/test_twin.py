@@ -42,7 +42,7 @@ def test_the_sim_clock_ends_each_sleep_on_time_and_steps_every_drone():
     assert abs(sum(seen) - 0.325) < 1e-12 and max(seen) <= 0.01 + 1e-15
 
 
-@pytest.mark.long
+@pytest.mark.long(22)
 def test_the_default_plan_flies_on_the_twin_faster_than_real_time(tmp_path):
     """The README's flight (ten drones, the 62-s plan) through upload, pre-flight
     and fly on the twin: every drone passes, starts, tracks its plan within 5 cm
@@ -70,7 +70,7 @@ def test_the_default_plan_flies_on_the_twin_faster_than_real_time(tmp_path):
         assert not b[n].flying and b[n].true_pos[2] < 0.05, n
 
 
-@pytest.mark.long
+@pytest.mark.long(20)
 def test_twin_and_cflib_leave_the_same_firmware_state(short_plan, tmp_path):
     """The same upload through stock cflib over UDP and through the twin: every
     drone ends with the same trajectory memory, definitions and parameters, and

@@ -243,7 +243,7 @@ def test_corrupt_or_pickled_files_never_execute(tmp_path):
         load_policy(tmp_path / "short.safetensors")
 
 
-@pytest.mark.long
+@pytest.mark.long(40)
 def test_train_cli_writes_run_and_errors_cleanly(tmp_path):
     scn = tmp_path / "agg.yaml"
     scn.write_text("task: aggregation\nagents: 10\nsteps: 20\n")

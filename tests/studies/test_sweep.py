@@ -68,7 +68,7 @@ def test_sweep_runs_every_cell_resumes_and_redoes_a_broken_one(tmp_path):
     assert strip(rows(out / "results.csv")) == strip(r)
 
 
-@pytest.mark.long
+@pytest.mark.long(25)
 def test_sweep_parallel_processes_give_the_same_cells(tmp_path):
     spec = SweepSpec.load(sweep_file(tmp_path, SMALL))
     run_sweep(spec, tmp_path / "one", workers=1, progress=False)
@@ -120,7 +120,7 @@ settings: {{steps: 40, init: none, train_batch: 20, num_envs: 2, minibatch: 20, 
     assert load_policy(tmp_path / "out" / r[0]["policy"]).header["task"] == "aggregation"
 
 
-@pytest.mark.long
+@pytest.mark.long(135)
 def test_ray_backend_on_loopback_gives_the_same_cells(tmp_path):
     import importlib.util
     if importlib.util.find_spec("ray") is None:
@@ -146,7 +146,7 @@ def test_ray_backend_on_loopback_gives_the_same_cells(tmp_path):
 
 
 # -- the mean-field limit ---------------------------------------------------------------
-@pytest.mark.long
+@pytest.mark.long(17)
 def test_limit_of_the_zero_policy_is_the_closed_form():
     """The zero policy keeps mu_0 = Uniform([-2, 2]^2): every epoch's aggregation
     reward is -E|x| = -2 (sqrt 2 + ln(1 + sqrt 2)) / 3, no move cost."""
@@ -182,21 +182,41 @@ def test_evaluate_limit_in_metrics_and_memory_refusal(tmp_path, capsys):
                  "--agents", "5", "--quiet", "--out", str(tmp_path / "ta")]) == 2
 
 
-@pytest.mark.long
-def test_reproduce_smoke(tmp_path):
-    """A reduced reproduce: every figure, two small N, 1 episode per cell."""
-    assert main(["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1",
-                 "--quiet"]) == 0
-    for name in ("curves", "snapshots", "objective_vs_n", "open_loop", "avoidance", "flight"):
-        assert (tmp_path / f"{name}.png").stat().st_size > 1000, name
-        assert len((tmp_path / f"{name}.csv").read_text().splitlines()) >= 2, name
-    rows = list(csv.DictReader(open(tmp_path / "objective_vs_n.csv")))
-    assert {r["task"] for r in rows} == {"aggregation", "formation", "moving_gaussian"}
-    assert all(r["limit_return"] not in ("", "nan") for r in rows if r["controller"] == "mfc")
-    assert {r["controller"] for r in rows} == {"mfc", "marl"}
-    # a rerun resumes: every sweep cell is already there
-    assert main(["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1", "--quiet",
-                 "--only", "open_loop"]) == 0
+#: seconds each figure's reduced reproduce took, serially on two cores (the longest start first)
+FIGURE_SECONDS = {"curves": 60, "snapshots": 20, "objective_vs_n": 120, "open_loop": 40, "avoidance": 40, "flight": 40}
+
+
+@pytest.mark.parametrize("figure", [pytest.param(f, marks=pytest.mark.long(s)) for f, s in FIGURE_SECONDS.items()])
+def test_reproduce_smoke(tmp_path, figure):
+    """A reduced reproduce, a figure a test (the figures are independent): two
+    small N, 1 episode per cell; a rerun resumes from the sweep cells there."""
+    from drake_mfc.reproduce import FIGURES
+
+    assert set(FIGURE_SECONDS) == set(FIGURES)
+    args = ["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1", "--quiet",
+            "--only", figure]
+    assert main(args) == 0
+    assert (tmp_path / f"{figure}.png").stat().st_size > 1000, figure
+    assert len((tmp_path / f"{figure}.csv").read_text().splitlines()) >= 2, figure
+    assert sorted(p.stem for p in tmp_path.glob("*.png")) == [figure]
+    if figure == "objective_vs_n":
+        rows = list(csv.DictReader(open(tmp_path / "objective_vs_n.csv")))
+        assert {r["task"] for r in rows} == {"aggregation", "formation", "moving_gaussian"}
+        assert all(r["limit_return"] not in ("", "nan") for r in rows if r["controller"] == "mfc")
+        assert {r["controller"] for r in rows} == {"mfc", "marl"}
+    if figure == "open_loop":            # a rerun resumes: every sweep cell is already there
+        assert main(args) == 0
+
+
+def test_reproduce_without_only_writes_every_figure_in_order(tmp_path, monkeypatch):
+    """``reproduce`` with no --only runs every figure once, in FIGURES order (the
+    figures themselves are the smoke tests above)."""
+    import drake_mfc.reproduce as R
+
+    ran = []
+    monkeypatch.setattr(R, "_FIGS", {f: (lambda out, ctx, f=f: ran.append(f) or f"{f} ok") for f in R.FIGURES})
+    done = R.reproduce(tmp_path, quick=True, log=lambda m: None)
+    assert ran == list(R.FIGURES) and list(done) == list(R.FIGURES)
 
 
 def test_sweep_cell_id_follows_the_episode_count():
