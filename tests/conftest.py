@@ -93,3 +93,19 @@ def udp_ports():
     """``udp_ports(n)``: the first of n consecutive free loopback UDP ports (see
     :func:`free_udp_block`)."""
     return free_udp_block
+
+
+@pytest.fixture(scope="session")
+def default_plan():
+    """The README's plan (the moving Gaussian's shipped policy on flight/arena.yaml and
+    flight/crazyflies.yaml, closed-loop check included), made once per test process
+    for every module that reads it; tests must not change it."""
+    from pathlib import Path
+
+    from drake_mfc.flight.config import Arena, Fleet
+    from drake_mfc.flight.planning.plan import make_plan
+
+    root = Path(__file__).resolve().parents[1]
+    return make_plan(Scenario.load(root / "diagrams/moving_gaussian_flight.yaml"), Arena.load(root / "flight/arena.yaml"),
+                     Fleet.load(root / "flight/crazyflies.yaml"))
+

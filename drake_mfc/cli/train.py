@@ -17,6 +17,20 @@ def ppo_options() -> list[tuple[str, str, object, str]]:
     return [(opt, f.name, f.metadata["parse"], f.metadata["help"]) for opt, f in options(PPOConfig)]
 
 
+def __getattr__(name: str):
+    """0.1 names: ``PPO_OPTIONS`` (now :func:`ppo_options`), ``parse_bool`` and
+    ``parse_widths`` (now with the settings they parse)."""
+    if name == "PPO_OPTIONS":
+        return ppo_options()
+    if name == "parse_bool":
+        from ..settings import parse_bool
+        return parse_bool
+    if name == "parse_widths":
+        from ..learn.config import _widths
+        return _widths
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 def register(sub) -> None:
     t = sub.add_parser("train", help="learn a policy with PPO (MFC or MARL)",
                        description="Train a PPO policy on a scenario's batched environment and write "

@@ -17,6 +17,7 @@ metres and seconds and holds the flight limits (see ``flight/arena.yaml``).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -429,6 +430,19 @@ class Arena:
             raise ConfigError("preflight.position_tolerance", self.preflight.position_tolerance,
                               f"less than separation.horizontal = {sep.horizontal:g} m (a drone on "
                               "its neighbour's spot would pass)")
+
+    def __getattr__(self, name: str):
+        """The 0.1 flat names (``arena.closed_loop_max_motor``) read the nested
+        setting (``arena.closed_loop.max_motor``), with a DeprecationWarning."""
+        for f in dataclasses.fields(Arena):
+            if "section" in f.metadata and name.startswith(f.name + "_"):
+                leaf = name[len(f.name) + 1:]
+                if leaf in {g.name for g in dataclasses.fields(f.metadata["section"])}:
+                    import warnings
+
+                    warnings.warn(f"Arena.{name} is now Arena.{f.name}.{leaf}", DeprecationWarning, stacklevel=2)
+                    return getattr(object.__getattribute__(self, f.name), leaf)
+        raise AttributeError(f"'Arena' object has no attribute {name!r}")
 
     # -- mapping ------------------------------------------------------------
     def to_arena(self, swarm_xy: np.ndarray) -> np.ndarray:

@@ -205,11 +205,6 @@ def test_windowed_closed_loop_equals_the_straight_flight():
     assert a.worst("max_error")["max_error"] < 0.05 and a.worst("peak_tilt")["peak_tilt"] < 15
 
 
-@pytest.fixture(scope="module")
-def default_plan():
-    return make_plan(Scenario.load(FLIGHT), ARENA, FLEET)
-
-
 @pytest.mark.long(28)
 def test_default_plan_closed_loop_and_budget_agree_with_the_fleet(default_plan):
     p = default_plan

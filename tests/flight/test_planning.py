@@ -120,8 +120,8 @@ def test_a_plan_that_cannot_fit_the_memory_is_refused_with_the_count():
 
 # -- plans ---------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def plan():
-    return make_plan(Scenario.load(FLIGHT), ARENA, FLEET)
+def plan(default_plan):
+    return default_plan
 
 
 @pytest.mark.long(10)
@@ -263,6 +263,11 @@ def test_every_arena_setting_is_one_field_of_a_section_with_its_check():
     with pytest.raises(ConfigError, match="closed_loop.max_tracking_error.*flight.tracking_tolerance"):
         arena.merged({"closed_loop": {"max_tracking_error": 0.4}})
     assert arena.merged({"takeoff": {"duration": 1.5}}).takeoff.duration == 1.5 and arena.takeoff.duration == 3.0
+    # a 0.1 script's flat names still read, with a warning
+    with pytest.warns(DeprecationWarning, match="closed_loop.max_motor"):
+        assert arena.closed_loop_max_motor == arena.closed_loop.max_motor
+    with pytest.raises(AttributeError):
+        arena.closed_loop_no_such_setting
 
 
 def test_emulator_binds_loopback_only():

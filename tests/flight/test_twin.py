@@ -43,13 +43,12 @@ def test_the_sim_clock_ends_each_sleep_on_time_and_steps_every_drone():
 
 
 @pytest.mark.long(22)
-def test_the_default_plan_flies_on_the_twin_faster_than_real_time(tmp_path):
+def test_the_default_plan_flies_on_the_twin_faster_than_real_time(tmp_path, default_plan):
     """The README's flight (ten drones, the 62-s plan) through upload, pre-flight
     and fly on the twin: every drone passes, starts, tracks its plan within 5 cm
     and lands, in simulated time longer than the wall time it took."""
     plan_file = tmp_path / "plan.mcap"
-    write_plan(make_plan(Scenario.load(ROOT / "diagrams/moving_gaussian_flight.yaml"), ARENA, FLEET,
-                         closed_loop=False), plan_file)
+    write_plan(default_plan, plan_file)
     plan = read_plan(plan_file)
     b = TwinBackend(FLEET)
     t0 = time.perf_counter()
