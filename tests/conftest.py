@@ -26,6 +26,37 @@ def pytest_collection_modifyitems(config, items):
         if item.get_closest_marker("long") is None and item.get_closest_marker("slow") is None:
             item.add_marker(pytest.mark.quick)
     items.sort(key=seconds, reverse=True)            # stable: the file order within equal weights
+    workers = getattr(config, "workerinput", {}).get("workercount", 1)
+    if workers > 1:
+        items[:] = _deal(items, workers, seconds)
+
+
+def _deal(items: list, workers: int, seconds) -> list:
+    """The order in which ``--dist worksteal`` hands each worker a balanced share:
+    it gives worker i the next ``remaining // (workers - i)`` items in a row, so
+    the long tests (longest first) are dealt to the least loaded share and the
+    quick ones fill the shares up to those counts; a worker that runs dry steals
+    from the end of another's share (quick tests)."""
+    sizes, left = [], len(items)
+    for i in range(workers):
+        sizes.append(left // (workers - i))
+        left -= sizes[-1]
+    shares: list[list] = [[] for _ in range(workers)]
+    load = [0.0] * workers
+    rest = []
+    for item in items:                               # already longest first
+        s = seconds(item)
+        free = [i for i in range(workers) if len(shares[i]) < sizes[i]]
+        if s <= 0 or not free:
+            rest.append(item)
+            continue
+        i = min(free, key=lambda k: load[k])
+        shares[i].append(item)
+        load[i] += s
+    for item in rest:
+        i = next(k for k in range(workers) if len(shares[k]) < sizes[k])
+        shares[i].append(item)
+    return [item for share in shares for item in share]
 
 
 def pytest_xdist_auto_num_workers(config):

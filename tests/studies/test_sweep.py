@@ -183,7 +183,7 @@ def test_evaluate_limit_in_metrics_and_memory_refusal(tmp_path, capsys):
 
 
 #: seconds each figure's reduced reproduce took, serially on two cores (the longest start first)
-FIGURE_SECONDS = {"curves": 60, "snapshots": 20, "objective_vs_n": 120, "open_loop": 40, "avoidance": 40, "flight": 40}
+FIGURE_SECONDS = {"curves": 60, "snapshots": 20, "objective_vs_n": 300, "open_loop": 40, "avoidance": 40, "flight": 40}
 
 
 @pytest.mark.parametrize("figure", [pytest.param(f, marks=pytest.mark.long(s)) for f, s in FIGURE_SECONDS.items()])
@@ -193,7 +193,9 @@ def test_reproduce_smoke(tmp_path, figure):
     from drake_mfc.reproduce import FIGURES
 
     assert set(FIGURE_SECONDS) == set(FIGURES)
-    args = ["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1", "--quiet",
+    # objective_vs_n is the longest by far and ends the suite alone: its sweep cells on both cores
+    workers = "2" if figure == "objective_vs_n" else "1"
+    args = ["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", workers, "--quiet",
             "--only", figure]
     assert main(args) == 0
     assert (tmp_path / f"{figure}.png").stat().st_size > 1000, figure
