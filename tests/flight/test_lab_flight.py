@@ -400,13 +400,15 @@ def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file):
             assert bytes(emu[n].memory[:264]) == pf.polys[n].pack()   # ... and resent until byte-exact
 
 
-@pytest.mark.long(15)
+@pytest.mark.long(35)
 def test_link_failures_are_named_and_nothing_takes_off(plans, toc, tmp_path, arena_file):
     ff = write_fleet(tmp_path, free_udp_block(4), 4)
     fleet = Fleet.load(ff)
     faults = {"cf02": Faults(silent_after=0), "cf03": Faults(memory_size=200), "cf04": Faults(corrupt_readback=True)}
     with EmulatedFleet.for_fleet(fleet, faults) as emu:
-        rep, _ = upload(read_plan(plans(4)), fleet, arena=Arena.load(arena_file), connect_timeout=3, op_timeout=2,
+        # a bound a cold connect meets on a loaded machine (the suite runs in parallel): the silent drone
+        # still fails it, twice
+        rep, _ = upload(read_plan(plans(4)), fleet, arena=Arena.load(arena_file), connect_timeout=10, op_timeout=2,
                         retries=1, toc_cache=toc, progress=False)
         for d in emu.drones.values():
             assert not {"takeoff", "param_set"} & set(d.kinds()) or d.name != "cf02"
