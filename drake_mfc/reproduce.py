@@ -52,8 +52,8 @@ def _marl_points(out: Path, task: str, ctx: dict) -> list[tuple[int, float, floa
     evaluated at that N on the same episodes as MFC: [(N, mean, ci95)]."""
     budget = MARL_STEPS["quick" if ctx.get("quick") else "full" if ctx.get("full") else "default"]
     settings = {"steps": budget, "mode": "marl"}
-    if ctx.get("quick"):
-        settings.update(train_batch=100, num_envs=4, minibatch=100, sgd_iters=1)
+    if ctx.get("quick"):        # a smoke run: nobody reads these cells' training scores (N = 300, 20 episodes each)
+        settings.update(train_batch=100, num_envs=4, minibatch=100, sgd_iters=1, eval_every=0)
     trained = _sweep(out, f"marl_train_{task}", DIAGRAMS / f"{task}.yaml", {"agents": MARL_NS}, 1, ctx,
                      kind="train", settings=settings)
     pts = []

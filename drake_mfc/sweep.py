@@ -13,7 +13,9 @@ tasks (docs/architecture.md, "Scaling out").
 
 Evaluation grid keys: policy, agents, c_rep (null: avoidance off), max_speed,
 control, seed, limit. A training sweep has ``kind: train`` and grid keys among
-seed, mode, agents, steps, preset and the PPO settings (lr, gamma, lam, ...);
+seed, mode, agents, steps, preset and the PPO settings (lr, gamma, lam, ...),
+and ``eval_every`` (environment steps between the training's score evaluations,
+as ``train --eval-every``; 0: none, for cells whose score nobody reads);
 ``settings:`` holds the settings shared by every cell (e.g. ``steps``).
 
 Cell ``k`` is written atomically to ``DIR/cells/<id>.json`` (the id hashes the
@@ -52,7 +54,7 @@ TRAIN_KEYS = ("seed", "mode", "agents", "steps", "preset", "lr", "gamma", "lam",
               "vf_clip", "vf_coeff", "entropy_coeff", "train_batch", "minibatch", "sgd_iters", "num_envs",
               "target_samples", "obs_scale", "init", "init_episodes", "init_epochs", "init_std",
               "init_rounds", "init_occupied_only", "bc_coeff", "network", "init_log_std",
-              "lr_schedule", "reward_scale")
+              "lr_schedule", "reward_scale", "eval_every")
 EVAL_SETTINGS = ("limit_agents", "limit_replicas", "limit_grid", "batch_size")
 RECORD_VERSION = 1
 
@@ -190,7 +192,7 @@ def _run_cell(payload: dict) -> dict:
 
         from .learn import PPOConfig
         from .learn.config import preset_key, preset_settings
-        from .learn.run import read_progress, train
+        from .learn.run import EVAL_EVERY, read_progress, train
 
         opts = {**payload["settings"], **cell}
         s = scn.with_options(agents=int(opts.pop("agents"))) if "agents" in opts else scn
@@ -198,9 +200,12 @@ def _run_cell(payload: dict) -> dict:
         kw.update(opts)
         kw.setdefault("seed", payload["seed"])
         kw["checkpoint_every"] = 0
+        eval_every = kw.pop("eval_every", EVAL_EVERY)
+        if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 0:
+            raise ConfigError("eval_every", eval_every, "an integer >= 0 (0: no score evaluations)")
         cfg = PPOConfig(**kw)
         with tempfile.TemporaryDirectory(prefix="drake-mfc-cell-") as tmp:
-            train(s, cfg, Path(tmp) / "run", progress=False)
+            train(s, cfg, Path(tmp) / "run", progress=False, eval_every=eval_every)
             rows = read_progress(Path(tmp) / "run" / "progress.csv")
             policy = (Path(tmp) / "run" / "policy.safetensors").read_bytes()
         done = [r for r in rows if r["mean_return"] == r["mean_return"]]

@@ -59,6 +59,28 @@ def _deal(items: list, workers: int, seconds) -> list:
     return [item for share in shares for item in share]
 
 
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_protocol(item, nextitem):
+    """``DRAKE_MFC_TEST_CPU=FILE``: append each test's wall and CPU seconds (this
+    process's threads and the commands it waited for) to FILE, a line each, to see
+    what the suite spends its cores on (``scripts/test_cpu.py`` sums it)."""
+    out = os.environ.get("DRAKE_MFC_TEST_CPU")
+    if not out:
+        yield
+        return
+    import resource
+    import time
+
+    def cpu() -> float:
+        a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+        return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+    t0, c0 = time.perf_counter(), cpu()
+    yield
+    with open(out, "a") as f:
+        f.write(f"{time.perf_counter() - t0:.2f}\t{cpu() - c0:.2f}\t{item.nodeid}\n")
+
+
 def pytest_xdist_auto_num_workers(config):
     """``-n auto``: a worker per core plus one. The lab flights and the docs' flights
     wait in real time on the emulated drones, so one more worker keeps the cores busy."""

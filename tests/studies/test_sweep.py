@@ -120,6 +120,27 @@ settings: {{steps: 40, init: none, train_batch: 20, num_envs: 2, minibatch: 20, 
     assert load_policy(tmp_path / "out" / r[0]["policy"]).header["task"] == "aggregation"
 
 
+def test_training_cells_score_as_eval_every_says(tmp_path):
+    """``eval_every`` reaches the training (0: no score evaluations, as reproduce's
+    quick MARL cells use; they were 85% of its time); a bad one is the cell's failure."""
+    import json
+    body = f"""scenario: {ROOT / 'diagrams/aggregation.yaml'}
+kind: train
+grid:
+  eval_every: [0, 20, -1]
+settings: {{steps: 40, init: none, train_batch: 20, num_envs: 2, minibatch: 20, sgd_iters: 1, agents: 5}}
+"""
+    spec = SweepSpec.load(sweep_file(tmp_path, body))
+    rep = run_sweep(spec, tmp_path / "out", workers=1, progress=False)
+    assert rep.ran == 2 and len(rep.failures) == 1
+    assert "eval_every" in next(iter(rep.failures.values())) and "-1" in next(iter(rep.failures.values()))
+    scored = {}
+    for f in (tmp_path / "out" / "cells").glob("*.json"):
+        rec = json.loads(f.read_text())
+        scored[rec["cell"]["eval_every"]] = [r["steps"] for r in rec["progress"] if r.get("score") is not None]
+    assert scored == {0: [], 20: [20, 40]}
+
+
 @pytest.mark.long(135)
 def test_ray_backend_on_loopback_gives_the_same_cells(tmp_path):
     import importlib.util
@@ -183,7 +204,7 @@ def test_evaluate_limit_in_metrics_and_memory_refusal(tmp_path, capsys):
 
 
 #: seconds each figure's reduced reproduce took, serially on two cores (the longest start first)
-FIGURE_SECONDS = {"curves": 60, "snapshots": 20, "objective_vs_n": 300, "open_loop": 40, "avoidance": 40, "flight": 40}
+FIGURE_SECONDS = {"curves": 60, "snapshots": 20, "objective_vs_n": 20, "open_loop": 40, "avoidance": 40, "flight": 40}
 
 
 @pytest.mark.parametrize("figure", [pytest.param(f, marks=pytest.mark.long(s)) for f, s in FIGURE_SECONDS.items()])
@@ -193,9 +214,7 @@ def test_reproduce_smoke(tmp_path, figure):
     from drake_mfc.reproduce import FIGURES
 
     assert set(FIGURE_SECONDS) == set(FIGURES)
-    # objective_vs_n is the longest by far and ends the suite alone: its sweep cells on both cores
-    workers = "2" if figure == "objective_vs_n" else "1"
-    args = ["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", workers, "--quiet",
+    args = ["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1", "--quiet",
             "--only", figure]
     assert main(args) == 0
     assert (tmp_path / f"{figure}.png").stat().st_size > 1000, figure
