@@ -76,6 +76,10 @@ mutate drake_mfc/sweep.py '    if "policy_safetensors_hex" in rec:' '    write_j
     if "policy_safetensors_hex" in rec:' tests/studies/test_sweep.py -k after_its_policy
 mutate drake_mfc/controllers.py "return shape + nxt, nxt - now" "return shape + nxt, now - nxt" tests/env/test_rules_controller.py -k lead_the_target
 mutate drake_mfc/evaluate.py "bad = ratios > av.stable_fraction" "bad = ratios > 2 * av.stable_fraction" tests/core/test_avoidance.py -k stability_threshold
+Q=drake_mfc/flight/planning/quadrotor.py
+mutate $Q "mx += -k_flap * rho * ly" "mx += k_flap * rho * ly" $R -k kernel_flies
+mutate $Q "                cmd[k] = min(max(cmd[k], w_min), w_max)" "                pass" $R -k kernel_flies
+mutate $Q "y[i] = s[i] + dt * (k2[i] - k1[i] * (1.0 / 3.0))" "y[i] = s[i] + dt * (k2[i] - k1[i] * 0.5)" $R -k kernel_flies
 mutate drake_mfc/avoidance.py "scale = np.minimum(av.range, np.sqrt(dmin2_agent))" "scale = np.sqrt(dmin2_agent)" tests/core/test_avoidance.py -k stability_threshold
 mutate drake_mfc/cli/plan.py '    check_output(out, (".mcap",), "--out")
     png' '    png' tests/cli/test_messages.py -k wrong_suffix

@@ -182,7 +182,60 @@ def test_fit_with_pieces_of_unequal_length_uses_each_pieces_duration():
 
 
 # -- the closed loop ----------------------------------------------------------------
-@pytest.mark.long(83)
+@pytest.mark.long(12)
+@pytest.mark.parametrize("aero", ["crazyflie", "every_term"])
+def test_the_closed_loop_kernel_flies_rotorpys_model_and_controller(aero):
+    """The compiled loop is RotorPy's BatchedMultirotor (rk4, aero) under its
+    BatchedSE3Control, step for step: smooth tracking, a 0.8-m step that
+    and a 2.5-m drop that saturate the rotors at both limits, a tilted start; with RotorPy's Crazyflie
+    (no parasitic drag, lift or flapping) and with every aerodynamic term on."""
+    from rotorpy.vehicles.crazyflie_params import quad_params
+
+    from drake_mfc.flight.planning.quadrotor import Quadrotor, fly_batch, fly_rotorpy, rotmat_to_quat
+
+    qp = dict(quad_params)
+    if aero == "every_term":
+        qp.update(c_Dx=0.5e-3, c_Dy=0.7e-3, c_Dz=1.1e-3, k_h=2e-3, k_flap=3e-9, Ixy=1e-7)
+    rng = np.random.default_rng(1)
+    B, steps, dt = 4, 250, 0.01
+    t = np.arange(steps) * dt
+    ref = np.zeros((3, steps, B, 3))
+    for b in range(B):
+        A, w = rng.uniform(0.1, 0.4, 3), rng.uniform(0.5, 2.0, 3)
+        ref[0, :, b] = A * np.sin(w * t[:, None]) + [0, 0, 1]
+        ref[1, :, b] = A * w * np.cos(w * t[:, None])
+        ref[2, :, b] = -A * w * w * np.sin(w * t[:, None])
+    ref[0, 100:, 3] += [0.8, 0.0, 1.5]                       # steps up and down: the rotors saturate
+    ref[0, 170:, 3] -= [0.0, 0.0, 2.5]
+    s0 = np.zeros((B, 20))
+    s0[:, 0:3], s0[:, 3:6] = ref[0, 0] + rng.normal(0, 0.05, (B, 3)), ref[1, 0] + [0.3, -0.2, 0.1]
+    c, sn = np.cos(0.3), np.sin(0.3)
+    s0[:, 6:10] = rotmat_to_quat(np.array([[1, 0, 0], [0, c, -sn], [0, sn, c]]))
+    s0[:, 10:13] = [0.5, -0.3, 0.2]
+    s0[:, 16:20] = 1800.0
+    got = fly_batch(Quadrotor.from_params(qp), ref, s0, dt)
+    want = fly_rotorpy(qp, ref, s0, dt)
+    for name, a, b, tol in zip(("position", "thrust", "motor", "tilt"), got, want, (1e-12, 1e-12, 1e-8, 1e-8)):
+        assert np.abs(a - b).max() <= tol, (name, np.abs(a - b).max())
+    assert want[2][:, 3].max() > quad_params["rotor_speed_max"] and want[1][:, 3].min() < 0.01   # both limits met
+
+
+def test_rotmat_to_quat_is_the_rotation():
+    from drake_mfc.flight.planning.quadrotor import rotmat_to_quat
+    import roma
+    import torch
+
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(200, 4))
+    q[:5] = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1], [0.7, 0.7, 0, 0.1]]   # each branch
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    R = roma.unitquat_to_rotmat(torch.as_tensor(q)).numpy()
+    back = rotmat_to_quat(R)
+    assert np.allclose(roma.unitquat_to_rotmat(torch.as_tensor(back)).numpy(), R, atol=1e-12)
+    assert np.all(back[:, 3] >= 0) and np.allclose(np.linalg.norm(back, axis=1), 1)
+
+
+@pytest.mark.long(8)
 def test_windowed_closed_loop_equals_the_straight_flight():
     fleet = fleet_of([[-0.5, 0.0, 0.0], [0.5, 0.0, 0.0]])
     polys = [flown_pieces(smooth_poly(pieces=4), "poly4d")[0], hover(0.5, 0.0, pieces=8)]

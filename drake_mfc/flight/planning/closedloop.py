@@ -4,8 +4,11 @@ RotorPy (``rotorpy``, Folk et al.) supplies the model and the controller: its
 Crazyflie 2.x parameters (mass, inertia, rotor thrust and drag coefficients,
 motor time constant, rotor-speed limits), its multirotor dynamics with motor
 lag and rotor drag, and its geometric SE(3) tracking controller (Lee et al.),
-batched in torch (``BatchedMultirotor``, ``BatchedSE3Control``) and
-integrated with fixed-step RK4. This module only builds the reference each
+integrated with fixed-step RK4. RotorPy's batched torch classes
+(``BatchedMultirotor``, ``BatchedSE3Control``) are flown as the same equations
+in one compiled loop (:mod:`.quadrotor`, pinned equal to them), since their
+per-operation cost on a CPU made this check most of a plan's time.
+This module only builds the reference each
 drone follows and reads the results:
 
 - the reference is what ``upload --start`` flies: the firmware's take-off
@@ -107,24 +110,13 @@ class ClosedLoop:
         return float(self.error[m].max()) if m.any() else 0.0
 
 
-def _crazyflie():
-    try:
-        from rotorpy.controllers.quadrotor_control import BatchedSE3Control
-        from rotorpy.vehicles.crazyflie_params import quad_params
-        from rotorpy.vehicles.multirotor import BatchedMultirotor, BatchedMultirotorParams
-    except ImportError as e:                                   # pragma: no cover - a dependency
-        raise ImportError(f"the closed-loop check needs RotorPy with its batched extra "
-                          f"(pip install 'rotorpy[batched]'): {e}") from None
-    return BatchedSE3Control, quad_params, BatchedMultirotor, BatchedMultirotorParams
-
-
 def fly(polys: list[PiecewisePoly], names: list[str], standing: np.ndarray, arena, *,
         rate: float = 100.0, window: float | None = WINDOW, warmup: float = WARMUP) -> ClosedLoop:
     """Fly every drone's take-off, plan and landing through RotorPy's Crazyflie
     with its SE(3) controller at ``rate`` Hz; ``window`` None flies straight through."""
-    import torch
+    from .quadrotor import crazyflie, fly_batch, rotmat_to_quat
 
-    BatchedSE3Control, qp, BatchedMultirotor, BatchedMultirotorParams = _crazyflie()
+    model, qp = crazyflie()
     t_wall = time.perf_counter()
     standing = np.asarray(standing, dtype=np.float64).reshape(len(polys), 3)
     N = len(polys)
@@ -146,50 +138,18 @@ def fly(polys: list[PiecewisePoly], names: list[str], standing: np.ndarray, aren
     ref = ref.transpose(0, 2, 1, 3, 4).reshape(3, steps, K * N, 3)   # batch b = k * N + i
     B = K * N
     mass, k_eta, w_max = qp["mass"], qp["k_eta"], qp["rotor_speed_max"]
-    dev = torch.device("cpu")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)                          # small tensors: threads cost more than they give
-    try:
-        params = BatchedMultirotorParams([qp] * B, B, dev)
-        # start state: the reference position and velocity, thrust along the reference acceleration
-        p0, v0, a0 = ref[0, 0], ref[1, 0], ref[2, 0]
-        f = a0 + np.array([0.0, 0.0, GRAVITY])
-        b3 = f / np.linalg.norm(f, axis=1, keepdims=True)
-        b2 = np.cross(b3, np.array([1.0, 0.0, 0.0]))
-        b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
-        b1 = np.cross(b2, b3)
-        R = np.stack([b1, b2, b3], axis=-1)
-        import roma
-        q0 = roma.rotmat_to_unitquat(torch.as_tensor(R, dtype=torch.double))
-        w0 = np.sqrt(mass * np.linalg.norm(f, axis=1) / 4 / k_eta)
-        D = lambda a: torch.as_tensor(np.ascontiguousarray(a), dtype=torch.double)
-        state = {"x": D(p0), "v": D(v0), "q": q0.clone(), "w": torch.zeros(B, 3, dtype=torch.double),
-                 "wind": torch.zeros(B, 3, dtype=torch.double),
-                 "rotor_speeds": D(np.repeat(w0[:, None], 4, axis=1))}
-        veh = BatchedMultirotor(params, B, {k: v.clone() for k, v in state.items()}, dev,
-                                control_abstraction="cmd_motor_speeds", aero=True, integrator="rk4")
-        ctl = BatchedSE3Control(params, B, dev)
-        refs = [D(ref[k]) for k in range(3)]
-        zeros3 = torch.zeros(B, 3, dtype=torch.double)
-        zeros1 = torch.zeros(B, dtype=torch.double)
-        pos = np.empty((steps, B, 3))
-        thrust = np.empty((steps, B))
-        motor = np.empty((steps, B))
-        tilt = np.empty((steps, B))
-        all_idx = list(range(B))
-        for s in range(steps):
-            pos[s] = state["x"].numpy()
-            rs = state["rotor_speeds"]
-            thrust[s] = (k_eta * rs ** 2).sum(dim=1).numpy()
-            Rm = roma.unitquat_to_rotmat(state["q"])
-            tilt[s] = np.degrees(np.arccos(np.clip(Rm[:, 2, 2].numpy(), -1.0, 1.0)))
-            flat = {"x": refs[0][s], "x_dot": refs[1][s], "x_ddot": refs[2][s], "x_dddot": zeros3,
-                    "x_ddddot": zeros3, "yaw": zeros1, "yaw_dot": zeros1}
-            c = ctl.update(0.0, state, flat, all_idx)
-            motor[s] = c["cmd_motor_speeds"].abs().max(dim=1).values.numpy()
-            state = veh.step(state, c, dt, all_idx)
-    finally:
-        torch.set_num_threads(threads)
+    # start state: the reference position and velocity, thrust along the reference acceleration, at rest in rotation
+    p0, v0, a0 = ref[0, 0], ref[1, 0], ref[2, 0]
+    f = a0 + np.array([0.0, 0.0, GRAVITY])
+    b3 = f / np.linalg.norm(f, axis=1, keepdims=True)
+    b2 = np.cross(b3, np.array([1.0, 0.0, 0.0]))
+    b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
+    b1 = np.cross(b2, b3)
+    state0 = np.zeros((B, 20))
+    state0[:, 0:3], state0[:, 3:6] = p0, v0
+    state0[:, 6:10] = rotmat_to_quat(np.stack([b1, b2, b3], axis=-1))
+    state0[:, 16:20] = np.sqrt(mass * np.linalg.norm(f, axis=1) / 4 / k_eta)[:, None]
+    pos, thrust, motor, tilt = fly_batch(model, ref, state0, dt)
     # keep each window's steps after its warm-up
     out = {}
     for key, arr in (("pos", pos), ("ref", ref[0]), ("thrust", thrust), ("motor", motor), ("tilt", tilt)):
