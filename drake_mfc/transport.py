@@ -17,9 +17,7 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-import ot
 import torch
-from ot.lp.emd_wrap import check_result, emd_c
 
 _POOL: ThreadPoolExecutor | None = None
 NUM_ITER_MAX = 10_000_000
@@ -43,6 +41,9 @@ def _pool(size: int) -> ThreadPoolExecutor:
 
 def w1_single(x: np.ndarray, y: np.ndarray) -> float:
     """Exact W1 between uniform empirical measures on ``x [N, D]`` and ``y [S, D]``."""
+    import ot                       # here, not at import: POT costs 1.3 s, and most commands never call it
+    from ot.lp.emd_wrap import check_result, emd_c
+
     a = np.full(x.shape[0], 1.0 / x.shape[0])
     b = np.full(y.shape[0], 1.0 / y.shape[0])
     b = b * a.sum(0) / b.sum(0, keepdims=True)       # ot.emd2's mass equalisation
@@ -67,6 +68,7 @@ def w1(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
 def assignment(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Optimal assignment for equal sizes under Euclidean cost: ``perm`` with
     agent i sent to ``y[perm[i]]`` (an exact W1 plan is a permutation then)."""
+    import ot
     from scipy.optimize import linear_sum_assignment
 
     cost = ot.dist(x, y, metric="euclidean")

@@ -96,14 +96,22 @@ BAD = [
 ]
 
 
-@pytest.mark.long
 @pytest.mark.parametrize("over,needle", BAD)
-def test_bad_scenario_files_exit_2_with_the_field(tmp_path, over, needle):
+def test_bad_scenario_files_exit_2_with_the_field(tmp_path, capsys, over, needle):
     f = scenario_file(tmp_path, "formation", **over)
+    assert main(["evaluate", str(f), "--out", str(tmp_path / "o")]) == 2      # an exception would fail the test
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.long(6)
+def test_a_bad_scenario_file_exits_2_from_the_command_without_a_traceback(tmp_path):
+    """The process as a user runs it (the cases above call the same ``main``)."""
+    f = scenario_file(tmp_path, "formation", **BAD[0][0])
     r = subprocess.run([sys.executable, "-m", "drake_mfc", "evaluate", str(f), "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2, r.stderr
-    assert needle in r.stderr and "Traceback" not in r.stderr
+    assert BAD[0][1] in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "o").exists()
 
 

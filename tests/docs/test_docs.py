@@ -23,7 +23,7 @@ CWD = {"docs/extending.md": "examples/draw_cover"}
 #: the text's budgets -> the test's (regex, replacement); nothing else is changed
 BUDGET = [
     (r"--steps (400000|1000000|2000000)\b", "--steps 20000"),
-    (r"--episodes 10\b", "--episodes 2"),
+    (r"--episodes (10|20)\b", "--episodes 2"),
     (r"(drake-mfc evaluate (?:(?!--episodes)[^\n#])*?)(\s*(?:#[^\n]*)?)$", r"\1 --episodes 4\2"),
     (r"--limit\b(?!-)", "--limit --limit-agents 2000"),
     (r"agents: \[10, 100, 1000\]", "agents: [10, 20]"),

@@ -244,12 +244,16 @@ def test_corrupt_or_pickled_files_never_execute(tmp_path):
 
 
 @pytest.mark.long(40)
-def test_train_cli_writes_run_and_errors_cleanly(tmp_path):
+def test_train_cli_writes_run_and_errors_cleanly(tmp_path, capsys):
+    """Training, evaluating, resuming and overwriting as processes; the refusals
+    through the same ``main`` in this process (an exception would fail the test)."""
+    from drake_mfc.cli import main
+
     scn = tmp_path / "agg.yaml"
     scn.write_text("task: aggregation\nagents: 10\nsteps: 20\n")
-    cmd = [sys.executable, "-m", "drake_mfc", "train", str(scn), "--steps", "200", "--train-batch", "100",
-           "--num-envs", "5", "--minibatch", "50", "--hidden", "16,16", "--init", "none", "--quiet",
-           "--out", str(tmp_path / "run")]
+    args = ["train", str(scn), "--steps", "200", "--train-batch", "100", "--num-envs", "5", "--minibatch", "50",
+            "--hidden", "16,16", "--init", "none", "--quiet", "--out", str(tmp_path / "run")]
+    cmd = [sys.executable, "-m", "drake_mfc", *args]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "last mean return" in p.stdout
@@ -261,38 +265,41 @@ def test_train_cli_writes_run_and_errors_cleanly(tmp_path):
                         str(tmp_path / "run" / "policy.safetensors"), "--episodes", "2", "--quiet",
                         "--out", str(tmp_path / "ev")], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
-    p = subprocess.run(cmd[:-2] + ["--lr", "-1", "--out", str(tmp_path / "x")], capture_output=True, text=True)
-    assert p.returncode == 2 and "--lr" in p.stderr and "Traceback" not in p.stderr
-    resume = [sys.executable, "-m", "drake_mfc", "train", str(scn), "--out", str(tmp_path / "run"), "--quiet",
-              "--resume"]
-    p = subprocess.run(resume + ["--steps", "100"], capture_output=True, text=True, timeout=300)
-    assert p.returncode == 2 and "nothing to do" in p.stderr
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:                  # argparse's refusal: exit 2 with the option
+        main(args[:-2] + ["--lr", "-1", "--out", str(tmp_path / "x")])
+    assert e.value.code == 2
+    assert "--lr" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    resume = ["train", str(scn), "--out", str(tmp_path / "run"), "--quiet", "--resume"]
+    assert main(resume + ["--steps", "100"]) == 2 and "nothing to do" in capsys.readouterr().err
     # --resume takes the settings from the checkpoint; retyping them is refused, naming them
-    p = subprocess.run(resume + ["--steps", "300", "--lr", "1e-3"], capture_output=True, text=True, timeout=300)
-    assert p.returncode == 2 and "only --steps and --checkpoint-every" in p.stderr and "--lr" in p.stderr
-    p = subprocess.run(resume + ["--steps", "300"], capture_output=True, text=True, timeout=300)
+    assert main(resume + ["--steps", "300", "--lr", "1e-3"]) == 2
+    err = capsys.readouterr().err
+    assert "only --steps and --checkpoint-every" in err and "--lr" in err
+    p = subprocess.run([sys.executable, "-m", "drake_mfc", *resume, "--steps", "300"], capture_output=True, text=True,
+                       timeout=300)
     assert p.returncode == 0, p.stderr
     assert [r["steps"] for r in read_progress(tmp_path / "run" / "progress.csv")] == [100, 200, 300]
     # a second run into the same folder is refused (nothing lost) unless --overwrite
     before = (tmp_path / "run" / "policy.safetensors").read_bytes()
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    assert p.returncode == 2 and "already holds a training run" in p.stderr and "Traceback" not in p.stderr
+    assert main(args) == 2 and "already holds a training run" in capsys.readouterr().err
     assert (tmp_path / "run" / "policy.safetensors").read_bytes() == before
     p = subprocess.run(cmd + ["--overwrite"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert [r["steps"] for r in read_progress(tmp_path / "run" / "progress.csv")] == [100, 200]
 
 
-@pytest.mark.long
-def test_train_refuses_what_it_would_change_silently(tmp_path):
+def test_train_refuses_what_it_would_change_silently(tmp_path, capsys):
+    from drake_mfc.cli import main
+
     scn = tmp_path / "agg.yaml"
     scn.write_text("task: aggregation\nagents: 10\nsteps: 20\n")
-    base = [sys.executable, "-m", "drake_mfc", "train", str(scn), "--quiet", "--out", str(tmp_path / "r")]
+    base = ["train", str(scn), "--quiet", "--out", str(tmp_path / "r")]
     for extra, words in ((["--steps", "100"], "at least one train batch (4000"),
                          (["--steps", "8000", "--minibatch", "5000"], "minibatch"),
                          (["--steps", "8000", "--train-target-samples", "50"], "only formation and moving_gaussian")):
-        p = subprocess.run(base + extra, capture_output=True, text=True, timeout=300)
-        assert p.returncode == 2 and words in p.stderr and "Traceback" not in p.stderr, (extra, p.stderr)
+        assert main(base + extra) == 2                 # an exception would fail the test
+        assert words in capsys.readouterr().err, extra
         assert not (tmp_path / "r").exists()
 
 
