@@ -119,9 +119,9 @@ LEAVES = {"README.md": [("flight/plans/moving_gaussian_flight.flown.mcap", "--em
                         ("runs/agg/policy.safetensors", "--out runs/agg\n")],
           "docs/extending.md": [("examples/draw_cover/runs/coverage/policy.safetensors", "--out runs/coverage\n"),
                                 ("examples/draw_cover/runs/coverage.mcap", "--out runs/coverage.mcap")]}
-#: measured serially on two cores (the longest start first)
-PAGE_SECONDS = {"README.md": 290, "docs/flight.md": 150, "docs/extending.md": 100, "docs/usage.md": 75,
-                "docs/studies.md": 36, "docs/training.md": 34}
+#: CPU seconds measured in the parallel suite (DRAKE_MFC_TEST_CPU; the longest start first)
+PAGE_SECONDS = {"README.md": 290, "docs/flight.md": 90, "docs/extending.md": 45, "docs/usage.md": 75,
+                "docs/studies.md": 50, "docs/training.md": 40}
 CASES = [pytest.param(p, None, id=p, marks=pytest.mark.long(PAGE_SECONDS.get(p, 2))) for p in PAGES
          if p not in BLOCKWISE]
 CASES += [pytest.param(p, k, id=f"{p}#{k}", marks=pytest.mark.long(120 if k == runnable(p)[0] else 60))

@@ -154,7 +154,7 @@ def test_slots_option_is_validated_and_gym_bounds_cover_positions():
     assert g.observation_space.contains(obs)
 
 
-@pytest.mark.long(78)
+@pytest.mark.long(18)
 @pytest.mark.parametrize("occupied_only", [False, True])
 def test_behaviour_cloning_reproduces_the_rules(tmp_path, occupied_only):
     """--init rules: the cloned policy's decision rules are close to the rules

@@ -344,7 +344,7 @@ def test_start_spread_allowance_is_the_broadcast_repeats_on_one_radio():
 
 
 # -- check PLAN.mcap -----------------------------------------------------------------
-@pytest.mark.long(40)
+@pytest.mark.long(10)
 def test_check_passes_a_hover_and_refuses_a_5m_jump(tmp_path, capsys):
     fleet = fleet_of([[-1.8, -1.8, 0.0], [1.0, 1.8, 0.0]], 27170)
     ok = tmp_path / "hover.mcap"

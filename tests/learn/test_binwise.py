@@ -116,7 +116,7 @@ def test_binwise_policy_file_round_trip_and_refusals(tmp_path):
         load_policy(tmp_path / "bad.safetensors")
 
 
-@pytest.mark.long(15)
+@pytest.mark.long(24)
 def test_binwise_clone_follows_the_slot_rules(tmp_path):
     """--network binwise --init rules: a short clone already moves the agents'
     bins as the rules controller does, task slots and own-bin offsets included."""

@@ -243,7 +243,7 @@ def test_corrupt_or_pickled_files_never_execute(tmp_path):
         load_policy(tmp_path / "short.safetensors")
 
 
-@pytest.mark.long(40)
+@pytest.mark.long(26)
 def test_train_cli_writes_run_and_errors_cleanly(tmp_path, capsys):
     """Training, evaluating, resuming and overwriting as processes; the refusals
     through the same ``main`` in this process (an exception would fail the test)."""

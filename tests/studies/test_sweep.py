@@ -141,7 +141,7 @@ settings: {{steps: 40, init: none, train_batch: 20, num_envs: 2, minibatch: 20, 
     assert scored == {0: [], 20: [20, 40]}
 
 
-@pytest.mark.long(135)
+@pytest.mark.long(25)
 def test_ray_backend_on_loopback_gives_the_same_cells(tmp_path):
     import importlib.util
     if importlib.util.find_spec("ray") is None:
