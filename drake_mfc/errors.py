@@ -1,5 +1,6 @@
 """Typed exceptions. Library code raises these; only the CLI turns them into
 a message and an exit code."""
+import contextlib
 
 
 class DrakeMfcError(Exception):
@@ -10,9 +11,20 @@ class ConfigError(DrakeMfcError, ValueError):
     """A scenario or option has a bad value. The message names the field,
     the value given and what is allowed."""
 
-    def __init__(self, field: str, value, allowed: str):
-        self.field, self.value, self.allowed = field, value, allowed
-        super().__init__(f"{field}: got {value!r}; allowed: {allowed}")
+    def __init__(self, field: str, value, allowed: str, file: str | None = None):
+        self.field, self.value, self.allowed, self.file = field, value, allowed, file
+        super().__init__(f"{file + ': ' if file else ''}{field}: got {value!r}; allowed: {allowed}")
+
+
+@contextlib.contextmanager
+def naming_file(path):
+    """A :class:`ConfigError` raised inside names ``path`` too (the file and the key)."""
+    try:
+        yield
+    except ConfigError as e:
+        if e.file is not None:
+            raise
+        raise ConfigError(e.field, e.value, e.allowed, file=str(path)) from None
 
 
 class PolicyError(DrakeMfcError, ValueError):

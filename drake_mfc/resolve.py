@@ -44,6 +44,7 @@ def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
     from .learn.policy import LearnedPolicy, load_policy
 
     pol = load_policy(p)
+    pol.check_fits(env)                 # a policy for another task is refused before any notice that it "runs"
     trained_n = pol.header.get("agents")
     if pol.mode == "marl" and trained_n is not None and int(trained_n) != env.agents and not _NOTICED.get(str(p)):
         _NOTICED[str(p)] = True

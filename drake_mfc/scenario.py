@@ -187,9 +187,11 @@ class Scenario:
     @classmethod
     def load(cls, path: str | Path) -> "Scenario":
         """Read and validate a scenario YAML file."""
+        from .errors import naming_file
         from .io import load_yaml
 
-        return cls.from_dict(load_yaml(path, "scenario"), name=Path(path).stem)
+        with naming_file(path):
+            return cls.from_dict(load_yaml(path, "scenario"), name=Path(path).stem)
 
 
 def _int(name: str, v, low: int):

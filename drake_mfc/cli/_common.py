@@ -49,17 +49,38 @@ def scenario_from_args(args):
                           max_speed=getattr(args, "max_speed", None))
 
 
-def check_out_dir(out: Path) -> None:
-    """Refuse an output folder that cannot be one, before any work starts."""
-    import os
+def check_out_dir(out: Path, option: str = "--out") -> None:
+    """Refuse an output folder that cannot be one, before any work starts: the
+    missing folders are made and a file written in the last one (as root,
+    ``os.access`` says yes to /proc and to read-only mounts), then everything
+    made here is removed again, so a refusal later leaves nothing behind."""
+    import tempfile
 
     if out.exists() and not out.is_dir():
-        raise DrakeMfcError(f"--out {out}: is a file; give a folder for the outputs")
-    probe = out
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise DrakeMfcError(f"--out {out}: {probe} is not a writable folder")
+        raise DrakeMfcError(f"{option} {out}: is a file; give a folder for the outputs")
+    made = []
+    try:
+        probe = out
+        while not probe.exists():
+            made.append(probe)
+            probe = probe.parent
+        if not probe.is_dir():
+            raise DrakeMfcError(f"{option} {out}: {probe} is a file, not a folder")
+        try:
+            for d in reversed(made):
+                d.mkdir()
+            with tempfile.TemporaryFile(dir=out):
+                pass
+        except OSError as e:
+            where = next((d for d in reversed(made) if not d.exists()), out)
+            raise DrakeMfcError(f"{option} {out}: cannot write there ({where}: {e.strerror or e}); "
+                                "give a folder you can write to") from None
+    finally:
+        for d in made:                                   # deepest first; only what was made here
+            try:
+                d.rmdir()
+            except OSError:
+                pass
 
 
 def check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
@@ -68,7 +89,7 @@ def check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
         raise DrakeMfcError(f"{option} {path}: give a file ending in {' or '.join(suffixes)}")
     if path.is_dir():
         raise DrakeMfcError(f"{option} {path}: is a folder; give a file name")
-    check_out_dir(path.parent)
+    check_out_dir(path.parent, option)
 
 
 def write_run(out: Path, s, metrics: dict, rollout: dict, title: str) -> None:

@@ -119,9 +119,7 @@ def run(args) -> int:
         cfg = PPOConfig(mode=args.mode or "mfc", steps=args.steps if args.steps is not None else 1_000_000,
                         seed=args.seed if args.seed is not None else 0, **kw)
         if not args.quiet:
-            shown = ", ".join(f"{k} {v}" for k, v in sorted(preset_kw.items()))
-            print(f"train {s.name or s.task}: preset {preset}" + (f" ({shown})" if shown else " (Table I)")
-                  + f", {cfg.steps} steps, batch {cfg.train_batch}, lr {cfg.lr:g}", file=sys.stderr)
+            print(f"train {s.name or s.task}: {_banner(preset, preset_kw, cfg, args, hyper)}", file=sys.stderr)
     from ..learn.run import EVAL_EVERY
     from ..learn.score import EVAL_EPISODES
 
@@ -144,3 +142,24 @@ def run(args) -> int:
           f"last mean return {last:.3f}{tail}")
     print(f"wrote {out}/policy.safetensors, progress.csv, curve.png, config.yaml, checkpoint.safetensors")
     return 0
+
+
+#: settings that act only when a run starts by cloning the rules (--init rules)
+_CLONING = ("init_episodes", "init_epochs", "init_std", "init_rounds", "init_occupied_only")
+
+
+def _banner(preset: str, preset_kw: dict, cfg, args, hyper) -> str:
+    """What runs: the preset's settings with the values in effect (an option given
+    on the command line wins and says so), cloning settings only when it clones."""
+    given = {field for _, field, _, _ in hyper if getattr(args, field) is not None}
+    shown = []
+    for k in sorted(preset_kw):
+        if k in _CLONING and cfg.init == "none":
+            continue
+        v = getattr(cfg, k)
+        shown.append(f"{k} {v}" + (f" (given; the preset's {preset_kw[k]})" if k in given and v != preset_kw[k] else ""))
+    if cfg.init == "none" and "init" not in preset_kw:
+        shown.append("init none (given)")
+    return (f"preset {preset}" + (f" ({', '.join(shown)})" if shown else " (Table I)")
+            + f", {cfg.steps} steps, batch {cfg.train_batch}, lr {cfg.lr:g}")
+

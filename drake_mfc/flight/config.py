@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from .. import settings
-from ..errors import ConfigError
+from ..errors import ConfigError, naming_file
 from ..io import load_yaml
 from ..settings import BOOL, choice, integer, number, section, setting, validate, vector
 
@@ -283,7 +283,8 @@ class Fleet:
 
     @classmethod
     def load(cls, path: str | Path) -> "Fleet":
-        return cls.from_dict(load_yaml(path, "fleet"), str(path))
+        with naming_file(path):
+            return cls.from_dict(load_yaml(path, "fleet"), str(path))
 
 
 # -- arena -------------------------------------------------------------------
@@ -502,4 +503,5 @@ class Arena:
 
     @classmethod
     def load(cls, path: str | Path) -> "Arena":
-        return cls.from_dict(load_yaml(path, "arena"), str(path))
+        with naming_file(path):
+            return cls.from_dict(load_yaml(path, "arena"), str(path))
