@@ -41,6 +41,68 @@ def plan_context(pf, args):
     return arena, fleet
 
 
+class RadioLog:
+    """cflib's warnings and errors (its loggers' records and the tracebacks of
+    its threads, e.g. callbacks on links that closed) go to ``path`` instead of
+    the console, where a fleet that does not answer printed some thirty
+    tracebacks before the summary; ``count`` says how many were written (the
+    file is made only when there is one)."""
+
+    def __init__(self, path):
+        from pathlib import Path
+
+        self.path, self.count = Path(path), 0
+
+    def __enter__(self):
+        import logging
+        import threading
+
+        log = self
+
+        class _Counting(logging.FileHandler):
+            def emit(self, record):
+                log.count += 1
+                super().emit(record)
+
+        self._handler = _Counting(self.path, delay=True)
+        self._handler.setFormatter(logging.Formatter("%(asctime)s %(threadName)s %(name)s %(levelname)s %(message)s"))
+        self._logger = logging.getLogger("cflib")
+        self._saved = (self._logger.propagate, self._logger.level, threading.excepthook)
+        self._logger.addHandler(self._handler)
+        self._logger.propagate = False
+        self._logger.setLevel(logging.WARNING)
+
+        def hook(a):
+            if a.exc_type is SystemExit:
+                return
+            self._logger.error("exception in thread %s", getattr(a.thread, "name", "?"),
+                               exc_info=(a.exc_type, a.exc_value, a.exc_traceback))
+
+        threading.excepthook = hook
+        return self
+
+    def __exit__(self, *exc):
+        import threading
+
+        self._logger.propagate, level, threading.excepthook = self._saved
+        self._logger.setLevel(level)
+        self._logger.removeHandler(self._handler)
+        self._handler.close()
+        return False
+
+    def mention(self) -> str:
+        """A clause for the summary naming the file (empty when nothing was written)."""
+        return f"; cflib's {self.count} warning(s) and error(s) are in {self.path}" if self.count else ""
+
+
+def loopback_hint(uris) -> str:
+    """For a fleet of loopback URIs that did not answer: where the drones would be."""
+    if uris and all(u.startswith(("udp://127.", "udp://localhost")) for u in uris):
+        return ("; hint: the fleet's URIs are loopback (udp://127.0.0.1:...), so nothing answers unless emulated "
+                "drones listen there: add --emulate (or run 'drake-mfc emulate' beside)")
+    return ""
+
+
 def plan_file_args(p) -> None:
     p.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
     p.add_argument("--arena", metavar="FILE", help="arena file (default: the copy recorded in the plan)")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ..errors import DrakeMfcError
 from ._common import DEFAULT_FLEET, nonneg_int, positive_float
-from ._flight import EMULATED_RADIO_RATE, plan_context, print_emulated
+from ._flight import EMULATED_RADIO_RATE, RadioLog, loopback_hint, plan_context, print_emulated
 
 
 def _emulated_fleet(fleet, faults=None, rate=EMULATED_RADIO_RATE):
@@ -109,13 +109,14 @@ def run(args) -> int:
                   f"one emulated radio at {EMULATED_RADIO_RATE:g} round trips/s)")
         mocap = _mocap_for(fleet, plan.names, args, emu is not None) if args.start else None
         try:
-            return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu)
+            with RadioLog(Path(args.plan).with_suffix(".cflib.log")) as radio_log:
+                return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log)
         finally:
             if mocap is not None:
                 mocap.close()
 
 
-def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu) -> int:
+def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log) -> int:
     import time as _time
 
     from ..errors import UploadError
@@ -132,9 +133,12 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu) -> int:
     if not report.ok:
         what = "connecting and checking the fleet file" if report.stage == "connect" else \
             ("set-up and pre-flight checks" if args.start else "set-up and upload")
+        silent = report.stage == "connect" and len(report.failures) == len(report.results)
         print(f"drake-mfc: {what} failed for {len(report.failures)} of {len(report.results)} drone(s): "
               + "; ".join(f"{n}: {w}" for n, w in report.failures.items())
-              + "; no drone was told to take off", file=sys.stderr)
+              + "; no drone was told to take off" + radio_log.mention()
+              + (loopback_hint([fleet.robot(n).uri for n in plan.names]) if silent and emu is None else ""),
+              file=sys.stderr)
         if emu is not None:
             print_emulated(emu)
         return 1
@@ -151,7 +155,7 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu) -> int:
         flight = fly(plan, links, fleet, arena)
     except UploadError as e:
         flight = getattr(e, "flight", None)
-        print(f"drake-mfc: {e}", file=sys.stderr)
+        print(f"drake-mfc: {e}{radio_log.mention()}", file=sys.stderr)
         rc = 1
     if flight is not None and any(len(v) for v in flight.samples.values()):
         _write_flown(args, plan, flight, tracking_error(plan, flight))
@@ -183,5 +187,6 @@ def _write_flown(args, plan, flight, errors) -> None:
     write_figure(out.with_suffix(".png"), fig)
     plt.close(fig)
     worst = {n: f"{e[:, 1].max():.3f}" for n, e in errors.items() if len(e)}
-    print(f"wrote the flown log {out} and {out.with_suffix('.png')}; largest tracking error (m): "
-          + ", ".join(f"{n} {v}" for n, v in worst.items()))
+    what = "largest tracking error up to the abort" if flight.aborted_at else "largest tracking error"
+    print(f"wrote the flown log {out} and {out.with_suffix('.png')}; {what} (m): "
+          + (", ".join(f"{n} {v}" for n, v in worst.items()) or "none (aborted before the trajectory started)"))

@@ -20,6 +20,8 @@ watch every drone, land everyone on any fault, and keep the flown log.
 """
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,6 +50,8 @@ class FlightLog:
     start_method: str = ""
     faults: dict[str, str] = field(default_factory=dict)
     landed: bool = False
+    #: per drone, s from its trajectory start when the flight was aborted (absent: it was not)
+    aborted_at: dict[str, float] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -220,6 +224,8 @@ def abort(f: Flight, faults: dict[str, str]) -> None:
     """Land, then stop, every drone whatever fails on the way (and through a second Ctrl-C)."""
     a = f.arena
     f.fl.faults = faults
+    now = f.clock.monotonic()
+    f.fl.aborted_at = {n: now - f.starts[n] if n in f.starts else -1.0 for n in f.names}   # -1: before the start
     f.log("aborting the flight: land, then stop, every drone (" + "; ".join(f"{k}: {v}" for k, v in faults.items())
           + ")")
     _each(f, lambda link: link.land(a.landing.height, a.landing.duration))
@@ -286,11 +292,13 @@ def fly(plan: PlanFile, links: dict[str, DroneLink], fleet: Fleet, arena: Arena,
 
 
 def tracking_error(plan: PlanFile, fl: FlightLog) -> dict[str, np.ndarray]:
-    """Per drone ``[K, 2]``: (t, distance of the flown estimate from the plan) over the trajectory."""
+    """Per drone ``[K, 2]``: (t, distance of the flown estimate from the plan) over the
+    trajectory, or over the part flown before an abort (the landing after it is no
+    tracking of the plan)."""
     out = {}
     for n, s in fl.samples.items():
         poly = plan.polys[n]
-        m = (s[:, 0] >= 0) & (s[:, 0] <= poly.duration)
+        m = (s[:, 0] >= 0) & (s[:, 0] <= min(poly.duration, fl.aborted_at.get(n, math.inf)))
         if not m.any():
             out[n] = np.zeros((0, 2))
             continue

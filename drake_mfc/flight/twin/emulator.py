@@ -54,7 +54,7 @@ import struct
 import threading
 import time
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from urllib.parse import urlparse
 
 import numpy as np
@@ -159,7 +159,11 @@ class Faults:
     (the wrong spot); ``battery`` volts; ``refuse_arming``; ``tumbled``;
     ``no_positioning`` (the estimator never converges); in flight,
     ``link_lost_after`` / ``drift_after`` seconds after its trajectory starts
-    the drone goes silent / drifts off at ``drift_speed`` m/s."""
+    the drone goes silent / drifts off at ``drift_speed`` m/s; ``supervisor_after``
+    seconds after it its supervisor reports ``supervisor_fault``: ``tumbled``
+    (the tumble detector: it stops following setpoints and drops), ``crashed``
+    (tumbled in flight: motors off, as the firmware's crashed state) or
+    ``locked`` (as after an emergency stop)."""
 
     loss: float = 0.0
     delay: float = 0.0
@@ -176,6 +180,8 @@ class Faults:
     link_lost_after: float | None = None
     drift_after: float | None = None
     drift_speed: float = 0.5
+    supervisor_after: float | None = None
+    supervisor_fault: str = "tumbled"
 
     def __post_init__(self):
         if not 0 <= self.loss < 1:
@@ -188,7 +194,9 @@ class Faults:
             raise ConfigError("memory_size", self.memory_size, "bytes in (0, 1048576]")
         if not 2.5 <= self.battery <= 4.3:
             raise ConfigError("battery", self.battery, "volts in [2.5, 4.3] (a 1S LiPo)")
-        for k in ("link_lost_after", "drift_after"):
+        if self.supervisor_fault not in ("tumbled", "crashed", "locked"):
+            raise ConfigError("supervisor_fault", self.supervisor_fault, "tumbled, crashed or locked")
+        for k in ("link_lost_after", "drift_after", "supervisor_after"):
             v = getattr(self, k)
             if v is not None and not v >= 0:
                 raise ConfigError(k, v, "null or seconds >= 0 after the trajectory starts")
@@ -258,7 +266,7 @@ class EmulatedCrazyflie:
         self.name, self.port = name, None if port is None else int(port)
         #: its time: real, or a simulated clock that steps it (:meth:`tick`; ``port`` None: no socket, no threads)
         self.clock = clock or Clock()
-        self.faults = faults or Faults()
+        self.faults = replace(faults) if faults else Faults()      # its own copy: in-flight faults change it
         self.positioning = positioning
         self.radio = radio or Radio(None)
         self.memory = bytearray(self.faults.memory_size)
@@ -286,6 +294,7 @@ class EmulatedCrazyflie:
         self.extpos_received = 0
         self.vbat = float(self.faults.battery)
         self.flying = False
+        self.has_flown = False                # it left the ground at least once (a "landed" drone did)
         self.armed = False
         self.crashed = False
         self.locked = False
@@ -360,7 +369,8 @@ class EmulatedCrazyflie:
         """What this drone received and did, for reports and tests."""
         with self._lock:
             ev = list(self.events)
-            state = "crashed" if self.crashed else "flying" if self.flying else "landed"
+            state = ("crashed" if self.crashed else "flying" if self.flying else "landed" if self.has_flown
+                     else "on the ground (never took off)")
             counts: dict[str, int] = {}
             for e in ev:
                 counts[e.kind] = counts.get(e.kind, 0) + 1
@@ -419,8 +429,17 @@ class EmulatedCrazyflie:
             if self.armed and not self._flown_since_arming and now - self._t_armed > timeout:
                 self.armed = False
                 self.record("disarmed", why=f"preflight timeout (armed {timeout:g} s without take-off)")
+            after = self.faults.supervisor_after
+            if after is not None and self._traj_started is not None and now - self._traj_started > after:
+                self.faults.supervisor_after = None                          # once
+                self.record("supervisor", state=self.faults.supervisor_fault)
+                if self.faults.supervisor_fault == "locked":
+                    self._emergency_stop()
+                else:
+                    self.faults.tumbled = True
+                    self.crashed = self.faults.supervisor_fault == "crashed"
             sp = self._setpoint(now)
-            if sp is not None and self.armed and not self.faults.tumbled:
+            if sp is not None and self.armed and not self.faults.tumbled and not self.crashed:
                 pos, vel = sp
                 if self._traj_started is not None and self.faults.drift_after is not None \
                         and now - self._traj_started > self.faults.drift_after:
@@ -431,6 +450,7 @@ class EmulatedCrazyflie:
                 self.true_vel = vel
                 self.true_pos = target - err
                 self.flying = self.true_pos[2] > 0.02 or self.flying and self._plan is not None
+                self.has_flown |= self.flying
             elif self.flying:
                 # motors off in the air: the drone drops
                 self.true_pos = np.array([self.true_pos[0], self.true_pos[1], 0.0])
