@@ -90,6 +90,19 @@ mutate drake_mfc/learn/run.py 'return [] if found == ["config.yaml"] else found'
 mutate drake_mfc/learn/policy.py "if k not in skip and json.dumps" "if json.dumps" tests/cli/test_messages.py -k changed_task_parameters
 mutate drake_mfc/learn/run.py ', "task_params": scenario.to_dict()["task_params"]}' '}' tests/cli/test_messages.py -k changed_task_parameters
 mutate drake_mfc/flight/planning/plan.py "[c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))" "[c.describe() for c in failed])" tests/flight/test_planning.py -k failing_plan
+# the lab flight's rules (issue 34): a take-off spread over the limit aborts; a supervisor fault in flight lands all
+W=tests/flight/test_twin.py
+mutate drake_mfc/flight/lab/fly.py "and f.fl.takeoff_spread > a.flight.max_start_spread:" "and f.fl.takeoff_spread < a.flight.max_start_spread:" $W -k take_off_packets
+mutate drake_mfc/flight/lab/fly.py '((SV_TUMBLED, "tumbled"), (SV_CRASHED, "crashed"), (SV_LOCKED, "locked"))' '((SV_CRASHED, "crashed"), (SV_LOCKED, "locked"))' $W -k supervisor_fault
+mutate drake_mfc/flight/lab/fly.py "        if bits >> bit & 1:
+            why" "        if bits >> bit & 0:
+            why" $W -k supervisor_fault
+# messages (issue 34, section 5)
+M=tests/cli/test_messages.py
+mutate drake_mfc/cli/_common.py "            with tempfile.TemporaryFile(dir=out):
+                pass" "            pass" $M -k cannot_be_made
+mutate drake_mfc/flight/lab/fly.py "<= min(poly.duration, fl.aborted_at.get(n, math.inf)))" "<= poly.duration)" $M -k aborted_flight
+mutate drake_mfc/resolve.py "    pol.check_fits(env)                 #" "    pass                 #" $M -k another_task
 X=tests/test_extending.py
 mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
 mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users

@@ -148,3 +148,140 @@ def test_version_info_and_quiet_graph(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["act_dim"] == 144
     assert main(["graph", "diagrams/formation.yaml", "-o", str(tmp_path / "g.dot"), "--quiet"]) == 0
     assert capsys.readouterr().out == "" and (tmp_path / "g.dot").exists()
+
+
+# -- issue 34, section 5: messages that never mislead ----------------------------------------
+@pytest.mark.parametrize("out", ["/proc/drake-mfc-x/run", "/sys/drake-mfc-x", "/proc"])   # /proc: there, unwritable
+@pytest.mark.parametrize("command", ["evaluate", "simulate", "plan"])
+def test_an_out_that_cannot_be_made_is_refused_before_any_work(tmp_path, capsys, monkeypatch, command, out):
+    """As root, os.access says /proc and /sys are writable: the folder is made
+    and written to, for real, before anything is computed (exit 2, the option named)."""
+    import drake_mfc.diagram
+    import drake_mfc.evaluate
+    import drake_mfc.flight.planning.plan as plan_mod
+
+    def no_work(*a, **k):
+        raise AssertionError("work started before --out was checked")
+
+    monkeypatch.setattr(drake_mfc.evaluate, "evaluate", no_work)
+    monkeypatch.setattr(drake_mfc.diagram, "build_diagram", no_work)
+    monkeypatch.setattr(plan_mod, "make_plan", no_work)
+    scenario = ROOT / ("diagrams/moving_gaussian_flight.yaml" if command == "plan" else "diagrams/aggregation.yaml")
+    target = out + "/p.mcap" if command == "plan" else out
+    assert main([command, str(scenario), "--out", target, "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "cannot write there" in err and out.split("/")[1] in err
+
+
+def test_checking_an_out_folder_leaves_nothing_behind(tmp_path):
+    from drake_mfc.cli._common import check_out_dir
+    from drake_mfc.errors import DrakeMfcError
+
+    check_out_dir(tmp_path / "a" / "b" / "c")                 # writable: checked by writing, then removed again
+    assert not (tmp_path / "a").exists()
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(DrakeMfcError, match="is a file"):
+        check_out_dir(tmp_path / "f" / "sub")
+    assert (tmp_path / "f").read_text() == "x"
+
+
+@pytest.mark.parametrize("kind", ["scenario", "arena", "fleet"])
+def test_a_yaml_value_error_names_the_file_and_the_key(tmp_path, kind):
+    from drake_mfc.errors import ConfigError
+    from drake_mfc.flight.config import Arena, Fleet
+
+    f = tmp_path / f"my_{kind}.yaml"
+    if kind == "scenario":
+        f.write_text("task: formation\nagents: -3\n")
+        load, key = Scenario.load, "agents"
+    elif kind == "arena":
+        f.write_text("takeoff:\n  height: -1\n")
+        load, key = Arena.load, "takeoff.height"
+    else:
+        f.write_text((ROOT / "flight/crazyflies.yaml").read_text().replace("initial_position: [", "initial_position: [abc, ", 1))
+        load, key = Fleet.load, "robots.cf01.initial_position"
+    with pytest.raises(ConfigError) as e:
+        load(f)
+    assert str(e.value).startswith(f"{f}: {key}: got ") and e.value.field == key and e.value.file == str(f)
+
+
+def test_a_policy_for_another_task_is_refused_without_a_notice_that_it_runs(capsys):
+    rc = main(["evaluate", str(ROOT / "diagrams/aggregation.yaml"), "--policy", "policies/formation", "--quiet",
+               "--episodes", "1", "--out", "/tmp/never-written"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "formation" in err and "notice" not in err and "runs" not in err
+
+
+def test_the_training_banner_states_what_runs(tmp_path, capsys):
+    """--init none over a preset that clones the rules: the banner says none, not rules."""
+    from drake_mfc.cli.train import _CLONING, _banner, ppo_options
+    from drake_mfc.learn import PPOConfig
+
+    hyper = ppo_options()
+    args = types_namespace({field: None for _, field, _, _ in hyper} | {"init": "none", "lr": 1e-3})
+    preset_kw = {"lr": 3e-4, "init": "rules", "init_episodes": 64}
+    cfg = PPOConfig(**{**preset_kw, "init": "none", "lr": 1e-3})
+    text = _banner("shipped", preset_kw, cfg, args, hyper)
+    assert "init none (given; the preset's rules)" in text and "init rules" not in text
+    assert "lr 0.001 (given; the preset's 0.0003)" in text and "init_episodes" not in text and "init_episodes" in _CLONING
+    plain = _banner("shipped", preset_kw, PPOConfig(**preset_kw), types_namespace({f: None for _, f, _, _ in hyper}),
+                    hyper)
+    assert "init rules" in plain and "init_episodes 64" in plain and "given" not in plain
+
+
+def types_namespace(d):
+    import argparse
+    return argparse.Namespace(**d)
+
+
+def test_an_emulated_drone_that_never_rose_is_not_said_to_have_landed():
+    from drake_mfc.flight.twin.emulator import EmulatedCrazyflie
+
+    d = EmulatedCrazyflie("cf01", None)
+    assert d.summary()["state"] == "on the ground (never took off)"
+    d.has_flown = True
+    assert d.summary()["state"] == "landed"
+
+
+def test_an_aborted_flight_reports_its_tracking_only_up_to_the_abort():
+    """After Ctrl-C the drones land off their plan: that is no tracking error of it."""
+    import numpy as np
+
+    from drake_mfc.flight.lab.fly import FlightLog, tracking_error
+    from drake_mfc.flight.planning.poly import NCOEF, PiecewisePoly
+
+    c = np.zeros((2, 4, NCOEF))
+    c[:, 2, 0] = 1.0                                           # hover at 1 m for 2 x 5 s
+    plan = types_namespace({"polys": {"cf01": PiecewisePoly(np.array([5.0, 5.0]), c)}})
+    t = np.arange(0, 10, 0.5)
+    z = np.where(t <= 4.0, 1.0, 1.0 - 0.3 * (t - 4.0))         # aborted at 4 s, then coming down
+    samples = {"cf01": np.stack([t, 0 * t, 0 * t, z, 4 + 0 * t], axis=1)}
+    whole = tracking_error(plan, FlightLog(samples=samples))
+    cut = tracking_error(plan, FlightLog(samples=samples, aborted_at={"cf01": 4.0}))
+    assert whole["cf01"][:, 1].max() > 1.0 and cut["cf01"][:, 1].max() == 0.0 and cut["cf01"][-1, 0] == 4.0
+    before = tracking_error(plan, FlightLog(samples=samples, aborted_at={"cf01": -1.0}))
+    assert len(before["cf01"]) == 0
+
+
+@pytest.mark.long(8)
+def test_a_fleet_that_does_not_answer_gets_a_summary_not_cflibs_tracebacks(tmp_path, capsys, default_plan, udp_ports):
+    """Nothing listens on the fleet's loopback ports: one summary on the console,
+    cflib's tracebacks in a file it names, and the hint to emulate."""
+    import yaml
+
+    from drake_mfc.flight.formats.planfile import write_plan
+
+    base = udp_ports(len(default_plan.names))
+    doc = yaml.safe_load((ROOT / "flight/crazyflies.yaml").read_text())
+    for i, n in enumerate(default_plan.names):
+        doc["robots"][n]["uri"] = f"udp://127.0.0.1:{base + i}"
+    fleet = tmp_path / "fleet.yaml"
+    fleet.write_text(yaml.safe_dump(doc))
+    plan = tmp_path / "p.mcap"
+    write_plan(default_plan, plan)
+    rc = main(["upload", str(plan), "--fleet", str(fleet), "--connect-timeout", "1", "--retries", "0", "--quiet",
+               "--toc-cache", str(tmp_path / "toc")])
+    out = capsys.readouterr()
+    assert rc == 1 and "Traceback" not in out.err + out.out
+    assert f"are in {tmp_path / 'p.cflib.log'}" in out.err and "--emulate" in out.err
+    assert "Traceback" in (tmp_path / "p.cflib.log").read_text()

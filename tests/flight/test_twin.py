@@ -113,3 +113,42 @@ def test_a_fault_on_the_twin_lands_every_drone_and_names_the_one(short_plan, fau
         assert "land" in kinds or "takeoff" not in kinds, n     # every drone that rose was told to land
         assert kinds.count("stop") >= 1 or "takeoff" not in kinds, n
     assert np.isfinite(b.clock.monotonic())
+
+
+def test_take_off_packets_spread_over_the_limit_abort_before_the_start(short_plan):
+    """One slow link (0.15 s a packet) spreads the take-off packets over more than
+    flight.max_start_spread (0.1 s) where no broadcast starts them: the flight is
+    aborted before any trajectory starts, everyone told to land."""
+    b = TwinBackend(FLEET, {"cf10": Faults(delay=0.15)})
+    rep, links = upload(short_plan, FLEET, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
+    assert rep.ok, rep.failures
+    with pytest.raises(UploadError) as e:
+        fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
+    assert set(e.value.failures) == {"fleet"} and "take-off packets spread over" in e.value.failures["fleet"]
+    assert e.value.flight.takeoff_spread > FAST.flight.max_start_spread
+    for n in FLEET.names:
+        kinds = b[n].kinds()
+        assert "start_trajectory" not in kinds and "land" in kinds and "stop" in kinds, n
+    # the same flight within the limit flies
+    ok = ARENA.merged({"takeoff": {"duration": 1.0}, "landing": {"duration": 1.0}, "closed_loop": {"enabled": False},
+                       "flight": {"max_start_spread": 0.5}})
+    b = TwinBackend(FLEET, {"cf10": Faults(delay=0.15)})
+    rep, links = upload(short_plan, FLEET, arena=ok, preflight=True, keep_links=True, progress=False, backend=b)
+    assert fly(short_plan, links, FLEET, ok, backend=b, log=lambda m: None).ok
+
+
+@pytest.mark.parametrize("what", ["tumbled", "crashed", "locked"])
+def test_a_supervisor_fault_in_flight_lands_everyone_and_names_the_drone(short_plan, what):
+    b = TwinBackend(FLEET, {"cf04": Faults(supervisor_after=0.5, supervisor_fault=what)})
+    rep, links = upload(short_plan, FLEET, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
+    assert rep.ok, rep.failures
+    with pytest.raises(UploadError) as e:
+        fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
+    assert e.value.failures == {"cf04": f"the supervisor reports it {what}"}
+    assert e.value.flight.landed
+    for n in FLEET.names:
+        kinds = b[n].kinds()
+        assert "start_trajectory" in kinds and "stop" in kinds, n
+        assert "land" in kinds or n == "cf04" and "land_refused" in kinds, n     # told to land (cf04 cannot)
+        if n != "cf04":
+            assert not b[n].flying and b[n].true_pos[2] < 0.05, n
