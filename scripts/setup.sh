@@ -10,4 +10,6 @@ if [ ${#need[@]} -gt 0 ]; then
     (apt-get update -qq && apt-get install -y -qq "${need[@]}" >/dev/null) \
         || echo "warning: could not install ${need[*]} (graph drawing / the headless replay test)" >&2
 fi
+# into whichever python3 comes first on PATH: an activated virtual environment's, else the system's
+echo "setup: installing drake_mfc into $(python3 -c 'import sys; print(sys.prefix)') ($(python3 -V 2>&1))" >&2
 python3 -m pip install -q --disable-pip-version-check -c constraints.txt -e ".[test]"
