@@ -103,6 +103,13 @@ mutate drake_mfc/cli/_common.py "            with tempfile.TemporaryFile(dir=out
                 pass" "            pass" $M -k cannot_be_made
 mutate drake_mfc/flight/lab/fly.py "<= min(poly.duration, fl.aborted_at.get(n, math.inf)))" "<= poly.duration)" $M -k aborted_flight
 mutate drake_mfc/resolve.py "    pol.check_fits(env)                 #" "    pass                 #" $M -k another_task
+J=tests/cli/test_json.py
+mutate drake_mfc/cli/_common.py "            sys.stdout = sys.stderr
+" "
+" $J -k evaluate_json
+mutate drake_mfc/cli/_common.py '            self.doc["ok"] = False
+' '
+' $J -k evaluate_json
 X=tests/test_extending.py
 mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
 mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users

@@ -92,6 +92,71 @@ def check_output(path: Path, suffixes: tuple[str, ...], option: str) -> None:
     check_out_dir(path.parent, option)
 
 
+class JsonReport:
+    """``--json``: the command's usual report goes to stderr and one JSON document
+    to stdout when it ends, nothing else there; the exit code is unchanged. The
+    command fills ``doc``; an error (exit 2) still ends in a document, with
+    ``ok: false``, the ``error`` and its ``report`` lines (and whatever the
+    command had filled in)."""
+
+    def __init__(self, args, command: str):
+        self.on = bool(getattr(args, "json", False))
+        self.doc: dict = {"schema": f"drake-mfc.{command}/1", "ok": True}
+        self._stdout = None
+
+    def __enter__(self) -> "JsonReport":
+        if self.on:
+            self._stdout = sys.stdout
+            sys.stdout = sys.stderr
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if not self.on:
+            return False
+        sys.stdout = self._stdout
+        if exc is not None:
+            if not isinstance(exc, DrakeMfcError):
+                return False
+            self.doc["ok"] = False
+            self.doc["error"] = str(exc).split("\n")[0]
+            failures = getattr(exc, "failures", None)
+            if failures:
+                self.doc["failures"] = dict(failures)
+            self.doc["report"] = list(getattr(exc, "report", None) or [f"{k}: {v}" for k, v in (failures or {}).items()])
+        import json
+
+        print(json.dumps(_plain(self.doc), indent=2, allow_nan=False))
+        return False
+
+
+def _plain(x):
+    """JSON-safe: numpy scalars and arrays as numbers and lists, inf/nan as null, paths as strings."""
+    import math
+
+    import numpy as np
+
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (np.bool_,)):
+        return bool(x)
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def json_option(p) -> None:
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON document on stdout (the report goes to stderr instead); exit codes unchanged")
+
+
 def write_run(out: Path, s, metrics: dict, rollout: dict, title: str) -> None:
     """metrics.json, rollout.npz, snapshots.png and the resolved scenario.yaml (each atomically)."""
     from ..io import atomic_open, write_figure, write_json, write_npz

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from ._common import JsonReport, json_option
 from ._flight import plan_context, plan_file_args, print_plan_report
 
 
@@ -16,10 +17,16 @@ def register(sub) -> None:
     plan_file_args(ck)
     ck.add_argument("--no-check", action="store_true", help="skip the closed-loop flight (pieces and budget only)")
     ck.add_argument("--figure", metavar="PNG", help="also draw the planned and flown paths and errors")
+    json_option(ck)
     ck.set_defaults(func=run)
 
 
 def run(args) -> int:
+    with JsonReport(args, "check") as report:
+        return _run(args, report.doc)
+
+
+def _run(args, doc: dict) -> int:
     import types
 
     from ..errors import PlanError
@@ -41,6 +48,10 @@ def run(args) -> int:
         closed = closed_loop_checks(polys, names, arena, fleet, checks)
     budget = separation_budget(checks, names, arena, fleet, closed)
     checks.append(budget.check)
+    from ..flight.planning.plan import margins
+
+    doc.update({"plan": str(args.plan), "drones": names, "arena": str(arena.source), "fleet": str(fleet.source),
+                "margins": margins(checks, polys[0], arena, pf.trajectory_format, "", budget, closed)})
     print(f"check {args.plan}: {len(names)} drones, {polys[0].duration:.1f} s, {polys[0].n_pieces} "
           f"{pf.trajectory_format} pieces per drone; arena {arena.source}, fleet {fleet.source}")
     print_plan_report(checks, closed, budget, arena, args.no_check)

@@ -4,8 +4,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ._common import (DEFAULT_ARENA, DEFAULT_FLEET, DEFAULT_FLIGHT_SCENARIO, check_output, nonneg_float, nonneg_int,
-                      positive_int)
+from ._common import (DEFAULT_ARENA, DEFAULT_FLEET, DEFAULT_FLIGHT_SCENARIO, JsonReport, check_output, json_option,
+                      nonneg_float, nonneg_int, positive_int)
 from ._flight import print_plan_report
 
 
@@ -36,11 +36,19 @@ def register(sub) -> None:
                     help="skip the closed-loop check through the quadrotor model (the plan says so; the "
                          "separation budget then assumes the arena's largest tracking error)")
     pl.add_argument("--quiet", action="store_true", help="no progress messages")
+    json_option(pl)
     pl.set_defaults(func=run)
 
 
 def run(args) -> int:
+    with JsonReport(args, "plan") as report:
+        return _run(args, report.doc)
+
+
+def _run(args, doc: dict) -> int:
     import time
+
+    from ..errors import PlanError
 
     from ..flight.config import Arena, Fleet
     from ..flight.planning.plan import make_plan, plan_scenario
@@ -62,7 +70,14 @@ def run(args) -> int:
               f"speed limit {arena.speed_margin:g} x v_max"
               + ("" if args.no_check or not arena.closed_loop.enabled else "; then the closed-loop check"),
               file=sys.stderr)
-    plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=False if args.no_check else None)
+    doc.update({"scenario": s.name or s.task, "plan": str(out), "png": str(png), "drones": fleet.names,
+                "policy": s.policy})
+    try:
+        plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=False if args.no_check else None)
+    except PlanError as e:
+        if getattr(e, "plan", None) is not None:
+            doc["margins"] = e.plan.margins
+        raise
     write_plan(plan, out)
     import matplotlib.pyplot as plt
     fig = plan_figure(plan)
@@ -75,4 +90,6 @@ def run(args) -> int:
           f"return {plan.episode_return:.3f} (swarm units); {time.perf_counter() - t0:.1f} s")
     print_plan_report(plan.checks, plan.closed, plan.budget, arena, args.no_check or not arena.closed_loop.enabled)
     print(f"wrote {out} and {png}")
+    doc.update({"epochs": plan.epochs, "seed": plan.seed, "c_rep": plan.scenario.avoidance.c_rep,
+                "return": plan.episode_return, "seconds": time.perf_counter() - t0, "margins": m})
     return 0

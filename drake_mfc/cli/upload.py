@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 from ..errors import DrakeMfcError
-from ._common import DEFAULT_FLEET, nonneg_int, positive_float
+from ._common import DEFAULT_FLEET, JsonReport, json_option, nonneg_int, positive_float
 from ._flight import EMULATED_RADIO_RATE, RadioLog, loopback_hint, plan_context, print_emulated
 
 
@@ -83,10 +83,19 @@ def register(sub) -> None:
                     help="where to write the flown log (default: PLAN.flown.mcap beside the plan, + .png)")
     up.add_argument("--sequential", action="store_true", help="one drone after another (default: in parallel)")
     up.add_argument("--quiet", action="store_true", help="no progress bar")
+    json_option(up)
     up.set_defaults(func=run)
 
 
 def run(args) -> int:
+    with JsonReport(args, "upload") as report:
+        args.doc = report.doc
+        rc = _run(args)
+        report.doc["ok"] = rc == 0
+        return rc
+
+
+def _run(args) -> int:
     import contextlib
 
     from ..errors import UploadError
@@ -130,6 +139,13 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
                            progress=not args.quiet, keep_links=args.start, toc_cache=toc, mocap=mocap)
     for r in report.results.values():
         print("  " + r.describe())
+    args.doc.update({"plan": str(args.plan), "emulated": emu is not None, "stage": report.stage,
+                     "upload_seconds": report.seconds,
+                     "drones": {n: {"uri": r.uri, "ok": r.ok, "failure": r.failure, "retries": r.retries,
+                                    "warnings": r.warnings, "notes": r.notes, "seconds": r.seconds, "bytes": r.bytes,
+                                    "pieces": r.pieces, "vbat": r.vbat, "estimate": r.estimate}
+                                for n, r in report.results.items()},
+                     "failures": report.failures})
     if not report.ok:
         what = "connecting and checking the fleet file" if report.stage == "connect" else \
             ("set-up and pre-flight checks" if args.start else "set-up and upload")
@@ -157,8 +173,17 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
         flight = getattr(e, "flight", None)
         print(f"drake-mfc: {e}{radio_log.mention()}", file=sys.stderr)
         rc = 1
+    if flight is not None:
+        errors = tracking_error(plan, flight)
+        args.doc["flight"] = {"ok": rc == 0, "landed": flight.landed, "faults": flight.faults,
+                              "start_method": flight.start_method, "start_spread_s": flight.start_spread,
+                              "takeoff_spread_s": flight.takeoff_spread, "aborted_at_s": flight.aborted_at or None,
+                              "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) else None
+                                                       for n, e in errors.items()},
+                              "vbat_min_v": {n: float(v[:, 4].min()) if len(v) else None
+                                             for n, v in flight.samples.items()}}
     if flight is not None and any(len(v) for v in flight.samples.values()):
-        _write_flown(args, plan, flight, tracking_error(plan, flight))
+        args.doc["flight"]["flown"] = _write_flown(args, plan, flight, errors)
     if rc == 0:
         print("flight done: every drone landed and stopped; no fault")
     if emu is not None:
@@ -187,6 +212,8 @@ def _write_flown(args, plan, flight, errors) -> None:
     write_figure(out.with_suffix(".png"), fig)
     plt.close(fig)
     worst = {n: f"{e[:, 1].max():.3f}" for n, e in errors.items() if len(e)}
+    flown = str(out)
     what = "largest tracking error up to the abort" if flight.aborted_at else "largest tracking error"
     print(f"wrote the flown log {out} and {out.with_suffix('.png')}; {what} (m): "
           + (", ".join(f"{n} {v}" for n, v in worst.items()) or "none (aborted before the trajectory started)"))
+    return flown

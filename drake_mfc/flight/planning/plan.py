@@ -100,21 +100,27 @@ class Plan:
     def margins(self) -> dict:
         """The checks' worst values (closest approach, peak speed and acceleration,
         worst fit error, bounds, pieces per drone) as plain data."""
-        out = {c.name: {"value": c.value, "limit": c.limit, "where": c.where, "t": c.when, "ok": c.ok}
-               for c in self.checks}
-        out["pieces_per_drone"] = self.polys[0].n_pieces
-        out["duration_s"] = self.duration
-        out["trajectory_format"] = self.trajectory_format
-        out["format_reason"] = self.format_reason
-        out["ramp_duration_s"] = self.arena.ramp_duration
-        if self.budget is not None:
-            out["budget"] = self.budget.as_dict()
-        if self.closed is not None:
-            cl = self.closed
-            out["closed_loop"] = {"model": cl.model, "rate_hz": self.arena.closed_loop.rate,
-                                  "seconds": cl.seconds, "limits": cl.limits, "drones": cl.per_drone,
-                                  "departure_error_m": cl.error_in(cl.timeline["start"], cl.timeline["start"] + 2.0)}
-        return out
+        return margins(self.checks, self.polys[0], self.arena, self.trajectory_format, self.format_reason,
+                       self.budget, self.closed)
+
+
+def margins(checks: list, poly, arena, trajectory_format: str, format_reason: str, budget=None, closed=None) -> dict:
+    """Every check's worst value, limit, where and when, the pieces, the separation
+    budget and the closed-loop figures as plain data (a plan's metadata, ``--json``)."""
+    out = {c.name: {"value": c.value, "limit": c.limit, "where": c.where, "t": c.when, "ok": c.ok} for c in checks}
+    out["pieces_per_drone"] = poly.n_pieces
+    out["duration_s"] = poly.duration
+    out["trajectory_format"] = trajectory_format
+    out["format_reason"] = format_reason
+    out["ramp_duration_s"] = arena.ramp_duration
+    if budget is not None:
+        out["budget"] = budget.as_dict()
+    if closed is not None:
+        cl = closed
+        out["closed_loop"] = {"model": cl.model, "rate_hz": arena.closed_loop.rate,
+                              "seconds": cl.seconds, "limits": cl.limits, "drones": cl.per_drone,
+                              "departure_error_m": cl.error_in(cl.timeline["start"], cl.timeline["start"] + 2.0)}
+    return out
 
 
 def plan_scenario(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None = None) -> Scenario:
@@ -290,8 +296,10 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     plan.checks.append(plan.budget.check)
     failed = [c for c in plan.checks if not c.ok]
     if failed:
-        raise PlanError(f"the plan failed {len(failed)} check(s); nothing was written",
+        err = PlanError(f"the plan failed {len(failed)} check(s); nothing was written",
                         [c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))
+        err.plan = plan                    # the refused plan, for reports of its margins (--json)
+        raise err
     return plan
 
 

@@ -1,0 +1,93 @@
+"""``--json`` on plan, check, upload and evaluate (issue 34, section 4): one JSON
+document on stdout and nothing else there, the report on stderr, exit codes kept;
+an error (exit 2) still ends in a document with ``ok: false``."""
+import json
+from pathlib import Path
+
+import pytest
+import yaml
+from conftest import free_udp_block
+
+from drake_mfc.cli import main
+
+ROOT = Path(__file__).resolve().parents[2]
+MG = str(ROOT / "diagrams/moving_gaussian_flight.yaml")
+
+
+def doc_of(capsys) -> dict:
+    out = capsys.readouterr().out
+    d = json.loads(out)                      # the whole of stdout is one document
+    assert d["schema"].startswith("drake-mfc.") and d["schema"].endswith("/1")
+    return d
+
+
+def test_evaluate_json_has_the_metrics_and_the_score(tmp_path, capsys):
+    rc = main(["evaluate", str(ROOT / "diagrams/aggregation.yaml"), "--episodes", "2", "--agents", "20", "--quiet",
+               "--score", "--json", "--out", str(tmp_path / "ev")])
+    d = doc_of(capsys)
+    assert rc == 0 and d["ok"] and d["schema"] == "drake-mfc.evaluate/1"
+    assert d["metrics"] == json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    assert 0.5 < d["score"]["value"] < 1.2 and "N = 300" in d["score"]["how"]
+    rc = main(["evaluate", str(ROOT / "diagrams/aggregation.yaml"), "--policy", "policies/formation", "--json",
+               "--quiet", "--out", str(tmp_path / "x")])
+    d = doc_of(capsys)
+    assert rc == 2 and d["ok"] is False and "formation" in d["error"]
+
+
+def test_evaluate_prints_trainings_score(capsys, tmp_path):
+    """The same number training logs for the policy (its Scorer, N = 300, 20 episodes)."""
+    from drake_mfc.learn.score import EVAL_EPISODES, Scorer
+    from drake_mfc.resolve import resolve_controller
+    from drake_mfc.scenario import Scenario
+
+    s = Scenario.load(ROOT / "diagrams/aggregation.yaml")
+    _, want = Scorer(s, EVAL_EPISODES).controller_score(lambda env: resolve_controller(s.policy, env))
+    assert main(["evaluate", str(ROOT / "diagrams/aggregation.yaml"), "--episodes", "1", "--agents", "10", "--quiet",
+                 "--score", "--out", str(tmp_path / "ev")]) == 0
+    assert f"score {want:.3f} of the oracle" in capsys.readouterr().out
+
+
+@pytest.mark.long(12)
+def test_plan_and_check_json_have_every_check_with_its_margin(tmp_path, capsys):
+    out = tmp_path / "p.mcap"
+    rc = main(["plan", MG, "--epochs", "6", "--json", "--quiet", "--out", str(out)])
+    d = doc_of(capsys)
+    assert rc == 0 and d["ok"] and d["plan"] == str(out) and len(d["drones"]) == 10
+    m = d["margins"]
+    for name in ("memory", "fit_error", "speed", "acceleration", "jerk", "bounds", "separation", "tracking", "motors",
+                 "tilt", "flown_separation", "separation_budget"):
+        assert set(m[name]) == {"value", "limit", "where", "t", "ok"} and m[name]["ok"], name
+    assert m["budget"]["remaining_m"] >= m["budget"]["required_m"] and len(m["closed_loop"]["drones"]) == 10
+    rc = main(["check", str(out), "--json"])
+    c = doc_of(capsys)
+    assert rc == 0 and c["ok"] and c["margins"]["separation"] == m["separation"]
+    # refused: exit 2, and the document still has the margins and names the failure
+    tight = tmp_path / "arena.yaml"
+    tight.write_text(yaml.safe_dump({"j_max": 1.0}))
+    rc = main(["plan", MG, "--epochs", "6", "--json", "--quiet", "--no-check", "--arena", str(tight),
+               "--out", str(tmp_path / "q.mcap")])
+    f = doc_of(capsys)
+    assert rc == 2 and f["ok"] is False and "check" in f["error"] and f["report"]
+    assert f["margins"]["jerk"]["ok"] is False and f["margins"]["jerk"]["limit"] == 1.0
+    assert not (tmp_path / "q.mcap").exists()
+
+
+@pytest.mark.long(25)
+def test_upload_json_has_each_drones_upload_and_flight(tmp_path, capsys):
+    base = free_udp_block(10)
+    doc = yaml.safe_load((ROOT / "flight/crazyflies.yaml").read_text())
+    for i, n in enumerate(sorted(doc["robots"])):
+        doc["robots"][n]["uri"] = f"udp://127.0.0.1:{base + i}"
+    fleet = tmp_path / "fleet.yaml"
+    fleet.write_text(yaml.safe_dump(doc))
+    plan = tmp_path / "p.mcap"
+    assert main(["plan", MG, "--epochs", "4", "--no-check", "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
+    capsys.readouterr()
+    rc = main(["upload", str(plan), "--fleet", str(fleet), "--emulate", "--start", "--json", "--quiet",
+               "--toc-cache", str(tmp_path / "toc")])
+    d = doc_of(capsys)
+    assert rc == 0 and d["ok"] and d["emulated"] and d["failures"] == {}
+    assert set(d["drones"]) == set(doc["robots"]) and all(r["ok"] and r["pieces"] > 0 for r in d["drones"].values())
+    fl = d["flight"]
+    assert fl["ok"] and fl["landed"] and fl["faults"] == {} and fl["flown"].endswith(".flown.mcap")
+    assert all(v is not None and v < 0.1 for v in fl["tracking_error_max_m"].values())
