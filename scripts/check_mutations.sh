@@ -110,6 +110,10 @@ mutate drake_mfc/cli/_common.py "            sys.stdout = sys.stderr
 mutate drake_mfc/cli/_common.py '            self.doc["ok"] = False
 ' '
 ' $J -k evaluate_json
+mutate drake_mfc/flight/planning/plan.py "if failed and set(failed) <= set(_SEPARATION):" "if failed:" $F -k c_rep_auto
+mutate drake_mfc/flight/planning/plan.py "        if p is None:
+            lo = mid" "        if p is not None:
+            lo = mid" $F -k c_rep_auto
 X=tests/test_extending.py
 mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
 mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users

@@ -31,13 +31,28 @@ def register(sub) -> None:
                                                                       "scenario's steps)")
     pl.add_argument("--seed", type=nonneg_int, metavar="S", help="episode seed (default: the scenario's)")
     pl.add_argument("--policy", metavar="P", help="policy file or shipped policy (default: the scenario's)")
-    pl.add_argument("--c-rep", type=nonneg_float, metavar="C", help="repulsion coefficient (default: the scenario's)")
+    pl.add_argument("--c-rep", type=_c_rep, metavar="C|auto",
+                    help="repulsion coefficient (default: the scenario's, at least the arena's c_rep_min); auto: the "
+                         "smallest that closes the separation checks and the budget, searched from there by "
+                         "doubling then bisecting to 10%% (each try a full plan; the choice is printed)")
     pl.add_argument("--no-check", action="store_true",
                     help="skip the closed-loop check through the quadrotor model (the plan says so; the "
                          "separation budget then assumes the arena's largest tracking error)")
     pl.add_argument("--quiet", action="store_true", help="no progress messages")
     json_option(pl)
     pl.set_defaults(func=run)
+
+
+def _c_rep(text: str):
+    """--c-rep: a number >= 0, or auto."""
+    import argparse
+
+    if text == "auto":
+        return text
+    try:
+        return nonneg_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a finite number >= 0, or auto") from None
 
 
 def run(args) -> int:
@@ -58,7 +73,9 @@ def _run(args, doc: dict) -> int:
     from ..scenario import Scenario
 
     arena, fleet = Arena.load(args.arena), Fleet.load(args.fleet)
-    s = Scenario.load(args.scenario).with_options(seed=args.seed, policy=args.policy, c_rep=args.c_rep)
+    auto = args.c_rep == "auto"
+    s = Scenario.load(args.scenario).with_options(seed=args.seed, policy=args.policy,
+                                                  c_rep=None if auto else args.c_rep)
     out = Path(args.out or Path("flight/plans") / f"{s.name or s.task}.mcap")
     check_output(out, (".mcap",), "--out")
     png = out.with_suffix(".png")
@@ -73,7 +90,18 @@ def _run(args, doc: dict) -> int:
     doc.update({"scenario": s.name or s.task, "plan": str(out), "png": str(png), "drones": fleet.names,
                 "policy": s.policy})
     try:
-        plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=False if args.no_check else None)
+        if auto:
+            from ..flight.planning.plan import plan_smallest_repulsion
+
+            print("--c-rep auto: searching the smallest repulsion that keeps the drones apart", file=sys.stderr)
+            plan, tried = plan_smallest_repulsion(s, arena, fleet, args.epochs,
+                                                  closed_loop=False if args.no_check else None,
+                                                  log=None if args.quiet else lambda m: print(m, file=sys.stderr))
+            doc["c_rep_search"] = [{"c_rep": c, "outcome": what} for c, what in tried]
+            print(f"--c-rep auto: c_rep = {plan.scenario.avoidance.c_rep:.4g}, the smallest tried that closes the "
+                  f"separation ({len(tried)} plans tried)")
+        else:
+            plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=False if args.no_check else None)
     except PlanError as e:
         if getattr(e, "plan", None) is not None:
             doc["margins"] = e.plan.margins

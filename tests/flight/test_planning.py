@@ -318,3 +318,38 @@ def test_a_failing_plan_is_refused_with_what_would_fix_it(tmp_path, capsys):
     assert "nothing was written" in err and "separation: cf07-cf08" in err and "limit >= 0.48 m" in err
     assert "to keep the drones further apart" in err and "now 0.48 m" in err and "avoidance.c_rep, now 0.03" in err
     assert not out.exists() and not out.with_suffix(".png").exists()
+
+
+@pytest.mark.long(15)
+def test_c_rep_auto_finds_the_smallest_repulsion_that_keeps_the_drones_apart(tmp_path, capsys):
+    """Too weak a field (0.001) fails only the separation checks: the search doubles
+    until every check passes, bisects to 10%, and the plan is that repulsion's;
+    a bracket's lower end failed. Other failures, or no repulsion that closes it
+    within the doublings, are refused with the report."""
+    from drake_mfc.errors import PlanError
+    from drake_mfc.flight.config import Arena, Fleet
+    from drake_mfc.flight.planning.plan import plan_smallest_repulsion
+
+    arena = Arena.load(ROOT / "flight/arena.yaml").merged({"c_rep_min": 0.001})
+    fleet = Fleet.load(ROOT / "flight/crazyflies.yaml")
+    weak = Scenario.load(ROOT / "diagrams/moving_gaussian_flight.yaml").with_options(c_rep=0.001)
+    plan, tried = plan_smallest_repulsion(weak, arena, fleet, epochs=12, closed_loop=False)
+    c = plan.scenario.avoidance.c_rep
+    assert plan.ok and tried[0] == (0.001, "separation fails") and (c, "passes") in tried
+    below = max(v for v, what in tried if what == "separation fails")
+    assert below < c <= below * 1.1 + 1e-12 and all(what == "passes" for v, what in tried if v > c)
+    with pytest.raises(PlanError, match="no repulsion up to c_rep 0.002"):
+        plan_smallest_repulsion(weak, arena, fleet, epochs=12, closed_loop=False, doublings=1)
+    with pytest.raises(PlanError, match="jerk"):                 # not a separation failure: no search
+        plan_smallest_repulsion(weak, arena.merged({"j_max": 1.0}), fleet, epochs=12, closed_loop=False)
+
+
+def test_c_rep_option_takes_a_number_or_auto(capsys):
+    from drake_mfc.cli import build_parser
+
+    assert build_parser().parse_args(["plan", "--c-rep", "auto"]).c_rep == "auto"
+    assert build_parser().parse_args(["plan", "--c-rep", "0.05"]).c_rep == 0.05
+    for bad in ("abc", "-1"):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["plan", "--c-rep", bad])
+        assert "give a finite number >= 0, or auto" in capsys.readouterr().err

@@ -303,6 +303,56 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     return plan
 
 
+def plan_smallest_repulsion(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None = None,
+                            closed_loop: bool | None = None, factor: float = 2.0, doublings: int = 8,
+                            tolerance: float = 0.1, log=None) -> tuple[Plan, list[tuple[float, str]]]:
+    """``--c-rep auto``: the plan at the smallest repulsion that closes the separation
+    checks (pieces, flown paths, the budget). From the scenario's c_rep (at least the
+    arena's ``c_rep_min``) it doubles while only separation fails, then bisects
+    (geometrically) until the bracket is within ``tolerance`` of its top. Any
+    other failure (bounds, speed, an unstable field, ...) ends the search: the
+    plan is refused with that report, as is one where ``doublings`` doublings did
+    not close it. Returns the plan and every (c_rep, outcome) tried."""
+    tried: list[tuple[float, str]] = []
+    say = log or (lambda m: None)
+
+    def attempt(c: float):
+        try:
+            p = make_plan(scenario.with_options(c_rep=c), arena, fleet, epochs, closed_loop=closed_loop)
+        except PlanError as e:
+            bad = getattr(e, "plan", None)
+            failed = [ch.name for ch in bad.checks if not ch.ok] if bad is not None else []
+            if failed and set(failed) <= set(_SEPARATION):
+                tried.append((c, "separation fails"))
+                say(f"  c_rep {c:.4g}: separation fails ({', '.join(failed)})")
+                return None
+            tried.append((c, "refused"))
+            raise
+        tried.append((c, "passes"))
+        say(f"  c_rep {c:.4g}: every check passes")
+        return p
+
+    lo, c = None, max(scenario.avoidance.c_rep, arena.c_rep_min) or arena.c_rep_min or 1e-3
+    plan = attempt(c)
+    for _ in range(doublings):
+        if plan is not None:
+            break
+        lo, c = c, c * factor
+        plan = attempt(c)
+    if plan is None:
+        raise PlanError(f"no repulsion up to c_rep {c:g} closes the separation checks; nothing was written",
+                        [f"tried c_rep {v:.4g}: {what}" for v, what in tried]
+                        + remedies([Check("separation", 0.0, 0.0, "", 0.0, False)], arena, c))
+    while lo is not None and (c - lo) > tolerance * c:
+        mid = math.sqrt(lo * c)
+        p = attempt(mid)
+        if p is None:
+            lo = mid
+        else:
+            c, plan = mid, p
+    return plan, tried
+
+
 #: what a failed separation can be fixed with (check names: pieces, flown paths, the budget)
 _SEPARATION = ("separation", "flown_separation", "separation_budget")
 
@@ -313,7 +363,7 @@ def remedies(failed: list[Check], arena: Arena, c_rep: float | None = None) -> l
     if any(c.name in _SEPARATION for c in failed):
         rep = f"avoidance.c_rep, now {c_rep:g}" if c_rep is not None else "avoidance.c_rep"
         out.append(f"to keep the drones further apart: raise the plan's repulsion ({rep}; the arena's c_rep_min "
-                   f"{arena.c_rep_min:g} is its floor), stand the fleet further apart (the fleet's "
+                   f"{arena.c_rep_min:g} is its floor; 'drake-mfc plan --c-rep auto' searches the smallest that works), stand the fleet further apart (the fleet's "
                    f"initial_position), fly fewer drones or a wider space, or, if your drones allow it, lower "
                    f"separation.horizontal (now {arena.separation.horizontal:g} m)")
     return out
