@@ -38,8 +38,8 @@ mutate drake_mfc/tasks/formation.py "return means[comp] + math.sqrt(self.varianc
 F=tests/flight/test_planning.py
 R=tests/flight/test_plan_realism.py
 mutate drake_mfc/flight/planning/plan.py "    if failed:
-        raise PlanError(f\"the plan failed" "    if False:
-        raise PlanError(f\"the plan failed" $F -k failing_plan
+        err = PlanError(f\"the plan failed" "    if False:
+        err = PlanError(f\"the plan failed" $F -k failing_plan
 mutate drake_mfc/flight/planning/poly.py "s = np.clip((t - starts[idx]) / D[idx], 0.0, 1.0)" "s = np.clip((t - starts[idx]) / D[0], 0.0, 1.0)" $R -k unequal_length
 mutate drake_mfc/flight/planning/poly.py "return c / D[:, None, None] ** np.arange(NCOEF)" "return c / D[0] ** np.arange(NCOEF)" $R -k unequal_length
 mutate drake_mfc/flight/planning/plan.py "        full[:, 2, 0] = arena.altitude" "        full[:, 2, 0] = 1.0" $R -k altitude_scale
