@@ -26,36 +26,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def windows(polys, standing, arena, rate=100.0, window=2.0, warmup=2.0):
-    """The reference and start state the check flies (as closedloop.fly builds them)."""
-    import math
-
-    from drake_mfc.flight.planning.closedloop import GRAVITY, reference
-    from drake_mfc.flight.planning.quadrotor import crazyflie, rotmat_to_quat
-    from drake_mfc.flight.timeline import flight_timeline
-
-    _, qp = crazyflie()
-    N, dt = len(polys), 1.0 / rate
-    tl = flight_timeline(arena, max(p.duration for p in polys))
-    G = int(math.ceil(tl["done"] * rate)) + 1
-    wn, wu = int(round(window * rate)), int(round(warmup * rate))
-    K = -(-G // wn)
-    first = np.array([max(0, k * wn - wu) for k in range(K)])
-    steps = wn + wu
-    tt = np.minimum(first[:, None] + np.arange(steps)[None, :], G - 1) * dt
-    ref = reference(polys, standing, arena, tt.reshape(-1)).reshape(3, K, steps, N, 3)
-    ref = ref.transpose(0, 2, 1, 3, 4).reshape(3, steps, K * N, 3)
-    f = ref[2, 0] + np.array([0.0, 0.0, GRAVITY])
-    b3 = f / np.linalg.norm(f, axis=1, keepdims=True)
-    b2 = np.cross(b3, np.array([1.0, 0.0, 0.0]))
-    b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
-    s0 = np.zeros((K * N, 20))
-    s0[:, 0:3], s0[:, 3:6] = ref[0, 0], ref[1, 0]
-    s0[:, 6:10] = rotmat_to_quat(np.stack([np.cross(b2, b3), b2, b3], axis=-1))
-    s0[:, 16:20] = np.sqrt(qp["mass"] * np.linalg.norm(f, axis=1) / 4 / qp["k_eta"])[:, None]
-    return ref, s0, dt, K
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--drones", type=int, nargs="+", default=[10, 30], help="fleet sizes (default: 10 30)")
@@ -65,6 +35,7 @@ def main(argv=None) -> int:
 
     torch.set_default_dtype(torch.float64)            # RotorPy then keeps float64 throughout, as the kernel
     from drake_mfc.flight.config import Arena, Fleet
+    from drake_mfc.flight.planning.closedloop import windows
     from drake_mfc.flight.planning.plan import make_plan
     from drake_mfc.flight.planning.quadrotor import crazyflie, fly_batch, fly_rotorpy
     from drake_mfc.scenario import Scenario
@@ -78,7 +49,8 @@ def main(argv=None) -> int:
         reps = -(-n // len(plan.polys))
         polys = (plan.polys * reps)[:n]
         stand = np.concatenate([standing + [0.0, 3.0 * k, 0.0] for k in range(reps)])[:n]
-        ref, s0, dt, K = windows(polys, stand, arena)
+        w = windows(polys, stand, arena, qp)
+        ref, s0, dt, K = w.ref, w.state0, float(w.tg[1]), w.K
         fly_batch(model, ref[:, :2], s0, dt)           # load (or compile) the kernel
         t0 = time.perf_counter()
         got = fly_batch(model, ref, s0, dt)

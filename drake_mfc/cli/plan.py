@@ -89,19 +89,20 @@ def _run(args, doc: dict) -> int:
               file=sys.stderr)
     doc.update({"scenario": s.name or s.task, "plan": str(out), "png": str(png), "drones": fleet.names,
                 "policy": s.policy})
+    closed_loop = False if args.no_check else None
     try:
         if auto:
             from ..flight.planning.plan import plan_smallest_repulsion
 
             print("--c-rep auto: searching the smallest repulsion that keeps the drones apart", file=sys.stderr)
             plan, tried = plan_smallest_repulsion(s, arena, fleet, args.epochs,
-                                                  closed_loop=False if args.no_check else None,
+                                                  closed_loop=closed_loop,
                                                   log=None if args.quiet else lambda m: print(m, file=sys.stderr))
             doc["c_rep_search"] = [{"c_rep": c, "outcome": what} for c, what in tried]
             print(f"--c-rep auto: c_rep = {plan.scenario.avoidance.c_rep:.4g}, the smallest tried that closes the "
                   f"separation ({len(tried)} plans tried)")
         else:
-            plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=False if args.no_check else None)
+            plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=closed_loop)
     except PlanError as e:
         if getattr(e, "plan", None) is not None:
             doc["margins"] = e.plan.margins

@@ -89,13 +89,12 @@ def register(sub) -> None:
 
 def run(args) -> int:
     with JsonReport(args, "upload") as report:
-        args.doc = report.doc
-        rc = _run(args)
+        rc = _run(args, report.doc)
         report.doc["ok"] = rc == 0
         return rc
 
 
-def _run(args) -> int:
+def _run(args, doc: dict) -> int:
     import contextlib
 
     from ..errors import UploadError
@@ -119,13 +118,13 @@ def _run(args) -> int:
         mocap = _mocap_for(fleet, plan.names, args, emu is not None) if args.start else None
         try:
             with RadioLog(Path(args.plan).with_suffix(".cflib.log")) as radio_log:
-                return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log)
+                return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc)
         finally:
             if mocap is not None:
                 mocap.close()
 
 
-def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log) -> int:
+def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc) -> int:
     import time as _time
 
     from ..errors import UploadError
@@ -139,7 +138,7 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
                            progress=not args.quiet, keep_links=args.start, toc_cache=toc, mocap=mocap)
     for r in report.results.values():
         print("  " + r.describe())
-    args.doc.update({"plan": str(args.plan), "emulated": emu is not None, "stage": report.stage,
+    doc.update({"plan": str(args.plan), "emulated": emu is not None, "stage": report.stage,
                      "upload_seconds": report.seconds,
                      "drones": {n: {"uri": r.uri, "ok": r.ok, "failure": r.failure, "retries": r.retries,
                                     "warnings": r.warnings, "notes": r.notes, "seconds": r.seconds, "bytes": r.bytes,
@@ -175,15 +174,10 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
         rc = 1
     if flight is not None:
         errors = tracking_error(plan, flight)
-        args.doc["flight"] = {"ok": rc == 0, "landed": flight.landed, "faults": flight.faults,
-                              "start_method": flight.start_method, "start_spread_s": flight.start_spread,
-                              "takeoff_spread_s": flight.takeoff_spread, "aborted_at_s": flight.aborted_at or None,
-                              "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) else None
-                                                       for n, e in errors.items()},
-                              "vbat_min_v": {n: float(v[:, 4].min()) if len(v) else None
-                                             for n, v in flight.samples.items()}}
+        doc["flight"] = {"ok": rc == 0, "landed": flight.landed, "aborted_at_s": flight.aborted_at or None,
+                         **_figures(flight, errors)}
     if flight is not None and any(len(v) for v in flight.samples.values()):
-        args.doc["flight"]["flown"] = _write_flown(args, plan, flight, errors)
+        doc["flight"]["flown"] = _write_flown(args, plan, flight, errors)
     if rc == 0:
         print("flight done: every drone landed and stopped; no fault")
     if emu is not None:
@@ -191,7 +185,16 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
     return rc
 
 
-def _write_flown(args, plan, flight, errors) -> None:
+def _figures(flight, errors) -> dict:
+    """What a flight's report keeps (the flown log's metadata and --json): how it
+    started, its faults, each drone's largest tracking error and lowest battery."""
+    return {"start_method": flight.start_method, "start_spread_s": flight.start_spread,
+            "takeoff_spread_s": flight.takeoff_spread, "faults": flight.faults,
+            "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) else None for n, e in errors.items()},
+            "vbat_min_v": {n: float(s[:, 4].min()) if len(s) else None for n, s in flight.samples.items()}}
+
+
+def _write_flown(args, plan, flight, errors) -> str:
     import json
 
     import matplotlib.pyplot as plt
@@ -201,19 +204,16 @@ def _write_flown(args, plan, flight, errors) -> None:
     from ..plots import flown_figure
 
     out = Path(args.flown) if args.flown else Path(args.plan).with_suffix(".flown.mcap")
-    meta = {"start_method": flight.start_method, "start_spread_s": repr(flight.start_spread),
-            "takeoff_spread_s": repr(flight.takeoff_spread), "faults": json.dumps(flight.faults),
-            "tracking_error_max_m": json.dumps({n: float(e[:, 1].max()) if len(e) else None
-                                                for n, e in errors.items()}),
-            "vbat_min_v": json.dumps({n: float(s[:, 4].min()) if len(s) else None
-                                      for n, s in flight.samples.items()})}
+    fig = _figures(flight, errors)                # MCAP metadata is text: numbers as repr, the rest as JSON
+    meta = {"start_method": fig["start_method"], "start_spread_s": repr(fig["start_spread_s"]),
+            "takeoff_spread_s": repr(fig["takeoff_spread_s"]),
+            **{k: json.dumps(fig[k]) for k in ("faults", "tracking_error_max_m", "vbat_min_v")}}
     write_flown(plan.metadata, plan.names, flight.samples, out, meta)
     fig = flown_figure(plan, flight, errors)
     write_figure(out.with_suffix(".png"), fig)
     plt.close(fig)
     worst = {n: f"{e[:, 1].max():.3f}" for n, e in errors.items() if len(e)}
-    flown = str(out)
     what = "largest tracking error up to the abort" if flight.aborted_at else "largest tracking error"
     print(f"wrote the flown log {out} and {out.with_suffix('.png')}; {what} (m): "
           + (", ".join(f"{n} {v}" for n, v in worst.items()) or "none (aborted before the trajectory started)"))
-    return flown
+    return str(out)

@@ -110,46 +110,76 @@ class ClosedLoop:
         return float(self.error[m].max()) if m.any() else 0.0
 
 
-def fly(polys: list[PiecewisePoly], names: list[str], standing: np.ndarray, arena, *,
-        rate: float = 100.0, window: float | None = WINDOW, warmup: float = WARMUP) -> ClosedLoop:
-    """Fly every drone's take-off, plan and landing through RotorPy's Crazyflie
-    with its SE(3) controller at ``rate`` Hz; ``window`` None flies straight through."""
-    from .quadrotor import crazyflie, fly_batch, rotmat_to_quat
+@dataclass
+class Windows:
+    """The flights the check flies side by side: window k keeps grid steps
+    ``[k*wn, (k+1)*wn)`` and starts ``wu`` steps earlier (window 0 at step 0);
+    batch element ``b = k * N + i`` is drone i's window k."""
 
-    model, qp = crazyflie()
-    t_wall = time.perf_counter()
-    standing = np.asarray(standing, dtype=np.float64).reshape(len(polys), 3)
-    N = len(polys)
-    dt = 1.0 / rate
+    tl: dict                      # the flight's timeline
+    tg: np.ndarray                # [G] s, the grid the results are on
+    wn: int                       # kept steps a window
+    wu: int                       # warm-up steps
+    first: np.ndarray             # [K] the grid step each window starts at
+    ref: np.ndarray               # [3, steps, K * N, 3] position, velocity, acceleration asked for
+    state0: np.ndarray            # [K * N, 20] the quadrotor's start state (see quadrotor.py)
+
+    @property
+    def K(self) -> int:
+        return len(self.first)
+
+    @property
+    def steps(self) -> int:
+        return self.wn + self.wu
+
+
+def windows(polys: list[PiecewisePoly], standing: np.ndarray, arena, qp: dict, rate: float = 100.0,
+            window: float | None = WINDOW, warmup: float = WARMUP) -> Windows:
+    """The windows (``window`` None: one, straight through) and each one's start:
+    the reference position and velocity, thrust along the reference acceleration
+    (motors at the speed that gives it, for RotorPy's parameters ``qp``), no rotation rate."""
+    from .quadrotor import rotmat_to_quat
+
+    N, dt = len(polys), 1.0 / rate
     tl = flight_timeline(arena, max(p.duration for p in polys))
     G = int(math.ceil(tl["done"] * rate)) + 1
     tg = np.arange(G) * dt
     if window is None:
         window, warmup = tg[-1] + dt, 0.0
-    wn = max(1, int(round(window * rate)))            # kept steps a window
+    wn = max(1, int(round(window * rate)))
     wu = int(round(warmup * rate))
     K = -(-G // wn)
-    # window k keeps steps [k*wn, (k+1)*wn) and starts wu steps earlier (window 0 at step 0)
     first = np.array([max(0, k * wn - wu) for k in range(K)])
-    steps = wn + wu
-    idx = first[:, None] + np.arange(steps)[None, :]                   # [K, steps] grid steps
+    idx = first[:, None] + np.arange(wn + wu)[None, :]                 # [K, steps] grid steps
     tt = np.minimum(idx, G - 1) * dt
-    ref = reference(polys, standing, arena, tt.reshape(-1)).reshape(3, K, steps, N, 3)
-    ref = ref.transpose(0, 2, 1, 3, 4).reshape(3, steps, K * N, 3)   # batch b = k * N + i
-    B = K * N
-    mass, k_eta, w_max = qp["mass"], qp["k_eta"], qp["rotor_speed_max"]
-    # start state: the reference position and velocity, thrust along the reference acceleration, at rest in rotation
-    p0, v0, a0 = ref[0, 0], ref[1, 0], ref[2, 0]
-    f = a0 + np.array([0.0, 0.0, GRAVITY])
+    ref = reference(polys, standing, arena, tt.reshape(-1)).reshape(3, K, wn + wu, N, 3)
+    ref = ref.transpose(0, 2, 1, 3, 4).reshape(3, wn + wu, K * N, 3)
+    f = ref[2, 0] + np.array([0.0, 0.0, GRAVITY])
     b3 = f / np.linalg.norm(f, axis=1, keepdims=True)
     b2 = np.cross(b3, np.array([1.0, 0.0, 0.0]))
     b2 /= np.linalg.norm(b2, axis=1, keepdims=True)
-    b1 = np.cross(b2, b3)
-    state0 = np.zeros((B, 20))
-    state0[:, 0:3], state0[:, 3:6] = p0, v0
-    state0[:, 6:10] = rotmat_to_quat(np.stack([b1, b2, b3], axis=-1))
-    state0[:, 16:20] = np.sqrt(mass * np.linalg.norm(f, axis=1) / 4 / k_eta)[:, None]
-    pos, thrust, motor, tilt = fly_batch(model, ref, state0, dt)
+    state0 = np.zeros((K * N, 20))
+    state0[:, 0:3], state0[:, 3:6] = ref[0, 0], ref[1, 0]
+    state0[:, 6:10] = rotmat_to_quat(np.stack([np.cross(b2, b3), b2, b3], axis=-1))
+    state0[:, 16:20] = np.sqrt(qp["mass"] * np.linalg.norm(f, axis=1) / 4 / qp["k_eta"])[:, None]
+    return Windows(tl, tg, wn, wu, first, ref, state0)
+
+
+def fly(polys: list[PiecewisePoly], names: list[str], standing: np.ndarray, arena, *,
+        rate: float = 100.0, window: float | None = WINDOW, warmup: float = WARMUP) -> ClosedLoop:
+    """Fly every drone's take-off, plan and landing through RotorPy's Crazyflie
+    with its SE(3) controller at ``rate`` Hz; ``window`` None flies straight through."""
+    from .quadrotor import crazyflie, fly_batch
+
+    model, qp = crazyflie()
+    t_wall = time.perf_counter()
+    standing = np.asarray(standing, dtype=np.float64).reshape(len(polys), 3)
+    N = len(polys)
+    w = windows(polys, standing, arena, qp, rate, window, warmup)
+    tl, tg, wn, wu, first, K, steps, ref = w.tl, w.tg, w.wn, w.wu, w.first, w.K, w.steps, w.ref
+    G = len(tg)
+    mass, k_eta, w_max = qp["mass"], qp["k_eta"], qp["rotor_speed_max"]
+    pos, thrust, motor, tilt = fly_batch(model, ref, w.state0, 1.0 / rate)
     # keep each window's steps after its warm-up
     out = {}
     for key, arr in (("pos", pos), ("ref", ref[0]), ("thrust", thrust), ("motor", motor), ("tilt", tilt)):
@@ -180,4 +210,4 @@ def fly(polys: list[PiecewisePoly], names: list[str], standing: np.ndarray, aren
     return cl
 
 
-__all__ = ["fly", "reference", "ClosedLoop", "flight_timeline"]
+__all__ = ["fly", "reference", "windows", "Windows", "ClosedLoop", "flight_timeline"]

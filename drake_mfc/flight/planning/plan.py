@@ -314,6 +314,7 @@ def plan_smallest_repulsion(scenario: Scenario, arena: Arena, fleet: Fleet, epoc
     plan is refused with that report, as is one where ``doublings`` doublings did
     not close it. Returns the plan and every (c_rep, outcome) tried."""
     tried: list[tuple[float, str]] = []
+    last: list[PlanError] = []                  # the latest separation refusal, for the final report
     say = log or (lambda m: None)
 
     def attempt(c: float):
@@ -323,6 +324,7 @@ def plan_smallest_repulsion(scenario: Scenario, arena: Arena, fleet: Fleet, epoc
             bad = getattr(e, "plan", None)
             failed = [ch.name for ch in bad.checks if not ch.ok] if bad is not None else []
             if failed and set(failed) <= set(_SEPARATION):
+                last[:] = [e]
                 tried.append((c, "separation fails"))
                 say(f"  c_rep {c:.4g}: separation fails ({', '.join(failed)})")
                 return None
@@ -332,7 +334,7 @@ def plan_smallest_repulsion(scenario: Scenario, arena: Arena, fleet: Fleet, epoc
         say(f"  c_rep {c:.4g}: every check passes")
         return p
 
-    lo, c = None, max(scenario.avoidance.c_rep, arena.c_rep_min) or arena.c_rep_min or 1e-3
+    lo, c = None, max(scenario.avoidance.c_rep, arena.c_rep_min) or 1e-3       # 0 would not grow
     plan = attempt(c)
     for _ in range(doublings):
         if plan is not None:
@@ -341,8 +343,7 @@ def plan_smallest_repulsion(scenario: Scenario, arena: Arena, fleet: Fleet, epoc
         plan = attempt(c)
     if plan is None:
         raise PlanError(f"no repulsion up to c_rep {c:g} closes the separation checks; nothing was written",
-                        [f"tried c_rep {v:.4g}: {what}" for v, what in tried]
-                        + remedies([Check("separation", 0.0, 0.0, "", 0.0, False)], arena, c))
+                        [f"tried c_rep {v:.4g}: {what}" for v, what in tried] + last[0].report)
     while lo is not None and (c - lo) > tolerance * c:
         mid = math.sqrt(lo * c)
         p = attempt(mid)
