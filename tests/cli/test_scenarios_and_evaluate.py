@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zygote
 import yaml
 
 from drake_mfc.cli import main
@@ -125,7 +126,7 @@ def test_task_allocation_open_loop_is_refused(tmp_path, capsys):
                                          (["--c-rep", "-1"], "--c-rep"), (["--seed", "-2"], "--seed")])
 def test_bad_options(tmp_path, args, needle):
     f = scenario_file(tmp_path, "aggregation")
-    r = subprocess.run([sys.executable, "-m", "drake_mfc", "evaluate", str(f), *args], capture_output=True,
+    r = subprocess.run(zygote.command(["-m", "drake_mfc", "evaluate", str(f), *args]), capture_output=True,
                        text=True, timeout=120)
     assert r.returncode == 2 and needle in r.stderr and "Traceback" not in r.stderr
 

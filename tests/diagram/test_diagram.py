@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zygote
 import torch
 
 from drake_mfc.diagram import build_diagram, simulate
@@ -133,7 +134,7 @@ def test_open_loop_refuses_oracle(small):
 
 
 def _run(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "drake_mfc", *args], capture_output=True, text=True,
+    return subprocess.run(zygote.command(["-m", "drake_mfc", *args]), capture_output=True, text=True,
                           timeout=timeout, cwd=ROOT)
 
 

@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import zygote
 from conftest import free_udp_block
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -71,10 +72,12 @@ def run_page(page: str, tmp_path: Path, only: int | None = None) -> list[str]:
     cwd = work / CWD.get(page, ".")
     env = {**os.environ, "DRAKE_MFC_TOC_CACHE": str(tmp_path / "toc"), "DRAKE_MFC_SCORE_CACHE": str(tmp_path / "scores"),
            "MPLBACKEND": "Agg"}
-    # the console script as the user has it, run with this interpreter
+    # the console script as the user has it, run with this interpreter (forked from the tests' server of
+    # pre-imported interpreters, tests/zygote.py: the same command, without 3-4 s of imports each)
     shim = tmp_path / "bin"
     shim.mkdir()
-    (shim / "drake-mfc").write_text(f"#!/bin/sh\nexec {shlex.quote(sys.executable)} -m drake_mfc \"$@\"\n")
+    run_python = " ".join(shlex.quote(a) for a in zygote.command(["-m", "drake_mfc"]))
+    (shim / "drake-mfc").write_text(f"#!/bin/sh\nexec {run_python} \"$@\"\n")
     (shim / "drake-mfc").chmod(0o755)
     env["PATH"] = f"{shim}{os.pathsep}{env['PATH']}"
     ran = []
@@ -94,7 +97,7 @@ def run_page(page: str, tmp_path: Path, only: int | None = None) -> list[str]:
         elif lang == "python":
             script = cwd / f"_doc_block_{k}.py"
             script.write_text(body)
-            r = subprocess.run([sys.executable, script.name], cwd=cwd, env=env, capture_output=True, text=True,
+            r = subprocess.run(zygote.command([script.name]), cwd=cwd, env=env, capture_output=True, text=True,
                                timeout=900)
             assert r.returncode == 0, f"{page} block {k}:\n{body}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"
             ran.append(body)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zygote
 import torch
 
 from drake_mfc.env import SwarmEnv
@@ -253,7 +254,7 @@ def test_train_cli_writes_run_and_errors_cleanly(tmp_path, capsys):
     scn.write_text("task: aggregation\nagents: 10\nsteps: 20\n")
     args = ["train", str(scn), "--steps", "200", "--train-batch", "100", "--num-envs", "5", "--minibatch", "50",
             "--hidden", "16,16", "--init", "none", "--quiet", "--out", str(tmp_path / "run")]
-    cmd = [sys.executable, "-m", "drake_mfc", *args]
+    cmd = zygote.command(["-m", "drake_mfc", *args])
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert "last mean return" in p.stdout
@@ -261,9 +262,9 @@ def test_train_cli_writes_run_and_errors_cleanly(tmp_path, capsys):
     assert [r["steps"] for r in rows] == [100, 200]
     pol = load_policy(tmp_path / "run" / "policy.safetensors")
     assert pol.header["command"].startswith("drake-mfc train") and pol.header["steps"] == 200
-    p = subprocess.run([sys.executable, "-m", "drake_mfc", "evaluate", str(scn), "--policy",
-                        str(tmp_path / "run" / "policy.safetensors"), "--episodes", "2", "--quiet",
-                        "--out", str(tmp_path / "ev")], capture_output=True, text=True, timeout=300)
+    p = subprocess.run(zygote.command(["-m", "drake_mfc", "evaluate", str(scn), "--policy",
+                                       str(tmp_path / "run" / "policy.safetensors"), "--episodes", "2", "--quiet",
+                                       "--out", str(tmp_path / "ev")]), capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     capsys.readouterr()
     with pytest.raises(SystemExit) as e:                  # argparse's refusal: exit 2 with the option
@@ -276,7 +277,7 @@ def test_train_cli_writes_run_and_errors_cleanly(tmp_path, capsys):
     assert main(resume + ["--steps", "300", "--lr", "1e-3"]) == 2
     err = capsys.readouterr().err
     assert "only --steps and --checkpoint-every" in err and "--lr" in err
-    p = subprocess.run([sys.executable, "-m", "drake_mfc", *resume, "--steps", "300"], capture_output=True, text=True,
+    p = subprocess.run(zygote.command(["-m", "drake_mfc", *resume, "--steps", "300"]), capture_output=True, text=True,
                        timeout=300)
     assert p.returncode == 0, p.stderr
     assert [r["steps"] for r in read_progress(tmp_path / "run" / "progress.csv")] == [100, 200, 300]
