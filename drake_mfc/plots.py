@@ -127,9 +127,18 @@ def plan_figure(plan, title: str | None = None):
 
 def flown_figure(plan, flight, errors):
     """Planned against flown: the top view of every drone's planned path (thin)
-    and flown estimate (thick), and each drone's tracking error over time."""
+    and flown estimate (thick), and each drone's tracking error over time (for a
+    rehearsal with the motors off: each estimate's distance from where the drone
+    stood when the plan started, the positioning seen on the floor)."""
     import matplotlib.pyplot as plt
     import numpy as np
+
+    if flight.rehearsal is not None:
+        errors = {}
+        for n, s in flight.samples.items():
+            if len(s):
+                stand = plan.polys[n].evaluate(np.array([0.0]))[0, :2]
+                errors[n] = np.column_stack([s[:, 0], np.hypot(s[:, 1] - stand[0], s[:, 2] - stand[1])])
 
     fig, (top, err) = plt.subplots(1, 2, figsize=(12, 5.5), gridspec_kw={"width_ratios": (1, 1.3)})
     cmap = plt.get_cmap("tab10")
@@ -150,11 +159,16 @@ def flown_figure(plan, flight, errors):
     top.set_title("top view: planned (dashed) and flown estimate (solid)")
     top.legend(fontsize=7, ncol=2, loc="upper left")
     err.set_xlabel("time from trajectory start (s)")
-    err.set_ylabel("distance from the plan (m)")
-    err.set_title("tracking error")
+    if flight.rehearsal is None:
+        err.set_ylabel("distance from the plan (m)")
+        err.set_title("tracking error")
+    else:
+        err.set_ylabel("horizontal distance from its spot (m)")
+        err.set_title("rehearsal, motors off: each estimate on the floor (tracking not checked)")
     err.grid(alpha=0.3)
     status = "landed, no fault" if flight.ok else "aborted: " + "; ".join(f"{k} {v}" for k, v in flight.faults.items())
-    fig.suptitle(f"flown: {len(flight.samples)} drones, start {flight.start_method or 'not reached'}\n{status}"[:300],
+    what = "rehearsed (motors off)" if flight.rehearsal is not None else "flown"
+    fig.suptitle(f"{what}: {len(flight.samples)} drones, start {flight.start_method or 'not reached'}\n{status}"[:300],
                  fontsize=9)
     fig.tight_layout()
     return fig

@@ -64,6 +64,13 @@ def register(sub) -> None:
                          "with, stored in it)")
     up.add_argument("--start", action="store_true",
                     help="after a verified upload: pre-flight checks, arm, take off, fly, land, flown log")
+    up.add_argument("--rehearse", action="store_true",
+                    help="with --start: the whole sequence (connect, set-up, pre-flight, arming, take-off, start, "
+                         "watch, land) with the motors held off by the firmware's override (motorPowerSet.enable "
+                         "= 1, m1..m4 = 0; undone after the disarm, also on a fault or Ctrl-C), to test radios, "
+                         "positioning, timing and the watchdog on the floor; tracking and altitude checks are "
+                         "skipped; where the sequence outlasts the firmware's preflight timeout (65.5 s at most) "
+                         "the trajectory is cut short. Log: PLAN.rehearsal.mcap")
     up.add_argument("--emulate", action="store_true",
                     help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
     up.add_argument("--mocap", metavar="TYPE[@HOST]",
@@ -102,6 +109,10 @@ def _run(args, doc: dict) -> int:
     from ..flight.formats.planfile import read_plan
     from ..flight.lab.preflight import plan_matches_fleet
 
+    if args.rehearse and not args.start:
+        from ..errors import ConfigError
+
+        raise ConfigError("--rehearse", True, "only with --start (it rehearses the flight)")
     plan = read_plan(args.plan)
     arena, fleet = plan_context(plan, args)          # --fleet defaults to flight/crazyflies.yaml here
     toc = toc_cache_dir(args.toc_cache)
@@ -128,14 +139,16 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
     import time as _time
 
     from ..errors import UploadError
-    from ..flight.lab.fly import fly, tracking_error
+    from ..flight.lab.fly import REHEARSAL_PARAMS, fly, tracking_error
     from ..flight.lab.upload import upload
 
     print(f"connecting to {len(plan.names)} drones (connect timeout {timeout:g} s, TOC cache {toc})")
     t0 = _time.monotonic()
     report, links = upload(plan, fleet, arena=arena, preflight=args.start, connect_timeout=timeout,
                            op_timeout=args.timeout, retries=args.retries, parallel=not args.sequential,
-                           progress=not args.quiet, keep_links=args.start, toc_cache=toc, mocap=mocap)
+                           progress=not args.quiet, keep_links=args.start, toc_cache=toc, mocap=mocap,
+                           required=REHEARSAL_PARAMS if args.rehearse else (),
+                           required_for="the rehearsal's motor override")
     for r in report.results.values():
         print("  " + r.describe())
     doc.update({"plan": str(args.plan), "emulated": emu is not None, "stage": report.stage,
@@ -164,10 +177,11 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
         if emu is not None:
             print_emulated(emu)
         return 0
-    print(f"taking off {_time.monotonic() - t0:.1f} s after the upload began")
+    print(f"{'rehearsing (motors off)' if args.rehearse else 'taking off'} {_time.monotonic() - t0:.1f} s after "
+          "the upload began")
     rc, flight = 0, None
     try:
-        flight = fly(plan, links, fleet, arena)
+        flight = fly(plan, links, fleet, arena, rehearse=args.rehearse)
     except UploadError as e:
         flight = getattr(e, "flight", None)
         print(f"drake-mfc: {e}{radio_log.mention()}", file=sys.stderr)
@@ -178,8 +192,11 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
                          **_figures(flight, errors)}
     if flight is not None and any(len(v) for v in flight.samples.values()):
         doc["flight"]["flown"] = _write_flown(args, plan, flight, errors)
+    if flight is not None and flight.rehearsal is not None and flight.rehearsal["not_released"]:
+        rc = 1
     if rc == 0:
-        print("flight done: every drone landed and stopped; no fault")
+        print("rehearsal done: every phase ran with the motors held off, every drone disarmed and its override "
+              "undone; no fault" if args.rehearse else "flight done: every drone landed and stopped; no fault")
     if emu is not None:
         print_emulated(emu)
     return rc
@@ -188,10 +205,18 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
 def _figures(flight, errors) -> dict:
     """What a flight's report keeps (the flown log's metadata and --json): how it
     started, its faults, each drone's largest tracking error and lowest battery."""
+    reh = flight.rehearsal
+    tracked = reh is None
     return {"start_method": flight.start_method, "start_spread_s": flight.start_spread,
             "takeoff_spread_s": flight.takeoff_spread, "faults": flight.faults,
-            "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) else None for n, e in errors.items()},
-            "vbat_min_v": {n: float(s[:, 4].min()) if len(s) else None for n, s in flight.samples.items()}}
+            "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) and tracked else None
+                                     for n, e in errors.items()},
+            "vbat_min_v": {n: float(s[:, 4].min()) if len(s) else None for n, s in flight.samples.items()},
+            "rehearsal": None if reh is None else {
+                "motors_held_off": True, "tracking_checked": False, "altitude_checked": False,
+                "preflight_timeout_ms": reh["timeout_ms"], "sequence_s": reh["sequence_s"],
+                "trajectory_rehearsed_s": reh["trajectory_s"], "trajectory_shortened": reh["shortened"],
+                "override_undone": reh["released"], "override_not_undone": reh["not_released"]}}
 
 
 def _write_flown(args, plan, flight, errors) -> str:
@@ -203,15 +228,21 @@ def _write_flown(args, plan, flight, errors) -> str:
     from ..io import write_figure
     from ..plots import flown_figure
 
-    out = Path(args.flown) if args.flown else Path(args.plan).with_suffix(".flown.mcap")
+    default = ".rehearsal.mcap" if flight.rehearsal is not None else ".flown.mcap"
+    out = Path(args.flown) if args.flown else Path(args.plan).with_suffix(default)
     fig = _figures(flight, errors)                # MCAP metadata is text: numbers as repr, the rest as JSON
     meta = {"start_method": fig["start_method"], "start_spread_s": repr(fig["start_spread_s"]),
             "takeoff_spread_s": repr(fig["takeoff_spread_s"]),
-            **{k: json.dumps(fig[k]) for k in ("faults", "tracking_error_max_m", "vbat_min_v")}}
+            **{k: json.dumps(fig[k]) for k in ("faults", "tracking_error_max_m", "vbat_min_v")},
+            **({"rehearsal": json.dumps(fig["rehearsal"])} if fig["rehearsal"] is not None else {})}
     write_flown(plan.metadata, plan.names, flight.samples, out, meta)
     fig = flown_figure(plan, flight, errors)
     write_figure(out.with_suffix(".png"), fig)
     plt.close(fig)
+    if flight.rehearsal is not None:
+        print(f"wrote the rehearsal's log {out} and {out.with_suffix('.png')} (tracking not checked: the motors "
+              "were off)")
+        return str(out)
     worst = {n: f"{e[:, 1].max():.3f}" for n, e in errors.items() if len(e)}
     what = "largest tracking error up to the abort" if flight.aborted_at else "largest tracking error"
     print(f"wrote the flown log {out} and {out.with_suffix('.png')}; {what} (m): "

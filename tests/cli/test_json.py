@@ -91,3 +91,37 @@ def test_upload_json_has_each_drones_upload_and_flight(tmp_path, capsys):
     fl = d["flight"]
     assert fl["ok"] and fl["landed"] and fl["faults"] == {} and fl["flown"].endswith(".flown.mcap")
     assert all(v is not None and v < 0.1 for v in fl["tracking_error_max_m"].values())
+
+
+@pytest.mark.long(40)
+def test_upload_rehearse_runs_the_sequence_motors_off_and_says_what_it_skipped(tmp_path, capsys):
+    """``upload --emulate --start --rehearse`` over stock cflib: the override is
+    undone on each drone, the log is PLAN.rehearsal.mcap (the flown log is not
+    touched), and the JSON says tracking was not checked; --rehearse without
+    --start is refused. (What the drones do: tests/flight/test_rehearsal.py.)"""
+    from mcap.reader import make_reader
+
+    base = free_udp_block(10)
+    doc = yaml.safe_load((ROOT / "flight/crazyflies.yaml").read_text())
+    for i, n in enumerate(sorted(doc["robots"])):
+        doc["robots"][n]["uri"] = f"udp://127.0.0.1:{base + i}"
+    fleet = tmp_path / "fleet.yaml"
+    fleet.write_text(yaml.safe_dump(doc))
+    plan = tmp_path / "p.mcap"
+    assert main(["plan", MG, "--epochs", "4", "--no-check", "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
+    capsys.readouterr()
+    assert main(["upload", str(plan), "--fleet", str(fleet), "--rehearse"]) == 2
+    assert "--rehearse" in capsys.readouterr().err
+    rc = main(["upload", str(plan), "--fleet", str(fleet), "--emulate", "--start", "--rehearse", "--json", "--quiet",
+               "--toc-cache", str(tmp_path / "toc")])
+    d = doc_of(capsys)
+    assert rc == 0 and d["ok"], d
+    fl = d["flight"]
+    reh = fl["rehearsal"]
+    assert fl["ok"] and fl["faults"] == {} and fl["flown"].endswith(".rehearsal.mcap")
+    assert reh["motors_held_off"] and not reh["tracking_checked"] and not reh["trajectory_shortened"]
+    assert sorted(reh["override_undone"]) == sorted(doc["robots"]) and reh["override_not_undone"] == {}
+    assert all(v is None for v in fl["tracking_error_max_m"].values())
+    assert not (tmp_path / "p.flown.mcap").exists()
+    meta = {m.name: m.metadata for m in make_reader(open(fl["flown"], "rb")).iter_metadata()}
+    assert json.loads(meta["drake_mfc_flown"]["rehearsal"])["motors_held_off"] is True

@@ -17,6 +17,18 @@ watch every drone, land everyone on any fault, and keep the flown log.
   locked, no longer able to fly), an error reply of the high-level commander,
   or Ctrl-C: then every drone is told to land, then stop, and the report says
   which drone and why.
+- Rehearsal (``rehearse``): the same sequence with the motors held off by the
+  firmware's own override, set before arming and undone after the disarm, also
+  on a fault or Ctrl-C: ``motorPowerSet.m1``..``m4`` = 0, then
+  ``motorPowerSet.enable`` = 1 (motors.c: ``motorsSetRatio`` then hands those
+  outputs to the motors in place of the controller's). The supervisor sees no
+  motor above idle thrust, so it never counts the drone as flying and keeps it
+  armed only for ``supervisor.prefltTimeout`` (ms, a uint16: at most 65.5 s)
+  before it disarms it and blocks the high-level commander; the rehearsal sets
+  that timeout to cover the sequence and, where the sequence is longer, lands
+  early enough to finish inside it (:func:`rehearsal_window`). The drones stay
+  on the floor, so the tracking and altitude checks are skipped; every other
+  check holds as in flight.
 """
 from __future__ import annotations
 
@@ -37,6 +49,16 @@ from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_LOCKED, SV_TUMBLED
 TRAJECTORY_ID = 1
 #: seconds each drone has to answer the arming request, and then to report can-fly
 ARM_REPLY_S, CAN_FLY_S = 2.0, 3.0
+#: the firmware's motor override (motors.c) and the supervisor's preflight timeout (supervisor.c, uint16 ms)
+MOTOR_OUTPUTS = ("motorPowerSet.m1", "motorPowerSet.m2", "motorPowerSet.m3", "motorPowerSet.m4")
+MOTOR_OVERRIDE, PREFLIGHT_TIMEOUT = "motorPowerSet.enable", "supervisor.prefltTimeout"
+PREFLIGHT_TIMEOUT_MAX_S = 65.535
+#: seconds the rehearsal's timeout keeps beyond its sequence (arming and the disarm's round trips)
+REHEARSAL_MARGIN_S = 2.0
+#: seconds each override write has to be confirmed
+OVERRIDE_WRITE_S = 2.0
+#: the parameters a rehearsal needs on board
+REHEARSAL_PARAMS = MOTOR_OUTPUTS + (MOTOR_OVERRIDE, PREFLIGHT_TIMEOUT)
 
 
 @dataclass
@@ -52,6 +74,9 @@ class FlightLog:
     landed: bool = False
     #: per drone, s from its trajectory start when the flight was aborted (absent: it was not)
     aborted_at: dict[str, float] = field(default_factory=dict)
+    #: a rehearsal's window (:func:`rehearsal_window`) and ``released`` / ``not_released``: the drones
+    #: whose motor override was undone, and those where it could not be (None: a flight)
+    rehearsal: dict | None = None
 
     @property
     def ok(self) -> bool:
@@ -76,6 +101,7 @@ class Flight:
     backend: Backend
     log: object = print
     sleep: object = None
+    rehearse: bool = False
     fl: FlightLog = field(default_factory=FlightLog)
     starts: dict[str, float] = field(default_factory=dict)
 
@@ -130,6 +156,8 @@ def fault_of(f: Flight, n: str, phase: str) -> str | None:
         return why
     if not bits >> SV_CAN_FLY & 1:
         return f"the supervisor no longer lets it fly (state bits 0x{bits:04x}: disarmed?)"
+    if f.rehearse:
+        return None                                  # on the floor: no tracking, no altitude
     tol, h = arena.flight.tracking_tolerance, arena.takeoff.height
     est = np.array([s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]])
     want, horizontal = f.expected(n, phase, tel.t_latest)
@@ -152,6 +180,78 @@ def watch(f: Flight, seconds: float, phase: str) -> None:
         if faults:
             raise _Fault(faults)
         f.sleep(min(0.5 / f.arena.flight.log_rate, max(0.0, t_end - f.clock.monotonic())))
+
+
+def rehearsal_window(arena: Arena, duration: float) -> dict:
+    """How a rehearsal fits the firmware's preflight timeout: ``sequence_s`` (from
+    arming to settled after the landing, flown in full), the ``timeout_ms`` to
+    set, and the ``trajectory_s`` watched before landing and ``land_s`` (from
+    arming) at which the landing starts: the whole trajectory where the sequence
+    fits 65.5 s, else as much as lands inside it."""
+    tl = flight_timeline(arena, duration)
+    sequence = tl["done"] + LANDING_SETTLE
+    if sequence + REHEARSAL_MARGIN_S <= PREFLIGHT_TIMEOUT_MAX_S:
+        return {"sequence_s": sequence, "timeout_ms": int(math.ceil((sequence + REHEARSAL_MARGIN_S) * 1000)),
+                "trajectory_s": tl["land"] - tl["start"], "land_s": tl["land"], "shortened": False}
+    land = PREFLIGHT_TIMEOUT_MAX_S - REHEARSAL_MARGIN_S - arena.landing.duration - LANDING_SETTLE
+    if land <= tl["start"]:
+        raise UploadError("cannot rehearse: the take-off and landing alone outlast the firmware's preflight "
+                          f"timeout ({PREFLIGHT_TIMEOUT_MAX_S:g} s at most)",
+                          {"arena": f"takeoff.duration {arena.takeoff.duration:g} s + landing.duration "
+                                    f"{arena.landing.duration:g} s"})
+    return {"sequence_s": sequence, "timeout_ms": 65535, "trajectory_s": land - tl["start"], "land_s": land,
+            "shortened": True}
+
+
+def hold_motors(f: Flight, window: dict) -> None:
+    """The rehearsal's override on every drone before arming: outputs zero first, then the
+    override, then the preflight timeout that covers the sequence; each write confirmed."""
+    f.fl.rehearsal = {**window, "released": [], "not_released": {}}
+    failed = {}
+    for n in f.names:
+        link = f.links[n]
+        try:
+            f.fl.rehearsal.setdefault("timeout_before_ms", {})[n] = int(link.get_param(PREFLIGHT_TIMEOUT,
+                                                                                       OVERRIDE_WRITE_S))
+            for name in MOTOR_OUTPUTS:
+                link.set_param(name, 0, OVERRIDE_WRITE_S)
+            if link.set_param(MOTOR_OVERRIDE, 1, OVERRIDE_WRITE_S) != 1:
+                raise UploadError(f"{MOTOR_OVERRIDE} did not take")
+            link.set_param(PREFLIGHT_TIMEOUT, window["timeout_ms"], OVERRIDE_WRITE_S)
+        except Exception as e:                         # noqa: BLE001 -- any failure: nobody arms
+            failed[n] = f"could not hold its motors off for the rehearsal ({e})"
+    if failed:
+        raise _Fault(failed)
+    what = (f"the whole trajectory ({window['trajectory_s']:.1f} s)" if not window["shortened"] else
+            f"lands after {window['trajectory_s']:.1f} s of its {f.duration:.1f}-s trajectory: the firmware "
+            f"disarms a drone armed but not flying after supervisor.prefltTimeout, at most "
+            f"{PREFLIGHT_TIMEOUT_MAX_S:g} s, and this sequence lasts {window['sequence_s']:.1f} s")
+    f.log(f"rehearsal: motors held off on every drone ({MOTOR_OVERRIDE} = 1, m1..m4 = 0; "
+          f"{PREFLIGHT_TIMEOUT} = {window['timeout_ms']} ms); {what}; tracking and altitude checks are skipped "
+          "(the drones stay on the floor), every other check holds")
+
+
+def release_motors(f: Flight) -> None:
+    """Undo the override (after the disarm) on every drone, whatever failed before; a
+    drone that cannot be reached keeps it until it is power-cycled (it is not persistent)."""
+    reh = f.fl.rehearsal
+    for n in f.names:
+        link = f.links[n]
+        try:
+            if link.lost.is_set():
+                raise UploadError(link.lost_why or "link lost")
+            link.set_param(MOTOR_OVERRIDE, 0, OVERRIDE_WRITE_S)
+            before = reh.get("timeout_before_ms", {}).get(n)
+            if before is not None:
+                link.set_param(PREFLIGHT_TIMEOUT, before, OVERRIDE_WRITE_S)
+            reh["released"].append(n)
+        except Exception as e:                         # noqa: BLE001 -- keep undoing the others
+            reh["not_released"][n] = str(e)
+    if reh["not_released"]:
+        f.log("rehearsal: could not undo the motor override on " + ", ".join(reh["not_released"])
+              + f" ({MOTOR_OVERRIDE} may still be 1: power-cycle each before flying it)")
+    else:
+        f.log(f"rehearsal: motor override undone on every drone ({MOTOR_OVERRIDE} = 0)")
 
 
 def arm(f: Flight) -> None:
@@ -238,9 +338,12 @@ def abort(f: Flight, faults: dict[str, str]) -> None:
 
 
 def finish(f: Flight) -> None:
-    """Disarm every drone, keep what each logged (t from its own start), close every link."""
+    """Disarm every drone, undo a rehearsal's override, keep what each logged (t from its
+    own start), close every link."""
     _each(f, lambda link: link.request_arming(False, 0.0))
     f.clock.sleep(0.1)
+    if f.fl.rehearsal is not None:
+        release_motors(f)
     for n in f.names:
         tel = f.links[n].telemetry["pose"]
         with tel.lock:
@@ -261,24 +364,32 @@ def _each(f: Flight, command) -> None:
 
 
 def fly(plan: PlanFile, links: dict[str, DroneLink], fleet: Fleet, arena: Arena, log=print, sleep=None,
-        backend: Backend | None = None) -> FlightLog:
+        backend: Backend | None = None, rehearse: bool = False) -> FlightLog:
     """Arm, take off, start, watch, land, stop. Raises :class:`UploadError` naming
     every faulted drone (after landing everyone); returns the :class:`FlightLog`
     (also attached to the error as ``flight``). ``backend``: what the links came
-    from (its clock and broadcasts; default stock cflib)."""
-    f = Flight(plan, links, fleet, arena, backend or CflibBackend(), log, sleep)
+    from (its clock and broadcasts; default stock cflib). ``rehearse``: the same
+    with the motors held off (the module's docstring)."""
+    f = Flight(plan, links, fleet, arena, backend or CflibBackend(), log, sleep, rehearse)
     tl = flight_timeline(arena, f.duration)
+    window = rehearsal_window(arena, f.duration) if rehearse else None
     for n in f.names:
         tel = links[n].telemetry["pose"]
         with tel.lock:
             tel.history.clear()
             tel.recording = True
     try:
+        if window is not None:
+            hold_motors(f, window)
+        t_arm = f.clock.monotonic()
         arm(f)
         take_off(f)
         watch(f, tl["start"] - tl["takeoff"], "takeoff")
         start(f)
-        watch(f, tl["land"] - tl["start"], "trajectory")
+        trajectory = tl["land"] - tl["start"]
+        if window is not None:                         # land by land_s from arming, whatever arming took
+            trajectory = max(0.0, min(window["trajectory_s"], t_arm + window["land_s"] - f.clock.monotonic()))
+        watch(f, trajectory, "trajectory")
         land(f)
     except (_Fault, KeyboardInterrupt) as e:
         abort(f, e.faults if isinstance(e, _Fault) else {"operator": "Ctrl-C"})

@@ -155,6 +155,27 @@ class Link(DroneLink):
                 pass
         return float(got["v"])
 
+    def get_param(self, name: str, timeout: float) -> float:
+        """Ask the drone for the value (cflib's update request) and wait for its reply."""
+        group, _, short = name.partition(".")
+        got: dict = {}
+        ev = threading.Event()
+
+        def cb(_n, v):
+            got["v"] = v
+            ev.set()
+
+        self.cf.param.add_update_callback(group=group, name=short, cb=cb)
+        try:
+            self.cf.param.request_param_update(name)
+            self.wait(ev, timeout, f"reading {name}")
+        finally:
+            try:
+                self.cf.param.remove_update_callback(group=group, name=short, cb=cb)
+            except Exception:
+                pass
+        return float(got["v"])
+
     def start_log(self, key: str, variables: list[str], rate_hz: float, timeout: float) -> Telemetry:
         """Start a log block of ``variables`` at ``rate_hz``; waits for its first sample."""
         from cflib.crazyflie.log import LogConfig

@@ -144,6 +144,10 @@ class DroneLink(ABC):
     def set_param(self, name: str, value: float, timeout: float) -> float:
         """Write and wait for the drone's confirmation; returns the value it confirms."""
 
+    @abstractmethod
+    def get_param(self, name: str, timeout: float) -> float:
+        """Read the drone's value now (a request and its reply)."""
+
     # -- logging ------------------------------------------------------------------
     @abstractmethod
     def start_log(self, key: str, variables: list[str], rate_hz: float, timeout: float) -> Telemetry:

@@ -173,6 +173,8 @@ class _Upload:
     backend: Backend
     cache: object
     mocap: MocapForwarder | None
+    required: tuple[str, ...] = ()
+    required_for: str = "this flight"
 
     def __post_init__(self):
         self.clock = self.backend.clock
@@ -194,6 +196,9 @@ class _Upload:
             with self.lock:
                 self.links[n] = link
             res._writes, res.notes = check_params(link, self.fleet, n)
+            missing = [p for p in self.required if not link.has_param(p)]
+            if missing:
+                raise Final(f"the firmware has no {', '.join(missing)} (needed for {self.required_for})")
         except (Transient, Final) as e:
             res.error = str(e)
 
@@ -268,12 +273,15 @@ class _Upload:
 def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, preflight: bool = False,
            connect_timeout: float | None = None, op_timeout: float = 20.0, retries: int = 2,
            parallel: bool = True, progress: bool = True, keep_links: bool = False, toc_cache=None,
-           mocap: MocapForwarder | None = None, backend: Backend | None = None) -> tuple[UploadReport, dict]:
+           mocap: MocapForwarder | None = None, backend: Backend | None = None,
+           required: tuple[str, ...] = (), required_for: str = "") -> tuple[UploadReport, dict]:
     """Set every drone up and upload its pieces (and, with ``preflight``, run the
     on-board checks); returns the report and (with ``keep_links``, when every
     drone passed) the open links, for :func:`fly.fly`. Raises :class:`UploadError`
     when the plan was not made for this fleet (nothing is sent then). ``backend``:
-    what carries the packets (:mod:`.radio`; default stock cflib)."""
+    what carries the packets (:mod:`.radio`; default stock cflib). ``required``:
+    parameters every drone's firmware must have (checked at connect, before
+    anything is written; ``required_for`` says what for)."""
     from tqdm.auto import tqdm
 
     arena = arena or Arena()
@@ -286,7 +294,8 @@ def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, prefligh
     backend = backend or CflibBackend()
     backend.prepare()
     parallel = parallel and backend.concurrent
-    up = _Upload(plan, fleet, arena, preflight, connect_timeout, op_timeout, retries, backend, cache, mocap)
+    up = _Upload(plan, fleet, arena, preflight, connect_timeout, op_timeout, retries, backend, cache, mocap,
+                 tuple(required), required_for or "this flight")
     t0 = up.clock.monotonic()
     bar = tqdm(total=2 * len(up.names), desc="upload", unit="step", disable=None if progress else True, leave=False)
 

@@ -150,6 +150,12 @@ class TwinLink(DroneLink):
         echo = self._request(PORT_PARAM, 2, struct.pack("<H", i) + struct.pack(fmt, v), timeout, f"setting {name}")
         return float(struct.unpack_from(fmt, echo, 2)[0])
 
+    def get_param(self, name: str, timeout: float) -> float:
+        i, t = self._params[name]
+        fmt = PARAM_FMT[t & 0x0F]
+        reply = self._request(PORT_PARAM, 1, struct.pack("<H", i), timeout, f"reading {name}")
+        return float(struct.unpack_from(fmt, reply, 3)[0])
+
     # -- logging -------------------------------------------------------------------
     def start_log(self, key: str, variables: list[str], rate_hz: float, timeout: float) -> Telemetry:
         missing = [v for v in variables if v not in self._logs]

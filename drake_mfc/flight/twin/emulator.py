@@ -97,6 +97,8 @@ CORE_PARAMS = (
     ("hlCommander", "vtoff", P_F, 0.5), ("hlCommander", "vland", P_F, 0.2), ("hlCommander", "groupmask", P_U8, 0),
     ("supervisor", "stop", P_U8, 0), ("supervisor", "infdmp", P_U8, 0), ("supervisor", "prefltTimeout", P_U16, 30000),
     ("supervisor", "landedTimeout", P_U16, 3000),
+    ("motorPowerSet", "enable", P_U8, 0), ("motorPowerSet", "m1", P_U16, 0), ("motorPowerSet", "m2", P_U16, 0),
+    ("motorPowerSet", "m3", P_U16, 0), ("motorPowerSet", "m4", P_U16, 0), ("powerDist", "idleThrust", P_U32, 0),
     ("pm", "lowVoltage", P_F, 3.2), ("pm", "criticalLowVoltage", P_F, 3.0),
     ("ctrlMel", "kp_xy", P_F, 0.4), ("ctrlMel", "kd_xy", P_F, 0.2), ("ctrlMel", "kp_z", P_F, 1.25),
     ("ctrlMel", "mass", P_F, 0.034), ("posCtlPid", "xKp", P_F, 2.0), ("posCtlPid", "yKp", P_F, 2.0),
@@ -428,7 +430,9 @@ class EmulatedCrazyflie:
             timeout = self.params["supervisor.prefltTimeout"] / 1000.0      # the firmware's parameter (ms)
             if self.armed and not self._flown_since_arming and now - self._t_armed > timeout:
                 self.armed = False
+                self._plan = None                  # crtpCommanderBlock(!canFly): the planner is stopped
                 self.record("disarmed", why=f"preflight timeout (armed {timeout:g} s without take-off)")
+            held = self._motor_override()
             after = self.faults.supervisor_after
             if after is not None and self._traj_started is not None and now - self._traj_started > after:
                 self.faults.supervisor_after = None                          # once
@@ -439,7 +443,16 @@ class EmulatedCrazyflie:
                     self.faults.tumbled = True
                     self.crashed = self.faults.supervisor_fault == "crashed"
             sp = self._setpoint(now)
-            if sp is not None and self.armed and not self.faults.tumbled and not self.crashed:
+            if held is not None:
+                # motorPowerSet overrides the controller's outputs (motors.c motorsSetRatio): the model flies
+                # no fixed-output lift, so the body stays where it is and drops while the outputs are zero; the
+                # supervisor counts it as flying only while an output exceeds the idle thrust (isFlyingCheck)
+                if max(held) == 0:
+                    self.true_pos = np.array([self.true_pos[0], self.true_pos[1], 0.0])
+                self.true_vel = np.zeros(3)
+                self.flying = max(held) > self.params["powerDist.idleThrust"]
+                self.has_flown |= self.true_pos[2] > 0.02
+            elif sp is not None and self.armed and not self.faults.tumbled and not self.crashed:
                 pos, vel = sp
                 if self._traj_started is not None and self.faults.drift_after is not None \
                         and now - self._traj_started > self.faults.drift_after:
@@ -465,6 +478,16 @@ class EmulatedCrazyflie:
             else:
                 self.variance = self.variance + 0.02 * dt
             self.vbat = float(self.faults.battery - (0.35 if self.flying else 0.0))   # sag under the motors' load
+
+    def _motor_override(self) -> tuple[int, int, int, int] | None:
+        """The motors' outputs while ``motorPowerSet.enable`` overrides the controller (1: m1..m4;
+        2 and 3: m1 to all four), else None."""
+        p = self.params
+        mode = int(p["motorPowerSet.enable"])
+        if mode == 0:
+            return None
+        m = tuple(int(p[f"motorPowerSet.m{i}"]) for i in range(1, 5))
+        return m if mode == 1 else (m[0],) * 4
 
     def _log_values(self, now: float) -> dict[str, float]:
         """The live log variables at ``now`` (any other variable logs 0)."""
@@ -868,7 +891,7 @@ class EmulatedCrazyflie:
                 sp = self._setpoint(now)
                 here = sp[0] if sp is not None else self.true_pos
                 shift = np.asarray(here) - poly.evaluate(np.array([0.0]))[0, :3]
-            if not self.flying:
+            if not self.flying and self._motor_override() is None:       # (held motors: a rehearsal)
                 self.errors.append(f"start_trajectory {tid} while landed")
             self._plan = {"kind": "trajectory", "t0": now, "poly": poly, "timescale": scale or 1.0, "shift": shift}
             self._traj_started = now
