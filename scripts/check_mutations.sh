@@ -123,4 +123,19 @@ T=tests/learn/test_training_score.py
 mutate benchmarks/time_to_score.py 'order = sorted(runs, key=lambda r: (r["wall"] is None, ' 'order = sorted(runs, key=lambda r: (False, ' $T -k median_time
 mutate benchmarks/time_to_score.py 'else max(r["ran_wall"], top) for r in mid)' 'else r["ran_wall"] for r in mid)' $T -k median_time
 mutate benchmarks/time_to_score.py 'return value, any(r["wall"] is None for r in mid)' 'return value, mid[0]["wall"] is None' $T -k median_time
+# the rehearsal (issue 34, 2): motors held, checks skipped only where they cannot hold, override undone
+H=tests/flight/test_rehearsal.py
+mutate drake_mfc/flight/lab/fly.py "            if link.set_param(MOTOR_OVERRIDE, 1, OVERRIDE_WRITE_S) != 1:" "            if link.set_param(MOTOR_OVERRIDE, 0, OVERRIDE_WRITE_S) != 0:" $H -k every_phase
+mutate drake_mfc/flight/lab/fly.py "    if f.fl.rehearsal is not None:
+        release_motors(f)" "    pass" $H -k every_phase
+mutate drake_mfc/flight/lab/fly.py "    if f.rehearse:
+        return None " "    if f.rehearse and False:
+        return None " $H -k every_phase
+mutate drake_mfc/flight/lab/fly.py '    link, arena = f.links[n], f.arena
+    tel = link.telemetry["pose"]' '    if f.rehearse:
+        return None
+    link, arena = f.links[n], f.arena
+    tel = link.telemetry["pose"]' $H -k ignores_tracking
+mutate drake_mfc/flight/lab/fly.py "    if sequence + REHEARSAL_MARGIN_S <= PREFLIGHT_TIMEOUT_MAX_S:" "    if True:" $H -k window_fits
+mutate drake_mfc/flight/twin/emulator.py "                if max(held) == 0:" "                if False:" $H -k holds_the_motors
 exit $survived

@@ -154,3 +154,7 @@ def test_the_emulator_holds_the_motors_as_the_firmware_does():
     for k in range(150):
         d._step(k * 0.01, 0.01)
     assert d.flying and d.true_pos[2] > 0.1
+    # zero outputs in the air: it drops, and the supervisor no longer sees it flying
+    d.params["motorPowerSet.enable"] = 1
+    d._step(1.5, 0.01)
+    assert d.true_pos[2] == 0.0 and not d.flying
