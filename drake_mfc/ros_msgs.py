@@ -30,6 +30,11 @@ PATH_DEF = _concat("std_msgs/Header header\ngeometry_msgs/PoseStamped[] poses\n"
     ("geometry_msgs/Pose", _POSE), ("geometry_msgs/Point", _POINT), ("geometry_msgs/Quaternion", _QUAT)])
 
 
+FLOAT32, FLOAT32_DEF = "std_msgs/msg/Float32", "float32 data\n"
+STRING, STRING_DEF = "std_msgs/msg/String", "string data\n"
+#: the flight's steps and faults (the flown log and the live view)
+EVENTS = "/flight/events"
+
 TRAJECTORY_PIECE = "crazyflie_interfaces/msg/TrajectoryPolynomialPiece"
 TRAJECTORY_PIECE_DEF = _concat(
     "float32[] poly_x\nfloat32[] poly_y\nfloat32[] poly_z\nfloat32[] poly_yaw\n"

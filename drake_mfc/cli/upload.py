@@ -71,6 +71,11 @@ def register(sub) -> None:
                          "positioning, timing and the watchdog on the floor; tracking and altitude checks are "
                          "skipped; where the sequence outlasts the firmware's preflight timeout (65.5 s at most) "
                          "the trajectory is cut short. Log: PLAN.rehearsal.mcap")
+    up.add_argument("--live", nargs="?", const=8765, type=nonneg_int, metavar="PORT",
+                    help="with --start: a live view for Foxglove while it flies: a Foxglove WebSocket server on "
+                         "127.0.0.1:PORT (default 8765) publishing the flown log's topics (each drone's pose, "
+                         "battery and planned path, the flight's events); in Foxglove open a connection to "
+                         "ws://127.0.0.1:PORT and import flight/foxglove_layout.json. Off by default")
     up.add_argument("--emulate", action="store_true",
                     help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
     up.add_argument("--mocap", metavar="TYPE[@HOST]",
@@ -109,10 +114,11 @@ def _run(args, doc: dict) -> int:
     from ..flight.formats.planfile import read_plan
     from ..flight.lab.preflight import plan_matches_fleet
 
-    if args.rehearse and not args.start:
-        from ..errors import ConfigError
+    for opt, given in (("--rehearse", args.rehearse), ("--live", args.live is not None)):
+        if given and not args.start:
+            from ..errors import ConfigError
 
-        raise ConfigError("--rehearse", True, "only with --start (it rehearses the flight)")
+            raise ConfigError(opt, getattr(args, opt[2:]), "only with --start (it acts on the flight)")
     plan = read_plan(args.plan)
     arena, fleet = plan_context(plan, args)          # --fleet defaults to flight/crazyflies.yaml here
     toc = toc_cache_dir(args.toc_cache)
@@ -126,16 +132,21 @@ def _run(args, doc: dict) -> int:
         if emu is not None:
             print(f"emulating {len(emu.drones)} Crazyflies on 127.0.0.1 (a dry run: nothing leaves this machine; "
                   f"one emulated radio at {EMULATED_RADIO_RATE:g} round trips/s)")
-        mocap = _mocap_for(fleet, plan.names, args, emu is not None) if args.start else None
+        view = _live_view(args, plan)                # its port taken before any radio traffic
         try:
-            with RadioLog(Path(args.plan).with_suffix(".cflib.log")) as radio_log:
-                return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc)
+            mocap = _mocap_for(fleet, plan.names, args, emu is not None) if args.start else None
+            try:
+                with RadioLog(Path(args.plan).with_suffix(".cflib.log")) as radio_log:
+                    return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc, view)
+            finally:
+                if mocap is not None:
+                    mocap.close()
         finally:
-            if mocap is not None:
-                mocap.close()
+            if view is not None:
+                view.close()
 
 
-def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc) -> int:
+def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc, view=None) -> int:
     import time as _time
 
     from ..errors import UploadError
@@ -179,19 +190,31 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
         return 0
     print(f"{'rehearsing (motors off)' if args.rehearse else 'taking off'} {_time.monotonic() - t0:.1f} s after "
           "the upload began")
-    rc, flight = 0, None
+    rc, flight, events = 0, None, []
+    if view is not None:
+        view.links.update(links)
+
+    def log(message: str) -> None:
+        print(message)
+        events.append(message)
+        if view is not None:
+            view.event(message)
+
     try:
-        flight = fly(plan, links, fleet, arena, rehearse=args.rehearse)
+        flight = fly(plan, links, fleet, arena, rehearse=args.rehearse, log=log)
     except UploadError as e:
         flight = getattr(e, "flight", None)
         print(f"drake-mfc: {e}{radio_log.mention()}", file=sys.stderr)
+        events.append(f"aborted: {e}")
+        if view is not None:
+            view.event(f"aborted: {e}")
         rc = 1
     if flight is not None:
         errors = tracking_error(plan, flight)
         doc["flight"] = {"ok": rc == 0, "landed": flight.landed, "aborted_at_s": flight.aborted_at or None,
                          **_figures(flight, errors)}
     if flight is not None and any(len(v) for v in flight.samples.values()):
-        doc["flight"]["flown"] = _write_flown(args, plan, flight, errors)
+        doc["flight"]["flown"] = _write_flown(args, plan, flight, errors, events)
     if flight is not None and flight.rehearsal is not None and flight.rehearsal["not_released"]:
         rc = 1
     if rc == 0:
@@ -219,7 +242,20 @@ def _figures(flight, errors) -> dict:
                 "override_undone": reh["released"], "override_not_undone": reh["not_released"]}}
 
 
-def _write_flown(args, plan, flight, errors) -> str:
+def _live_view(args, plan):
+    """The Foxglove live view where --live asks for one (started, its address printed), else None."""
+    if args.live is None:
+        return None
+    from ..flight.lab.live import LiveView
+
+    view = LiveView(plan, port=args.live).start()
+    layout = Path(__file__).resolve().parents[2] / "flight" / "foxglove_layout.json"
+    print(f"live view: {view.url} (Foxglove: Open connection > Foxglove WebSocket; layout "
+          f"{layout if layout.is_file() else 'flight/foxglove_layout.json in the repository'})")
+    return view
+
+
+def _write_flown(args, plan, flight, errors, events=()) -> str:
     import json
 
     import matplotlib.pyplot as plt
@@ -235,7 +271,7 @@ def _write_flown(args, plan, flight, errors) -> str:
             "takeoff_spread_s": repr(fig["takeoff_spread_s"]),
             **{k: json.dumps(fig[k]) for k in ("faults", "tracking_error_max_m", "vbat_min_v")},
             **({"rehearsal": json.dumps(fig["rehearsal"])} if fig["rehearsal"] is not None else {})}
-    write_flown(plan.metadata, plan.names, flight.samples, out, meta)
+    write_flown(plan.metadata, plan.names, flight.samples, out, meta, polys=plan.polys, events=list(events))
     fig = flown_figure(plan, flight, errors)
     write_figure(out.with_suffix(".png"), fig)
     plt.close(fig)

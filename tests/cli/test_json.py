@@ -91,6 +91,18 @@ def test_upload_json_has_each_drones_upload_and_flight(tmp_path, capsys):
     fl = d["flight"]
     assert fl["ok"] and fl["landed"] and fl["faults"] == {} and fl["flown"].endswith(".flown.mcap")
     assert all(v is not None and v < 0.1 for v in fl["tracking_error_max_m"].values())
+    # the flown log holds what the live view publishes: poses, batteries, planned paths, the flight's events
+    from mcap_ros2.decoder import DecoderFactory
+    from mcap.reader import make_reader
+
+    seen: dict = {}
+    with open(fl["flown"], "rb") as f:
+        for _s, ch, _m, msg in make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            seen.setdefault(ch.topic, []).append(msg)
+    assert set(seen) == {f"/{n}/{k}" for n in doc["robots"] for k in ("pose", "battery", "path")} | {"/flight/events"}
+    assert any(m.data.startswith("armed") for m in seen["/flight/events"])
+    assert all(3.0 < m.data < 4.3 for n in doc["robots"] for m in seen[f"/{n}/battery"])
+    assert len(seen["/cf01/battery"]) == len(seen["/cf01/pose"]) > 10
 
 
 @pytest.mark.long(40)
@@ -112,6 +124,8 @@ def test_upload_rehearse_runs_the_sequence_motors_off_and_says_what_it_skipped(t
     capsys.readouterr()
     assert main(["upload", str(plan), "--fleet", str(fleet), "--rehearse"]) == 2
     assert "--rehearse" in capsys.readouterr().err
+    assert main(["upload", str(plan), "--fleet", str(fleet), "--live"]) == 2
+    assert "--live" in capsys.readouterr().err
     rc = main(["upload", str(plan), "--fleet", str(fleet), "--emulate", "--start", "--rehearse", "--json", "--quiet",
                "--toc-cache", str(tmp_path / "toc")])
     d = doc_of(capsys)

@@ -348,11 +348,11 @@ def test_flight_lands_after_the_plan_and_writes_the_flown_log(plans, toc, tmp_pa
     with open(flown, "rb") as f:
         r = make_reader(f, decoder_factories=[DecoderFactory()])
         got = {}
-        for schema, channel, message, msg in r.iter_decoded_messages():
+        for schema, channel, message, msg in r.iter_decoded_messages(topics=[f"/cf0{i}/pose" for i in (1, 2, 3)]):
             assert schema.name == "geometry_msgs/msg/PoseStamped" and msg.header.frame_id == "world"
             got.setdefault(channel.topic, []).append((message.log_time * 1e-9, msg.pose.position.x,
                                                       msg.pose.position.y))
-    assert set(got) == {f"/cf0{i}/pose" for i in (1, 2, 3)}
+    assert set(got) == {f"/cf0{i}/pose" for i in (1, 2, 3)}        # (its other topics: tests/cli/test_json.py)
     for n in pf.names:
         rows = np.array(got[f"/{n}/pose"])
         assert rows[0, 0] < 0.2 and rows[-1, 0] > duration        # from the start through the landing

@@ -34,8 +34,8 @@ import yaml
 
 from ...errors import DrakeMfcError
 from ...io import atomic_open
-from ...ros_msgs import (PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, TRAJECTORY_PIECE, TRAJECTORY_PIECE_DEF,
-                        duration_msg, path_msg, pose_stamped)
+from ...ros_msgs import (EVENTS, FLOAT32, FLOAT32_DEF, PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, STRING,
+                         STRING_DEF, TRAJECTORY_PIECE, TRAJECTORY_PIECE_DEF, duration_msg, path_msg, pose_stamped)
 from ..planning.plan import Plan
 from ..planning.poly import NCOEF, PiecewisePoly
 
@@ -146,18 +146,34 @@ def write_plan(plan: Plan, path: str | Path) -> None:
         w.finish()
 
 
-def write_flown(plan_meta: dict, names: list[str], samples: dict, path, metadata: dict) -> None:
+def write_flown(plan_meta: dict, names: list[str], samples: dict, path, metadata: dict, polys: dict | None = None,
+                events: list[str] = ()) -> None:
     """The flown log as an MCAP beside the plan: per drone ``/<name>/pose``
     (``geometry_msgs/msg/PoseStamped``, the plan's schema, frame and time base:
     nanoseconds from that drone's trajectory start; samples before it, during
-    take-off, are left out), metadata ``drake_mfc_flown`` with the plan's
-    scenario and seed, the start and every fault."""
+    take-off, are left out) and ``/<name>/battery`` (``std_msgs/msg/Float32``,
+    V, the same instants), with ``polys`` its planned ``/<name>/path``
+    (``nav_msgs/msg/Path``, as in the plan) and ``events`` on ``/flight/events``
+    (``std_msgs/msg/String``: the sequence's steps and faults, at time 0);
+    metadata ``drake_mfc_flown`` with the plan's scenario and seed, the start
+    and every fault. The live view (:mod:`..lab.live`) publishes the same topics."""
     with atomic_open(path, "wb") as f:
         w = _ros2_writer(f)
         s_pose = w.register_msgdef(POSE_STAMPED, POSE_STAMPED_DEF)
+        s_bat = w.register_msgdef(FLOAT32, FLOAT32_DEF)
         w.add_metadata("drake_mfc_flown", {"scenario_name": plan_meta.get("scenario_name", ""),
                                             "seed": plan_meta.get("seed", ""), "robots": json.dumps(names),
                                             "frame_id": FRAME, **{k: str(v) for k, v in metadata.items()}})
+        if events:
+            s_str = w.register_msgdef(STRING, STRING_DEF)
+            for k, text in enumerate(events):
+                w.write_message(EVENTS, s_str, {"data": str(text)}, log_time=0, publish_time=0, sequence=k)
+        if polys:
+            s_path = w.register_msgdef(PATH, PATH_DEF)
+            for name in names:
+                if name in polys:
+                    w.write_message(f"/{name}/path", s_path, path_msg(0, FRAME, planned_path(polys[name])),
+                                    log_time=0, publish_time=0)
         for name in names:
             s = samples.get(name)
             if s is None:
@@ -169,8 +185,16 @@ def write_flown(plan_meta: dict, names: list[str], samples: dict, path, metadata
                 ns = int(round(row[0] * 1e9))
                 w.write_message(f"/{name}/pose", s_pose, pose_stamped(ns, FRAME, *row[1:4]), log_time=ns,
                                 publish_time=ns, sequence=k)
+                w.write_message(f"/{name}/battery", s_bat, {"data": float(row[4])}, log_time=ns, publish_time=ns,
+                                sequence=k)
                 k += 1
         w.finish()
+
+
+def planned_path(poly) -> list[tuple]:
+    """``(t_ns, x, y, z)`` of a drone's planned path at the plan file's path rate."""
+    t = np.linspace(0.0, poly.duration, int(np.ceil(poly.duration * PATH_RATE)) + 1)
+    return [(int(round(s * 1e9)), *p) for s, p in zip(t, poly.evaluate(t)[:, :3])]
 
 
 @dataclass
