@@ -138,4 +138,7 @@ mutate drake_mfc/flight/lab/fly.py '    link, arena = f.links[n], f.arena
     tel = link.telemetry["pose"]' $H -k ignores_tracking
 mutate drake_mfc/flight/lab/fly.py "    if sequence + REHEARSAL_MARGIN_S <= PREFLIGHT_TIMEOUT_MAX_S:" "    if True:" $H -k window_fits
 mutate drake_mfc/flight/twin/emulator.py "                if max(held) == 0:" "                if False:" $H -k holds_the_motors
+# jerk-continuous joints (issue 34, 1)
+mutate drake_mfc/flight/planning/poly.py "        for k in range(continuity + 1):" "        for k in range(3):" $F -k jerk_is_continuous
+mutate drake_mfc/flight/planning/poly.py "            for k in range(1, continuity + 1):" "            for k in (1, 2):" $F -k jerk_is_continuous
 exit $survived

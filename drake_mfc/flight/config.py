@@ -35,6 +35,8 @@ TRAJECTORY_MEMORY = 4096
 PIECE_BYTES = 132
 #: the trajectory formats a plan may use (auto: Poly4D when it fits, else compressed)
 TRAJECTORY_FORMATS = ("auto", "poly4d", "compressed")
+#: the highest derivative continuous at the pieces' joints (and zero at the start and end), by name
+FIT_CONTINUITY = {"acceleration": 2, "jerk": 3, "snap": 4}
 
 
 def _number(name: str, v, ok=lambda v: True, allowed="a finite number"):
@@ -387,6 +389,8 @@ class Arena:
     fit_tolerance: float = setting(0.08, number(lambda v: v > 0, "a number > 0 (m)"))
     fit_smoothing: float = setting(1e-3, number(lambda v: v >= 0, "a number >= 0 (weight of the integrated squared "
                                                                    "acceleration in the fit)"))
+    fit_continuity: str = setting("jerk", choice(tuple(FIT_CONTINUITY), "one of " + ", ".join(FIT_CONTINUITY)
+                                                 + " (the highest derivative continuous at every joint)"))
     speed_margin: float = setting(0.3, number(lambda v: 0 < v <= 1, "a number in (0, 1] (the avoidance speed limit as "
                                                                      "a fraction of v_max)"))
     check_rate: float = setting(100.0, number(lambda v: v >= 100, "a number >= 100 (Hz)"))

@@ -46,7 +46,7 @@ def smooth_poly(pieces=30, dur=2.0, alt=1.0):
     t = np.linspace(0, pieces * dur, pieces * 100 + 1)
     y = np.stack([0.5 * np.sin(t / 5) - 0.3, 0.8 * np.cos(t / 7)], 1)
     D = np.full(pieces, dur)
-    c = fit_piecewise(t, y - y[0] + np.array([-0.3, 0.8]), D)
+    c = fit_piecewise(t, y - y[0] + np.array([-0.3, 0.8]), D, continuity=2)
     full = np.zeros((pieces, 4, NCOEF))
     full[:, :2] = c
     full[:, 2, 0] = alt
@@ -170,8 +170,11 @@ def test_piece_layout_unequal_pieces_in_whole_milliseconds():
 
 
 def test_fit_with_pieces_of_unequal_length_uses_each_pieces_duration():
+    from test_planning import rest_poly
+
     T = 5.0
-    f = lambda t: np.stack([1e-2 * t ** 3 * (T - t) ** 3, 0.5 + 2e-3 * t ** 3 * (T - t) ** 3], axis=1)
+    g = rest_poly(T)
+    f = lambda t: np.stack([5e-2 * g(t), 0.5 + 1e-2 * g(t)], axis=1)
     D = np.array([2.0, 2.0, 1.0])
     t = np.linspace(0, T, 2001)
     c = fit_piecewise(t, f(t), D)

@@ -33,32 +33,77 @@ def poly_of(fn, durations, axes=2, **kw):
 
 
 # -- fit ---------------------------------------------------------------------
+def rest_poly(T: float):
+    """The degree-7 polynomial on [0, T] whose velocity is t^3 (T - t)^3 / T^6:
+    velocity, acceleration and jerk zero at both ends (rises by T / 140)."""
+    from numpy.polynomial import Polynomial
+
+    return (Polynomial([0, 0, 0, 1]) * Polynomial([T, -1]) ** 3 / T ** 6).integ()
+
+
 def test_fit_reproduces_a_known_polynomial_across_pieces_with_rest_ends():
     T = 6.0
-    f = lambda t: np.stack([1e-2 * t ** 3 * (T - t) ** 3, 0.5 + 2e-3 * t ** 3 * (T - t) ** 3], axis=1)
+    g = rest_poly(T)            # degree 7, at rest through jerk at both ends: what the default fit can reproduce
+    f = lambda t: np.stack([2e-2 * g(t), 0.5 + 4e-3 * g(t)], axis=1)
     pp, t = poly_of(f, [2.0, 2.0, 2.0], start_rest=True, end_rest=True)
     assert np.abs(pp.evaluate(t)[:, :2] - f(t)).max() < 1e-8
-    # every piece is the same global polynomial: C2 at the joints
-    for k in range(3):
+    # every piece is the same global polynomial: continuous through jerk at the joints
+    for k in range(4):
         for j in (2.0, 4.0):
             assert np.allclose(pp.evaluate([j - 1e-9], k), pp.evaluate([j], k), atol=1e-6)
 
 
-def test_fit_joints_are_c2_and_ends_at_rest_on_rough_data():
+@pytest.mark.parametrize("continuity", [2, 3, 4])
+def test_fit_joints_are_continuous_to_the_order_asked_and_ends_at_rest_on_rough_data(continuity):
+    """Continuous through ``continuity`` (2: acceleration, 3: jerk, the arena's
+    default, 4: snap) and not beyond (rough data: the next derivative jumps),
+    those derivatives zero at both ends."""
     rng = np.random.default_rng(0)
     t = np.linspace(0, 8, 801)
     y = np.cumsum(rng.normal(0, 0.02, size=(801, 2)), axis=0)
-    c = fit_piecewise(t, y, np.full(4, 2.0), start_rest=True, end_rest=True)
+    c = fit_piecewise(t, y, np.full(4, 2.0), start_rest=True, end_rest=True, continuity=continuity)
     full = np.zeros((4, 4, 8))
     full[:, :2] = c
     pp = PiecewisePoly(np.full(4, 2.0), full)
-    for k in range(3):
+    for k in range(continuity + 2):
+        jumps = []
         for j in (2.0, 4.0, 6.0):
             a, b = pp.evaluate([j - 1e-10], k), pp.evaluate([j], k)
-            assert np.abs(a - b).max() < 1e-6 * max(1, np.abs(b).max())
+            jumps.append(np.abs(a - b).max() / max(1, np.abs(b).max()))
+        assert (max(jumps) < 1e-6) == (k <= continuity), (k, jumps)
     assert np.allclose(pp.evaluate([0.0])[0, :2], y[0], atol=1e-9)          # starts exactly at the first sample
-    for k in (1, 2):
+    for k in range(1, continuity + 1):
         assert np.abs(pp.evaluate([0.0, 8.0], k)).max() < 1e-8
+    assert np.abs(pp.evaluate([0.0, 8.0], continuity + 1)).max() > 1e-6
+    with pytest.raises(ValueError, match="continuity"):
+        fit_piecewise(t, y, np.full(4, 2.0), continuity=5)
+
+
+def test_the_default_plans_jerk_is_continuous_at_every_joint_in_both_formats(plan):
+    """The firmware turns the trajectory's jerk into the rate setpoint: at every
+    joint, and where the trajectory takes over from hover and hands back, the
+    flown pieces' jerk does not jump (Poly4D: float32 coefficients; compressed:
+    the control points' millimetre rounding leaves a small step)."""
+    def worst_jump(polys):
+        out = 0.0
+        for poly in polys:
+            for b in poly.starts[1:]:
+                a, c = poly.evaluate([b - 1e-7], 3)[0, :3], poly.evaluate([b + 1e-7], 3)[0, :3]
+                out = max(out, float(np.linalg.norm(a - c)))
+        return out
+
+    assert plan.trajectory_format == "poly4d" and ARENA.fit_continuity == "jerk"
+    assert worst_jump(plan.polys) < 0.01                 # was 13.0 m/s^3 with acceleration continuity
+    for poly in plan.polys:
+        assert np.abs(poly.evaluate([0.0, poly.duration], 3)[:, :3]).max() < 0.01
+    comp = make_plan(Scenario.load(FLIGHT), ARENA.merged({"trajectory_format": "compressed",
+                                                          "closed_loop": {"enabled": False}}), FLEET, epochs=20)
+    assert comp.trajectory_format == "compressed" and worst_jump(comp.polys) < 0.5
+    rough = make_plan(Scenario.load(FLIGHT), ARENA.merged({"fit_continuity": "acceleration",
+                                                           "closed_loop": {"enabled": False}}), FLEET, epochs=20)
+    assert worst_jump(rough.polys) > 1.0                 # the check above can fail
+    with pytest.raises(ConfigError, match="fit_continuity"):
+        ARENA.merged({"fit_continuity": "crackle"})
 
 
 def test_poly4d_bytes_and_csv_round_trip():

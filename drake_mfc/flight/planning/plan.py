@@ -29,7 +29,7 @@ import numpy as np
 
 from ...errors import PlanError
 from ...scenario import Scenario
-from ..config import PIECE_BYTES, TRAJECTORY_MEMORY, Arena, Fleet
+from ..config import FIT_CONTINUITY, PIECE_BYTES, TRAJECTORY_MEMORY, Arena, Fleet
 from .poly import NCOEF, PiecewisePoly, fit_piecewise
 
 
@@ -274,7 +274,8 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     pos = arena.to_arena(ro.substep_positions[order])          # [S, N, 3]
     polys, images = [], []
     for i in range(len(fleet)):
-        c = fit_piecewise(times, pos[:, i, :2], durations, smoothing=arena.fit_smoothing)
+        c = fit_piecewise(times, pos[:, i, :2], durations, smoothing=arena.fit_smoothing,
+                          continuity=FIT_CONTINUITY[arena.fit_continuity])
         full = np.zeros((len(durations), 4, NCOEF))
         full[:, :2] = c
         full[:, 2, 0] = arena.altitude

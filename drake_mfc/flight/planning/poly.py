@@ -7,9 +7,11 @@ Crazyswarm's ``uav_trajectories`` CSV keeps the same numbers one row a piece:
 ``Duration, x^0..x^7, y^0..y^7, z^0..z^7, yaw^0..yaw^7``.
 
 :func:`fit_piecewise` fits logged samples with pieces that join continuously in
-position, velocity and acceleration (an equality-constrained least-squares
-problem solved through its KKT system, in normalised local time for
-conditioning).
+position, velocity, acceleration and jerk (the arena's ``fit_continuity``: the
+firmware's high-level commander turns jerk into the controller's angular-rate
+setpoint, so a jerk that jumps at a joint kicks the motors; an
+equality-constrained least-squares problem solved through its KKT system, in
+normalised local time for conditioning).
 """
 from __future__ import annotations
 
@@ -112,17 +114,21 @@ class PiecewisePoly:
 
 
 def fit_piecewise(t: np.ndarray, y: np.ndarray, durations: np.ndarray, *, start_rest: bool = True,
-                  end_rest: bool = True, smoothing: float = 0.0) -> np.ndarray:
+                  end_rest: bool = True, smoothing: float = 0.0, continuity: int = 3) -> np.ndarray:
     """Least-squares piecewise degree-7 fit of samples ``y [S, A]`` at times ``t [S]``
     (s, from 0) with pieces of ``durations [P]``: coefficients ``[P, A, 8]`` in
     ascending powers of local time.
 
-    Constraints: position, velocity and acceleration continuous at every joint;
-    the first sample is matched exactly; with ``start_rest`` / ``end_rest`` the
-    velocity and acceleration are zero at the start / end (hovering drones).
+    Constraints: position and its derivatives up to ``continuity`` (2:
+    acceleration, 3: jerk, 4: snap) continuous at every joint; the first sample
+    is matched exactly; with ``start_rest`` / ``end_rest`` those derivatives are
+    zero at the start / end (hovering drones: no step in the angular-rate
+    setpoint when the trajectory takes over from hover, or hands back to it).
     ``smoothing`` > 0 adds that weight times the integral of the squared
     acceleration (per unit of sample count) to the objective.
     """
+    if continuity not in (2, 3, 4):
+        raise ValueError(f"continuity: got {continuity!r}; allowed: 2, 3 or 4 (acceleration, jerk, snap)")
     t = np.asarray(t, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64).reshape(len(t), -1)
     D = np.asarray(durations, dtype=np.float64)
@@ -160,14 +166,14 @@ def fit_piecewise(t: np.ndarray, y: np.ndarray, durations: np.ndarray, *, start_
         return r
 
     for p in range(P - 1):
-        for k in range(3):
+        for k in range(continuity + 1):
             rows.append(row(p, 1.0, k) - row(p + 1, 0.0, k))
             rhs.append(np.zeros(A))
     rows.append(row(0, 0.0, 0))
     rhs.append(y[int(np.argmin(t))])
     for flag, p, s_ in ((start_rest, 0, 0.0), (end_rest, P - 1, 1.0)):
         if flag:
-            for k in (1, 2):
+            for k in range(1, continuity + 1):
                 rows.append(row(p, s_, k))
                 rhs.append(np.zeros(A))
     C, d = np.array(rows), np.array(rhs)
