@@ -385,8 +385,11 @@ def test_c_rep_auto_finds_the_smallest_repulsion_that_keeps_the_drones_apart(tmp
     assert below < c <= below * 1.1 + 1e-12 and all(what == "passes" for v, what in tried if v > c)
     with pytest.raises(PlanError, match="no repulsion up to c_rep 0.002"):
         plan_smallest_repulsion(weak, arena, fleet, epochs=12, closed_loop=False, doublings=1)
-    with pytest.raises(PlanError, match="jerk"):                 # not a separation failure: no search
-        plan_smallest_repulsion(weak, arena.merged({"j_max": 1.0}), fleet, epochs=12, closed_loop=False)
+    said = []
+    with pytest.raises(PlanError, match="jerk") as e:            # not a separation failure: no search
+        plan_smallest_repulsion(weak, arena.merged({"j_max": 1.0}), fleet, epochs=12, closed_loop=False,
+                                log=said.append)
+    assert said == [] and "no repulsion" not in str(e.value)     # refused at the first try, with its own report
 
 
 def test_c_rep_option_takes_a_number_or_auto(capsys):

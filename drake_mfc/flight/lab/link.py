@@ -54,9 +54,20 @@ def init_cflib() -> None:
 
 
 class Link(DroneLink):
-    """One connected Crazyflie over cflib, with bounded waits."""
+    """One connected Crazyflie over cflib, with bounded waits.
 
-    def __init__(self, uri: str, cache_dir: str | os.PathLike, connect_timeout: float):
+    cflib, once it has a drone's parameter table of contents, asks for the value
+    of every parameter (about 420 round trips, each with a resend timer thread
+    of its own) and lets ``set_value`` write only after all have come back. A
+    flight reads no value it does not ask for (:meth:`get_param` asks), so by
+    default (``read_all_params=False``) the link skips those reads and counts
+    the drone connected once the tables of contents and memories are in (as
+    Crazyswarm2's C++ backend can skip its parameters, ``enable_parameters``);
+    every write is still confirmed by the drone's echo. Where this cflib lacks the hooks it
+    relies on, it connects the stock way."""
+
+    def __init__(self, uri: str, cache_dir: str | os.PathLike, connect_timeout: float,
+                 read_all_params: bool = False):
         from cflib.crazyflie import Crazyflie
         from cflib.crtp.crtpstack import CRTPPort
 
@@ -71,7 +82,17 @@ class Link(DroneLink):
         self._arm_event = threading.Event()
         self.telemetry: dict[str, Telemetry] = {}
         connected, failed = threading.Event(), threading.Event()
-        self.cf.fully_connected.add_callback(lambda _u: connected.set())
+        param = self.cf.param
+        lazy = not read_all_params and isinstance(getattr(param, "_initialized", None), threading.Event)
+        if lazy:
+            def tocs_in(_u):
+                param._initialized.set()                 # set_value may write: the TOC is all it needs
+                connected.set()
+
+            param.request_update_of_all_params = lambda: None      # no value is read unless asked for
+            self.cf.connected.add_callback(tocs_in)
+        else:
+            self.cf.fully_connected.add_callback(lambda _u: connected.set())
 
         def on_fail(_u, msg):
             self.lost_why = str(msg).splitlines()[0] if msg else "connection failed"
@@ -349,13 +370,18 @@ class Broadcaster(Broadcast):
 
 class CflibBackend(Backend):
     """Stock cflib: Crazyradio links (``radio://``), the emulator and SITL
-    (``udp://``), broadcasts on a Crazyradio channel; real time."""
+    (``udp://``), broadcasts on a Crazyradio channel; real time.
+    ``read_all_params``: connect as cflib does by default, reading every
+    parameter's value first (:class:`Link`)."""
+
+    def __init__(self, read_all_params: bool = False):
+        self.read_all_params = read_all_params
 
     def prepare(self) -> None:
         init_cflib()
 
     def connect(self, uri: str, cache_dir, connect_timeout: float) -> Link:
-        return Link(uri, cache_dir, connect_timeout)
+        return Link(uri, cache_dir, connect_timeout, self.read_all_params)
 
     def broadcaster(self, uri: str, repeats: int, delay_ms: float) -> Broadcaster:
         return Broadcaster(uri, repeats, delay_ms)
