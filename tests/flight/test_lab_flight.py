@@ -204,6 +204,7 @@ def test_fleet_params_apply_in_crazyswarm2_order_and_upload_is_byte_exact(plans,
             assert d.params["hlCommander.groupmask"] == FLIGHT_GROUP
             assert "takeoff" not in d.kinds()
             assert any("enHighLevel" in note and "deprecated" in note for note in rep.results[n].notes)
+            assert d.param_reads == 0            # no value read that the flight did not ask for (stock: ~420)
 
 
 @pytest.mark.long
@@ -504,3 +505,25 @@ def test_the_emulator_disarms_after_its_preflight_timeout_only_before_a_flight()
     finally:
         idle.close()
         flown.close()
+
+
+@pytest.mark.long(6)
+def test_the_stock_cflib_connect_reads_every_value_and_writes_the_same(plans, toc, tmp_path, arena_file):
+    """CflibBackend(read_all_params=True), cflib's own connect, reads every
+    parameter before writing; the default link writes the same parameters in the
+    same order without those reads."""
+    from drake_mfc.flight.lab.link import CflibBackend
+
+    fleet = Fleet.load(write_fleet(tmp_path, free_udp_block(2), 2))
+    pf = read_plan(plans(2))
+    writes = {}
+    for stock in (True, False):
+        with EmulatedFleet.for_fleet(fleet) as emu:
+            rep, _ = upload(pf, fleet, arena=Arena.load(arena_file), toc_cache=toc, progress=False,
+                            backend=CflibBackend(read_all_params=stock))
+            assert rep.ok, rep.failures
+            reads = [emu[n].param_reads for n in fleet.names]
+            assert all(r >= len(emu[n].param_toc) for r, n in zip(reads, fleet.names)) if stock else reads == [0, 0]
+            writes[stock] = {n: [(e.data["name"], e.data["value"]) for e in emu[n].events if e.kind == "param_set"]
+                             for n in fleet.names}
+    assert writes[True] == writes[False] and all(writes[True].values())

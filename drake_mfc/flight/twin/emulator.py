@@ -280,6 +280,7 @@ class EmulatedCrazyflie:
         self.trajectories: dict[int, dict] = {}
         self.errors: list[str] = []
         self.received = 0
+        self.param_reads = 0                      # parameter value requests (channel 1)
         self.dropped = 0
         self.hl_replies: list[tuple[int, int]] = []
         self._rng = random.Random(self.faults.seed * 1_000_003 + (self.port or zlib.crc32(name.encode())))
@@ -648,6 +649,7 @@ class EmulatedCrazyflie:
         g, n, t, _ = self.param_toc[i]
         key, fmt = f"{g}.{n}", PARAM_FMT[t & 0x0F]
         if ch == 1:                                          # read: id, status, value
+            self.param_reads += 1
             return [self._pk(PORT_PARAM, 1, d[0:2] + b"\0" + struct.pack(fmt, self.params[key]))]
         if t & PARAM_RONLY:                                  # the firmware ignores writes to read-only entries
             self.record("param_write_ignored", name=key)
