@@ -18,9 +18,10 @@ landing: {height: 0.0, duration: 3.0}
 epochs_per_piece: 2         # decision epochs per Poly4D piece (60 epochs -> 30 pieces; at most 31 fit the memory)
 fit_tolerance: 0.08         # m, largest allowed distance between the flown polynomials and the simulation
 fit_smoothing: 0.001        # weight of the integrated squared acceleration in the fit (0: plain least squares)
-fit_continuity: jerk        # acceleration | jerk | snap: continuous at every joint, zero at start and end (the
-                            # firmware turns jerk into the rate setpoint: a jump kicks the motors; snap costs the
-                            # default plan a fit error of 0.079 m, against 0.038 with jerk)
+fit_continuity: auto        # auto | acceleration | jerk | snap: continuous at every joint, zero at start and end
+                            # (the firmware turns jerk into the rate setpoint: a jump kicks the motors); auto:
+                            # jerk, else acceleration where only that passes every check (the closed-loop check's
+                            # controller does not use jerk); snap costs the default plan a fit error of 0.079 m
 speed_margin: 0.3           # the potential field's speed limit is speed_margin * v_max (0.3 m/s): the
                             # open-loop drones start at that speed from hover, which a trajectory starting at
                             # rest follows within the fit tolerance only for a gentle limit

@@ -141,6 +141,7 @@ mutate drake_mfc/flight/twin/emulator.py "                if max(held) == 0:" " 
 # jerk-continuous joints (issue 34, 1)
 mutate drake_mfc/flight/planning/poly.py "        for k in range(continuity + 1):" "        for k in range(3):" $F -k jerk_is_continuous
 mutate drake_mfc/flight/planning/poly.py "            for k in range(1, continuity + 1):" "            for k in (1, 2):" $F -k jerk_is_continuous
+mutate drake_mfc/flight/planning/plan.py "            if all(c.ok for c in fallback.checks):" "            if False:" $F -k auto_continuity
 # the cflib link reads no value it does not ask for (issue 33)
 mutate drake_mfc/flight/lab/link.py "        lazy = not read_all_params and" "        lazy = False and" tests/flight/test_lab_flight.py -k crazyswarm2_order
 exit $survived

@@ -115,8 +115,9 @@ def _run(args, doc: dict) -> int:
     m = plan.margins
     print(f"plan {out}: {len(plan.names)} drones, {plan.epochs} epochs = {plan.duration:.1f} s "
           f"(ramps of {arena.ramp_duration:g} s in and out), {m['pieces_per_drone']} pieces per drone in the "
-          f"{plan.trajectory_format} format ({plan.format_reason}; {max(len(i) for i in plan.images)} of 4096 bytes); "
-          f"return {plan.episode_return:.3f} (swarm units); {time.perf_counter() - t0:.1f} s")
+          f"{plan.trajectory_format} format ({plan.format_reason}; {max(len(i) for i in plan.images)} of 4096 bytes), "
+          f"{plan.continuity_reason}; return {plan.episode_return:.3f} (swarm units); "
+          f"{time.perf_counter() - t0:.1f} s")
     print_plan_report(plan.checks, plan.closed, plan.budget, arena, args.no_check or not arena.closed_loop.enabled)
     print(f"wrote {out} and {png}")
     doc.update({"epochs": plan.epochs, "seed": plan.seed, "c_rep": plan.scenario.avoidance.c_rep,

@@ -389,8 +389,10 @@ class Arena:
     fit_tolerance: float = setting(0.08, number(lambda v: v > 0, "a number > 0 (m)"))
     fit_smoothing: float = setting(1e-3, number(lambda v: v >= 0, "a number >= 0 (weight of the integrated squared "
                                                                    "acceleration in the fit)"))
-    fit_continuity: str = setting("jerk", choice(tuple(FIT_CONTINUITY), "one of " + ", ".join(FIT_CONTINUITY)
-                                                 + " (the highest derivative continuous at every joint)"))
+    fit_continuity: str = setting("auto", choice(("auto",) + tuple(FIT_CONTINUITY), "auto or one of "
+                                                 + ", ".join(FIT_CONTINUITY) + " (the highest derivative continuous "
+                                                 "at every joint; auto: jerk, else acceleration where only that "
+                                                 "passes every check)"))
     speed_margin: float = setting(0.3, number(lambda v: 0 < v <= 1, "a number in (0, 1] (the avoidance speed limit as "
                                                                      "a fraction of v_max)"))
     check_rate: float = setting(100.0, number(lambda v: v >= 100, "a number >= 100 (Hz)"))

@@ -393,8 +393,10 @@ def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file):
     pf = read_plan(plans(3))
     faults = {n: Faults(loss=0.05, seed=i) for i, n in enumerate(fleet.names)}
     with EmulatedFleet.for_fleet(fleet, faults) as emu:
-        rep, _ = upload(pf, fleet, arena=Arena.load(arena_file), connect_timeout=30, retries=3, toc_cache=toc,
-                        progress=False)
+        # a cold TOC cache: about 1,100 round trips a drone, so every drone loses some (a warm connect now
+        # reads no parameter values and makes some 60, which a 5% loss can miss)
+        rep, _ = upload(pf, fleet, arena=Arena.load(arena_file), connect_timeout=30, retries=3,
+                        toc_cache=tmp_path / "cold-toc", progress=False)
         assert rep.ok, rep.failures
         for n in fleet.names:
             assert emu[n].dropped > 0                          # packets were lost ...

@@ -92,7 +92,8 @@ def test_the_default_plans_jerk_is_continuous_at_every_joint_in_both_formats(pla
                 out = max(out, float(np.linalg.norm(a - c)))
         return out
 
-    assert plan.trajectory_format == "poly4d" and ARENA.fit_continuity == "jerk"
+    assert plan.trajectory_format == "poly4d" and ARENA.fit_continuity == "auto"
+    assert plan.arena.fit_continuity == "jerk" and plan.continuity_reason == "continuous through jerk"
     assert worst_jump(plan.polys) < 0.01                 # was 13.0 m/s^3 with acceleration continuity
     for poly in plan.polys:
         assert np.abs(poly.evaluate([0.0, poly.duration], 3)[:, :3]).max() < 0.01
@@ -104,6 +105,24 @@ def test_the_default_plans_jerk_is_continuous_at_every_joint_in_both_formats(pla
     assert worst_jump(rough.polys) > 1.0                 # the check above can fail
     with pytest.raises(ConfigError, match="fit_continuity"):
         ARENA.merged({"fit_continuity": "crackle"})
+
+
+def test_auto_continuity_falls_back_to_acceleration_only_where_that_alone_passes():
+    """``fit_continuity: auto``: jerk-continuous pieces where they pass every check;
+    where they fail one the acceleration-continuous fit passes (here the fit
+    tolerance, set between the two fits' errors), those, saying why; where both
+    fail, the jerk plan's refusal."""
+    base = ARENA.merged({"closed_loop": {"enabled": False}})
+    err = {c: make_plan(Scenario.load(FLIGHT), base.merged({"fit_continuity": c}), FLEET,
+                        epochs=12).margins["fit_error"]["value"] for c in ("acceleration", "jerk")}
+    assert err["acceleration"] < err["jerk"]
+    between = base.merged({"fit_tolerance": (err["acceleration"] + err["jerk"]) / 2})
+    p = make_plan(Scenario.load(FLIGHT), between, FLEET, epochs=12)
+    assert p.arena.fit_continuity == "acceleration" and "failed fit_error" in p.continuity_reason
+    assert make_plan(Scenario.load(FLIGHT), base, FLEET, epochs=12).arena.fit_continuity == "jerk"
+    with pytest.raises(PlanError) as e:
+        make_plan(Scenario.load(FLIGHT), base.merged({"fit_tolerance": err["acceleration"] / 2}), FLEET, epochs=12)
+    assert e.value.plan.arena.fit_continuity == "jerk" and any("fit_error" in r for r in e.value.report)
 
 
 def test_poly4d_bytes_and_csv_round_trip():

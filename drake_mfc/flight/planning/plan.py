@@ -80,6 +80,8 @@ class Plan:
     timings: dict = field(default_factory=dict)    # seconds: simulation, fit, checks
     trajectory_format: str = "poly4d"              # poly4d | compressed
     format_reason: str = ""
+    #: which derivative the pieces are continuous through, and why (the arena's fit_continuity)
+    continuity_reason: str = ""
     images: list[bytes] = field(default_factory=list)   # per drone, the trajectory-memory image
     closed: object = None                          # closedloop.ClosedLoop, when the check ran
     budget: object = None                          # Budget
@@ -272,29 +274,54 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     flown_T, sigma = warp(arena, T * dt * arena.seconds_per_unit)
     times = unwarp(sigma, flown_T, sim_times)                  # when each simulated sample is flown
     pos = arena.to_arena(ro.substep_positions[order])          # [S, N, 3]
-    polys, images = [], []
-    for i in range(len(fleet)):
-        c = fit_piecewise(times, pos[:, i, :2], durations, smoothing=arena.fit_smoothing,
-                          continuity=FIT_CONTINUITY[arena.fit_continuity])
-        full = np.zeros((len(durations), 4, NCOEF))
-        full[:, :2] = c
-        full[:, 2, 0] = arena.altitude
-        poly, image = flown_pieces(PiecewisePoly(durations, full), fmt, fleet.names[i])
-        polys.append(poly)
-        images.append(image)
-    t2 = time.perf_counter()
-    plan = Plan(s, arena, fleet, seed, T, polys, times, pos, episode_return=ro.episode_return,
-                min_distance_swarm=ro.min_distance, max_step_ratio=ro.max_step_ratio, trajectory_format=fmt,
-                format_reason=why, images=images)
-    plan.checks = check_plan(plan.polys, fleet.names, arena, times, pos, images=images, trajectory_format=fmt)
-    t3 = time.perf_counter()
-    plan.timings = {"simulation": t1 - t0, "fit": t2 - t1, "checks": t3 - t2}
     run_closed_loop = arena.closed_loop.enabled if closed_loop is None else closed_loop
-    if run_closed_loop and plan.checks[0].ok:
-        plan.closed = closed_loop_checks(plan.polys, plan.names, arena, fleet, plan.checks)
-        plan.timings["closed-loop check"] = time.perf_counter() - t3
-    plan.budget = separation_budget(plan.checks, plan.names, arena, fleet, plan.closed)
-    plan.checks.append(plan.budget.check)
+
+    def fitted(ar: Arena) -> Plan:
+        """The pieces fitted to the simulation with ``ar``'s continuity, and every check."""
+        t1 = time.perf_counter()
+        polys, images = [], []
+        for i in range(len(fleet)):
+            c = fit_piecewise(times, pos[:, i, :2], durations, smoothing=ar.fit_smoothing,
+                              continuity=FIT_CONTINUITY[ar.fit_continuity])
+            full = np.zeros((len(durations), 4, NCOEF))
+            full[:, :2] = c
+            full[:, 2, 0] = ar.altitude
+            poly, image = flown_pieces(PiecewisePoly(durations, full), fmt, fleet.names[i])
+            polys.append(poly)
+            images.append(image)
+        t2 = time.perf_counter()
+        plan = Plan(s, ar, fleet, seed, T, polys, times, pos, episode_return=ro.episode_return,
+                    min_distance_swarm=ro.min_distance, max_step_ratio=ro.max_step_ratio, trajectory_format=fmt,
+                    format_reason=why, images=images)
+        plan.checks = check_plan(plan.polys, fleet.names, ar, times, pos, images=images, trajectory_format=fmt)
+        t3 = time.perf_counter()
+        plan.timings = {"simulation": t_sim, "fit": t2 - t1, "checks": t3 - t2}
+        if run_closed_loop and plan.checks[0].ok:
+            plan.closed = closed_loop_checks(plan.polys, plan.names, ar, fleet, plan.checks)
+            plan.timings["closed-loop check"] = time.perf_counter() - t3
+        plan.budget = separation_budget(plan.checks, plan.names, ar, fleet, plan.closed)
+        plan.checks.append(plan.budget.check)
+        return plan
+
+    t_sim = t1 - t0
+    if arena.fit_continuity != "auto":
+        plan = fitted(arena)
+        plan.continuity_reason = f"continuous through {arena.fit_continuity} (the arena's fit_continuity)"
+    else:
+        jerk = fitted(arena.merged({"fit_continuity": "jerk"}))
+        failed = [c.name for c in jerk.checks if not c.ok]
+        if failed:
+            fallback = fitted(arena.merged({"fit_continuity": "acceleration"}))
+            if all(c.ok for c in fallback.checks):
+                fallback.continuity_reason = (
+                    f"continuous through acceleration: the jerk-continuous pieces failed {', '.join(failed)}, "
+                    "these pass (the firmware's rate setpoint steps at the joints)")
+                jerk = fallback
+            else:
+                jerk.continuity_reason = "continuous through jerk (through acceleration fails too)"
+        else:
+            jerk.continuity_reason = "continuous through jerk"
+        plan = jerk
     failed = [c for c in plan.checks if not c.ok]
     if failed:
         err = PlanError(f"the plan failed {len(failed)} check(s); nothing was written",
