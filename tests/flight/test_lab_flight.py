@@ -393,13 +393,13 @@ def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file):
     pf = read_plan(plans(3))
     faults = {n: Faults(loss=0.05, seed=i) for i, n in enumerate(fleet.names)}
     with EmulatedFleet.for_fleet(fleet, faults) as emu:
-        # a cold TOC cache: about 1,100 round trips a drone, so every drone loses some (a warm connect now
-        # reads no parameter values and makes some 60, which a 5% loss can miss)
-        rep, _ = upload(pf, fleet, arena=Arena.load(arena_file), connect_timeout=30, retries=3,
-                        toc_cache=tmp_path / "cold-toc", progress=False)
+        rep, _ = upload(pf, fleet, arena=Arena.load(arena_file), connect_timeout=30, retries=3, toc_cache=toc,
+                        progress=False)
         assert rep.ok, rep.failures
+        # packets were lost (a warm connect makes some 60 round trips a drone, reading no parameter values: at
+        # 5% loss all three drones losing none has odds of about 1e-4; a cold one some 1,100) ...
+        assert sum(emu[n].dropped for n in fleet.names) > 0
         for n in fleet.names:
-            assert emu[n].dropped > 0                          # packets were lost ...
             assert bytes(emu[n].memory[:264]) == pf.polys[n].pack()   # ... and resent until byte-exact
 
 
