@@ -72,8 +72,8 @@ def test_plan_and_check_json_have_every_check_with_its_margin(tmp_path, capsys):
     assert not (tmp_path / "q.mcap").exists()
 
 
-@pytest.mark.long(25)
-def test_upload_json_has_each_drones_upload_and_flight(tmp_path, capsys):
+def _short_flight(tmp_path, capsys):
+    """The default fleet on free loopback ports and a 4-epoch plan for it: (fleet dict, fleet file, plan file)."""
     base = free_udp_block(10)
     doc = yaml.safe_load((ROOT / "flight/crazyflies.yaml").read_text())
     for i, n in enumerate(sorted(doc["robots"])):
@@ -83,6 +83,12 @@ def test_upload_json_has_each_drones_upload_and_flight(tmp_path, capsys):
     plan = tmp_path / "p.mcap"
     assert main(["plan", MG, "--epochs", "4", "--no-check", "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
     capsys.readouterr()
+    return doc, fleet, plan
+
+
+@pytest.mark.long(25)
+def test_upload_json_has_each_drones_upload_and_flight(tmp_path, capsys):
+    doc, fleet, plan = _short_flight(tmp_path, capsys)
     rc = main(["upload", str(plan), "--fleet", str(fleet), "--emulate", "--start", "--json", "--quiet",
                "--toc-cache", str(tmp_path / "toc")])
     d = doc_of(capsys)
@@ -113,15 +119,7 @@ def test_upload_rehearse_runs_the_sequence_motors_off_and_says_what_it_skipped(t
     --start is refused. (What the drones do: tests/flight/test_rehearsal.py.)"""
     from mcap.reader import make_reader
 
-    base = free_udp_block(10)
-    doc = yaml.safe_load((ROOT / "flight/crazyflies.yaml").read_text())
-    for i, n in enumerate(sorted(doc["robots"])):
-        doc["robots"][n]["uri"] = f"udp://127.0.0.1:{base + i}"
-    fleet = tmp_path / "fleet.yaml"
-    fleet.write_text(yaml.safe_dump(doc))
-    plan = tmp_path / "p.mcap"
-    assert main(["plan", MG, "--epochs", "4", "--no-check", "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
-    capsys.readouterr()
+    doc, fleet, plan = _short_flight(tmp_path, capsys)
     assert main(["upload", str(plan), "--fleet", str(fleet), "--rehearse"]) == 2
     assert "--rehearse" in capsys.readouterr().err
     assert main(["upload", str(plan), "--fleet", str(fleet), "--live"]) == 2

@@ -157,27 +157,14 @@ class Link(DroneLink):
 
     def set_param(self, name: str, value: float, timeout: float) -> float:
         """Write a parameter and wait for the drone's confirmation; returns the value it confirms."""
-        group, _, short = name.partition(".")
-        got: dict = {}
-        ev = threading.Event()
-
-        def cb(_n, v):
-            got["v"] = v
-            ev.set()
-
-        self.cf.param.add_update_callback(group=group, name=short, cb=cb)
-        try:
-            self.cf.param.set_value(name, value)
-            self.wait(ev, timeout, f"setting {name}")
-        finally:
-            try:
-                self.cf.param.remove_update_callback(group=group, name=short, cb=cb)
-            except Exception:
-                pass
-        return float(got["v"])
+        return self._param_reply(name, lambda: self.cf.param.set_value(name, value), timeout, f"setting {name}")
 
     def get_param(self, name: str, timeout: float) -> float:
         """Ask the drone for the value (cflib's update request) and wait for its reply."""
+        return self._param_reply(name, lambda: self.cf.param.request_param_update(name), timeout, f"reading {name}")
+
+    def _param_reply(self, name: str, send, timeout: float, what: str) -> float:
+        """``send()``, then the value the drone answers for ``name`` (cflib's update callback)."""
         group, _, short = name.partition(".")
         got: dict = {}
         ev = threading.Event()
@@ -188,8 +175,8 @@ class Link(DroneLink):
 
         self.cf.param.add_update_callback(group=group, name=short, cb=cb)
         try:
-            self.cf.param.request_param_update(name)
-            self.wait(ev, timeout, f"reading {name}")
+            send()
+            self.wait(ev, timeout, what)
         finally:
             try:
                 self.cf.param.remove_update_callback(group=group, name=short, cb=cb)
