@@ -193,6 +193,7 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
     rc, flight, events = 0, None, []
     if view is not None:
         view.links.update(links)
+        doc["live"] = {"url": view.url, "messages_sent": 0}
 
     def log(message: str) -> None:
         print(message)
@@ -209,6 +210,8 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
         if view is not None:
             view.event(f"aborted: {e}")
         rc = 1
+    if view is not None:
+        doc["live"]["messages_sent"] = view.sent
     if flight is not None:
         errors = tracking_error(plan, flight)
         doc["flight"] = {"ok": rc == 0, "landed": flight.landed, "aborted_at_s": flight.aborted_at or None,

@@ -115,7 +115,8 @@ def test_upload_json_has_each_drones_upload_and_flight(tmp_path, capsys):
 def test_upload_rehearse_runs_the_sequence_motors_off_and_says_what_it_skipped(tmp_path, capsys):
     """``upload --emulate --start --rehearse`` over stock cflib: the override is
     undone on each drone, the log is PLAN.rehearsal.mcap (the flown log is not
-    touched), and the JSON says tracking was not checked; --rehearse without
+    touched), and the JSON says tracking was not checked (with a live view on
+    any free port, whose address it gives); --rehearse or --live without
     --start is refused. (What the drones do: tests/flight/test_rehearsal.py.)"""
     from mcap.reader import make_reader
 
@@ -125,9 +126,11 @@ def test_upload_rehearse_runs_the_sequence_motors_off_and_says_what_it_skipped(t
     assert main(["upload", str(plan), "--fleet", str(fleet), "--live"]) == 2
     assert "--live" in capsys.readouterr().err
     rc = main(["upload", str(plan), "--fleet", str(fleet), "--emulate", "--start", "--rehearse", "--json", "--quiet",
-               "--toc-cache", str(tmp_path / "toc")])
+               "--toc-cache", str(tmp_path / "toc"), "--live", "0"])
     d = doc_of(capsys)
     assert rc == 0 and d["ok"], d
+    # the live view ran beside it (any free port): its address, and what it published with nobody watching
+    assert d["live"]["url"].startswith("ws://127.0.0.1:") and d["live"]["messages_sent"] > 0
     fl = d["flight"]
     reh = fl["rehearsal"]
     assert fl["ok"] and fl["faults"] == {} and fl["flown"].endswith(".rehearsal.mcap")
