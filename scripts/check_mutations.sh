@@ -42,7 +42,7 @@ mutate drake_mfc/flight/planning/plan.py "    if failed:
         err = PlanError(f\"the plan failed" $F -k failing_plan
 mutate drake_mfc/flight/planning/poly.py "s = np.clip((t - starts[idx]) / D[idx], 0.0, 1.0)" "s = np.clip((t - starts[idx]) / D[0], 0.0, 1.0)" $R -k unequal_length
 mutate drake_mfc/flight/planning/poly.py "return c / D[:, None, None] ** np.arange(NCOEF)" "return c / D[0] ** np.arange(NCOEF)" $R -k unequal_length
-mutate drake_mfc/flight/planning/plan.py "        full[:, 2, 0] = arena.altitude" "        full[:, 2, 0] = 1.0" $R -k altitude_scale
+mutate drake_mfc/flight/planning/plan.py "            full[:, 2, 0] = ar.altitude" "            full[:, 2, 0] = 1.0" $R -k altitude_scale
 mutate drake_mfc/flight/config.py "xy = np.asarray(self.origin) + self.metres_per_unit * np.asarray(swarm_xy, dtype=np.float64)" "xy = np.asarray(swarm_xy, dtype=np.float64)" $R -k altitude_scale
 mutate drake_mfc/flight/planning/plan.py "        p = poly.as_float32()
         return p, p.pack()" "        return poly, poly.as_float32().pack()" $R -k the_drone_flies
