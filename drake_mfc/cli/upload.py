@@ -190,28 +190,24 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
         return 0
     print(f"{'rehearsing (motors off)' if args.rehearse else 'taking off'} {_time.monotonic() - t0:.1f} s after "
           "the upload began")
-    rc, flight, events = 0, None, []
+    rc, flight, events = 0, None, []              # events: the flown log's /flight/events, and the live view's
     if view is not None:
         view.links.update(links)
-        doc["live"] = {"url": view.url, "messages_sent": 0}
 
-    def log(message: str) -> None:
-        print(message)
+    def event(message: str) -> None:
         events.append(message)
         if view is not None:
             view.event(message)
 
     try:
-        flight = fly(plan, links, fleet, arena, rehearse=args.rehearse, log=log)
+        flight = fly(plan, links, fleet, arena, rehearse=args.rehearse, log=lambda m: (print(m), event(m)))
     except UploadError as e:
         flight = getattr(e, "flight", None)
         print(f"drake-mfc: {e}{radio_log.mention()}", file=sys.stderr)
-        events.append(f"aborted: {e}")
-        if view is not None:
-            view.event(f"aborted: {e}")
+        event(f"aborted: {e}")
         rc = 1
     if view is not None:
-        doc["live"]["messages_sent"] = view.sent
+        doc["live"] = {"url": view.url, "messages_sent": view.sent}
     if flight is not None:
         errors = tracking_error(plan, flight)
         doc["flight"] = {"ok": rc == 0, "landed": flight.landed, "aborted_at_s": flight.aborted_at or None,

@@ -122,11 +122,8 @@ def write_plan(plan: Plan, path: str | Path) -> None:
         w.add_metadata(META, metadata)
         dur = plan.duration
         tp = np.linspace(0.0, dur, int(np.ceil(dur * POSE_RATE)) + 1)
-        tpath = np.linspace(0.0, dur, int(np.ceil(dur * PATH_RATE)) + 1)
         for name, poly in zip(plan.names, plan.polys):
-            pts = poly.evaluate(tpath)[:, :3]
-            w.write_message(f"/{name}/path", s_path,
-                            path_msg(0, FRAME, [(int(round(t * 1e9)), *p) for t, p in zip(tpath, pts)]),
+            w.write_message(f"/{name}/path", s_path, path_msg(0, FRAME, planned_path(poly, dur)),
                             log_time=0, publish_time=0)
             for k, (start, d) in enumerate(zip(poly.starts, poly.durations)):
                 ns = int(round(start * 1e9))
@@ -191,9 +188,11 @@ def write_flown(plan_meta: dict, names: list[str], samples: dict, path, metadata
         w.finish()
 
 
-def planned_path(poly) -> list[tuple]:
-    """``(t_ns, x, y, z)`` of a drone's planned path at the plan file's path rate."""
-    t = np.linspace(0.0, poly.duration, int(np.ceil(poly.duration * PATH_RATE)) + 1)
+def planned_path(poly, duration: float | None = None) -> list[tuple]:
+    """``(t_ns, x, y, z)`` of a drone's planned path at the plan file's path rate, over
+    ``duration`` (default: the pieces')."""
+    duration = poly.duration if duration is None else duration
+    t = np.linspace(0.0, duration, int(np.ceil(duration * PATH_RATE)) + 1)
     return [(int(round(s * 1e9)), *p) for s, p in zip(t, poly.evaluate(t)[:, :3])]
 
 

@@ -206,13 +206,12 @@ def rehearsal_window(arena: Arena, duration: float) -> dict:
 def hold_motors(f: Flight, window: dict) -> None:
     """The rehearsal's override on every drone before arming: outputs zero first, then the
     override, then the preflight timeout that covers the sequence; each write confirmed."""
-    f.fl.rehearsal = {**window, "released": [], "not_released": {}}
+    f.fl.rehearsal = {**window, "released": [], "not_released": {}, "timeout_before_ms": {}}
     failed = {}
     for n in f.names:
         link = f.links[n]
         try:
-            f.fl.rehearsal.setdefault("timeout_before_ms", {})[n] = int(link.get_param(PREFLIGHT_TIMEOUT,
-                                                                                       OVERRIDE_WRITE_S))
+            f.fl.rehearsal["timeout_before_ms"][n] = int(link.get_param(PREFLIGHT_TIMEOUT, OVERRIDE_WRITE_S))
             for name in MOTOR_OUTPUTS:
                 link.set_param(name, 0, OVERRIDE_WRITE_S)
             if link.set_param(MOTOR_OVERRIDE, 1, OVERRIDE_WRITE_S) != 1:
@@ -237,11 +236,12 @@ def release_motors(f: Flight) -> None:
     reh = f.fl.rehearsal
     for n in f.names:
         link = f.links[n]
+        if link.lost.is_set():
+            reh["not_released"][n] = link.lost_why or "link lost"
+            continue
         try:
-            if link.lost.is_set():
-                raise UploadError(link.lost_why or "link lost")
             link.set_param(MOTOR_OVERRIDE, 0, OVERRIDE_WRITE_S)
-            before = reh.get("timeout_before_ms", {}).get(n)
+            before = reh["timeout_before_ms"].get(n)
             if before is not None:
                 link.set_param(PREFLIGHT_TIMEOUT, before, OVERRIDE_WRITE_S)
             reh["released"].append(n)

@@ -276,9 +276,11 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     pos = arena.to_arena(ro.substep_positions[order])          # [S, N, 3]
     run_closed_loop = arena.closed_loop.enabled if closed_loop is None else closed_loop
 
+    t_sim = t1 - t0
+
     def fitted(ar: Arena) -> Plan:
         """The pieces fitted to the simulation with ``ar``'s continuity, and every check."""
-        t1 = time.perf_counter()
+        t_fit = time.perf_counter()
         polys, images = [], []
         for i in range(len(fleet)):
             c = fit_piecewise(times, pos[:, i, :2], durations, smoothing=ar.fit_smoothing,
@@ -295,7 +297,7 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
                     format_reason=why, images=images)
         plan.checks = check_plan(plan.polys, fleet.names, ar, times, pos, images=images, trajectory_format=fmt)
         t3 = time.perf_counter()
-        plan.timings = {"simulation": t_sim, "fit": t2 - t1, "checks": t3 - t2}
+        plan.timings = {"simulation": t_sim, "fit": t2 - t_fit, "checks": t3 - t2}
         if run_closed_loop and plan.checks[0].ok:
             plan.closed = closed_loop_checks(plan.polys, plan.names, ar, fleet, plan.checks)
             plan.timings["closed-loop check"] = time.perf_counter() - t3
@@ -303,25 +305,21 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
         plan.checks.append(plan.budget.check)
         return plan
 
-    t_sim = t1 - t0
     if arena.fit_continuity != "auto":
         plan = fitted(arena)
         plan.continuity_reason = f"continuous through {arena.fit_continuity} (the arena's fit_continuity)"
-    else:
-        jerk = fitted(arena.merged({"fit_continuity": "jerk"}))
-        failed = [c.name for c in jerk.checks if not c.ok]
-        if failed:
-            fallback = fitted(arena.merged({"fit_continuity": "acceleration"}))
-            if all(c.ok for c in fallback.checks):
-                fallback.continuity_reason = (
-                    f"continuous through acceleration: the jerk-continuous pieces failed {', '.join(failed)}, "
-                    "these pass (the firmware's rate setpoint steps at the joints)")
-                jerk = fallback
-            else:
-                jerk.continuity_reason = "continuous through jerk (through acceleration fails too)"
-        else:
-            jerk.continuity_reason = "continuous through jerk"
-        plan = jerk
+    else:                                          # jerk, unless only the acceleration-continuous fit passes
+        plan = fitted(arena.merged({"fit_continuity": "jerk"}))
+        plan.continuity_reason = "continuous through jerk"
+        failed = [c.name for c in plan.checks if not c.ok]
+        fallback = fitted(arena.merged({"fit_continuity": "acceleration"})) if failed else None
+        if fallback is not None and all(c.ok for c in fallback.checks):
+            fallback.continuity_reason = (
+                f"continuous through acceleration: the jerk-continuous pieces failed {', '.join(failed)}, "
+                "these pass (the firmware's rate setpoint steps at the joints)")
+            plan = fallback
+        elif fallback is not None:
+            plan.continuity_reason += " (through acceleration fails too)"
     failed = [c for c in plan.checks if not c.ok]
     if failed:
         err = PlanError(f"the plan failed {len(failed)} check(s); nothing was written",
