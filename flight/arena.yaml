@@ -39,6 +39,8 @@ closed_loop:                # the plan flown through RotorPy's Crazyflie with an
                             # this is what the separation budget allows for tracking under --no-check)
   max_motor: 0.9            # fraction of the motors' top speed the commands may reach (1: saturated)
   max_tilt: 35              # degrees from upright
+  max_motor_command: 1.0    # fraction of 65535 the firmware's own controller may command a motor (flown too,
+                            # its jerk feed-forward included; 1: refused only when a motor saturates)
 preflight:                  # checked on board before any motor turns (upload --start)
   position_tolerance: 0.05  # m: each drone's estimate within this of its fleet initial_position
   settle_timeout: 10.0      # s to wait for the Kalman estimator to settle after its reset

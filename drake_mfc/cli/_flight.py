@@ -21,6 +21,18 @@ def print_plan_report(checks, closed, budget, arena, no_check: bool) -> None:
         print(f"    departure (first 2 s of the trajectory): largest error "
               f"{closed.error_in(tl['start'], tl['start'] + 2.0):.4f} m; take-off "
               f"{closed.error_in(0.0, tl['start']):.4f} m; landing {closed.error_in(tl['end'], tl['done']):.4f} m")
+        fw = getattr(closed, "firmware", None)
+        if fw is not None:
+            t0 = fw.timeline["start"]
+            print(f"  firmware controller ({fw.model}, {fw.seconds:.1f} s): motor commands of 65535 (hover "
+                  f"{fw.hover_command:.0f}); joints: within {fw.joint_window * 1000:.0f} ms after a piece starts")
+            print("    drone   peak   at (s)   at joints   at (s)   between   past full scale (ms)   max error (m)")
+            for d in fw.per_drone:
+                print(f"    {d['name']:<7} {d['peak_motor']:>6.0f} {d['peak_motor_t'] - t0:>8.2f} "
+                      f"{d.get('peak_motor_at_joints', float('nan')):>11.0f} "
+                      f"{d.get('peak_motor_at_joints_t', float('nan')) - t0:>8.2f} "
+                      f"{d.get('peak_motor_between_joints', float('nan')):>9.0f} {d['saturated_s'] * 1000:>22.0f} "
+                      f"{d['max_error']:>15.4f}")
     elif no_check:
         print("  closed-loop check skipped (--no-check): tracking, motors, tilt and flown separation were not "
               "checked; the budget assumes 2 x closed_loop.max_tracking_error")

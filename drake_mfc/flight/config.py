@@ -335,6 +335,9 @@ class ClosedLoop:
     max_motor: float = setting(0.9, number(lambda v: 0 < v <= 1, "a fraction in (0, 1] of the motors' top speed that "
                                                                   "the commanded speeds may reach"))
     max_tilt: float = setting(35.0, number(lambda v: 0 < v < 90, "degrees in (0, 90) from upright"))
+    max_motor_command: float = setting(1.0, number(lambda v: 0 < v <= 1, "a fraction in (0, 1] of the firmware's "
+                                                                          "full-scale motor command (65535) that its "
+                                                                          "Mellinger controller may ask for"))
 
 
 @dataclass(frozen=True)

@@ -45,25 +45,27 @@ SEAM_TOLERANCE = 1e-3
 GRAVITY = 9.81
 
 
-def reference(polys: list[PiecewisePoly], standing: np.ndarray, arena, t: np.ndarray) -> np.ndarray:
-    """Position, velocity and acceleration ``[3, len(t), N, 3]`` the drones are
-    asked to fly at times ``t`` (s from the take-off command)."""
+def reference(polys: list[PiecewisePoly], standing: np.ndarray, arena, t: np.ndarray,
+              derivatives: int = 3) -> np.ndarray:
+    """Position, velocity and acceleration (``derivatives`` 4: and jerk)
+    ``[derivatives, len(t), N, 3]`` the drones are asked to fly at times ``t``
+    (s from the take-off command)."""
     N = len(polys)
     tl = flight_timeline(arena, max(p.duration for p in polys))
-    out = np.zeros((3, len(t), N, 3))
+    out = np.zeros((derivatives, len(t), N, 3))
     for i, p in enumerate(polys):
         last = p.evaluate(np.array([p.duration]))[0, :3]
         up = np.array([standing[i, 0], standing[i, 1], arena.takeoff.height])
         down = np.array([last[0], last[1], arena.landing.height])
         out[0, :, i] = up                                            # hover before the start
         m = (t >= tl["start"]) & (t < tl["start"] + p.duration)
-        for k in range(3):
+        for k in range(derivatives):
             out[k, m, i] = p.evaluate(t[m] - tl["start"], k)[:, :3]
         out[0, t >= tl["start"] + p.duration, i] = last                # hover after the trajectory
         for m, t0, d, a, b in (((t < arena.takeoff.duration), 0.0, arena.takeoff.duration, standing[i], up),
                                ((t >= tl["land"]), tl["land"], arena.landing.duration, last, down)):
             u = np.clip((t[m] - t0) / d, 0.0, 1.0)
-            for k in range(3):
+            for k in range(derivatives):
                 out[k, m, i] = (a if k == 0 else 0.0) + rest_to_rest(u, k)[:, None] * (b - a) / d ** k
     return out
 
@@ -85,6 +87,7 @@ class ClosedLoop:
     seconds: float = 0.0
     per_drone: list[dict] = field(default_factory=list)
     windows: str = ""
+    firmware: object = None       # firmware.FirmwareFlight: the same flight through the firmware's controller
 
     @property
     def error(self) -> np.ndarray:

@@ -32,6 +32,8 @@ from ...scenario import Scenario
 from ..config import FIT_CONTINUITY, PIECE_BYTES, TRAJECTORY_MEMORY, Arena, Fleet
 from .poly import NCOEF, PiecewisePoly, fit_piecewise
 
+JOINT_WINDOW_S = 0.05        # firmware.JOINT_WINDOW, without importing numba here
+
 
 @dataclass
 class Check:
@@ -122,6 +124,11 @@ def margins(checks: list, poly, arena, trajectory_format: str, format_reason: st
         out["closed_loop"] = {"model": cl.model, "rate_hz": arena.closed_loop.rate,
                               "seconds": cl.seconds, "limits": cl.limits, "drones": cl.per_drone,
                               "departure_error_m": cl.error_in(cl.timeline["start"], cl.timeline["start"] + 2.0)}
+        if cl.firmware is not None:
+            fw = cl.firmware
+            out["closed_loop"]["firmware"] = {
+                "model": fw.model, "seconds": fw.seconds, "full_scale": 65535, "hover_command": fw.hover_command,
+                "joint_window_s": JOINT_WINDOW_S, "times_from": "the take-off command", "drones": fw.per_drone}
     return out
 
 
@@ -432,11 +439,36 @@ def closed_loop_checks(polys: list[PiecewisePoly], names: list[str], arena: Aren
     tl = cl.worst("peak_tilt")
     checks.append(Check("tilt", tl["peak_tilt"], a.closed_loop.max_tilt, tl["name"], tl["peak_tilt_t"] - t0,
                         tl["peak_tilt"] <= a.closed_loop.max_tilt, unit="deg"))
+    checks.append(firmware_check(cl, a, polys, names, standing))
     if len(names) > 1:
         v, g, pair = closest_pair(a, cl.position, names)
         checks.append(Check("flown_separation", v, a.separation.horizontal, pair, float(cl.t[g]) - t0,
                             v >= a.separation.horizontal))
     return cl
+
+
+def firmware_check(cl, arena: Arena, polys: list[PiecewisePoly], names: list[str], standing: np.ndarray) -> Check:
+    """Fly the same flight through the firmware's own chain (:mod:`.firmware`:
+    its jerk-to-rate feed-forward, Mellinger controller and power distribution),
+    keep it as ``cl.firmware`` and check its largest uncapped motor command
+    against ``closed_loop.max_motor_command`` of full scale."""
+    from .firmware import UINT16_MAX, fly
+
+    fw = cl.firmware = fly(polys, names, standing, arena)
+    t0, lim = fw.timeline["start"], arena.closed_loop.max_motor_command
+    w = fw.worst("peak_motor")
+    frac = w["peak_motor"] / UINT16_MAX
+    j = fw.worst("peak_motor_at_joints")
+    at_joints = (f"; at the joints {j['peak_motor_at_joints']:.0f} ({j['name']}, t = "
+                 f"{j['peak_motor_at_joints_t'] - t0:.2f} s)" if "peak_motor_at_joints" in j else "")
+    sat = max(d["saturated_s"] for d in fw.per_drone)
+    verdict = (f"margin {lim - frac:.4f}" if frac <= lim else
+               f"violated by {frac - lim:.4f}; {sat * 1000:.0f} ms past full scale: fit pieces continuous "
+               f"through jerk (the arena's fit_continuity) or slow the plan")
+    return Check("firmware_motors", frac, lim, w["name"], w["peak_motor_t"] - t0, frac <= lim, unit="of full scale",
+                 detail=f"firmware_motors: the firmware's controller commands {w['name']}'s motors up to "
+                        f"{w['peak_motor']:.0f} of {UINT16_MAX} = {frac:.4f} at t = {w['peak_motor_t'] - t0:.2f} s"
+                        f"{at_joints} (limit <= {lim:g} of full scale, {verdict})")
 
 
 def closest_pair(arena: Arena, P: np.ndarray, names: list[str]) -> tuple[float, int, str]:
