@@ -20,8 +20,9 @@ fit_tolerance: 0.08         # m, largest allowed distance between the flown poly
 fit_smoothing: 0.001        # weight of the integrated squared acceleration in the fit (0: plain least squares)
 fit_continuity: auto        # auto | acceleration | jerk | snap: continuous at every joint, zero at start and end
                             # (the firmware turns jerk into the rate setpoint: a jump kicks the motors); auto:
-                            # jerk, else acceleration where only that passes every check (the closed-loop check's
-                            # controller does not use jerk); snap costs the default plan a fit error of 0.079 m
+                            # jerk, else acceleration where only that passes every check (the firmware check
+                            # refuses the default plan's: 72,345 of 65,535 at a joint); snap costs the default
+                            # plan a fit error of 0.079 m
 speed_margin: 0.3           # the potential field's speed limit is speed_margin * v_max (0.3 m/s): the
                             # open-loop drones start at that speed from hover, which a trajectory starting at
                             # rest follows within the fit tolerance only for a gentle limit

@@ -14,10 +14,13 @@ def register(sub) -> None:
                         description="Simulate the scenario's Drake diagram open loop with collision avoidance "
                                     "(one agent per enabled drone of the fleet, starting where the drones stand, "
                                     "the arena's speed limit), ramp the swarm's clock in and out of hover, fit each drone "
-                                    "pieces (C2 joints; Poly4D when 31 hold them, else the firmware's compressed "
-                                    "format), check them at the arena's check rate (fit error, speed, acceleration, "
-                                    "jerk, bounds, ellipsoid separation), fly them through RotorPy's Crazyflie with "
-                                    "an SE(3) controller (tracking error, motors, tilt, flown separation), print the "
+                                    "pieces (joints continuous through jerk: the arena's fit_continuity; Poly4D when "
+                                    "31 hold them, else the firmware's compressed format), check them at the arena's "
+                                    "check rate (fit error, speed, acceleration, jerk, bounds, ellipsoid separation), "
+                                    "fly them through RotorPy's Crazyflie with an SE(3) controller (tracking error, "
+                                    "motors, tilt, flown separation) and again through the firmware's own "
+                                    "jerk feed-forward, Mellinger controller and power distribution (motor commands "
+                                    "at the joints against full scale), print the "
                                     "separation budget and, only if every check passes, write PLAN.mcap and "
                                     "PLAN.png. A failing plan is refused with a report and no file.")
     pl.add_argument("scenario", metavar="SCENARIO", nargs="?", default=DEFAULT_FLIGHT_SCENARIO,

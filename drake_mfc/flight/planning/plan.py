@@ -14,8 +14,8 @@ The diagram runs with one agent per enabled drone, open-loop control, the
 potential field with the arena's speed limit, and the drones' initial
 positions (mapped into swarm coordinates) as its initial state. Positions are
 logged after every Euler substep and fitted per drone with pieces of
-``epochs_per_piece`` epochs that join continuously in position, velocity and
-acceleration, start and end at rest, and start exactly where the drone
+``epochs_per_piece`` epochs that join continuously through the arena's
+``fit_continuity`` (jerk by default), start and end at rest, and start exactly where the drone
 hovers after take-off. The pieces the drone will fly (float32) are checked at
 ``check_rate`` Hz or finer before anything is written.
 """
