@@ -147,7 +147,6 @@ mutate drake_mfc/flight/lab/link.py "        lazy = not read_all_params and" "  
 # the firmware's controller (issue 34): its jerk feed-forward, derivative term, clamp, distribution and the check
 W=tests/flight/test_firmware_controller.py
 mutate drake_mfc/flight/planning/firmware.py "return np.stack([-np.sum(h * yb, axis=-1), np.sum(h * xb, axis=-1)], axis=-1)" "return np.stack([np.sum(h * yb, axis=-1), np.sum(h * xb, axis=-1)], axis=-1)" $W -k feed_forward
-mutate drake_mfc/flight/planning/firmware.py "    h = (jerk - np.sum(jerk * zb, axis=-1, keepdims=True) * zb) / mag" "    h = jerk / mag" $W -k feed_forward
 mutate drake_mfc/flight/planning/firmware.py "+ kd_omega_rp * ed_roll" "+ 0.0 * ed_roll" $W -k kicks
 mutate drake_mfc/flight/planning/firmware.py "                ed_pitch = (-(sp_pitch - prev_sp_pitch) - (g_pitch - prev_w_pitch)) / dt_c" "                ed_pitch = (-(g_pitch - prev_w_pitch)) / dt_c" $W -k kicks
 mutate drake_mfc/flight/planning/firmware.py "roll_cmd = int(_clamp(Mx, -32000.0, 32000.0))" "roll_cmd = int(Mx)" $W -k kicks

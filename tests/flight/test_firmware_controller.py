@@ -49,7 +49,8 @@ def test_the_rate_feed_forward_is_poly4d_evals():
     g = F.GRAVITY
     w = F.rate_setpoint(np.zeros((3, 3)), np.array([[2.0, 0, 0], [0, 2.0, 0], [0, 0, 5.0]]))
     np.testing.assert_allclose(w, [[0, 2 / g], [-2 / g, 0], [0, 0]], atol=1e-12)
-    # tilted thrust: the jerk along the thrust contributes nothing, the magnitude divides
+    # tilted thrust: the jerk along the thrust contributes nothing (x_b and y_b are normal to it), the
+    # thrust's magnitude divides
     acc = np.array([[g, 0.0, 0.0]])
     zb = np.array([1.0, 0, 1.0]) / math.sqrt(2)
     w = F.rate_setpoint(acc, 3.0 * zb[None])
