@@ -152,4 +152,12 @@ mutate drake_mfc/flight/planning/firmware.py "                ed_pitch = (-(sp_p
 mutate drake_mfc/flight/planning/firmware.py "roll_cmd = int(_clamp(Mx, -32000.0, 32000.0))" "roll_cmd = int(Mx)" $W -k kicks
 mutate drake_mfc/flight/planning/firmware.py "                r = int(roll_cmd / 2.0)" "                r = int(roll_cmd)" $W -k kicks
 mutate drake_mfc/flight/planning/plan.py "    return Check(\"firmware_motors\", frac, lim, w[\"name\"], w[\"peak_motor_t\"] - t0, frac <= lim," "    return Check(\"firmware_motors\", frac, lim, w[\"name\"], w[\"peak_motor_t\"] - t0, True," $W -k refuses_acceleration
+# a fleet laid out for the swarm (issue 33, 1)
+L=tests/flight/test_fleet_layout.py
+mutate drake_mfc/flight/layout.py "        if len(members) > per_radio:" "        if len(members) > per_radio + 1:" $L -k every_problem
+mutate drake_mfc/flight/layout.py "        if len(dongles) > 1:" "        if len(dongles) > 2:" $L -k every_problem
+mutate drake_mfc/flight/layout.py "        if a in seen:" "        if False:" $L -k every_problem
+mutate drake_mfc/flight/layout.py "    need = (arena.separation.horizontal + 2 * arena.closed_loop.max_tracking_error" "    need = (arena.separation.horizontal + arena.closed_loop.max_tracking_error" $L -k budget_spacing
+mutate drake_mfc/flight/layout.py "    return arena.merged({\"metres_per_unit\": arena.metres_per_unit * f, \"seconds_per_unit\": arena.seconds_per_unit * f," "    return arena.merged({\"metres_per_unit\": arena.metres_per_unit * f, \"seconds_per_unit\": arena.seconds_per_unit," $L -k hundred_drones
+mutate drake_mfc/flight/layout.py "    reach = np.abs(spots[:, :2] - o).max(axis=0) + EDGE_MARGIN" "    reach = np.abs(spots[:, :2] - o).max(axis=0)" $L -k hundred_drones
 exit $survived

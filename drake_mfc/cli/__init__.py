@@ -18,8 +18,8 @@ import sys
 from ..errors import DrakeMfcError
 
 #: the commands in the order ``drake-mfc --help`` lists them (each a module here)
-COMMANDS = ("evaluate", "simulate", "graph", "info", "plan", "check", "export", "sweep", "reproduce", "upload",
-            "emulate", "train")
+COMMANDS = ("evaluate", "simulate", "graph", "info", "plan", "check", "export", "sweep", "reproduce", "fleet",
+            "upload", "emulate", "train")
 
 
 def build_parser() -> argparse.ArgumentParser:
