@@ -154,10 +154,15 @@ mutate drake_mfc/flight/planning/firmware.py "                r = int(roll_cmd /
 mutate drake_mfc/flight/planning/plan.py "    return Check(\"firmware_motors\", frac, lim, w[\"name\"], w[\"peak_motor_t\"] - t0, frac <= lim," "    return Check(\"firmware_motors\", frac, lim, w[\"name\"], w[\"peak_motor_t\"] - t0, True," $W -k refuses_acceleration
 # a fleet laid out for the swarm (issue 33, 1)
 L=tests/flight/test_fleet_layout.py
-mutate drake_mfc/flight/layout.py "        if len(members) > per_radio:" "        if len(members) > per_radio + 1:" $L -k every_problem
-mutate drake_mfc/flight/layout.py "        if len(dongles) > 1:" "        if len(dongles) > 2:" $L -k every_problem
-mutate drake_mfc/flight/layout.py "        if a in seen:" "        if False:" $L -k every_problem
-mutate drake_mfc/flight/layout.py "    need = (arena.separation.horizontal + 2 * arena.closed_loop.max_tracking_error" "    need = (arena.separation.horizontal + arena.closed_loop.max_tracking_error" $L -k budget_spacing
-mutate drake_mfc/flight/layout.py "    return arena.merged({\"metres_per_unit\": arena.metres_per_unit * f, \"seconds_per_unit\": arena.seconds_per_unit * f," "    return arena.merged({\"metres_per_unit\": arena.metres_per_unit * f, \"seconds_per_unit\": arena.seconds_per_unit," $L -k hundred_drones
-mutate drake_mfc/flight/layout.py "    reach = np.abs(spots[:, :2] - o).max(axis=0) + EDGE_MARGIN" "    reach = np.abs(spots[:, :2] - o).max(axis=0)" $L -k hundred_drones
+mutate drake_mfc/flight/planning/layout.py "        if len(members) > per_radio:" "        if len(members) > per_radio + 1:" $L -k every_problem
+mutate drake_mfc/flight/planning/layout.py "        if len(dongles) > 1:" "        if len(dongles) > 2:" $L -k every_problem
+mutate drake_mfc/flight/planning/layout.py "        if a in seen:" "        if False:" $L -k every_problem
+mutate drake_mfc/flight/planning/layout.py "    need = (arena.separation.horizontal + 2 * arena.closed_loop.max_tracking_error" "    need = (arena.separation.horizontal + arena.closed_loop.max_tracking_error" $L -k budget_spacing
+mutate drake_mfc/flight/planning/layout.py "    return arena.merged({\"metres_per_unit\": arena.metres_per_unit * f, \"seconds_per_unit\": arena.seconds_per_unit * f," "    return arena.merged({\"metres_per_unit\": arena.metres_per_unit * f, \"seconds_per_unit\": arena.seconds_per_unit," $L -k hundred_drones
+mutate drake_mfc/flight/planning/layout.py "    reach = np.abs(spots[:, :2] - o).max(axis=0) + EDGE_MARGIN" "    reach = np.abs(spots[:, :2] - o).max(axis=0)" $L -k hundred_drones
+# plans for a hundred (issue 33, 2)
+S=tests/flight/test_plan_scale.py
+mutate drake_mfc/flight/planning/pairs.py "                dz = (P[g, j, 2] - zi) * inv_radii[2]" "                dz = (P[g, j, 2] - zi) * inv_radii[0]" $S -k brute_force
+mutate drake_mfc/flight/planning/plan.py "                    if failed and set(failed) <= FIT_SENSITIVE else None)" "                    if failed else None)" $S -k fitted_twice
+mutate drake_mfc/flight/planning/plan.py "            full[:, :2] = cs[:, 2 * i:2 * i + 2]" "            full[:, :2] = cs[:, i:i + 2]" $R -k budget_agree
 exit $survived

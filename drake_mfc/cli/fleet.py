@@ -71,7 +71,7 @@ def run(args) -> int:
 
     from ..errors import DrakeMfcError
     from ..flight.config import Arena, Fleet
-    from ..flight.layout import PER_RADIO, check_fleet, fleet_document, layout
+    from ..flight.planning.layout import PER_RADIO, check_fleet, fleet_document, layout
     from ..io import atomic_open, load_yaml
     from ..settings import to_dict
     from ._common import check_output

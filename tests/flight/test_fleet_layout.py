@@ -1,5 +1,5 @@
 """`drake-mfc fleet`: a crazyflies.yaml laid out for N drones on R radios, the arena
-scaled to hold it, and the checks of an existing file (drake_mfc/flight/layout.py)."""
+scaled to hold it, and the checks of an existing file (drake_mfc/flight/planning/layout.py)."""
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +10,7 @@ from drake_mfc.cli import main
 from drake_mfc.errors import ConfigError
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.lab.radio import radio_of
-from drake_mfc.flight.layout import (
+from drake_mfc.flight.planning.layout import (
     address,
     budget_spacing,
     check_fleet,

@@ -32,6 +32,8 @@ from ...scenario import Scenario
 from ..config import FIT_CONTINUITY, PIECE_BYTES, TRAJECTORY_MEMORY, Arena, Fleet
 from .poly import NCOEF, PiecewisePoly, fit_piecewise
 
+#: the checks a plan may fail on its jerk-continuous fit and pass on an acceleration-continuous one
+FIT_SENSITIVE = frozenset({"fit_error", "tracking", "motors", "tilt", "speed", "acceleration", "jerk"})
 JOINT_WINDOW_S = 0.05        # firmware.JOINT_WINDOW, without importing numba here
 
 
@@ -289,11 +291,13 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
         """The pieces fitted to the simulation with ``ar``'s continuity, and every check."""
         t_fit = time.perf_counter()
         polys, images = [], []
-        for i in range(len(fleet)):
-            c = fit_piecewise(times, pos[:, i, :2], durations, smoothing=ar.fit_smoothing,
-                              continuity=FIT_CONTINUITY[ar.fit_continuity])
+        N = len(fleet)
+        # every drone's x and y share the times and pieces, so one solve fits them all (2N right-hand sides)
+        cs = fit_piecewise(times, pos[:, :, :2].reshape(len(times), 2 * N), durations, smoothing=ar.fit_smoothing,
+                           continuity=FIT_CONTINUITY[ar.fit_continuity])
+        for i in range(N):
             full = np.zeros((len(durations), 4, NCOEF))
-            full[:, :2] = c
+            full[:, :2] = cs[:, 2 * i:2 * i + 2]
             full[:, 2, 0] = ar.altitude
             poly, image = flown_pieces(PiecewisePoly(durations, full), fmt, fleet.names[i])
             polys.append(poly)
@@ -319,7 +323,9 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
         plan = fitted(arena.merged({"fit_continuity": "jerk"}))
         plan.continuity_reason = "continuous through jerk"
         failed = [c.name for c in plan.checks if not c.ok]
-        fallback = fitted(arena.merged({"fit_continuity": "acceleration"})) if failed else None
+        # only a failure the fit itself decides can pass with the other continuity (not separation, bounds, ...)
+        fallback = (fitted(arena.merged({"fit_continuity": "acceleration"}))
+                    if failed and set(failed) <= FIT_SENSITIVE else None)
         if fallback is not None and all(c.ok for c in fallback.checks):
             fallback.continuity_reason = (
                 f"continuous through acceleration: the jerk-continuous pieces failed {', '.join(failed)}, "
@@ -473,10 +479,11 @@ def firmware_check(cl, arena: Arena, polys: list[PiecewisePoly], names: list[str
 
 def closest_pair(arena: Arena, P: np.ndarray, names: list[str]) -> tuple[float, int, str]:
     """The smallest ellipsoid distance over samples ``P [G, N, 3]``: value (m), sample, pair."""
-    iu, ju = np.triu_indices(P.shape[1], 1)
-    d = arena.ellipsoid_distance(P[:, iu] - P[:, ju])                   # [G, pairs]
-    g, k = np.unravel_index(int(np.argmin(d)), d.shape)
-    return float(d[g, k]), int(g), f"{names[iu[k]]}-{names[ju[k]]}"
+    from .pairs import closest_series
+
+    d, i, j = closest_series(arena, P)
+    g = int(np.argmin(d))
+    return float(d[g]), g, f"{names[i[g]]}-{names[j[g]]}"
 
 
 @dataclass
@@ -609,5 +616,6 @@ def separation_series(polys: list[PiecewisePoly], rate: float, arena: Arena) -> 
     N = P.shape[1]
     if N < 2:
         return tg, np.full(len(tg), np.inf)
-    iu, ju = np.triu_indices(N, 1)
-    return tg, arena.ellipsoid_distance(P[:, iu] - P[:, ju]).min(axis=1)
+    from .pairs import closest_series
+
+    return tg, closest_series(arena, P)[0]

@@ -33,7 +33,7 @@ from urllib.parse import urlparse
 
 import numpy as np
 
-from ..errors import ConfigError
+from ...errors import ConfigError
 
 #: drones a Crazyradio serves by default (Crazyswarm: 49 Crazyflies on 3 radios)
 PER_RADIO = 15
@@ -203,7 +203,7 @@ def address(uri: str) -> str | None:
 
 def check_fleet(fleet, arena, per_radio: int = PER_RADIO) -> list[str]:
     """Every problem of a fleet's layout, one line each (empty: none)."""
-    from .lab.radio import radio_of
+    from ..lab.radio import radio_of
 
     out = []
     names, uris = fleet.names, [r.uri for r in fleet.robots]
