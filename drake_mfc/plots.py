@@ -47,6 +47,10 @@ def snapshots(rollout: dict[str, np.ndarray], space: Space, title: str = "", epo
     return fig
 
 
+#: the plan figure names the drones in a legend up to this many
+LEGEND_DRONES = 20
+
+
 def plan_figure(plan, title: str | None = None):
     """A flight plan at a glance: the top view of every drone's planned path
     (and, where the closed-loop check ran, the path the quadrotor model flew),
@@ -85,7 +89,8 @@ def plan_figure(plan, title: str | None = None):
     top.set_ylabel("y (m)")
     top.set_title(f"top view ({len(plan.names)} drones, {plan.duration:.0f} s; o start, s end)"
                   + ("\ndashed: planned, solid: flown by the quadrotor model" if cl is not None else ""), fontsize=10)
-    top.legend(fontsize=7, ncol=2, loc="upper left")
+    if len(plan.names) <= LEGEND_DRONES:                  # a hundred names would hide the paths
+        top.legend(fontsize=7, ncol=2, loc="upper left")
     ts, sep = separation_series(plan.polys, a.check_rate, a)
     speed = np.max([np.linalg.norm(p.evaluate(tg, 1)[:, :3], axis=1) for p in plan.polys], axis=0)
     acc = np.max([np.linalg.norm(p.evaluate(tg, 2)[:, :3], axis=1) for p in plan.polys], axis=0)
@@ -96,9 +101,10 @@ def plan_figure(plan, title: str | None = None):
         ax = fig.add_subplot(gs[row, 1])
         ax.plot(x, y, lw=1, color="C0", label=label + (" planned" if row == 0 and cl is not None else ""))
         if row == 0 and cl is not None and len(plan.names) > 1:
-            iu, ju = np.triu_indices(len(plan.names), 1)
+            from .flight.planning.pairs import closest_series
+
             m = (cl.t >= t0) & (cl.t <= t0 + plan.duration)
-            d = a.ellipsoid_distance(cl.position[m][:, iu] - cl.position[m][:, ju]).min(axis=1)
+            d = closest_series(a, cl.position[m])[0]
             ax.plot(cl.t[m] - t0, d, lw=1, color="C1", label="flown by the model")
         ax.axhline(lim, color="C3", ls="--", lw=1, label=("minimum " if row == 0 else "limit ") + f"{lim:g} {unit}")
         ax.set_ylabel(unit)
@@ -157,7 +163,8 @@ def flown_figure(plan, flight, errors):
     top.set_xlabel("x (m)")
     top.set_ylabel("y (m)")
     top.set_title("top view: planned (dashed) and flown estimate (solid)")
-    top.legend(fontsize=7, ncol=2, loc="upper left")
+    if len(plan.names) <= LEGEND_DRONES:                  # a hundred names would hide the paths
+        top.legend(fontsize=7, ncol=2, loc="upper left")
     err.set_xlabel("time from trajectory start (s)")
     if flight.rehearsal is None:
         err.set_ylabel("distance from the plan (m)")

@@ -2,6 +2,8 @@
 files drake-mfc writes; the schema name is the ROS type ``pkg/msg/Type``."""
 from __future__ import annotations
 
+import struct
+
 SEP = "=" * 80
 
 _TIME = "int32 sec\nuint32 nanosec\n"
@@ -50,6 +52,18 @@ def pose_stamped(ns: int, frame: str, x: float, y: float, z: float) -> dict:
     return {"header": {"stamp": stamp(ns), "frame_id": frame},
             "pose": {"position": {"x": float(x), "y": float(y), "z": float(z)},
                      "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}}
+
+
+def encode_pose_stamped(msg: dict) -> bytes:
+    """``geometry_msgs/msg/PoseStamped`` as CDR (little endian, the bytes
+    mcap-ros2-support's dynamic encoder writes, pinned equal by the tests) at a
+    fraction of its cost: a 100-drone plan file writes 157,200 of them."""
+    h, p = msg["header"], msg["pose"]
+    frame = h["frame_id"].encode() + b"\0"
+    head = struct.pack("<4siII", b"\0\1\0\0", h["stamp"]["sec"], h["stamp"]["nanosec"], len(frame)) + frame
+    pad = -(len(head) - 4) % 8                                  # float64s align to 8 past the encapsulation
+    pos, q = p["position"], p["orientation"]
+    return head + b"\0" * pad + struct.pack("<7d", pos["x"], pos["y"], pos["z"], q["x"], q["y"], q["z"], q["w"])
 
 
 def duration_msg(seconds: float) -> dict:

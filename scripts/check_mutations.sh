@@ -165,4 +165,5 @@ S=tests/flight/test_plan_scale.py
 mutate drake_mfc/flight/planning/pairs.py "                dz = (P[g, j, 2] - zi) * inv_radii[2]" "                dz = (P[g, j, 2] - zi) * inv_radii[0]" $S -k brute_force
 mutate drake_mfc/flight/planning/plan.py "                    if failed and set(failed) <= FIT_SENSITIVE else None)" "                    if failed else None)" $S -k fitted_twice
 mutate drake_mfc/flight/planning/plan.py "            full[:, :2] = cs[:, 2 * i:2 * i + 2]" "            full[:, :2] = cs[:, i:i + 2]" $R -k budget_agree
+mutate drake_mfc/ros_msgs.py "    pad = -(len(head) - 4) % 8" "    pad = -len(head) % 8" $S -k fast_pose_encoder
 exit $survived

@@ -57,3 +57,19 @@ def test_a_plan_failing_only_on_separation_is_not_fitted_twice():
     assert "separation" in failed and not failed & {"fit_error", "tracking"}
     assert e.value.plan.continuity_reason == "continuous through jerk"
     assert "fit" in e.value.plan.timings and e.value.plan.arena.fit_continuity == "jerk"
+
+
+def test_the_fast_pose_encoder_writes_the_dynamic_encoders_bytes():
+    """Plan files write their poses through ``encode_pose_stamped``; a reader sees
+    exactly what mcap-ros2-support's encoder would have written (every frame-name
+    length around the 8-byte alignment, times up to the int32 seconds' end)."""
+    from mcap_ros2._dynamic import serialize_dynamic
+
+    from drake_mfc.ros_msgs import POSE_STAMPED, POSE_STAMPED_DEF, encode_pose_stamped, pose_stamped
+
+    enc = serialize_dynamic(POSE_STAMPED, POSE_STAMPED_DEF)[POSE_STAMPED]
+    rng = np.random.default_rng(1)
+    for frame in ("", "a", "abc", "abcd", "world", "abcdefg", "abcdefgh", "ninechars"):
+        for ns in (0, 1, 999_999_999, 123_456_789_012, (2 ** 31 - 1) * 10 ** 9):
+            m = pose_stamped(ns, frame, *rng.normal(size=3))
+            assert encode_pose_stamped(m) == enc(m), (frame, ns)

@@ -34,7 +34,7 @@ import yaml
 
 from ...errors import DrakeMfcError
 from ...io import atomic_open
-from ...ros_msgs import (EVENTS, FLOAT32, FLOAT32_DEF, PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, STRING,
+from ...ros_msgs import (EVENTS, encode_pose_stamped, FLOAT32, FLOAT32_DEF, PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, STRING,
                          STRING_DEF, TRAJECTORY_PIECE, TRAJECTORY_PIECE_DEF, duration_msg, path_msg, pose_stamped)
 from ..planning.plan import Plan
 from ..planning.poly import NCOEF, PiecewisePoly
@@ -78,6 +78,12 @@ def _ros2_writer(f):
             self._channel_ids = {}
             self._writer.start(profile="ros2", library=_library_identifier())
             self._finished = False
+
+        def register_msgdef(self, datatype_name, msgdef_text):
+            schema = super().register_msgdef(datatype_name, msgdef_text)
+            if datatype_name == POSE_STAMPED:                 # the same bytes, 15x faster (ros_msgs)
+                self._encoders[schema.id] = encode_pose_stamped
+            return schema
 
     return _Writer(f)
 
