@@ -166,4 +166,19 @@ mutate drake_mfc/flight/planning/pairs.py "                dz = (P[g, j, 2] - zi
 mutate drake_mfc/flight/planning/plan.py "                    if failed and set(failed) <= FIT_SENSITIVE else None)" "                    if failed else None)" $S -k fitted_twice
 mutate drake_mfc/flight/planning/plan.py "            full[:, :2] = cs[:, 2 * i:2 * i + 2]" "            full[:, :2] = cs[:, i:i + 2]" $R -k budget_agree
 mutate drake_mfc/ros_msgs.py "    pad = -(len(head) - 4) % 8" "    pad = -len(head) % 8" $S -k fast_pose_encoder
+# several radios (issue 33, 3)
+Q=tests/flight/test_radios.py
+mutate drake_mfc/flight/lab/radio.py "        for b in broadcasts:
+            b.send_copy(payload)
+        if delay_ms and k + 1 < repeats:" "        for b in broadcasts:
+            b.send_copy(payload)
+            clock.sleep(delay_ms / 1000.0)
+        if False:" $Q -k together
+mutate drake_mfc/flight/lab/fly.py "    a = f.arena
+    groups = broadcast_groups(f.fleet, f.names)" "    a = f.arena
+    groups = None" $Q -k one_broadcast_a_radio
+mutate drake_mfc/flight/lab/fly.py "        if age > 0.5 * f.arena.flight.link_timeout:" "        if age > 5 * f.arena.flight.link_timeout:" $Q -k silent_radio
+mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\":
+            return None" "        if key[0] != \"radio\":
+            continue" $Q -k three_radios_of_ten
 exit $survived

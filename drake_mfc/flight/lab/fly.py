@@ -5,8 +5,10 @@ watch every drone, land everyone on any fault, and keep the flown log.
   success and report can-fly (firmware that requires arming refuses every
   high-level command with EBUSY until then). Arming happens last, since the
   firmware disarms 30 s after arming without a take-off.
-- Start: one broadcast (group mask) where every link shares one Crazyradio
-  channel (the backend's :class:`radio.Broadcast`, Crazyswarm2's way); otherwise one packet
+- Take-off and start: where every link is a Crazyradio's, one broadcast
+  (group mask) a radio, every radio's copies sent together and repeated as the
+  fleet's ``broadcasts`` say (the backend's :class:`radio.Broadcast`,
+  Crazyswarm2's way; :func:`.radio.broadcast_together`); otherwise one packet
   per link back to back, whose spread is measured and held to the arena's
   ``flight.max_start_spread`` (the take-off, sent the same way, is measured
   first, so a fleet that cannot start together lands before its trajectories
@@ -43,7 +45,8 @@ from ..config import Arena, Fleet
 from ..formats.planfile import PlanFile
 from ..timeline import LANDING_SETTLE, flight_timeline
 from .link import CflibBackend
-from .radio import Backend, DroneLink, broadcast_radio
+from .radio import (Backend, DroneLink, broadcast_groups, broadcast_radio, broadcast_together, hl_start_trajectory,
+                    hl_takeoff, radio_of)
 from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_LOCKED, SV_TUMBLED
 
 TRAJECTORY_ID = 1
@@ -178,8 +181,24 @@ def watch(f: Flight, seconds: float, phase: str) -> None:
     while f.clock.monotonic() < t_end:
         faults = {n: why for n in f.names if (why := fault_of(f, n, phase))}
         if faults:
-            raise _Fault(faults)
+            raise _Fault({**faults, **silent_neighbours(f, faults)})
         f.sleep(min(0.5 / f.arena.flight.log_rate, max(0.0, t_end - f.clock.monotonic())))
+
+
+def silent_neighbours(f: Flight, faults: dict[str, str]) -> dict[str, str]:
+    """The drones on a faulted drone's radio that have been silent for more than
+    half the link timeout as well: a radio that went away shows as all of its
+    drones, not only the first whose telemetry passed the timeout."""
+    radios = {radio_of(f.fleet.robot(n).uri): n for n in faults if n in f.links}
+    out = {}
+    for n in f.names:
+        key = radio_of(f.fleet.robot(n).uri)
+        if n in faults or key not in radios:
+            continue
+        age = f.links[n].telemetry["pose"].age()
+        if age > 0.5 * f.arena.flight.link_timeout:
+            out[n] = f"lost the link too (no telemetry for {age:.1f} s; the radio of {radios[key]})"
+    return out
 
 
 def rehearsal_window(arena: Arena, duration: float) -> dict:
@@ -276,29 +295,54 @@ def arm(f: Flight) -> None:
     f.log(f"armed: {', '.join(f.names)}")
 
 
+def broadcast(f: Flight, groups: dict, payload: bytes) -> tuple[float, float]:
+    """``payload`` broadcast on every radio of ``groups`` at the same moment
+    (:func:`.radio.broadcast_together`, the fleet's repeats); every radio closed after."""
+    b = f.fleet.broadcasts
+    bcs = []
+    try:
+        for names in groups.values():
+            bcs.append(f.backend.broadcaster(f.fleet.robot(names[0]).uri, b.num_repeats, b.delay_between_repeats_ms))
+        return broadcast_together(bcs, payload, b.num_repeats, b.delay_between_repeats_ms, f.clock)
+    finally:
+        for bc in bcs:
+            bc.close()
+
+
+def _radios(groups: dict) -> str:
+    return ", ".join(f"{'/'.join(k[1:])} ({len(v)})" for k, v in groups.items())
+
+
 def take_off(f: Flight) -> None:
-    """Take-off packets one by one; their spread predicts the start's where no broadcast starts them."""
+    """Every drone takes off at once: one broadcast a radio where every link is a
+    Crazyradio's, else packets one by one, whose spread predicts the start's."""
     a = f.arena
+    groups = broadcast_groups(f.fleet, f.names)
+    if groups is not None:
+        t0, t1 = broadcast(f, groups, hl_takeoff(a.takeoff.height, a.takeoff.duration, FLIGHT_GROUP))
+        f.fl.takeoff_spread = t1 - t0
+        f.log(f"take off: one broadcast on each radio, {_radios(groups)}")
+        return
     t = f.send_all("take off", lambda link: link.takeoff(a.takeoff.height, a.takeoff.duration))
     f.fl.takeoff_spread = max(t.values()) - min(t.values())
-    if broadcast_radio(f.fleet, f.names) is None and f.fl.takeoff_spread > a.flight.max_start_spread:
+    if f.fl.takeoff_spread > a.flight.max_start_spread:
         raise _Fault({"fleet": f"the take-off packets spread over {f.fl.takeoff_spread * 1000:.0f} ms, more than "
                                f"flight.max_start_spread {a.flight.max_start_spread * 1000:.0f} ms"})
 
 
 def start(f: Flight) -> None:
-    """Every trajectory at once: one broadcast where the radio is shared, else back to back."""
+    """Every trajectory at once: one broadcast a radio, all radios together, where
+    every link is a Crazyradio's; else one packet per link, back to back."""
     fl, b = f.fl, f.fleet.broadcasts
-    uri = broadcast_radio(f.fleet, f.names)
-    if uri is not None:
-        bc = f.backend.broadcaster(uri, b.num_repeats, b.delay_between_repeats_ms)
-        try:
-            t0 = f.clock.monotonic()
-            fl.start_spread = bc.start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP)
-        finally:
-            bc.close()
+    groups = broadcast_groups(f.fleet, f.names)
+    if groups is not None:
+        t0, t1 = broadcast(f, groups, hl_start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP))
+        fl.start_spread = t1 - t0
         f.starts = {n: t0 for n in f.names}
-        fl.start_method = f"one broadcast on {uri.rsplit('/', 1)[0]}/ (group mask 0x{FLIGHT_GROUP:02x}, " \
+        first = next(iter(groups.values()))[0]
+        where = (f"on {f.fleet.robot(first).uri.rsplit('/', 1)[0]}/" if len(groups) == 1
+                 else f"on each of {len(groups)} radios at once ({_radios(groups)})")
+        fl.start_method = f"one broadcast {where} (group mask 0x{FLIGHT_GROUP:02x}, " \
                           f"{b.num_repeats} repeats over {fl.start_spread * 1000:.1f} ms)"
     else:
         f.starts = f.send_all("start trajectory", lambda link: link.start_trajectory(TRAJECTORY_ID))

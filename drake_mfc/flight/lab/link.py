@@ -25,7 +25,7 @@ from pathlib import Path
 from ...errors import ConfigError
 from .radio import (CONNECT_BASE_S, CONNECT_PER_DRONE_S, HL_COMMANDS, HL_ERRNO, Backend,  # noqa: F401
                     Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply, broadcast_radio,
-                    default_connect_timeout, hl_reply, radio_of, start_spread_allowance)
+                    default_connect_timeout, hl_reply, hl_start_trajectory, radio_of, start_spread_allowance)
 
 def toc_cache_dir(override: str | os.PathLike | None = None) -> Path:
     """Where cflib keeps the tables of contents between runs: ``override``, else
@@ -345,8 +345,10 @@ class Broadcaster(Broadcast):
         return time.monotonic() - t0
 
     def start_trajectory(self, trajectory_id: int, group_mask: int) -> float:
-        # COMMAND_START_TRAJECTORY_2: group mask, relative position, relative yaw, reversed, id, time scale
-        return self.send_hl(struct.pack("<BBBBBBf", 13, group_mask, 0, 0, 0, trajectory_id, 1.0))
+        return self.send_hl(hl_start_trajectory(trajectory_id, group_mask))
+
+    def send_copy(self, payload: bytes) -> None:
+        self._radio.send_packet([(8 << 4) | 0x0C] + list(payload))
 
     def close(self) -> None:
         try:

@@ -18,6 +18,7 @@ radio (:func:`radio_of`), and what that means for connect bounds and the start.
 """
 from __future__ import annotations
 
+import struct
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -208,7 +209,38 @@ class Broadcast(ABC):
         spread (s) between the first and the last repeat."""
 
     @abstractmethod
+    def send_copy(self, payload: bytes) -> None:
+        """One copy of a high-level commander packet (port 8, channel 0) on the
+        channel, no acknowledgement (:func:`broadcast_together` repeats it)."""
+
+    @abstractmethod
     def close(self) -> None: ...
+
+
+#: the high-level commander's broadcastable packets (crtp_commander_high_level.c; cflib's layout)
+def hl_start_trajectory(trajectory_id: int, group_mask: int) -> bytes:
+    """COMMAND_START_TRAJECTORY_2: group mask, relative position, relative yaw, reversed, id, time scale."""
+    return struct.pack("<BBBBBBf", 13, group_mask, 0, 0, 0, trajectory_id, 1.0)
+
+
+def hl_takeoff(height_m: float, duration_s: float, group_mask: int) -> bytes:
+    """COMMAND_TAKEOFF_2: group mask, absolute height, yaw 0, use-current-yaw false, duration (cflib's default yaw)."""
+    return struct.pack("<BBff?f", 7, group_mask, height_m, 0.0, False, duration_s)
+
+
+def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int, delay_ms: float,
+                       clock: Clock) -> tuple[float, float]:
+    """``payload`` on every radio at the same moment: copy k goes out on each
+    radio in turn (microseconds apart), then the next after ``delay_ms``, as
+    Crazyswarm2 repeats a broadcast. Returns when the first copy went out and
+    when the last did (a drone that missed every copy but the last starts then)."""
+    t0 = clock.monotonic()
+    for k in range(int(repeats)):
+        for b in broadcasts:
+            b.send_copy(payload)
+        if delay_ms and k + 1 < repeats:
+            clock.sleep(delay_ms / 1000.0)
+    return t0, clock.monotonic()
 
 
 class Backend(ABC):
@@ -257,6 +289,19 @@ def default_connect_timeout(uris: list[str]) -> float:
     return CONNECT_BASE_S + CONNECT_PER_DRONE_S * max(groups.values(), default=1)
 
 
+def broadcast_groups(fleet, names: list[str]) -> dict[tuple, list[str]] | None:
+    """The drones by radio (dongle, channel, data rate), in fleet order, where
+    every link is a Crazyradio's (one broadcast a radio reaches them all); None
+    where any is not (udp://, ...: one packet per link)."""
+    groups: dict[tuple, list[str]] = {}
+    for n in names:
+        key = radio_of(fleet.robot(n).uri)
+        if key[0] != "radio":
+            return None
+        groups.setdefault(key, []).append(n)
+    return groups or None
+
+
 def broadcast_radio(fleet, names: list[str]) -> str | None:
     """The URI whose radio every drone shares (one dongle, channel and data rate), or None."""
     keys = {radio_of(fleet.robot(n).uri) for n in names}
@@ -270,8 +315,10 @@ def start_spread_allowance(fleet, names: list[str], arena) -> tuple[float, str]:
     a drone that misses the first copy of the start broadcast takes a repeat
     (``(num_repeats - 1) * delay_between_repeats_ms``); without a shared radio the
     upload holds the packets' spread to ``flight.max_start_spread``."""
-    if broadcast_radio(fleet, names) is not None:
+    groups = broadcast_groups(fleet, names)
+    if groups is not None:
         b = fleet.broadcasts
         s = (b.num_repeats - 1) * b.delay_between_repeats_ms / 1000.0
-        return s, (f"one start broadcast, {b.num_repeats} repeats {b.delay_between_repeats_ms:g} ms apart")
+        radios = "" if len(groups) == 1 else f" on each of {len(groups)} radios at once"
+        return s, (f"one start broadcast{radios}, {b.num_repeats} repeats {b.delay_between_repeats_ms:g} ms apart")
     return arena.flight.max_start_spread, "one start packet per link, spread held to flight.max_start_spread"

@@ -24,8 +24,8 @@ from __future__ import annotations
 import struct
 import threading
 
-from ..lab.radio import (Backend, Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply, hl_reply,
-                         radio_of)
+from ..lab.radio import (Backend, Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply,
+                         broadcast_together, hl_reply, hl_start_trajectory, radio_of)
 from .emulator import (EIO, LOG_FMT, PARAM_FMT, PARAM_RONLY, PORT_HL, PORT_LOC, PORT_LOG, PORT_MEM, PORT_PARAM,
                        PORT_SUPERVISOR, EmulatedCrazyflie, EmulatedFleet)
 
@@ -243,16 +243,15 @@ class TwinBroadcast(Broadcast):
         self.drones, self.repeats, self.delay, self.clock = drones, int(repeats), float(delay_ms) / 1000.0, clock
 
     def start_trajectory(self, trajectory_id: int, group_mask: int) -> float:
-        payload = struct.pack("<BBBBBBf", 13, group_mask, 0, 0, 0, trajectory_id, 1.0)
-        t0 = self.clock.monotonic()
-        for k in range(self.repeats):
-            for d in self.drones:
-                if d._silent or (d.faults.loss and d._rng.random() < d.faults.loss):
-                    continue
-                d._handle((PORT_HL << 4) | 0x0C, payload)
-            if self.delay and k + 1 < self.repeats:
-                self.clock.sleep(self.delay)
-        return self.clock.monotonic() - t0
+        t0, t1 = broadcast_together([self], hl_start_trajectory(trajectory_id, group_mask), self.repeats,
+                                    self.delay * 1000.0, self.clock)
+        return t1 - t0
+
+    def send_copy(self, payload: bytes) -> None:
+        for d in self.drones:
+            if d._silent or (d.faults.loss and d._rng.random() < d.faults.loss):
+                continue
+            d._handle((PORT_HL << 4) | 0x0C, payload)
 
     def close(self) -> None:
         pass
