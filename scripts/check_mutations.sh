@@ -181,4 +181,6 @@ mutate drake_mfc/flight/lab/fly.py "        if age > 0.5 * f.arena.flight.link_t
 mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\":
             return None" "        if key[0] != \"radio\":
             continue" $Q -k three_radios_of_ten
+mutate drake_mfc/flight/lab/radio.py "        out[n] = max(TELEMETRY_MIN_HZ, min(float(log_rate), share))" "        out[n] = float(log_rate)" $Q -k telemetry_fits
+mutate drake_mfc/flight/lab/upload.py "link.start_log(\"pose\", POSE_LOG, self.log_rates[n], op)" "link.start_log(\"pose\", POSE_LOG, 10.0, op)" $Q -k radios_rate
 exit $survived

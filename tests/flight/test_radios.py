@@ -119,3 +119,38 @@ def test_a_dead_drone_or_a_silent_radio_lands_everyone_on_every_radio(plan30, de
         assert not b[n].flying and b[n].true_pos[2] < 0.05, n
     aborted = [e.value.flight.aborted_at[n] for n in FLEET30.names if n not in victims]
     assert np.allclose(aborted, aborted[0])                     # one decision lands them all
+
+
+def test_telemetry_fits_each_radios_budget():
+    """flight.log_rate (20 Hz) until the drones of a radio would take more than half
+    its 1,000 round trips a second, then that half split evenly, never below 10 Hz."""
+    from drake_mfc.flight.lab.radio import telemetry_rate
+
+    assert set(telemetry_rate(FLEET30, FLEET30.names, 20.0).values()) == {20.0}         # 10 a radio
+    dense = Fleet.from_dict(fleet_document(layout(80, ARENA.merged({"bounds": {"low": [-5, -5, 0], "high": [5, 5, 2]},
+                                                                     "metres_per_unit": 2.0}),
+                                                  radios=2, per_radio=40)), "80 on 2")
+    rates = telemetry_rate(dense, dense.names, 20.0)
+    assert set(rates.values()) == {12.5}                                                   # 500 / 40
+    assert set(telemetry_rate(dense, dense.names, 10.0).values()) == {10.0}
+    one = Fleet.from_dict(fleet_document(layout(50, ARENA.merged({"bounds": {"low": [-5, -5, 0], "high": [5, 5, 2]},
+                                                                   "metres_per_unit": 2.0}),
+                                                radios=1, per_radio=50)), "50 on 1")
+    assert set(telemetry_rate(one, one.names, 100.0).values()) == {10.0}
+
+
+def test_the_upload_logs_each_drone_at_its_radios_rate(plan30):
+    """What the upload asks for is what the budget says: the twin's log blocks run
+    at 50 ms (20 Hz) for 10 drones a radio; and a link timeout shorter than two
+    periods of the slowest budgeted stream is refused before anything is sent."""
+    from drake_mfc.errors import ConfigError
+
+    b = TwinBackend(FLEET30)
+    rep, _ = upload(plan30, FLEET30, arena=FAST, preflight=False, progress=False, backend=b)
+    assert rep.ok, rep.failures
+    periods = {round(lb["period"], 4) for n in FLEET30.names for lb in b[n]._logs.values() if lb["running"]}
+    assert periods == {0.05}
+    one = Fleet.from_dict(fleet_document(layout(30, ARENA, radios=1, per_radio=30)), "30 on one radio")
+    short = FAST.merged({"flight": {"link_timeout": 0.11}})               # two periods at 20 Hz: accepted
+    with pytest.raises(ConfigError, match=r"link_timeout.*16\.6667 Hz"):     # 500 / 30 a second each
+        upload(plan30, one, arena=short, preflight=False, progress=False, backend=TwinBackend(one))

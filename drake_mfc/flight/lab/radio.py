@@ -289,6 +289,32 @@ def default_connect_timeout(uris: list[str]) -> float:
     return CONNECT_BASE_S + CONNECT_PER_DRONE_S * max(groups.values(), default=1)
 
 
+#: round trips a second one Crazyradio carries (the emulator's radio rate; cflib's radio driver polls at about that)
+RADIO_ROUND_TRIPS = 1000.0
+#: the share of a radio's round trips the watch's telemetry may take (the rest: mocap, commands, null polls)
+TELEMETRY_SHARE = 0.5
+#: the slowest telemetry the watch accepts (flight.log_rate's floor)
+TELEMETRY_MIN_HZ = 10.0
+
+
+def telemetry_rate(fleet, names: list[str], log_rate: float) -> dict[str, float]:
+    """Each drone's pose-and-battery log rate (Hz): ``flight.log_rate`` unless the
+    drones sharing its radio would take more than ``TELEMETRY_SHARE`` of its
+    ``RADIO_ROUND_TRIPS`` (one log packet a sample), then that share split
+    evenly, never below ``TELEMETRY_MIN_HZ`` (20 Hz up to 25 drones a radio,
+    10 Hz at 50). Links that share no radio (udp:// to one host counts as one)
+    are budgeted the same way."""
+    count: dict[tuple, int] = {}
+    for n in names:
+        k = radio_of(fleet.robot(n).uri)
+        count[k] = count.get(k, 0) + 1
+    out = {}
+    for n in names:
+        share = TELEMETRY_SHARE * RADIO_ROUND_TRIPS / count[radio_of(fleet.robot(n).uri)]
+        out[n] = max(TELEMETRY_MIN_HZ, min(float(log_rate), share))
+    return out
+
+
 def broadcast_groups(fleet, names: list[str]) -> dict[tuple, list[str]] | None:
     """The drones by radio (dongle, channel, data rate), in fleet order, where
     every link is a Crazyradio's (one broadcast a radio reaches them all); None

@@ -27,10 +27,10 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from ...errors import UploadError
+from ...errors import ConfigError, UploadError
 from ..config import Arena, Fleet
 from .link import CflibBackend, toc_cache_dir
-from .radio import Backend, DroneLink, Final, Transient, default_connect_timeout
+from .radio import Backend, DroneLink, Final, Transient, default_connect_timeout, telemetry_rate
 from ..formats.planfile import PlanFile
 from ..planning.poly import PiecewisePoly
 from .preflight import check_spot, estimate_of, plan_matches_fleet, supervisor_problem
@@ -183,6 +183,13 @@ class _Upload:
         self.links: dict[str, DroneLink] = {}
         self.lock = threading.Lock()
         self.starts = {n: self.clock.monotonic() for n in self.names}
+        #: each drone's telemetry rate: flight.log_rate within its radio's budget (:func:`.radio.telemetry_rate`)
+        self.log_rates = telemetry_rate(self.fleet, self.names, self.arena.flight.log_rate)
+        slowest = min(self.log_rates.values())
+        if self.arena.flight.link_timeout < 2.0 / slowest:
+            raise ConfigError("flight.link_timeout", self.arena.flight.link_timeout,
+                              f"at least two periods of the slowest telemetry (>= {2.0 / slowest:g} s: "
+                              f"{slowest:g} Hz within its radio's budget)")
 
     def connect(self, n: str) -> DroneLink:
         res = self.results[n]
@@ -227,7 +234,7 @@ class _Upload:
         write_params(link, res._writes, op)
         if link.has_param("hlCommander.groupmask"):
             link.set_param("hlCommander.groupmask", FLIGHT_GROUP, op)
-        tel = link.telemetry.get("pose") or link.start_log("pose", POSE_LOG, arena.flight.log_rate, op)
+        tel = link.telemetry.get("pose") or link.start_log("pose", POSE_LOG, self.log_rates[n], op)
         upload_trajectory(link, self.plan.polys[n], op, res, self.plan.images.get(n), self.plan.trajectory_format)
         res.vbat = float(tel.get()["pm.vbat"])
         if self.preflight:
@@ -248,7 +255,7 @@ class _Upload:
         except Final as e:
             res.fail(str(e))
         else:
-            self.clock.sleep(2.5 / arena.flight.log_rate)          # a fresh pose after the settle
+            self.clock.sleep(2.5 / self.log_rates[n])              # a fresh pose after the settle
             est = estimate_of(link)
             res.estimate = [float(v) for v in est]
             spot = check_spot(est, n, fleet, arena.preflight.position_tolerance)
