@@ -183,4 +183,8 @@ mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\":
             continue" $Q -k three_radios_of_ten
 mutate drake_mfc/flight/lab/radio.py "        out[n] = max(TELEMETRY_MIN_HZ, min(float(log_rate), share))" "        out[n] = float(log_rate)" $Q -k telemetry_fits
 mutate drake_mfc/flight/lab/upload.py "link.start_log(\"pose\", POSE_LOG, self.log_rates[n], op)" "link.start_log(\"pose\", POSE_LOG, 10.0, op)" $Q -k radios_rate
+mutate drake_mfc/flight/lab/radio.py "            mag = int(((1 << 9) - 1) * (abs(q[i]) / _SQRT1_2) + 0.5)" "            mag = int(((1 << 9) - 1) * abs(q[i]) + 0.5)" $Q -k quatcompress
+mutate drake_mfc/flight/lab/radio.py "            negbit = int((q[i] < 0) ^ negate)" "            negbit = int(q[i] < 0)" $Q -k quatcompress
+mutate drake_mfc/flight/twin/emulator.py "                if self.radio_id is not None and i == self.radio_id:" "                if self.radio_id is not None:" $Q -k own_item
+mutate drake_mfc/flight/lab/setup.py "            packed |= set(ids)" "            pass" $Q -k forwarder_packs
 exit $survived

@@ -154,3 +154,86 @@ def test_the_upload_logs_each_drone_at_its_radios_rate(plan30):
     short = FAST.merged({"flight": {"link_timeout": 0.11}})               # two periods at 20 Hz: accepted
     with pytest.raises(ConfigError, match=r"link_timeout.*16\.6667 Hz"):     # 500 / 30 a second each
         upload(plan30, one, arena=short, preflight=False, progress=False, backend=TwinBackend(one))
+
+
+# -- motion capture at this scale: the firmware's packed poses, a radio's broadcast --------------------------
+def test_quatcompress_is_the_firmwares():
+    from drake_mfc.flight.lab.radio import quatcompress, quatdecompress
+
+    assert quatcompress((0.0, 0.0, 0.0, 1.0)) == 3 << 30                  # w largest, the others zero
+    # -q is q: the largest made positive, which flips every other sign bit (zeros too, as the C does)
+    assert quatcompress((0.0, 0.0, 0.0, -1.0)) == (3 << 30) | (1 << 29) | (1 << 19) | (1 << 9)
+    assert quatcompress((1.0, 0.0, 0.0, 0.0)) == 0
+    # x largest; y = -0.5 -> sign bit and 9-bit magnitude round(511 * 0.5 / 0.7071) = 361
+    c = quatcompress((0.8660254, -0.5, 0.0, 0.0))
+    assert c >> 30 == 0 and (c >> 20) & 0x3FF == (1 << 9) | 361 and c & 0xFFFFF == 0
+    rng = np.random.default_rng(2)
+    for q in rng.normal(size=(200, 4)):
+        q /= np.linalg.norm(q)
+        back = np.array(quatdecompress(quatcompress(q)))
+        assert min(np.abs(back - q).max(), np.abs(back + q).max()) < 0.002
+
+
+def test_poses_pack_two_a_packet_with_each_drones_id():
+    from drake_mfc.flight.lab.radio import pack_poses, quatcompress, radio_id
+
+    assert radio_id("radio://0/80/2M/E7E7E7E70A") == 10 and radio_id("udp://127.0.0.1:1") is None
+    items = [(1, (0.5, -1.25, 0.0015), (0, 0, 0, 1)), (2, (40.0, 0, 0), (0, 0, 0, 1)), (3, (0, 0, 1), (1, 0, 0, 0))]
+    out = pack_poses(items)
+    assert [len(p) for p in out] == [23, 12] and all(p[0] == 9 and len(p) <= 30 for p in out)
+    import struct as st
+    assert st.unpack("<BhhhI", out[0][1:12]) == (1, 500, -1250, 2, quatcompress((0, 0, 0, 1)))
+    assert st.unpack("<BhhhI", out[0][12:23])[1] == 32767                # clamped to int16 millimetres
+    assert st.unpack("<BhhhI", out[1][1:12])[0] == 3
+
+
+def test_the_forwarder_packs_a_radios_drones_and_sends_the_others_one_by_one():
+    from drake_mfc.flight.lab.setup import MocapForwarder
+
+    class Bc:
+        def __init__(self):
+            self.sent = []
+
+        def send_copy(self, payload, port=8, channel=0):
+            self.sent.append((port, channel, payload))
+
+        def close(self):
+            pass
+
+    class Ln:
+        def __init__(self):
+            import threading
+            self.lost, self.poses = threading.Event(), []
+
+        def send_extpose(self, p, q):
+            self.poses.append((p, q))
+
+    import threading
+    fwd = object.__new__(MocapForwarder)                      # no motion-capture child process: frames by hand
+    fwd._lock, fwd.links, fwd.radios, fwd.sent, fwd.packets = threading.Lock(), {}, {}, 0, 0
+    bc0, bc1 = Bc(), Bc()
+    links = {n: Ln() for n in ("a", "b", "c", "d", "e", "u")}
+    for n, ln in links.items():
+        fwd.attach(n, ln)
+    fwd.use_broadcasts({"r0": (bc0, {"a": 1, "b": 2, "c": 3}), "r1": (bc1, {"d": 4, "e": 5})})
+    links["e"].lost.set()
+    frame = {n: ((0.1, 0.2, 0.3), (0.0, 0.0, 0.0, 1.0)) for n in links}
+    fwd.send_frame(frame)
+    assert [(p, c) for p, c, _ in bc0.sent] == [(6, 1), (6, 1)] and [len(x) for _, _, x in bc0.sent] == [23, 12]
+    assert len(bc1.sent) == 1 and len(bc1.sent[0][2]) == 12              # e lost: d alone
+    assert links["u"].poses == [frame["u"]] and all(not links[n].poses for n in "abcde")
+    assert fwd.sent == 5 and fwd.packets == 4
+
+
+def test_an_emulated_drone_takes_only_its_own_item_of_a_packed_pose():
+    from drake_mfc.flight.lab.radio import pack_poses
+    from drake_mfc.flight.twin.emulator import EmulatedCrazyflie
+
+    drones = [EmulatedCrazyflie(f"d{i}", None, clock=SimClock(), radio_id=i, positioning="extpos") for i in (1, 2, 3)]
+    for payload in pack_poses([(1, (1.0, 2.0, 0.0), (0, 0, 0, 1)), (3, (-1.0, 0.5, 0.25), (0, 0, 0, 1))]):
+        for d in drones:
+            d._handle((6 << 4) | 0x0C | 1, payload)
+    assert [d.extpos_received for d in drones] == [1, 0, 1]
+    np.testing.assert_allclose(drones[0]._extpos[1], [1.0, 2.0, 0.0])
+    np.testing.assert_allclose(drones[2]._extpos[1], [-1.0, 0.5, 0.25])
+    assert "extpose_packed" in drones[0].kinds()

@@ -347,8 +347,8 @@ class Broadcaster(Broadcast):
     def start_trajectory(self, trajectory_id: int, group_mask: int) -> float:
         return self.send_hl(hl_start_trajectory(trajectory_id, group_mask))
 
-    def send_copy(self, payload: bytes) -> None:
-        self._radio.send_packet([(8 << 4) | 0x0C] + list(payload))
+    def send_copy(self, payload: bytes, port: int = 8, channel: int = 0) -> None:
+        self._radio.send_packet([(port << 4) | 0x0C | (channel & 0x03)] + list(payload))
 
     def close(self) -> None:
         try:

@@ -18,6 +18,7 @@ radio (:func:`radio_of`), and what that means for connect bounds and the start.
 """
 from __future__ import annotations
 
+import math
 import struct
 import threading
 import time
@@ -209,9 +210,10 @@ class Broadcast(ABC):
         spread (s) between the first and the last repeat."""
 
     @abstractmethod
-    def send_copy(self, payload: bytes) -> None:
-        """One copy of a high-level commander packet (port 8, channel 0) on the
-        channel, no acknowledgement (:func:`broadcast_together` repeats it)."""
+    def send_copy(self, payload: bytes, port: int = 8, channel: int = 0) -> None:
+        """One copy of a CRTP packet (default: the high-level commander's, port 8,
+        channel 0) on the channel, no acknowledgement (:func:`broadcast_together`
+        repeats it; packed motion-capture poses go once a frame)."""
 
     @abstractmethod
     def close(self) -> None: ...
@@ -226,6 +228,71 @@ def hl_start_trajectory(trajectory_id: int, group_mask: int) -> bytes:
 def hl_takeoff(height_m: float, duration_s: float, group_mask: int) -> bytes:
     """COMMAND_TAKEOFF_2: group mask, absolute height, yaw 0, use-current-yaw false, duration (cflib's default yaw)."""
     return struct.pack("<BBff?f", 7, group_mask, height_m, 0.0, False, duration_s)
+
+
+#: the localization service (crtp_localization_service.c): port, its generic channel, EXT_POSE_PACKED
+PORT_LOCALIZATION, LOC_GENERIC, EXT_POSE_PACKED = 6, 1, 9
+#: extPosePackedItem: id (the address's last byte), x y z (int16 mm), compressed quaternion; 2 a packet
+POSE_ITEM = struct.Struct("<BhhhI")
+POSES_PER_PACKET = 2
+_SQRT1_2 = 0.70710678118654752440
+
+
+def quatcompress(q) -> int:
+    """The firmware's ``quatcompress`` (quatcompress.h) of a unit quaternion
+    ``(x, y, z, w)``: the largest element's index, then the other three as sign
+    bit + 9-bit magnitude over 1/sqrt(2), the largest made positive."""
+    q = [float(v) for v in q]
+    i_largest = 0
+    for i in range(1, 4):
+        if abs(q[i]) > abs(q[i_largest]):
+            i_largest = i
+    negate = q[i_largest] < 0
+    comp = i_largest
+    for i in range(4):
+        if i != i_largest:
+            negbit = int((q[i] < 0) ^ negate)
+            mag = int(((1 << 9) - 1) * (abs(q[i]) / _SQRT1_2) + 0.5)
+            comp = (comp << 10) | (negbit << 9) | mag
+    return comp
+
+
+def quatdecompress(comp: int) -> tuple[float, float, float, float]:
+    """The firmware's ``quatdecompress``: ``(x, y, z, w)``."""
+    mask = (1 << 9) - 1
+    i_largest = comp >> 30
+    q = [0.0] * 4
+    sum_squares = 0.0
+    for i in range(3, -1, -1):
+        if i != i_largest:
+            mag, negbit = comp & mask, (comp >> 9) & 1
+            comp >>= 10
+            q[i] = _SQRT1_2 * mag / mask * (-1.0 if negbit else 1.0)
+            sum_squares += q[i] * q[i]
+    q[i_largest] = math.sqrt(max(0.0, 1.0 - sum_squares))
+    return tuple(q)
+
+
+def radio_id(uri: str) -> int | None:
+    """The id a drone answers to in packed localization packets: its radio
+    address's last byte (crtp_localization_service.c ``my_id``); None off a Crazyradio."""
+    u = urlparse(uri)
+    if u.scheme != "radio":
+        return None
+    parts = (u.netloc + u.path).strip("/").split("/")
+    return int(parts[3], 16) & 0xFF if len(parts) > 3 else 0xE7
+
+
+def pack_poses(items) -> list[bytes]:
+    """Localization payloads (port 6, channel 1) of ``(id, position m, quaternion
+    x y z w)`` items: ``EXT_POSE_PACKED`` then two items a packet, as
+    Crazyswarm2 broadcasts motion capture to a radio's drones."""
+    out = []
+    for k in range(0, len(items), POSES_PER_PACKET):
+        body = b"".join(POSE_ITEM.pack(int(i), *(max(-32768, min(32767, int(round(v * 1000)))) for v in p[:3]),
+                                       quatcompress(q)) for i, p, q in items[k:k + POSES_PER_PACKET])
+        out.append(bytes([EXT_POSE_PACKED]) + body)
+    return out
 
 
 def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int, delay_ms: float,

@@ -25,7 +25,7 @@ import numpy as np
 
 from ...errors import DrakeMfcError
 from ..config import Fleet, MocapSystem
-from .radio import DroneLink, Final, Transient
+from .radio import LOC_GENERIC, PORT_LOCALIZATION, DroneLink, Final, Transient, pack_poses
 
 #: parameters current firmware may no longer declare (set only where the TOC has them)
 DEPRECATED = ("commander.enHighLevel",)
@@ -160,7 +160,9 @@ class MocapForwarder:
         self.poses: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self.seen: list[str] = []
         self.frames = 0
-        self.sent = 0
+        self.sent = 0                 # poses delivered (one a drone a frame)
+        self.packets = 0              # packets that carried them
+        self.radios: dict = {}        # radio -> (Broadcast, {name: id}): packed poses (use_broadcasts)
         self.error = ""
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -213,15 +215,41 @@ class MocapForwarder:
                 self.frames += 1
                 self.seen = msg["seen"]
                 self.poses.update({k: (np.array(p), np.array(q)) for k, (p, q) in data.items()})
-                links = dict(self.links)
-            for n, link in links.items():
-                if n in data and not link.lost.is_set():
-                    p, q = data[n]
-                    try:
-                        link.send_extpose(p, q)
-                        self.sent += 1
-                    except Exception:
-                        pass
+            self.send_frame(data)
+
+    def send_frame(self, data: dict) -> None:
+        """One motion-capture frame ``{name: (position, quaternion x y z w)}`` to the
+        attached drones: packed (``EXT_POSE_PACKED``, two drones a packet) on each
+        radio given to :meth:`use_broadcasts`, else one ``extpose`` per link."""
+        with self._lock:
+            links, radios = dict(self.links), dict(self.radios)
+        packed = set()
+        for bc, ids in radios.values():
+            items = [(ids[n], *data[n]) for n in ids if n in data and n in links and not links[n].lost.is_set()]
+            packed |= set(ids)
+            for payload in pack_poses(items):
+                try:
+                    bc.send_copy(payload, PORT_LOCALIZATION, LOC_GENERIC)
+                    self.packets += 1
+                except Exception:
+                    pass
+            self.sent += len(items)
+        for n, link in links.items():
+            if n in data and n not in packed and not link.lost.is_set():
+                p, q = data[n]
+                try:
+                    link.send_extpose(p, q)
+                    self.sent += 1
+                    self.packets += 1
+                except Exception:
+                    pass
+
+    def use_broadcasts(self, radios: dict) -> None:
+        """``{radio: (Broadcast, {name: id})}``: send those drones their poses packed
+        on their radio's broadcast (the firmware reads the item with its id);
+        closed with the forwarder."""
+        with self._lock:
+            self.radios.update(radios)
 
     def check(self, timeout: float = 3.0) -> None:
         """Wait for frames with every drone's rigid body; raise naming the missing ones."""
@@ -252,6 +280,11 @@ class MocapForwarder:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=1.0)
+        for bc, _ in self.radios.values():
+            try:
+                bc.close()
+            except Exception:
+                pass
         self._proc.kill()
         try:
             self._proc.wait(timeout=2.0)

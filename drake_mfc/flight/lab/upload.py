@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from ...errors import ConfigError, UploadError
 from ..config import Arena, Fleet
 from .link import CflibBackend, toc_cache_dir
-from .radio import Backend, DroneLink, Final, Transient, default_connect_timeout, telemetry_rate
+from .radio import (Backend, DroneLink, Final, Transient, broadcast_groups, default_connect_timeout, radio_id,
+                    telemetry_rate)
 from ..formats.planfile import PlanFile
 from ..planning.poly import PiecewisePoly
 from .preflight import check_spot, estimate_of, plan_matches_fleet, supervisor_problem
@@ -183,6 +184,13 @@ class _Upload:
         self.links: dict[str, DroneLink] = {}
         self.lock = threading.Lock()
         self.starts = {n: self.clock.monotonic() for n in self.names}
+        if self.mocap is not None:
+            tracked = [n for n in self.names if self.fleet.uses_mocap(n)]
+            groups = broadcast_groups(self.fleet, tracked) if tracked else None
+            if groups is not None:          # every tracked drone on a Crazyradio: poses packed, a radio's broadcast
+                self.mocap.use_broadcasts({
+                    key: (self.backend.broadcaster(self.fleet.robot(ns[0]).uri, 1, 0.0),
+                          {n: radio_id(self.fleet.robot(n).uri) for n in ns}) for key, ns in groups.items()})
         #: each drone's telemetry rate: flight.log_rate within its radio's budget (:func:`.radio.telemetry_rate`)
         self.log_rates = telemetry_rate(self.fleet, self.names, self.arena.flight.log_rate)
         slowest = min(self.log_rates.values())

@@ -247,11 +247,11 @@ class TwinBroadcast(Broadcast):
                                     self.delay * 1000.0, self.clock)
         return t1 - t0
 
-    def send_copy(self, payload: bytes) -> None:
+    def send_copy(self, payload: bytes, port: int = PORT_HL, channel: int = 0) -> None:
         for d in self.drones:
             if d._silent or (d.faults.loss and d._rng.random() < d.faults.loss):
                 continue
-            d._handle((PORT_HL << 4) | 0x0C, payload)
+            d._handle((port << 4) | 0x0C | (channel & 0x03), payload)
 
     def close(self) -> None:
         pass

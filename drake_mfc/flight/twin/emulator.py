@@ -61,6 +61,7 @@ import numpy as np
 
 from ...errors import ConfigError
 from ..lab.radio import Clock
+from ..lab.radio import radio_id as radio_id_of
 from ..planning.compressed import CompressedError, decode
 from ..planning.poly import PIECE_BYTES, PiecewisePoly, rest_to_rest
 
@@ -262,10 +263,12 @@ class EmulatedCrazyflie:
     def __init__(self, name: str, port: int | None, faults: Faults | None = None, *,
                  standing=(0.0, 0.0, 0.0), positioning: str = "onboard", radio: Radio | None = None,
                  param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE,
-                 without_params: tuple[str, ...] = (), clock: Clock | None = None):
+                 without_params: tuple[str, ...] = (), clock: Clock | None = None, radio_id: int | None = None):
         if positioning not in ("onboard", "extpos"):
             raise ConfigError("positioning", positioning, "onboard or extpos")
         self.name, self.port = name, None if port is None else int(port)
+        #: the id it takes from packed localization packets (its radio address's last byte; None: none)
+        self.radio_id = radio_id
         #: its time: real, or a simulated clock that steps it (:meth:`tick`; ``port`` None: no socket, no threads)
         self.clock = clock or Clock()
         self.faults = replace(faults) if faults else Faults()      # its own copy: in-flight faults change it
@@ -752,6 +755,11 @@ class EmulatedCrazyflie:
             self._external_position("extpos", d[:12])
         elif ch == 1 and d and d[0] == 8 and len(d) >= 29:   # generic: EXT_POSE x, y, z, qx, qy, qz, qw
             self._external_position("extpose", d[1:13])
+        elif ch == 1 and d and d[0] == 9:                    # generic: EXT_POSE_PACKED, 2 items a packet
+            for k in range(1, len(d) - 10, 11):
+                i, x, y, z, _q = struct.unpack("<BhhhI", d[k:k + 11])
+                if self.radio_id is not None and i == self.radio_id:
+                    self._external_position("extpose_packed", struct.pack("<fff", x / 1000, y / 1000, z / 1000))
         elif ch == 1 and d and d[0] == 3:                    # generic: emergency stop (legacy)
             self._emergency_stop()
 
@@ -940,7 +948,7 @@ class EmulatedFleet:
                     name, port, faults.get(name), standing=standing.get(name, (0.0, 0.0, 0.0)),
                     positioning=positioning.get(name, "onboard"), radio=self.radio,
                     param_toc_size=param_toc_size, log_toc_size=log_toc_size, without_params=without_params,
-                    clock=clock)
+                    clock=clock, radio_id=radio_id_of(uri))
         except BaseException:
             self.close()
             raise
