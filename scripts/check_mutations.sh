@@ -187,4 +187,6 @@ mutate drake_mfc/flight/lab/radio.py "            mag = int(((1 << 9) - 1) * (ab
 mutate drake_mfc/flight/lab/radio.py "            negbit = int((q[i] < 0) ^ negate)" "            negbit = int(q[i] < 0)" $Q -k quatcompress
 mutate drake_mfc/flight/twin/emulator.py "                if self.radio_id is not None and i == self.radio_id:" "                if self.radio_id is not None:" $Q -k own_item
 mutate drake_mfc/flight/lab/setup.py "            packed |= set(ids)" "            pass" $Q -k forwarder_packs
+mutate drake_mfc/flight/lab/fly.py "            up += s[\"stateEstimate.z\"] > UP_HEIGHT" "            up += 1" $Q -k status_lines
+mutate drake_mfc/flight/lab/fly.py "        if f.clock.monotonic() >= t_status:" "        if False:" $Q -k one_broadcast_a_radio
 exit $survived

@@ -81,8 +81,17 @@ def test_thirty_drones_on_three_radios_take_off_and_start_with_one_broadcast_a_r
     b = CountingTwin(FLEET30)
     rep, links = upload(plan30, FLEET30, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
     assert rep.ok, rep.failures
-    fl = fly(plan30, links, FLEET30, FAST, backend=b, log=lambda m: None)
+    said = []
+    fl = fly(plan30, links, FLEET30, FAST, backend=b, log=said.append)
     assert fl.ok and fl.landed
+    # a person reads it: every 5 s a line a radio, not one a drone
+    status = [m for m in said if "up, worst tracking" in m]
+    assert status and len(status) % 3 == 0
+    assert {m.split(":")[0].split()[-1] for m in status} == {"/".join(k[1:]) for k in RADIOS}
+    flying = [m for m in status if m.lstrip().startswith("trajectory")]
+    assert flying and all("10/10 up" in m for m in flying)
+    worst = [float(m.split("worst tracking ")[1].split(" m")[0]) for m in flying]
+    assert max(worst) < FAST.flight.tracking_tolerance and min(worst) > 0
     # take-off and start: each radio opened twice, once a command; every drone heard its radio's copies
     assert len(b.opened) == 6 and sorted(radio_of(u) for u in b.opened) == sorted(list(RADIOS) * 2)
     assert "on each of 3 radios at once" in fl.start_method
@@ -237,3 +246,33 @@ def test_an_emulated_drone_takes_only_its_own_item_of_a_packed_pose():
     np.testing.assert_allclose(drones[0]._extpos[1], [1.0, 2.0, 0.0])
     np.testing.assert_allclose(drones[2]._extpos[1], [-1.0, 0.5, 0.25])
     assert "extpose_packed" in drones[0].kinds()
+
+
+def test_status_lines_count_the_drones_up_and_name_the_worst_per_radio():
+    from types import SimpleNamespace
+
+    from drake_mfc.flight.lab.fly import status_lines
+
+    names = FLEET30.names[:4] + FLEET30.names[10:12]                     # 4 on the first radio, 2 on the second
+    z = {n: 1.0 for n in names}
+    z[names[1]] = 0.05                                                   # still on the floor
+    off = {n: 0.0 for n in names}
+    off[names[2]] = 0.12
+
+    class Tel:
+        def __init__(self, n):
+            self.n, self.t_latest = n, 0.0
+
+        def get(self):
+            return {"stateEstimate.x": off[self.n], "stateEstimate.y": 0.0, "stateEstimate.z": z[self.n],
+                    "pm.vbat": 3.9 if self.n != names[3] else 3.6}
+
+    f = SimpleNamespace(names=names, fleet=FLEET30, rehearse=False, arena=FAST,
+                        links={n: SimpleNamespace(telemetry={"pose": Tel(n)}) for n in names},
+                        expected=lambda n, phase, t: (np.array([0.0, 0.0, z[n]]), False))
+    lines = status_lines(f, "trajectory")
+    assert len(lines) == 2
+    assert "0/80/2M: 3/4 up, worst tracking 0.120 m (cf03), lowest battery 3.60 V (cf04)" in lines[0]
+    assert "1/90/2M: 2/2 up, worst tracking 0.000 m" in lines[1]
+    f.rehearse = True
+    assert "worst tracking" not in status_lines(f, "trajectory")[0]      # on the floor: no tracking

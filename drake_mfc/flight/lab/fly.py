@@ -123,7 +123,7 @@ class Flight:
         for n in self.names:
             command(self.links[n])
             t[n] = self.clock.monotonic()
-        self.log(f"{what}: {', '.join(self.names)}")
+        self.log(f"{what}: {names_text(self.names)}")
         return t
 
     def expected(self, n: str, phase: str, now: float):
@@ -134,6 +134,11 @@ class Flight:
             tt = min(max(now - self.starts[n], 0.0), self.polys[n].duration)
             return self.polys[n].evaluate(np.array([tt]))[0, :3], False
         return self.end[n], True
+
+
+def names_text(names: list[str], most: int = 12) -> str:
+    """The drones a log line is about: named up to ``most``, else counted."""
+    return ", ".join(names) if len(names) <= most else f"all {len(names)} ({names[0]} .. {names[-1]})"
 
 
 def fault_of(f: Flight, n: str, phase: str) -> str | None:
@@ -161,27 +166,74 @@ def fault_of(f: Flight, n: str, phase: str) -> str | None:
         return f"the supervisor no longer lets it fly (state bits 0x{bits:04x}: disarmed?)"
     if f.rehearse:
         return None                                  # on the floor: no tracking, no altitude
-    tol, h = arena.flight.tracking_tolerance, arena.takeoff.height
-    est = np.array([s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]])
-    want, horizontal = f.expected(n, phase, tel.t_latest)
-    if horizontal:
-        off = float(np.hypot(*(est[:2] - want[:2])))
-        off = max(off, est[2] - (h + tol), -tol - est[2])
-    else:
-        off = float(np.linalg.norm(est - want))
+    tol = arena.flight.tracking_tolerance
+    off, est, want = offset_of(f, n, phase, s, tel.t_latest)
     if off > tol:
         return (f"left its plan by {off:.2f} m during the {phase} (tolerance {tol:g} m): estimate "
                 f"({est[0]:.2f}, {est[1]:.2f}, {est[2]:.2f}), plan ({want[0]:.2f}, {want[1]:.2f}, {want[2]:.2f})")
     return None
 
 
+def offset_of(f: Flight, n: str, phase: str, s: dict, t: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """How far drone ``n``'s estimate (log sample ``s`` at ``t``) is from where it
+    should be in ``phase`` (m; horizontal, and outside the take-off band, while
+    hovering or climbing), with the estimate and that place."""
+    tol, h = f.arena.flight.tracking_tolerance, f.arena.takeoff.height
+    est = np.array([s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]])
+    want, horizontal = f.expected(n, phase, t)
+    if horizontal:
+        off = float(np.hypot(*(est[:2] - want[:2])))
+        off = max(off, est[2] - (h + tol), -tol - est[2])
+    else:
+        off = float(np.linalg.norm(est - want))
+    return off, est, want
+
+
+#: seconds between the watch's status lines (one a radio)
+STATUS_S = 5.0
+#: a drone counts as up above this height (m)
+UP_HEIGHT = 0.2
+
+
+def status_lines(f: Flight, phase: str) -> list[str]:
+    """One line a radio: drones up, the worst tracking error, the lowest battery
+    (a 100-drone flight reads as 7 lines, not 100)."""
+    groups: dict[tuple, list[str]] = {}
+    for n in f.names:
+        groups.setdefault(radio_of(f.fleet.robot(n).uri), []).append(n)
+    out = []
+    for key, names in groups.items():
+        up, worst, low = 0, (-1.0, ""), (math.inf, "")
+        for n in names:
+            tel = f.links[n].telemetry["pose"]
+            s = tel.get()
+            if not s:
+                continue
+            up += s["stateEstimate.z"] > UP_HEIGHT
+            if not f.rehearse:
+                off = offset_of(f, n, phase, s, tel.t_latest)[0]
+                worst = max(worst, (off, n))
+            low = min(low, (float(s["pm.vbat"]), n))
+        where = "/".join(str(k) for k in key[1:] if k)
+        track = f", worst tracking {worst[0]:.3f} m ({worst[1]})" if worst[1] else ""
+        bat = f", lowest battery {low[0]:.2f} V ({low[1]})" if low[1] else ""
+        out.append(f"  {phase} {where}: {up}/{len(names)} up{track}{bat}")
+    return out
+
+
 def watch(f: Flight, seconds: float, phase: str) -> None:
-    """Check every drone at twice the log rate for ``seconds``; :class:`_Fault` naming each faulted one."""
+    """Check every drone at twice the log rate for ``seconds``; :class:`_Fault`
+    naming each faulted one; every ``STATUS_S`` a status line a radio."""
     t_end = f.clock.monotonic() + seconds
+    t_status = f.clock.monotonic() + STATUS_S
     while f.clock.monotonic() < t_end:
         faults = {n: why for n in f.names if (why := fault_of(f, n, phase))}
         if faults:
             raise _Fault({**faults, **silent_neighbours(f, faults)})
+        if f.clock.monotonic() >= t_status:
+            for line in status_lines(f, phase):
+                f.log(line)
+            t_status += STATUS_S
         f.sleep(min(0.5 / f.arena.flight.log_rate, max(0.0, t_end - f.clock.monotonic())))
 
 
@@ -292,7 +344,7 @@ def arm(f: Flight) -> None:
             raise _Fault({n: f"armed, but the supervisor does not report can-fly within {CAN_FLY_S:g} s"
                           for n in not_yet})
         f.sleep(0.02)
-    f.log(f"armed: {', '.join(f.names)}")
+    f.log(f"armed: {names_text(f.names)}")
 
 
 def broadcast(f: Flight, groups: dict, payload: bytes) -> tuple[float, float]:
