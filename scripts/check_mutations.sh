@@ -189,4 +189,9 @@ mutate drake_mfc/flight/twin/emulator.py "                if self.radio_id is no
 mutate drake_mfc/flight/lab/setup.py "            packed |= set(ids)" "            pass" $Q -k forwarder_packs
 mutate drake_mfc/flight/lab/fly.py "            up += s[\"stateEstimate.z\"] > UP_HEIGHT" "            up += 1" $Q -k status_lines
 mutate drake_mfc/flight/lab/fly.py "        if f.clock.monotonic() >= t_status:" "        if False:" $Q -k one_broadcast_a_radio
+mutate drake_mfc/flight/twin/emulator.py "            if addr == self.broadcast_from:                 # no acknowledgement for the broadcast address
+                continue" "            if False:
+                continue" $Q -k emulated_radio_broadcasts
+mutate drake_mfc/flight/twin/emulator.py "                        host, [d for d in self.drones.values() if d.host == host], radio))" "                        host, list(self.drones.values()), radio))" $Q -k emulated_radio_broadcasts
+mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\" and not (udp and key[0] == \"udp\"):" "        if key[0] != \"radio\":" $Q -k two_emulated_radios
 exit $survived

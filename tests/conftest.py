@@ -116,7 +116,8 @@ def free_udp_block(n: int, tries: int = 200) -> int:
     """The first of ``n`` consecutive UDP ports on 127.0.0.1 that are free now,
     drawn from a range of its own per pytest-xdist worker (gw0: 20000-21499,
     gw1: 21500-22999, ...; below Linux's ephemeral ports), so tests that serve
-    emulated drones run in parallel without meeting on a port."""
+    emulated drones run in parallel without meeting on a port. The port below the
+    block is free too: the emulated radio's broadcast address."""
     import os
     import random
     import socket
@@ -125,10 +126,10 @@ def free_udp_block(n: int, tries: int = 200) -> int:
     lo = 20000 + 1500 * (int(worker[2:]) % 8 if worker[2:].isdigit() else 0)
     rnd = random.Random()
     for _ in range(tries):
-        base = rnd.randrange(lo, lo + 1500 - n)
+        base = rnd.randrange(lo + 1, lo + 1500 - n)
         socks = []
         try:
-            for p in range(base, base + n):
+            for p in range(base - 1, base + n):
                 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                 socks.append(s)
                 s.bind(("127.0.0.1", p))

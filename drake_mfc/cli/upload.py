@@ -130,8 +130,10 @@ def _run(args, doc: dict) -> int:
     emu_ctx = _emulated_fleet(fleet) if args.emulate else contextlib.nullcontext(None)
     with emu_ctx as emu:
         if emu is not None:
-            print(f"emulating {len(emu.drones)} Crazyflies on 127.0.0.1 (a dry run: nothing leaves this machine; "
-                  f"one emulated radio at {EMULATED_RADIO_RATE:g} round trips/s)")
+            hosts = ", ".join(f"{h} ({sum(d.host == h for d in emu.drones.values())})" for h in emu.radios)
+            print(f"emulating {len(emu.drones)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
+                  f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each, one a "
+                  f"loopback host, broadcasts on each: {hosts})")
         view = _live_view(args, plan)                # its port taken before any radio traffic
         try:
             mocap = _mocap_for(fleet, plan.names, args, emu is not None) if args.start else None
@@ -151,7 +153,10 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
 
     from ..errors import UploadError
     from ..flight.lab.fly import REHEARSAL_PARAMS, fly, tracking_error
+    from ..flight.lab.link import CflibBackend
     from ..flight.lab.upload import upload
+
+    backend = CflibBackend(udp_broadcasts=emu is not None)     # the emulator's radios broadcast
 
     print(f"connecting to {len(plan.names)} drones (connect timeout {timeout:g} s, TOC cache {toc})")
     t0 = _time.monotonic()
@@ -159,7 +164,7 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
                            op_timeout=args.timeout, retries=args.retries, parallel=not args.sequential,
                            progress=not args.quiet, keep_links=args.start, toc_cache=toc, mocap=mocap,
                            required=REHEARSAL_PARAMS if args.rehearse else (),
-                           required_for="the rehearsal's motor override")
+                           required_for="the rehearsal's motor override", backend=backend)
     for r in report.results.values():
         print("  " + r.describe())
     doc.update({"plan": str(args.plan), "emulated": emu is not None, "stage": report.stage,
@@ -200,7 +205,8 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
             view.event(message)
 
     try:
-        flight = fly(plan, links, fleet, arena, rehearse=args.rehearse, log=lambda m: (print(m), event(m)))
+        flight = fly(plan, links, fleet, arena, rehearse=args.rehearse, log=lambda m: (print(m), event(m)),
+                     backend=backend)
     except UploadError as e:
         flight = getattr(e, "flight", None)
         print(f"drake-mfc: {e}{radio_log.mention()}", file=sys.stderr)

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from drake_mfc.errors import UploadError
 from drake_mfc.flight.config import Arena, Fleet
@@ -276,3 +277,64 @@ def test_status_lines_count_the_drones_up_and_name_the_worst_per_radio():
     assert "1/90/2M: 2/2 up, worst tracking 0.000 m" in lines[1]
     f.rehearse = True
     assert "worst tracking" not in status_lines(f, "trajectory")[0]      # on the floor: no tracking
+
+
+# -- the emulator is a lab: one loopback host a radio, its broadcasts over UDP ------------------------------
+def test_an_emulated_radio_broadcasts_to_its_drones_only_and_answers_nothing():
+    import socket
+    import time
+
+    from conftest import free_udp_block
+
+    from drake_mfc.flight.lab.link import UdpBroadcaster
+    from drake_mfc.flight.twin.emulator import EmulatedFleet
+
+    base = free_udp_block(4)
+    robots = [("a", f"udp://127.0.0.1:{base}"), ("b", f"udp://127.0.0.1:{base + 1}"),
+              ("c", f"udp://127.0.0.2:{base + 2}"), ("d", f"udp://127.0.0.2:{base + 3}")]
+    with EmulatedFleet(robots, rate=1000.0) as emu:
+        assert sorted(emu.radios) == ["127.0.0.1", "127.0.0.2"] and emu["c"].radio is emu["d"].radio
+        assert emu["a"].radio is not emu["c"].radio
+        bc = UdpBroadcaster(f"udp://127.0.0.2:{base + 2}", 3, 0.0)
+        assert bc.addr == ("127.0.0.2", base + 1)                  # the port below the radio's lowest
+        for _ in range(3):
+            bc.send_copy(hl_start_trajectory(1, 0x80))
+        # a reply would come back to the sender: there must be none
+        bc._sock.settimeout(0.3)
+        with pytest.raises(socket.timeout):
+            bc._sock.recvfrom(64)
+        bc.close()
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end and not all(
+                sum(e.kind == "start_trajectory_refused" or e.kind == "start_trajectory" for e in emu[n].events)
+                for n in "cd"):
+            time.sleep(0.02)
+        got = {n: [e.kind for e in emu[n].events if e.kind.startswith("start_trajectory")] for n in "abcd"}
+        assert got["a"] == got["b"] == []                          # another radio's broadcast
+        assert len(got["c"]) == 3 and len(got["d"]) == 3           # every copy, its radio's drones
+        assert [b.received for b in emu.broadcasts if b.host == "127.0.0.2"] == [3]
+
+
+@pytest.mark.long(40)
+def test_upload_emulate_flies_a_fleet_on_two_emulated_radios_with_a_broadcast_each(tmp_path, capsys):
+    """docs/flight.md's 100-drone flight, at six on two radios: `drake-mfc fleet`
+    lays it out, `plan` plans it, `upload --emulate --start` takes the radios from
+    the fleet file and starts every drone with one broadcast a radio."""
+    from conftest import free_udp_block
+
+    from drake_mfc.cli import main
+
+    arena = tmp_path / "arena.yaml"
+    arena.write_text(yaml.safe_dump(FAST.to_dict()))
+    fleet, plan = tmp_path / "fleet.yaml", tmp_path / "plan.mcap"
+    assert main(["fleet", "6", "--radios", "2", "--emulated", "--port", str(free_udp_block(6)), "--out", str(fleet),
+                 "--arena", str(arena)]) == 0
+    assert main(["plan", "--fleet", str(fleet), "--arena", str(arena), "--epochs", "4", "--out", str(plan),
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    assert main(["upload", str(plan), "--fleet", str(fleet), "--arena", str(arena), "--emulate", "--start",
+                 "--toc-cache", str(tmp_path / "toc"), "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "2 emulated radio(s)" in out and "127.0.0.1 (3), 127.0.0.2 (3)" in out
+    assert "take off: one broadcast on each radio" in out
+    assert "started: one broadcast on each of 2 radios at once" in out and "flight done" in out

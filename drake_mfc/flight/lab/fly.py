@@ -45,8 +45,8 @@ from ..config import Arena, Fleet
 from ..formats.planfile import PlanFile
 from ..timeline import LANDING_SETTLE, flight_timeline
 from .link import CflibBackend
-from .radio import (Backend, DroneLink, broadcast_groups, broadcast_radio, broadcast_together, hl_start_trajectory,
-                    hl_takeoff, radio_of)
+from .radio import (Backend, DroneLink, broadcast_groups, broadcast_radio, broadcast_together,  # noqa: F401
+                    broadcast_uri, hl_start_trajectory, hl_takeoff, radio_of)
 from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_LOCKED, SV_TUMBLED
 
 TRAJECTORY_ID = 1
@@ -354,7 +354,7 @@ def broadcast(f: Flight, groups: dict, payload: bytes) -> tuple[float, float]:
     bcs = []
     try:
         for names in groups.values():
-            bcs.append(f.backend.broadcaster(f.fleet.robot(names[0]).uri, b.num_repeats, b.delay_between_repeats_ms))
+            bcs.append(f.backend.broadcaster(broadcast_uri(f.fleet, names), b.num_repeats, b.delay_between_repeats_ms))
         return broadcast_together(bcs, payload, b.num_repeats, b.delay_between_repeats_ms, f.clock)
     finally:
         for bc in bcs:
@@ -369,7 +369,7 @@ def take_off(f: Flight) -> None:
     """Every drone takes off at once: one broadcast a radio where every link is a
     Crazyradio's, else packets one by one, whose spread predicts the start's."""
     a = f.arena
-    groups = broadcast_groups(f.fleet, f.names)
+    groups = broadcast_groups(f.fleet, f.names, udp=f.backend.udp_broadcasts)
     if groups is not None:
         t0, t1 = broadcast(f, groups, hl_takeoff(a.takeoff.height, a.takeoff.duration, FLIGHT_GROUP))
         f.fl.takeoff_spread = t1 - t0
@@ -386,7 +386,7 @@ def start(f: Flight) -> None:
     """Every trajectory at once: one broadcast a radio, all radios together, where
     every link is a Crazyradio's; else one packet per link, back to back."""
     fl, b = f.fl, f.fleet.broadcasts
-    groups = broadcast_groups(f.fleet, f.names)
+    groups = broadcast_groups(f.fleet, f.names, udp=f.backend.udp_broadcasts)
     if groups is not None:
         t0, t1 = broadcast(f, groups, hl_start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP))
         fl.start_spread = t1 - t0

@@ -17,15 +17,18 @@ them for the radio.
 from __future__ import annotations
 
 import os
+import socket
 import struct
 import threading
 import time
 from pathlib import Path
+from urllib.parse import urlparse
 
 from ...errors import ConfigError
 from .radio import (CONNECT_BASE_S, CONNECT_PER_DRONE_S, HL_COMMANDS, HL_ERRNO, Backend,  # noqa: F401
                     Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply, broadcast_radio,
-                    default_connect_timeout, hl_reply, hl_start_trajectory, radio_of, start_spread_allowance)
+                    broadcast_together, emulated_broadcast_port, default_connect_timeout, hl_reply,
+                    hl_start_trajectory, radio_of, start_spread_allowance)
 
 def toc_cache_dir(override: str | os.PathLike | None = None) -> Path:
     """Where cflib keeps the tables of contents between runs: ``override``, else
@@ -357,14 +360,41 @@ class Broadcaster(Broadcast):
             pass
 
 
+class UdpBroadcaster(Broadcast):
+    """The emulator's broadcast (``upload --emulate``): every copy a datagram to the
+    emulated radio's broadcast address (the port below ``uri``'s, the radio's lowest:
+    :func:`.radio.broadcast_uri`), which hands it to every drone of that radio
+    without a reply."""
+
+    def __init__(self, uri: str, repeats: int, delay_ms: float):
+        key = radio_of(uri)
+        if key[0] != "udp":
+            raise ConfigError("uri", uri, "a udp:// URI of the emulator")
+        self.addr = (key[1], emulated_broadcast_port(urlparse(uri).port))
+        self.repeats, self.delay = int(repeats), float(delay_ms)
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def send_copy(self, payload: bytes, port: int = 8, channel: int = 0) -> None:
+        self._sock.sendto(bytes([(port << 4) | 0x0C | (channel & 0x03)]) + bytes(payload), self.addr)
+
+    def start_trajectory(self, trajectory_id: int, group_mask: int) -> float:
+        t0, t1 = broadcast_together([self], hl_start_trajectory(trajectory_id, group_mask), self.repeats,
+                                    self.delay, Clock())
+        return t1 - t0
+
+    def close(self) -> None:
+        self._sock.close()
+
+
 class CflibBackend(Backend):
     """Stock cflib: Crazyradio links (``radio://``), the emulator and SITL
     (``udp://``), broadcasts on a Crazyradio channel; real time.
     ``read_all_params``: connect as cflib does by default, reading every
     parameter's value first (:class:`Link`)."""
 
-    def __init__(self, read_all_params: bool = False):
+    def __init__(self, read_all_params: bool = False, udp_broadcasts: bool = False):
         self.read_all_params = read_all_params
+        self.udp_broadcasts = udp_broadcasts
 
     def prepare(self) -> None:
         init_cflib()
@@ -372,6 +402,8 @@ class CflibBackend(Backend):
     def connect(self, uri: str, cache_dir, connect_timeout: float) -> Link:
         return Link(uri, cache_dir, connect_timeout, self.read_all_params)
 
-    def broadcaster(self, uri: str, repeats: int, delay_ms: float) -> Broadcaster:
+    def broadcaster(self, uri: str, repeats: int, delay_ms: float) -> Broadcast:
+        if self.udp_broadcasts and radio_of(uri)[0] == "udp":
+            return UdpBroadcaster(uri, repeats, delay_ms)
         return Broadcaster(uri, repeats, delay_ms)
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import struct
+import sys
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -301,13 +302,26 @@ def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int
     radio in turn (microseconds apart), then the next after ``delay_ms``, as
     Crazyswarm2 repeats a broadcast. Returns when the first copy went out and
     when the last did (a drone that missed every copy but the last starts then)."""
-    t0 = clock.monotonic()
-    for k in range(int(repeats)):
-        for b in broadcasts:
-            b.send_copy(payload)
-        if delay_ms and k + 1 < repeats:
-            clock.sleep(delay_ms / 1000.0)
-    return t0, clock.monotonic()
+    real = type(clock) is Clock
+    switch = sys.getswitchinterval()
+    if real:                    # the GIL back within 0.1 ms, not 5: copies 1 ms apart stay 1 ms apart under load
+        sys.setswitchinterval(1e-4)
+    try:
+        t0 = clock.monotonic()
+        for k in range(int(repeats)):
+            for b in broadcasts:
+                b.send_copy(payload)
+            if delay_ms and k + 1 < repeats:
+                if real:                                      # time.sleep(0.001) oversleeps by milliseconds
+                    until = t0 + (k + 1) * delay_ms / 1000.0
+                    while time.monotonic() < until:
+                        pass
+                else:
+                    clock.sleep(delay_ms / 1000.0)
+        return t0, clock.monotonic()
+    finally:
+        if real:
+            sys.setswitchinterval(switch)
 
 
 class Backend(ABC):
@@ -317,6 +331,8 @@ class Backend(ABC):
 
     clock: Clock = Clock()
     concurrent: bool = True
+    #: whether udp:// links broadcast (the emulator's radios do; a SITL or a bridge may not)
+    udp_broadcasts: bool = False
 
     def prepare(self) -> None:
         """Once before the first connect (a driver's initialisation)."""
@@ -356,6 +372,19 @@ def default_connect_timeout(uris: list[str]) -> float:
     return CONNECT_BASE_S + CONNECT_PER_DRONE_S * max(groups.values(), default=1)
 
 
+def emulated_broadcast_port(lowest_port: int) -> int:
+    """The emulator's broadcast address on an emulated radio: the port below its
+    drones' lowest (udp://127.0.0.R:P-1), which no drone of that radio can use."""
+    return int(lowest_port) - 1
+
+
+def broadcast_uri(fleet, names: list[str]) -> str:
+    """The URI a radio's broadcast is opened with: any drone's on a Crazyradio; on
+    an emulated radio the drone with the lowest port (:func:`emulated_broadcast_port`)."""
+    uris = [fleet.robot(n).uri for n in names]
+    if radio_of(uris[0])[0] == "udp":
+        return min(uris, key=lambda u: urlparse(u).port or 0)
+    return uris[0]
 #: round trips a second one Crazyradio carries (the emulator's radio rate; cflib's radio driver polls at about that)
 RADIO_ROUND_TRIPS = 1000.0
 #: the share of a radio's round trips the watch's telemetry may take (the rest: mocap, commands, null polls)
@@ -382,14 +411,15 @@ def telemetry_rate(fleet, names: list[str], log_rate: float) -> dict[str, float]
     return out
 
 
-def broadcast_groups(fleet, names: list[str]) -> dict[tuple, list[str]] | None:
+def broadcast_groups(fleet, names: list[str], udp: bool = False) -> dict[tuple, list[str]] | None:
     """The drones by radio (dongle, channel, data rate), in fleet order, where
     every link is a Crazyradio's (one broadcast a radio reaches them all); None
-    where any is not (udp://, ...: one packet per link)."""
+    where any is not (udp://, ...: one packet per link). ``udp``: emulated
+    radios broadcast too (one loopback host a radio, :func:`emulated_broadcast_port`)."""
     groups: dict[tuple, list[str]] = {}
     for n in names:
         key = radio_of(fleet.robot(n).uri)
-        if key[0] != "radio":
+        if key[0] != "radio" and not (udp and key[0] == "udp"):
             return None
         groups.setdefault(key, []).append(n)
     return groups or None

@@ -48,6 +48,7 @@ only.
 from __future__ import annotations
 
 import math
+import ipaddress
 import random
 import socket
 import struct
@@ -61,6 +62,7 @@ import numpy as np
 
 from ...errors import ConfigError
 from ..lab.radio import Clock
+from ..lab.radio import emulated_broadcast_port
 from ..lab.radio import radio_id as radio_id_of
 from ..planning.compressed import CompressedError, decode
 from ..planning.poly import PIECE_BYTES, PiecewisePoly, rest_to_rest
@@ -217,9 +219,15 @@ def parse_udp_uri(uri: str) -> tuple[str, int]:
     u = urlparse(uri)
     if u.scheme != "udp" or u.port is None:
         raise ConfigError("uri", uri, "udp://127.0.0.1:PORT (the emulator serves loopback UDP only)")
-    if u.hostname not in ("127.0.0.1", "localhost"):
-        raise ConfigError("uri", uri, "a loopback address (127.0.0.1): the emulator never listens beyond it")
-    return LOOPBACK, int(u.port)
+    host = LOOPBACK if u.hostname == "localhost" else u.hostname
+    try:
+        loop = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loop = False
+    if not loop:
+        raise ConfigError("uri", uri, "a loopback address (127.0.0.1, or 127.0.0.R for emulated radio R): the "
+                                      "emulator never listens beyond it")
+    return host, int(u.port)
 
 
 class Radio:
@@ -263,10 +271,11 @@ class EmulatedCrazyflie:
     def __init__(self, name: str, port: int | None, faults: Faults | None = None, *,
                  standing=(0.0, 0.0, 0.0), positioning: str = "onboard", radio: Radio | None = None,
                  param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE,
-                 without_params: tuple[str, ...] = (), clock: Clock | None = None, radio_id: int | None = None):
+                 without_params: tuple[str, ...] = (), clock: Clock | None = None, radio_id: int | None = None,
+                 host: str = LOOPBACK):
         if positioning not in ("onboard", "extpos"):
             raise ConfigError("positioning", positioning, "onboard or extpos")
-        self.name, self.port = name, None if port is None else int(port)
+        self.name, self.port, self.host = name, None if port is None else int(port), host
         #: the id it takes from packed localization packets (its radio address's last byte; None: none)
         self.radio_id = radio_id
         #: its time: real, or a simulated clock that steps it (:meth:`tick`; ``port`` None: no socket, no threads)
@@ -314,21 +323,23 @@ class EmulatedCrazyflie:
         self._logs: dict[int, dict] = {}
         self._reset_estimator()
         self._sock = self._thread = self._sim = None
+        #: where this drone's radio's broadcast copies come from (:class:`EmulatedBroadcast`): no reply, no slot
+        self.broadcast_from = None
         if self.port is None:
             return
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            self._sock.bind((LOOPBACK, self.port))
+            self._sock.bind((self.host, self.port))
         except OSError as e:
             self._sock.close()
-            raise ConfigError("port", self.port, f"a free UDP port on 127.0.0.1 ({e})") from None
+            raise ConfigError("port", self.port, f"a free UDP port on {self.host} ({e})") from None
         self._sock.settimeout(0.05)
         self._thread = threading.Thread(target=self._serve, name=f"emulated-{name}", daemon=True)
         self._sim = threading.Thread(target=self._simulate, name=f"emulated-{name}-sim", daemon=True)
 
     @property
     def uri(self) -> str:
-        return f"udp://{LOOPBACK}:{self.port}" if self.port is not None else f"twin://{self.name}"
+        return f"udp://{self.host}:{self.port}" if self.port is not None else f"twin://{self.name}"
 
     def now(self) -> float:
         return self.clock.monotonic() - self._t0
@@ -571,12 +582,15 @@ class EmulatedCrazyflie:
             if f.loss and self._rng.random() < f.loss:
                 self.dropped += 1
                 continue
-            self.radio.slot()
-            self._addr = addr
+            if addr != self.broadcast_from:                 # a broadcast copy took its one slot at the radio
+                self.radio.slot()
+                self._addr = addr
             try:
                 replies = self._handle(data[0], bytes(data[1:]))
             except (struct.error, IndexError, ValueError) as e:
                 self.errors.append(f"malformed packet {data.hex()}: {e}")
+                continue
+            if addr == self.broadcast_from:                 # no acknowledgement for the broadcast address
                 continue
             for r in replies:
                 if f.delay:
@@ -921,6 +935,56 @@ class EmulatedCrazyflie:
                   PORT_HL: lambda self, ch, d: self._hl(d)}
 
 
+class EmulatedBroadcast:
+    """One emulated Crazyradio channel's broadcast address: datagrams sent to
+    ``udp://HOST:P-1``, P its drones' lowest port (:class:`..lab.link.UdpBroadcaster`)
+    take one slot of that radio and reach every drone on it (each may lose its
+    copy, as its ``loss`` says), which answers nothing, as the nRF firmware does
+    on its broadcast address."""
+
+    def __init__(self, host: str, drones: list[EmulatedCrazyflie], radio: Radio):
+        self.host, self.drones, self.radio = host, drones, radio
+        self.received = 0
+        self.port = emulated_broadcast_port(min(d.port for d in drones))
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind((host, self.port))
+        except OSError as e:
+            self._sock.close()
+            raise ConfigError("port", self.port, f"free on {host}: the emulated radio's broadcast address, the port "
+                                                 f"below its drones' lowest ({e})") from None
+        self._sock.settimeout(0.05)
+        for d in drones:
+            d.broadcast_from = (host, self.port)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name=f"emulated-broadcast-{host}", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            try:
+                data, _ = self._sock.recvfrom(64)
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            self.received += 1
+            self.radio.slot()
+            for d in self.drones:
+                try:
+                    self._sock.sendto(data, (d.host, d.port))
+                except OSError:
+                    pass
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+        self._sock.close()
+
+
 class EmulatedFleet:
     """Emulated Crazyflies for a list of ``(name, uri)`` (or :meth:`for_fleet`); a
     context manager. ``faults`` maps a drone name to its :class:`Faults` (others:
@@ -939,19 +1003,27 @@ class EmulatedFleet:
             unknown = sorted(set(d) - set(names))
             if unknown:
                 raise ConfigError(what, unknown[0], "a drone of the fleet: " + ", ".join(names))
-        self.radio = Radio(rate)
+        #: one emulated Crazyradio per loopback host (udp://127.0.0.R: radio R), its rate shared by its drones
+        self.radios: dict[str, Radio] = {}
+        self.broadcasts: list[EmulatedBroadcast] = []
         self.drones: dict[str, EmulatedCrazyflie] = {}
         try:
             for name, uri in robots:
-                port = None if clock is not None else parse_udp_uri(uri)[1]    # a simulated clock: in process
+                host, port = (LOOPBACK, None) if clock is not None else parse_udp_uri(uri)   # simulated: in process
+                radio = self.radios.setdefault(host, Radio(rate))
                 self.drones[name] = EmulatedCrazyflie(
                     name, port, faults.get(name), standing=standing.get(name, (0.0, 0.0, 0.0)),
-                    positioning=positioning.get(name, "onboard"), radio=self.radio,
+                    positioning=positioning.get(name, "onboard"), radio=radio,
                     param_toc_size=param_toc_size, log_toc_size=log_toc_size, without_params=without_params,
-                    clock=clock, radio_id=radio_id_of(uri))
+                    clock=clock, radio_id=radio_id_of(uri), host=host)
+            if clock is None:
+                for host, radio in self.radios.items():
+                    self.broadcasts.append(EmulatedBroadcast(
+                        host, [d for d in self.drones.values() if d.host == host], radio))
         except BaseException:
             self.close()
             raise
+        self.radio = next(iter(self.radios.values()), Radio(rate))     # the first (one-radio fleets: the radio)
 
     @classmethod
     def for_fleet(cls, fleet, faults: dict[str, Faults] | None = None, **kw) -> "EmulatedFleet":
@@ -965,9 +1037,13 @@ class EmulatedFleet:
     def start(self) -> "EmulatedFleet":
         for d in self.drones.values():
             d.start()
+        for b in self.broadcasts:
+            b.start()
         return self
 
     def close(self) -> None:
+        for b in getattr(self, "broadcasts", []):
+            b.close()
         for d in self.drones.values():
             d.close()
 
