@@ -40,10 +40,14 @@ def register(sub) -> None:
     em.add_argument("--faulty", nargs="+", metavar="NAME", help="drones the faults apply to (default: all)")
     em.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     em.add_argument("--record", metavar="FILE.json", help="write what every drone received")
+    em.add_argument("--radio", metavar="HOST",
+                    help="with --fleet: emulate only the drones on this loopback host (one emulated radio; "
+                         "upload --emulate runs one such process a radio)")
     em.set_defaults(func=run)
 
 
 def run(args) -> int:
+    import dataclasses
     import time as _time
 
     from ..flight.config import Fleet
@@ -55,6 +59,14 @@ def run(args) -> int:
         fleet = None
     else:
         fleet = Fleet.load(args.fleet)
+        if args.radio:
+            from urllib.parse import urlparse
+
+            mine = [r for r in fleet.robots if urlparse(r.uri).hostname == args.radio]
+            if not mine:
+                hosts = sorted({urlparse(r.uri).hostname or "" for r in fleet.robots})
+                raise DrakeMfcError(f"--radio {args.radio}: no drone of {args.fleet} is there ({', '.join(hosts)})")
+            fleet = dataclasses.replace(fleet, robots=tuple(mine))
         robots = [(r.name, r.uri) for r in fleet.robots]
     names = [n for n, _ in robots]
     faulty = args.faulty or names
@@ -80,7 +92,7 @@ def run(args) -> int:
             pass
         print_emulated(emu)
         if args.record:
-            write_json(args.record, {n: {**d.summary(), "log": [{"t": e.t, "kind": e.kind, **e.data}
+            write_json(args.record, {n: {**d.summary(), "t0": d._t0, "log": [{"t": e.t, "kind": e.kind, **e.data}
                                                                  for e in d.events]}
                                      for n, d in emu.drones.items()})
             print(f"wrote {args.record}")

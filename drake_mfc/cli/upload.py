@@ -9,9 +9,18 @@ from ._common import DEFAULT_FLEET, JsonReport, json_option, nonneg_int, positiv
 from ._flight import EMULATED_RADIO_RATE, RadioLog, loopback_hint, plan_context, print_emulated
 
 
-def _emulated_fleet(fleet, faults=None, rate=EMULATED_RADIO_RATE):
+def _emulated_fleet(fleet, fleet_file=None, faults=None, rate=EMULATED_RADIO_RATE):
+    """The emulated fleet for ``--emulate``: in this process for one radio, one
+    process a radio for several (:mod:`..flight.twin.processes`)."""
+    from urllib.parse import urlparse
+
     from ..flight.twin.emulator import EmulatedFleet
 
+    hosts = {urlparse(r.uri).hostname for r in fleet.robots}
+    if len(hosts) > 1 and fleet_file is not None and not faults:
+        from ..flight.twin.processes import RadioProcesses
+
+        return RadioProcesses(fleet, fleet_file, rate)
     return EmulatedFleet.for_fleet(fleet, faults, rate=rate)
 
 
@@ -108,6 +117,7 @@ def run(args) -> int:
 
 def _run(args, doc: dict) -> int:
     import contextlib
+    from urllib.parse import urlparse
 
     from ..errors import UploadError
     from ..flight.lab.link import default_connect_timeout, toc_cache_dir
@@ -127,11 +137,12 @@ def _run(args, doc: dict) -> int:
     if problems:
         raise UploadError(f"{args.plan} was not made for {args.fleet}; nothing was sent", problems)
     timeout = args.connect_timeout or default_connect_timeout([fleet.robot(n).uri for n in plan.names])
-    emu_ctx = _emulated_fleet(fleet) if args.emulate else contextlib.nullcontext(None)
+    emu_ctx = _emulated_fleet(fleet, args.fleet) if args.emulate else contextlib.nullcontext(None)
     with emu_ctx as emu:
         if emu is not None:
-            hosts = ", ".join(f"{h} ({sum(d.host == h for d in emu.drones.values())})" for h in emu.radios)
-            print(f"emulating {len(emu.drones)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
+            hosts = ", ".join(f"{h} ({sum(urlparse(fleet.robot(n).uri).hostname == h for n in fleet.names)})"
+                              for h in emu.radios)
+            print(f"emulating {len(fleet.names)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
                   f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each, one a "
                   f"loopback host, broadcasts on each: {hosts})")
         view = _live_view(args, plan)                # its port taken before any radio traffic

@@ -1,0 +1,109 @@
+"""Emulated radios in processes of their own: ``upload --emulate`` of a fleet on
+several loopback hosts (emulated radios) runs one ``drake-mfc emulate --radio
+HOST`` process a radio, so the emulated drones' threads do not take the lab
+process's interpreter lock from its cflib links (measured at 30 drones on 3
+radios in one process: the start broadcast's copies spread over 219 ms, the
+drones' starts over 122 ms). Each process serves its radio's drones (and its
+broadcast address) exactly as :class:`.emulator.EmulatedFleet` does in process,
+and writes its record when told to stop; :attr:`drones` reads them then."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from urllib.parse import urlparse
+
+from ...errors import DrakeMfcError
+
+#: seconds a radio process may take to serve (its imports included)
+READY_S = 60.0
+
+
+class RecordedDrone:
+    """One emulated drone as its radio's process recorded it."""
+
+    def __init__(self, record: dict, host: str):
+        self.record, self.host = record, host
+        self.t0 = float(record.get("t0", 0.0))
+        self.events = record.get("log", [])
+
+    def summary(self) -> dict:
+        return {k: v for k, v in self.record.items() if k not in ("log", "t0")}
+
+
+class RadioProcesses:
+    """A context manager: one emulator process for each loopback host of the
+    fleet file's URIs."""
+
+    def __init__(self, fleet, fleet_file: str, rate: float | None):
+        self.fleet, self.fleet_file, self.rate = fleet, str(fleet_file), rate
+        self.hosts: dict[str, list[str]] = {}
+        for r in fleet.robots:
+            self.hosts.setdefault(urlparse(r.uri).hostname, []).append(r.name)
+        self.radios = {h: None for h in self.hosts}
+        self._dir = Path(tempfile.mkdtemp(prefix="drake-mfc-radios-"))
+        self._procs: dict[str, subprocess.Popen] = {}
+        self._drones: dict[str, RecordedDrone] | None = None
+        self._lock = threading.Lock()
+
+    def __enter__(self) -> "RadioProcesses":
+        try:
+            for host in self.hosts:
+                cmd = [sys.executable, "-m", "drake_mfc", "emulate", "--fleet", self.fleet_file, "--radio", host,
+                       "--rate", str(self.rate or 0), "--record", str(self._dir / f"{host}.json")]
+                self._procs[host] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                                     text=True)
+            t_end = time.monotonic() + READY_S
+            for host, p in self._procs.items():
+                out = []
+                while True:
+                    if time.monotonic() > t_end:
+                        raise DrakeMfcError(f"the emulated radio {host} did not start within {READY_S:g} s")
+                    line = p.stdout.readline()
+                    if not line:
+                        raise DrakeMfcError(f"the emulated radio {host} stopped: {''.join(out)[-500:]}")
+                    out.append(line)
+                    if line.startswith("Ctrl-C to stop"):
+                        break
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop every radio (its record written) and read the records."""
+        with self._lock:
+            if self._drones is not None:
+                return
+            for p in self._procs.values():
+                if p.poll() is None:
+                    p.send_signal(signal.SIGINT)
+            drones = {}
+            for host, p in self._procs.items():
+                try:
+                    p.communicate(timeout=15)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.communicate()
+                rec = self._dir / f"{host}.json"
+                if rec.exists():
+                    for name, r in json.loads(rec.read_text()).items():
+                        drones[name] = RecordedDrone(r, host)
+            self._drones = drones
+
+    @property
+    def drones(self) -> dict[str, RecordedDrone]:
+        """Every drone's record (the radios are stopped first: read it at the end)."""
+        self.close()
+        return self._drones
+
+
+__all__ = ["RadioProcesses", "RecordedDrone"]
