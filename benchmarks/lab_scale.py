@@ -108,7 +108,9 @@ def run(n: int, work: Path, processes: bool = True) -> dict:
                 got = d.summary()["packets"]
                 per_radio[d.host] = per_radio.get(d.host, 0) + got
             out["effective_spread_ms"] = (max(last) - min(last)) * 1000 if len(last) == n else None
-            out["packets_per_radio_s"] = max(per_radio.values()) / wall
+            out["packets_per_radio_s"] = max(per_radio.values()) / wall if per_radio else None
+            if getattr(emu, "errors", None):
+                out["emulator_errors"] = emu.errors
             err = tracking_error(plan, fl)
             out["max_tracking_m"] = max((float(e[:, 1].max()) for e in err.values() if len(e)), default=None)
             out["cpu_s"], out["wall_s"] = cpu, wall

@@ -29,6 +29,9 @@ BUDGET = [
     (r"--limit\b(?!-)", "--limit --limit-agents 2000"),
     (r"agents: \[10, 100, 1000\]", "agents: [10, 20]"),
     (r"^episodes: 20$", "episodes: 2"),
+    # docs/flight.md's hundred drones on seven emulated radios, flown at six on two (and a short plan)
+    (r"drake-mfc fleet 100 --radios 7", "drake-mfc fleet 6 --radios 2"),
+    (r"(drake-mfc plan --fleet runs/fleet100\.yaml [^\n]*?)--quiet", r"\1--epochs 4 --quiet"),
 ]
 FENCE = re.compile(r"^```([\w-]*)([^\n]*)\n(.*?)^```", re.S | re.M)
 

@@ -20,8 +20,15 @@ from urllib.parse import urlparse
 
 from ...errors import DrakeMfcError
 
-#: seconds a radio process may take to serve (its imports included)
-READY_S = 60.0
+#: seconds a radio process may take to serve (its imports included), and to write its record when stopped
+READY_S, STOP_S = 60.0, 60.0
+
+
+def _drain(stream, tail: list[str], keep: int = 200) -> None:
+    for line in stream:
+        tail.append(line)
+        if len(tail) > keep:
+            del tail[:-keep]
 
 
 class RecordedDrone:
@@ -49,6 +56,8 @@ class RadioProcesses:
         self._dir = Path(tempfile.mkdtemp(prefix="drake-mfc-radios-"))
         self._procs: dict[str, subprocess.Popen] = {}
         self._drones: dict[str, RecordedDrone] | None = None
+        self.errors: list[str] = []
+        self._tails: dict[str, list[str]] = {}
         self._lock = threading.Lock()
 
     def __enter__(self) -> "RadioProcesses":
@@ -70,6 +79,9 @@ class RadioProcesses:
                     out.append(line)
                     if line.startswith("Ctrl-C to stop"):
                         break
+                # keep reading what it prints (warnings, its report at the end): a full pipe would block it
+                self._tails[host] = tail = []
+                threading.Thread(target=_drain, args=(p.stdout, tail), name=f"radio-{host}-out", daemon=True).start()
         except BaseException:
             self.close()
             raise
@@ -89,14 +101,18 @@ class RadioProcesses:
             drones = {}
             for host, p in self._procs.items():
                 try:
-                    p.communicate(timeout=15)
+                    p.wait(timeout=STOP_S)
                 except subprocess.TimeoutExpired:
                     p.kill()
-                    p.communicate()
+                    p.wait()
+                out = "".join(self._tails.get(host, [])[-20:])
                 rec = self._dir / f"{host}.json"
                 if rec.exists():
                     for name, r in json.loads(rec.read_text()).items():
                         drones[name] = RecordedDrone(r, host)
+                else:
+                    self.errors.append(f"the emulated radio {host} wrote no record (exit {p.returncode}): "
+                                       f"{(out or '')[-400:]}")
             self._drones = drones
 
     @property
