@@ -8,7 +8,8 @@ from ._flight import EMULATED_RADIO_RATE, print_emulated
 
 def register(sub) -> None:
     em = sub.add_parser("emulate", help="emulated Crazyflies on loopback UDP (for dry runs and tests)",
-                        description="Serve emulated Crazyflies on 127.0.0.1 UDP ports that behave like the "
+                        description="Serve emulated Crazyflies on loopback UDP ports (one emulated Crazyradio a "
+                                    "loopback host, 127.0.0.R, with its broadcast address) that behave like the "
                                     "firmware (tables of contents of real size, typed parameters, logging, "
                                     "supervisor arming, Kalman estimator, battery, high-level commander with "
                                     "replies, flying the uploaded trajectory in real time). Each records what it "
@@ -21,7 +22,7 @@ def register(sub) -> None:
     em.add_argument("--base-port", type=int_at_least(1024), default=19850, metavar="P",
                     help="with --drones: the first UDP port (default: 19850)")
     em.add_argument("--rate", type=nonneg_float, default=EMULATED_RADIO_RATE, metavar="R",
-                    help=f"round trips per second the fleet shares, as one Crazyradio (default: "
+                    help=f"round trips per second the drones of one loopback host share, as one Crazyradio (default: "
                          f"{EMULATED_RADIO_RATE:g}; 0: no limit)")
     em.add_argument("--loss", type=unit_float, default=0.0, metavar="P", help="drop received packets with probability P")
     em.add_argument("--delay", type=nonneg_float, default=0.0, metavar="S", help="delay every reply by S seconds")
