@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 import numba as nb
 import numpy as np
 
-from .quadrotor import _deriv
+from .quadrotor import _step
 
 _OPTS = dict(cache=True, nogil=True, fastmath=False, error_model="numpy")
 GRAVITY = 9.81                    # the firmware's GRAV / GRAVITY_MAGNITUDE and Crazyswarm2's g
@@ -297,24 +297,8 @@ def _fly(sp, floor, x0, gains, mo, lpf, hl_every, ctl_every, sc, I, Iinv, rotors
             peak[k, b] = peak_now
             capped[k, b] = capped_now
             error[k, b] = math.sqrt((s[0] - t_[0]) ** 2 + (s[1] - t_[1]) ** 2 + (s[2] - t_[2]) ** 2)
-            # RotorPy's Crazyflie, one RK4 step (torchdiffeq's 3/8 rule) of the tick, as quadrotor._fly
-            _deriv(s, cmd, sc, I, Iinv, rotors, dirs, drag, k1, R)
-            for i in range(20):
-                y[i] = s[i] + dt * k1[i] * (1.0 / 3.0)
-            _deriv(y, cmd, sc, I, Iinv, rotors, dirs, drag, k2, R)
-            for i in range(20):
-                y[i] = s[i] + dt * (k2[i] - k1[i] * (1.0 / 3.0))
-            _deriv(y, cmd, sc, I, Iinv, rotors, dirs, drag, k3, R)
-            for i in range(20):
-                y[i] = s[i] + dt * (k1[i] - k2[i] + k3[i])
-            _deriv(y, cmd, sc, I, Iinv, rotors, dirs, drag, k4, R)
-            for i in range(20):
-                s[i] = s[i] + (k1[i] + 3 * (k2[i] + k3[i]) + k4[i]) * dt * 0.125
-            n = math.sqrt(s[6] ** 2 + s[7] ** 2 + s[8] ** 2 + s[9] ** 2)
-            for i in range(6, 10):
-                s[i] = s[i] / n
-            for i in range(16, 20):
-                s[i] = min(max(s[i], w_min), w_max)
+            # RotorPy's Crazyflie, one RK4 step of the tick (quadrotor._step, as the SE(3) check steps it)
+            _step(s, cmd, dt, sc, I, Iinv, rotors, dirs, drag, y, k1, k2, k3, k4, R)
             if s[2] < floor[b]:                                 # standing on the floor (as Crazyswarm2's model)
                 s[2] = floor[b]
                 for i in (3, 4, 5, 10, 11, 12):

@@ -232,6 +232,31 @@ def _se3(s, p, v, a, sc, I, tm_to_f, kp, kd, cmd, R, Rd):
         cmd[k] = math.copysign(math.sqrt(abs(c)), c) if c != 0.0 else 0.0
 
 
+@nb.njit(**_OPTS)
+def _step(s, cmd, dt, sc, I, Iinv, rotors, dirs, drag, y, k1, k2, k3, k4, R):
+    """One step of ``dt`` with the motors held at ``cmd``: torchdiffeq's rk4 (the 3/8
+    rule), then the quaternion renormalised and the rotor speeds clipped; ``y``,
+    ``k1``..``k4``, ``R`` are scratch."""
+    w_min, w_max = sc[9], sc[10]
+    _deriv(s, cmd, sc, I, Iinv, rotors, dirs, drag, k1, R)
+    for i in range(20):
+        y[i] = s[i] + dt * k1[i] * (1.0 / 3.0)
+    _deriv(y, cmd, sc, I, Iinv, rotors, dirs, drag, k2, R)
+    for i in range(20):
+        y[i] = s[i] + dt * (k2[i] - k1[i] * (1.0 / 3.0))
+    _deriv(y, cmd, sc, I, Iinv, rotors, dirs, drag, k3, R)
+    for i in range(20):
+        y[i] = s[i] + dt * (k1[i] - k2[i] + k3[i])
+    _deriv(y, cmd, sc, I, Iinv, rotors, dirs, drag, k4, R)
+    for i in range(20):
+        s[i] = s[i] + (k1[i] + 3 * (k2[i] + k3[i]) + k4[i]) * dt * 0.125
+    n = math.sqrt(s[6] ** 2 + s[7] ** 2 + s[8] ** 2 + s[9] ** 2)
+    for i in range(6, 10):
+        s[i] = s[i] / n
+    for i in range(16, 20):
+        s[i] = min(max(s[i], w_min), w_max)
+
+
 @nb.njit(parallel=True, **_OPTS)
 def _fly(ref, s0, dt, sc, I, Iinv, rotors, dirs, drag, tm_to_f, kp, kd, pos, thrust, motor, tilt):
     steps, B = ref.shape[1], ref.shape[2]
@@ -253,24 +278,7 @@ def _fly(ref, s0, dt, sc, I, Iinv, rotors, dirs, drag, tm_to_f, kp, kd, pos, thr
                 m = max(m, abs(cmd[k]))
                 cmd[k] = min(max(cmd[k], w_min), w_max)
             motor[t, b] = m
-            # torchdiffeq's rk4: the 3/8 rule
-            _deriv(s, cmd, sc, I, Iinv, rotors, dirs, drag, k1, R)
-            for i in range(20):
-                y[i] = s[i] + dt * k1[i] * (1.0 / 3.0)
-            _deriv(y, cmd, sc, I, Iinv, rotors, dirs, drag, k2, R)
-            for i in range(20):
-                y[i] = s[i] + dt * (k2[i] - k1[i] * (1.0 / 3.0))
-            _deriv(y, cmd, sc, I, Iinv, rotors, dirs, drag, k3, R)
-            for i in range(20):
-                y[i] = s[i] + dt * (k1[i] - k2[i] + k3[i])
-            _deriv(y, cmd, sc, I, Iinv, rotors, dirs, drag, k4, R)
-            for i in range(20):
-                s[i] = s[i] + (k1[i] + 3 * (k2[i] + k3[i]) + k4[i]) * dt * 0.125
-            n = math.sqrt(s[6] ** 2 + s[7] ** 2 + s[8] ** 2 + s[9] ** 2)
-            for i in range(6, 10):
-                s[i] = s[i] / n
-            for k in range(16, 20):
-                s[k] = min(max(s[k], w_min), w_max)
+            _step(s, cmd, dt, sc, I, Iinv, rotors, dirs, drag, y, k1, k2, k3, k4, R)
 
 
 def fly_batch(model: Quadrotor, ref: np.ndarray, state0: np.ndarray, dt: float):
