@@ -194,4 +194,5 @@ mutate drake_mfc/flight/twin/emulator.py "            if addr == self.broadcast_
                 continue" $Q -k emulated_radio_broadcasts
 mutate drake_mfc/flight/twin/emulator.py "                        host, [d for d in self.drones.values() if d.host == host], radio))" "                        host, list(self.drones.values()), radio))" $Q -k emulated_radio_broadcasts
 mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\" and not (udp and key[0] == \"udp\"):" "        if key[0] != \"radio\":" $Q -k two_emulated_radios
+mutate drake_mfc/flight/lab/upload.py "    pilot, rest = up.names[:1], up.names[1:]" "    pilot, rest = [], up.names" tests/flight/test_lab_flight.py -k empty_cache
 exit $survived

@@ -130,6 +130,23 @@ def test_emulator_serves_tables_of_contents_of_the_firmwares_size(toc):
         d.close()
 
 
+def test_with_an_empty_cache_one_drone_downloads_the_tables_and_the_rest_read_the_cache(plans, tmp_path,
+                                                                                         arena_file):
+    """A shared table-of-contents cache: the first drone connects alone, so it
+    alone downloads the two tables (cflib caches them by CRC); the other drones
+    of the same firmware connect after it and read them from the cache."""
+    ff = write_fleet(tmp_path, free_udp_block(4), 4)
+    fleet = Fleet.load(ff)
+    with EmulatedFleet.for_fleet(fleet) as emu:
+        rep, _ = upload(read_plan(plans(4)), fleet, arena=Arena.load(arena_file), toc_cache=tmp_path / "cold",
+                        progress=False)
+        assert rep.ok, rep.failures
+        served = {n: emu[n].toc_items for n in fleet.names}
+    first, *rest = fleet.names
+    assert served[first] == PARAM_TOC_SIZE + LOG_TOC_SIZE, served
+    assert all(served[n] == 0 for n in rest), served
+
+
 @pytest.mark.long
 def test_a_cold_connect_takes_the_radios_time_and_a_warm_cache_saves_it(tmp_path):
     """Three drones on one emulated radio at 1000 round trips/s: a connect bounded

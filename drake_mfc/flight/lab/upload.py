@@ -319,7 +319,14 @@ def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, prefligh
             bar.update(1)
 
     bound1 = (retries + 1) * (connect_timeout + 5) + 5
-    _run_parallel(up.names, up.stage_connect, bound1, up.results, parallel, tick)
+    # A shared table-of-contents cache: the first drone connects alone, so with an
+    # empty cache it alone downloads the tables (cflib keys them by their CRC) and
+    # every drone of that firmware after it reads them from the cache, instead of
+    # every link downloading its own ~1,100 entries at once (100 drones on 7
+    # emulated radios: 4 s to connect instead of minutes: benchmarks/lab_scale.py).
+    pilot, rest = up.names[:1], up.names[1:]
+    _run_parallel(pilot, up.stage_connect, bound1, up.results, parallel, tick)
+    _run_parallel(rest, up.stage_connect, bound1, up.results, parallel, tick)
     if any(r.error for r in up.results.values()):
         bar.close()
         for link in up.links.values():

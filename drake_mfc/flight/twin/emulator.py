@@ -293,6 +293,7 @@ class EmulatedCrazyflie:
         self.errors: list[str] = []
         self.received = 0
         self.param_reads = 0                      # parameter value requests (channel 1)
+        self.toc_items = 0                        # table-of-contents entries served (TOC item requests)
         self.dropped = 0
         self.hl_replies: list[tuple[int, int]] = []
         self._rng = random.Random(self.faults.seed * 1_000_003 + (self.port or zlib.crc32(name.encode())))
@@ -392,6 +393,7 @@ class EmulatedCrazyflie:
             for e in ev:
                 counts[e.kind] = counts.get(e.kind, 0) + 1
             return {"name": self.name, "uri": self.uri, "packets": self.received, "dropped": self.dropped,
+                    "toc_items": self.toc_items,
                     "state": state, "armed": self.armed, "events": counts, "trajectories": dict(self.trajectories),
                     "position": [round(float(v), 4) for v in self.true_pos], "vbat": round(self.vbat, 3),
                     "errors": list(self.errors)}
@@ -651,6 +653,7 @@ class EmulatedCrazyflie:
             if i >= len(entries):
                 return []
             g, n, t = entries[i][:3]
+            self.toc_items += 1
             return [self._pk(port, 0, bytes([2]) + d[1:3] + bytes([t]) + g.encode() + b"\0" + n.encode() + b"\0")]
         return []
 
