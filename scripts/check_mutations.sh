@@ -195,4 +195,6 @@ mutate drake_mfc/flight/twin/emulator.py "            if addr == self.broadcast_
 mutate drake_mfc/flight/twin/emulator.py "                        host, [d for d in self.drones.values() if d.host == host], radio))" "                        host, list(self.drones.values()), radio))" $Q -k emulated_radio_broadcasts
 mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\" and not (udp and key[0] == \"udp\"):" "        if key[0] != \"radio\":" $Q -k two_emulated_radios
 mutate drake_mfc/flight/lab/upload.py "    pilot, rest = up.names[:1], up.names[1:]" "    pilot, rest = [], up.names" tests/flight/test_lab_flight.py -k empty_cache
+mutate drake_mfc/flight/lab/link.py "            stats.start = lambda: None" "            pass" tests/flight/test_lab_flight.py -k latency_pings
+mutate drake_mfc/flight/lab/radio.py "    if not concurrent or len(links) < 2:" "    if True:" $Q -k close_all
 exit $survived

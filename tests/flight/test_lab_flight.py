@@ -130,6 +130,24 @@ def test_emulator_serves_tables_of_contents_of_the_firmwares_size(toc):
         d.close()
 
 
+def test_a_link_sends_no_latency_pings(toc):
+    """cflib pings every link ten times a second from a thread of its own (its
+    latency statistics); the lab's links turn that off: no echo request reaches
+    the drone and no ping thread runs (100 links' pings took 44% of a core)."""
+    d = EmulatedCrazyflie("x", free_udp_block(1)).start()
+    try:
+        init_cflib()
+        link = Link(d.uri, toc, 30)
+        try:
+            time.sleep(0.5)
+            assert d.echoes == 0
+            assert not [t for t in threading.enumerate() if t.name == "ping_thread" and t.is_alive()]
+        finally:
+            link.close()
+    finally:
+        d.close()
+
+
 def test_with_an_empty_cache_one_drone_downloads_the_tables_and_the_rest_read_the_cache(plans, tmp_path,
                                                                                          arena_file):
     """A shared table-of-contents cache: the first drone connects alone, so it

@@ -338,3 +338,30 @@ def test_upload_emulate_flies_a_fleet_on_two_emulated_radios_with_a_broadcast_ea
     assert "2 emulated radio(s)" in out and "127.0.0.1 (3), 127.0.0.2 (3)" in out
     assert "take off: one broadcast on each radio" in out
     assert "started: one broadcast on each of 2 radios at once" in out and "flight done" in out
+
+
+def test_links_close_all_at_once_and_one_by_one_on_a_stepped_clock():
+    """Closing a cflib link waits out its receive thread's 1-s socket timeout, so
+    a fleet's links close in parallel (each close starts before any has ended);
+    a backend whose links are not concurrent closes them one after another."""
+    import threading
+    import time
+
+    from drake_mfc.flight.lab.radio import close_links
+
+    spans, lock = [], threading.Lock()
+
+    class Slow:
+        def close(self):
+            t0 = time.monotonic()
+            time.sleep(0.2)
+            with lock:
+                spans.append((t0, time.monotonic()))
+
+    close_links([Slow() for _ in range(6)])
+    assert len(spans) == 6
+    assert max(s for s, _ in spans) < min(e for _, e in spans)          # all open at once
+    spans.clear()
+    close_links([Slow() for _ in range(3)], concurrent=False)
+    spans.sort()
+    assert all(spans[k][1] <= spans[k + 1][0] for k in range(2))         # one after another

@@ -46,7 +46,7 @@ from ..formats.planfile import PlanFile
 from ..timeline import LANDING_SETTLE, flight_timeline
 from .link import CflibBackend
 from .radio import (Backend, DroneLink, broadcast_groups, broadcast_radio, broadcast_together,  # noqa: F401
-                    broadcast_uri, hl_start_trajectory, hl_takeoff, radio_of)
+                    broadcast_uri, close_links, hl_start_trajectory, hl_takeoff, radio_of)
 from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_LOCKED, SV_TUMBLED
 
 TRAJECTORY_ID = 1
@@ -448,7 +448,7 @@ def finish(f: Flight) -> None:
         t0 = f.starts.get(n, hist[0][0] if hist else 0.0)
         f.fl.samples[n] = np.array([(t - t0, s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"],
                                      s["pm.vbat"]) for t, s in hist], dtype=float).reshape(-1, 5)
-        f.links[n].close()
+    close_links([f.links[n] for n in f.names], f.backend.concurrent)
 
 
 def _each(f: Flight, command) -> None:

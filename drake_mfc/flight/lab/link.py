@@ -77,6 +77,12 @@ class Link(DroneLink):
         self.uri = uri
         self.clock = Clock()
         self.cf = Crazyflie(rw_cache=str(cache_dir))
+        stats = getattr(self.cf, "link_statistics", None)
+        if stats is not None:
+            # cflib (0.1.28+) pings every link 10 times a second to measure its latency, in a thread a
+            # link: 150 of a radio's ~1,000 round trips for 15 drones, and 100 links' pings took 44% of a
+            # core of the lab's interpreter on their own (benchmarks/lab_scale.py). Nothing here reads it.
+            stats.start = lambda: None
         self.lost = threading.Event()
         self.lost_why = ""
         self.hl_errors: list[str] = []

@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 from ...errors import ConfigError, UploadError
 from ..config import Arena, Fleet
 from .link import CflibBackend, toc_cache_dir
-from .radio import (Backend, DroneLink, Final, Transient, broadcast_groups, default_connect_timeout, radio_id,
-                    telemetry_rate)
+from .radio import (Backend, DroneLink, Final, Transient, broadcast_groups, close_links, default_connect_timeout,
+                    radio_id, telemetry_rate)
 from ..formats.planfile import PlanFile
 from ..planning.poly import PiecewisePoly
 from .preflight import check_spot, estimate_of, plan_matches_fleet, supervisor_problem
@@ -274,10 +274,10 @@ class _Upload:
             res.fail(sv)
 
     def close_all(self) -> None:
-        for n, link in self.links.items():
-            if self.mocap is not None:
+        if self.mocap is not None:
+            for n in self.links:
                 self.mocap.detach(n)
-            link.close()
+        close_links(self.links.values(), self.backend.concurrent)
 
     def report(self, t0: float, stage: str) -> UploadReport:
         for r in self.results.values():
@@ -329,8 +329,7 @@ def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, prefligh
     _run_parallel(rest, up.stage_connect, bound1, up.results, parallel, tick)
     if any(r.error for r in up.results.values()):
         bar.close()
-        for link in up.links.values():
-            link.close()
+        close_links(up.links.values(), backend.concurrent)
         for r in up.results.values():
             if not r.error:
                 r.notes.append("connected and checked; nothing written, since another drone failed")

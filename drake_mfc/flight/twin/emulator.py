@@ -294,6 +294,7 @@ class EmulatedCrazyflie:
         self.received = 0
         self.param_reads = 0                      # parameter value requests (channel 1)
         self.toc_items = 0                        # table-of-contents entries served (TOC item requests)
+        self.echoes = 0                           # link echo requests (cflib's latency pings)
         self.dropped = 0
         self.hl_replies: list[tuple[int, int]] = []
         self._rng = random.Random(self.faults.seed * 1_000_003 + (self.port or zlib.crc32(name.encode())))
@@ -623,6 +624,7 @@ class EmulatedCrazyflie:
 
     def _link(self, ch: int, d: bytes) -> list[bytes]:
         if ch == 0:                                          # echo (cflib's latency pings)
+            self.echoes += 1
             return [self._pk(PORT_LINK, 0, d)]
         if ch == 1:
             return [self._pk(PORT_LINK, 1, b"Bitcraze Crazyflie")]
