@@ -197,4 +197,6 @@ mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\" and not (ud
 mutate drake_mfc/flight/lab/upload.py "    pilot, rest = up.names[:1], up.names[1:]" "    pilot, rest = [], up.names" tests/flight/test_lab_flight.py -k empty_cache
 mutate drake_mfc/flight/lab/link.py "            stats.start = lambda: None" "            pass" tests/flight/test_lab_flight.py -k latency_pings
 mutate drake_mfc/flight/lab/radio.py "    if not concurrent or len(links) < 2:" "    if True:" $Q -k close_all
+mutate drake_mfc/flight/lab/link.py "            incoming.stop()
+            incoming.join(INCOMING_STOP_S)" "            pass" tests/flight/test_lab_flight.py -k middle_of_an_upload
 exit $survived

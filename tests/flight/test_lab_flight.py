@@ -148,6 +148,79 @@ def test_a_link_sends_no_latency_pings(toc):
         d.close()
 
 
+def test_closing_a_link_in_the_middle_of_an_upload_returns(plans, toc):
+    """cflib's memory module sends a write's next chunk from the link's incoming
+    thread under its write lock; a send on a socket closed under it raises into
+    the link-error callback, which waits on the same lock, and the close waited
+    with it, forever (seen under load at 100 drones: a retry closing a link
+    mid-upload). Here a write's reply is held at the link's incoming thread
+    (for at most 1.5 s, as a loaded interpreter might) while the link closes,
+    and the socket takes a while to be dropped after closing: the close returns
+    and the writer gets its answer."""
+    from cflib.crtp.crtpstack import CRTPPort
+
+    pf = read_plan(plans(1))
+    poly = pf.polys[pf.names[0]]
+    d = EmulatedCrazyflie("x", free_udp_block(1)).start()
+    try:
+        init_cflib()
+        link = Link(d.uri, toc, 30)
+
+        class ClosingSlowly:
+            """The driver's socket: a send after its close raises (EBADF) until cflib's
+            driver drops it (the window between ``socket.close()`` and ``self.socket = None``,
+            widened as a loaded interpreter may)."""
+
+            def __init__(self, sock):
+                self._sock, self.closed = sock, threading.Event()
+
+            def send(self, data):
+                if self.closed.is_set():
+                    raise OSError(9, "Bad file descriptor")
+                return self._sock.send(data)
+
+            def close(self):
+                self._sock.close()
+                self.closed.set()
+                time.sleep(1.0)
+
+            def __getattr__(self, name):
+                return getattr(self._sock, name)
+
+        sock = link.cf.link.socket = ClosingSlowly(link.cf.link.socket)
+        held, replies = threading.Event(), []
+
+        def hold(pk):
+            if pk.channel == 2:                                               # a write's reply
+                replies.append(pk)
+                if len(replies) == 10:                                        # the tenth chunk's
+                    held.set()
+                    sock.closed.wait(1.5)
+
+        link.cf.add_port_callback(CRTPPort.MEM, hold)
+        link.cf.incoming.cb.insert(0, link.cf.incoming.cb.pop())             # before the memory module's
+        done = []
+
+        def write():
+            try:
+                link.write_trajectory(poly.pack(), poly, "poly4d", 5.0)
+                done.append("written")
+            except Exception as e:
+                done.append(type(e).__name__)
+
+        writer = threading.Thread(target=write, daemon=True)
+        writer.start()
+        assert held.wait(5)
+        closer = threading.Thread(target=link.close, daemon=True)
+        closer.start()
+        closer.join(10)
+        assert not closer.is_alive(), "the close hung"
+        writer.join(10)
+        assert done, "the write never got an answer"
+    finally:
+        d.close()
+
+
 def test_with_an_empty_cache_one_drone_downloads_the_tables_and_the_rest_read_the_cache(plans, tmp_path,
                                                                                          arena_file):
     """A shared table-of-contents cache: the first drone connects alone, so it

@@ -30,6 +30,10 @@ from .radio import (CONNECT_BASE_S, CONNECT_PER_DRONE_S, HL_COMMANDS, HL_ERRNO, 
                     broadcast_together, emulated_broadcast_port, default_connect_timeout, hl_reply,
                     hl_start_trajectory, radio_of, start_spread_allowance)
 
+#: seconds a close waits for the link's incoming-packet thread (it polls its queue every second)
+INCOMING_STOP_S = 2.0
+
+
 def toc_cache_dir(override: str | os.PathLike | None = None) -> Path:
     """Where cflib keeps the tables of contents between runs: ``override``, else
     ``$DRAKE_MFC_TOC_CACHE``, else ``$XDG_CACHE_HOME/drake-mfc/toc`` (default
@@ -300,6 +304,17 @@ class Link(DroneLink):
         self.cf.extpos.send_extpose(*position, *quaternion)
 
     def close(self) -> None:
+        """Stop the link's incoming-packet thread first, then close: cflib's
+        memory module sends a write's next chunk from that thread while holding
+        its write lock, and a send on a socket closed under it raises into the
+        link-error callback, which takes the same lock: that thread and this
+        close then wait forever (seen under load at 100 drones, a retry closing
+        a link mid-upload). With the thread stopped no callback runs during the
+        close."""
+        incoming = getattr(self.cf, "incoming", None)
+        if incoming is not None and incoming is not threading.current_thread() and incoming.is_alive():
+            incoming.stop()
+            incoming.join(INCOMING_STOP_S)
         try:
             self.cf.close_link()
         except Exception:       # closing a half-open link must never raise
