@@ -199,4 +199,7 @@ mutate drake_mfc/flight/lab/link.py "            stats.start = lambda: None" "  
 mutate drake_mfc/flight/lab/radio.py "    if not concurrent or len(links) < 2:" "    if True:" $Q -k close_all
 mutate drake_mfc/flight/lab/link.py "            incoming.stop()
             incoming.join(INCOMING_STOP_S)" "            pass" tests/flight/test_lab_flight.py -k middle_of_an_upload
+mutate drake_mfc/flight/lab/link.py "        self.cf = lab_crazyflie()(rw_cache=str(cache_dir))" "        from cflib.crazyflie import Crazyflie; self.cf = Crazyflie(rw_cache=str(cache_dir))" tests/flight/test_lab_flight.py -k packet_loss
+mutate drake_mfc/flight/lab/link.py "                        if not p.cancelled:" "                        if True:" tests/flight/test_lab_flight.py -k resends_run
+mutate drake_mfc/flight/lab/link.py "            stuck = self._busy_since is not None and now - self._busy_since > self.STUCK_S" "            stuck = False" tests/flight/test_lab_flight.py -k resends_run
 exit $survived

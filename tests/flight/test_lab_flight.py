@@ -495,7 +495,35 @@ def test_a_fault_lands_everyone_and_names_the_drone(plans, toc, tmp_path, arena_
 
 
 @pytest.mark.long
-def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file):
+def test_resends_run_in_due_order_cancelled_ones_never_and_a_stuck_one_holds_up_only_itself():
+    from drake_mfc.flight.lab.link import _Resends
+
+    r = _Resends()
+    r.STUCK_S = 0.2
+    got = []
+    r.call_later(0.10, lambda: got.append("b"))
+    r.call_later(0.05, lambda: got.append("a"))
+    r.call_later(0.07, lambda: got.append("cancelled")).cancel()
+    time.sleep(0.3)
+    assert got == ["a", "b"]
+    gate = threading.Event()
+    r.call_later(0.0, lambda: gate.wait(5))         # a resend stuck on a lock held elsewhere
+    time.sleep(0.4)
+    r.call_later(0.0, lambda: got.append("after"))
+    time.sleep(0.2)
+    assert got[-1] == "after"
+    gate.set()
+
+
+def test_packet_loss_is_applied_and_retried(plans, toc, tmp_path, arena_file, monkeypatch):
+    """Lost packets are resent until the upload is byte-exact, with the links' resend
+    timers on one shared thread: cflib's Timer a packet is never started."""
+    import cflib.crazyflie
+
+    def no_timer(*_a, **_k):
+        raise AssertionError("cflib's per-packet resend Timer was started")
+
+    monkeypatch.setattr(cflib.crazyflie, "Timer", no_timer)
     ff = write_fleet(tmp_path, free_udp_block(3), 3)
     fleet = Fleet.load(ff)
     pf = read_plan(plans(3))

@@ -16,6 +16,8 @@ them for the radio.
 """
 from __future__ import annotations
 
+import heapq
+import itertools
 import os
 import socket
 import struct
@@ -53,6 +55,119 @@ def toc_cache_dir(override: str | os.PathLike | None = None) -> Path:
     return p
 
 
+class _Pending:
+    """A resend waiting in :class:`_Resends`: what cflib's ``Timer`` gave ``_answer_patterns``."""
+
+    __slots__ = ("fn", "cancelled")
+
+    def __init__(self, fn):
+        self.fn, self.cancelled = fn, False
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+
+class _Resends:
+    """Every link's resend timers on one thread. cflib starts a ``threading.Timer``
+    (a new thread) for every packet that expects a reply and cancels it when the
+    reply comes: about 200 us of CPU and 500 us of wall time a round trip measured
+    here, in every link's send path, and a thread per packet in flight (100 links
+    uploading: thousands). Here a packet's resend is a heap entry, cancelled the
+    same way; the thread wakes only when a resend is due. A resend that blocks
+    (a link's lock held elsewhere) holds up only itself: after ``STUCK_S`` the
+    next timer starts a fresh thread, and the stuck one ends when it returns."""
+
+    STUCK_S = 1.0
+
+    def __init__(self):
+        self._heap: list = []
+        self._cv = threading.Condition()
+        self._seq = itertools.count()
+        self._thread: threading.Thread | None = None
+        self._gen = 0
+        self._busy_since: float | None = None
+
+    def call_later(self, delay: float, fn) -> _Pending:
+        p = _Pending(fn)
+        now = time.monotonic()
+        due = now + delay
+        with self._cv:
+            first = not self._heap or due < self._heap[0][0]
+            heapq.heappush(self._heap, (due, next(self._seq), p))
+            stuck = self._busy_since is not None and now - self._busy_since > self.STUCK_S
+            if self._thread is None or not self._thread.is_alive() or stuck:
+                self._gen += 1
+                self._busy_since = None
+                self._thread = threading.Thread(target=self._run, args=(self._gen,), name="cflib-resends",
+                                                daemon=True)
+                self._thread.start()
+            elif first:
+                self._cv.notify()
+        return p
+
+    def _run(self, gen: int) -> None:
+        while True:
+            with self._cv:
+                while True:
+                    if gen != self._gen:
+                        return                      # replaced while a resend of this thread was stuck
+                    now = time.monotonic()
+                    if self._heap and self._heap[0][0] <= now:
+                        p = heapq.heappop(self._heap)[2]
+                        if not p.cancelled:
+                            self._busy_since = now
+                            break
+                        continue
+                    self._cv.wait(self._heap[0][0] - now if self._heap else None)
+            try:
+                p.fn()
+            except Exception:           # a resend on a link that closed meanwhile: cflib's Timer ignores it too
+                pass
+            with self._cv:
+                if gen == self._gen:
+                    self._busy_since = None
+
+
+RESENDS = _Resends()
+_LAB_CRAZYFLIE = None
+
+
+def lab_crazyflie():
+    """cflib's ``Crazyflie`` with its resend timers on :data:`RESENDS` instead of a
+    ``threading.Timer`` a packet; the same packets, patterns and timeouts
+    (``Crazyflie.send_packet`` of cflib 0.1.34, whose attributes it checks; the
+    stock class where they differ)."""
+    global _LAB_CRAZYFLIE
+    if _LAB_CRAZYFLIE is not None:
+        return _LAB_CRAZYFLIE
+    from cflib.crazyflie import Crazyflie
+
+    class LabCrazyflie(Crazyflie):
+        def send_packet(self, pk, expected_reply=(), resend=False, timeout=0.2):
+            if not (hasattr(self, "_answer_patterns") and hasattr(self, "_send_lock")):
+                return super().send_packet(pk, expected_reply, resend, timeout)
+            if not pk.is_data_size_valid():
+                raise Exception("Data part of packet is too large")
+            with self._send_lock:
+                link = self.link
+                if link is None:
+                    return
+                if len(expected_reply) > 0 and not resend and link.needs_resending:
+                    pattern = (pk.header,) + tuple(expected_reply)
+                    self._answer_patterns[pattern] = RESENDS.call_later(
+                        timeout, lambda: self._no_answer_do_retry(pk, pattern))
+                elif resend:
+                    pattern = expected_reply
+                    if self._answer_patterns.get(pattern):
+                        self._answer_patterns[pattern] = RESENDS.call_later(
+                            timeout, lambda: self._no_answer_do_retry(pk, pattern))
+                link.send_packet(pk)
+                self.packet_sent.call(pk)
+
+    _LAB_CRAZYFLIE = LabCrazyflie
+    return LabCrazyflie
+
+
 def init_cflib() -> None:
     import cflib.crtp
 
@@ -75,12 +190,11 @@ class Link(DroneLink):
 
     def __init__(self, uri: str, cache_dir: str | os.PathLike, connect_timeout: float,
                  read_all_params: bool = False):
-        from cflib.crazyflie import Crazyflie
         from cflib.crtp.crtpstack import CRTPPort
 
         self.uri = uri
         self.clock = Clock()
-        self.cf = Crazyflie(rw_cache=str(cache_dir))
+        self.cf = lab_crazyflie()(rw_cache=str(cache_dir))
         stats = getattr(self.cf, "link_statistics", None)
         if stats is not None:
             # cflib (0.1.28+) pings every link 10 times a second to measure its latency, in a thread a
