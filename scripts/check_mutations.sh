@@ -202,4 +202,5 @@ mutate drake_mfc/flight/lab/link.py "            incoming.stop()
 mutate drake_mfc/flight/lab/link.py "        self.cf = lab_crazyflie()(rw_cache=str(cache_dir))" "        from cflib.crazyflie import Crazyflie; self.cf = Crazyflie(rw_cache=str(cache_dir))" tests/flight/test_lab_flight.py -k packet_loss
 mutate drake_mfc/flight/lab/link.py "                        if not p.cancelled:" "                        if True:" tests/flight/test_lab_flight.py -k resends_run
 mutate drake_mfc/flight/lab/link.py "            stuck = self._busy_since is not None and now - self._busy_since > self.STUCK_S" "            stuck = False" tests/flight/test_lab_flight.py -k resends_run
+mutate drake_mfc/cli/emulate.py "        signal.signal(signal.SIGINT, signal.default_int_handler)" "        pass" $Q -k ctrl_c_ignored
 exit $survived

@@ -86,6 +86,13 @@ def run(args) -> int:
         print(f"emulating {len(robots)} Crazyflies: " + ", ".join(f"{n} {u}" for n, u in robots))
         print("Ctrl-C to stop" + (f" (or after {args.duration:g} s)" if args.duration else ""), flush=True)
         t_end = _time.monotonic() + args.duration if args.duration else None
+        # Ctrl-C, or SIGTERM, stops it even where SIGINT was ignored when it started: a process started
+        # in the background of a non-interactive shell (nohup ... &) inherits SIGINT ignored, and Python
+        # then installs no KeyboardInterrupt handler (upload --emulate's radio processes stop on SIGINT).
+        import signal
+
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
         try:
             while t_end is None or _time.monotonic() < t_end:
                 _time.sleep(0.2)

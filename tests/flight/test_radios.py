@@ -365,3 +365,30 @@ def test_links_close_all_at_once_and_one_by_one_on_a_stepped_clock():
     close_links([Slow() for _ in range(3)], concurrent=False)
     spans.sort()
     assert all(spans[k][1] <= spans[k + 1][0] for k in range(2))         # one after another
+
+
+def test_radio_processes_stop_on_request_even_started_with_ctrl_c_ignored(tmp_path):
+    """A lab run in the background of a non-interactive shell (nohup ... &) starts
+    its emulated radios with SIGINT ignored, where Python installs no Ctrl-C
+    handler: the radios must still stop when asked and write their records (they
+    did not, and each took its 60-s bound before being killed, recordless)."""
+    import signal
+    import time
+
+    from conftest import free_udp_block
+
+    from drake_mfc.flight.twin.processes import RadioProcesses
+
+    doc = fleet_document(layout(2, ARENA, radios=2, emulated=True, base_port=free_udp_block(3)))
+    path = tmp_path / "fleet.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    fleet = Fleet.load(path)
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)           # what the children inherit
+    try:
+        radios = RadioProcesses(fleet, path, 1000.0).__enter__()
+    finally:
+        signal.signal(signal.SIGINT, old)
+    t0 = time.monotonic()
+    drones = radios.drones                                         # stops them, reads their records
+    assert time.monotonic() - t0 < 20
+    assert not radios.errors and sorted(drones) == sorted(fleet.names)

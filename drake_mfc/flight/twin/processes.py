@@ -99,9 +99,10 @@ class RadioProcesses:
                 if p.poll() is None:
                     p.send_signal(signal.SIGINT)
             drones = {}
+            t_end = time.monotonic() + STOP_S               # one bound for all of them, not one each
             for host, p in self._procs.items():
                 try:
-                    p.wait(timeout=STOP_S)
+                    p.wait(timeout=max(0.1, t_end - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
