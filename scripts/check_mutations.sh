@@ -203,4 +203,5 @@ mutate drake_mfc/flight/lab/link.py "        self.cf = lab_crazyflie()(rw_cache=
 mutate drake_mfc/flight/lab/link.py "                        if not p.cancelled:" "                        if True:" tests/flight/test_lab_flight.py -k resends_run
 mutate drake_mfc/flight/lab/link.py "            stuck = self._busy_since is not None and now - self._busy_since > self.STUCK_S" "            stuck = False" tests/flight/test_lab_flight.py -k resends_run
 mutate drake_mfc/cli/emulate.py "        signal.signal(signal.SIGINT, signal.default_int_handler)" "        pass" $Q -k ctrl_c_ignored
+mutate drake_mfc/flight/twin/emulator.py "                self._packet_time.t = air - self._t0" "                pass" $Q -k broadcasts_to_its_drones
 exit $survived

@@ -281,6 +281,9 @@ def test_status_lines_count_the_drones_up_and_name_the_worst_per_radio():
 
 # -- the emulator is a lab: one loopback host a radio, its broadcasts over UDP ------------------------------
 def test_an_emulated_radio_broadcasts_to_its_drones_only_and_answers_nothing():
+    """A copy to the radio's broadcast address reaches its drones only, is answered
+    by none, and every drone acts on it at the moment it went on air, however late
+    the emulator's own thread for that drone got to it (its lag is recorded)."""
     import socket
     import time
 
@@ -297,8 +300,10 @@ def test_an_emulated_radio_broadcasts_to_its_drones_only_and_answers_nothing():
         assert emu["a"].radio is not emu["c"].radio
         bc = UdpBroadcaster(f"udp://127.0.0.2:{base + 2}", 3, 0.0)
         assert bc.addr == ("127.0.0.2", base + 1)                  # the port below the radio's lowest
-        for _ in range(3):
-            bc.send_copy(hl_start_trajectory(1, 0x80))
+        with emu["d"]._lock:                    # d's emulator thread gets to the copies 0.2 s late
+            for _ in range(3):
+                bc.send_copy(hl_start_trajectory(1, 0x80))
+            time.sleep(0.2)
         # a reply would come back to the sender: there must be none
         bc._sock.settimeout(0.3)
         with pytest.raises(socket.timeout):
@@ -313,6 +318,10 @@ def test_an_emulated_radio_broadcasts_to_its_drones_only_and_answers_nothing():
         assert got["a"] == got["b"] == []                          # another radio's broadcast
         assert len(got["c"]) == 3 and len(got["d"]) == 3           # every copy, its radio's drones
         assert [b.received for b in emu.broadcasts if b.host == "127.0.0.2"] == [3]
+        # both drones act on each copy when it went on air, not when the emulator got to it
+        on_air = {n: [emu[n]._t0 + e.t for e in emu[n].events if e.kind.startswith("start_trajectory")] for n in "cd"}
+        assert np.allclose(on_air["c"], on_air["d"], atol=2e-3), on_air
+        assert emu["d"].broadcast_lag > 0.15 and emu["c"].broadcast_lag < 0.15
 
 
 @pytest.mark.long(40)

@@ -47,6 +47,7 @@ only.
 """
 from __future__ import annotations
 
+from collections import deque
 import math
 import ipaddress
 import random
@@ -327,6 +328,11 @@ class EmulatedCrazyflie:
         self._sock = self._thread = self._sim = None
         #: where this drone's radio's broadcast copies come from (:class:`EmulatedBroadcast`): no reply, no slot
         self.broadcast_from = None
+        #: when each broadcast copy forwarded to this drone went on air at its radio (clock seconds), in order
+        self.air_times: deque = deque()
+        #: the longest this emulator took to handle a broadcast copy after it went on air (s): its own lag
+        self.broadcast_lag = 0.0
+        self._packet_time = threading.local()
         if self.port is None:
             return
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -344,7 +350,13 @@ class EmulatedCrazyflie:
         return f"udp://{self.host}:{self.port}" if self.port is not None else f"twin://{self.name}"
 
     def now(self) -> float:
-        return self.clock.monotonic() - self._t0
+        """Seconds since this drone started; while it handles a broadcast copy, the
+        moment that copy went on air: every drone of a radio hears a copy at once, and
+        the firmware acts on it within its CRTP task's millisecond, so the emulator's
+        own scheduling lag on a loaded host (how long its thread for this drone took
+        to get to the copy: :attr:`broadcast_lag`) is not the drone's."""
+        t = getattr(self._packet_time, "t", None)
+        return t if t is not None else self.clock.monotonic() - self._t0
 
     def start(self) -> "EmulatedCrazyflie":
         if self._thread is not None and not self._thread.is_alive() and not self._stop.is_set():
@@ -394,7 +406,7 @@ class EmulatedCrazyflie:
             for e in ev:
                 counts[e.kind] = counts.get(e.kind, 0) + 1
             return {"name": self.name, "uri": self.uri, "packets": self.received, "dropped": self.dropped,
-                    "toc_items": self.toc_items,
+                    "toc_items": self.toc_items, "broadcast_lag_ms": round(1000 * self.broadcast_lag, 2),
                     "state": state, "armed": self.armed, "events": counts, "trajectories": dict(self.trajectories),
                     "position": [round(float(v), 4) for v in self.true_pos], "vbat": round(self.vbat, 3),
                     "errors": list(self.errors)}
@@ -578,6 +590,12 @@ class EmulatedCrazyflie:
                 break
             if not data:
                 continue
+            air = None
+            if addr == self.broadcast_from:
+                try:
+                    air = self.air_times.popleft()
+                except IndexError:
+                    pass
             self.received += 1
             f = self.faults
             if self._silent or (f.silent_after is not None and self.received > f.silent_after):
@@ -588,11 +606,16 @@ class EmulatedCrazyflie:
             if addr != self.broadcast_from:                 # a broadcast copy took its one slot at the radio
                 self.radio.slot()
                 self._addr = addr
+            if air is not None:
+                self.broadcast_lag = max(self.broadcast_lag, self.clock.monotonic() - air)
+                self._packet_time.t = air - self._t0
             try:
                 replies = self._handle(data[0], bytes(data[1:]))
             except (struct.error, IndexError, ValueError) as e:
                 self.errors.append(f"malformed packet {data.hex()}: {e}")
                 continue
+            finally:
+                self._packet_time.t = None
             if addr == self.broadcast_from:                 # no acknowledgement for the broadcast address
                 continue
             for r in replies:
@@ -977,11 +1000,13 @@ class EmulatedBroadcast:
                 break
             self.received += 1
             self.radio.slot()
+            air = self.drones[0].clock.monotonic()            # on air: every drone of the radio hears it now
             for d in self.drones:
+                d.air_times.append(air)
                 try:
                     self._sock.sendto(data, (d.host, d.port))
                 except OSError:
-                    pass
+                    d.air_times.pop()
 
     def close(self) -> None:
         self._stop.set()
