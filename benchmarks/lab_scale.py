@@ -17,7 +17,9 @@ process as ``upload --emulate`` runs it) with stock cflib:
 Prints: plan time; cold upload; warm upload and warm upload-to-all-started;
 the start broadcast's send spread (first copy to last, what the flight holds
 to ``flight.max_start_spread``) and the drones' effective start spread (the
-last copy each emulated drone took, from its record); packets a radio takes a
+last copy each emulated drone took, at the moment it went on air at its
+radio, from its record; beside it the longest any emulated drone's thread took
+to get to a copy: the emulator's own lag on the shared cores); packets a radio takes a
 second (mean over the warm run, every datagram an emulated radio received);
 the largest tracking error; CPU seconds of this process (lab and emulator
 together) against wall seconds. One run each, 2 cores; writes
@@ -99,15 +101,17 @@ def run(n: int, work: Path, processes: bool = True) -> dict:
             started = [t for t, m in said if m.startswith("started:")]
             out["to_started_s"] = started[0] - w0 if started else None
             out["send_spread_ms"] = fl.start_spread * 1000
-            last, per_radio = [], {}
+            last, per_radio, lag = [], {}, []
             for d in emu.drones.values():           # in process, or the radios' records (stops them)
                 ev = [_t(e) for e in d.events if _kind(e) == "start_trajectory"]
                 t0 = d.t0 if hasattr(d, "t0") else d._t0
                 if ev:
                     last.append(t0 + ev[-1])
-                got = d.summary()["packets"]
-                per_radio[d.host] = per_radio.get(d.host, 0) + got
+                summ = d.summary()
+                per_radio[d.host] = per_radio.get(d.host, 0) + summ["packets"]
+                lag.append(summ.get("broadcast_lag_ms", 0.0))
             out["effective_spread_ms"] = (max(last) - min(last)) * 1000 if len(last) == n else None
+            out["emulator_lag_ms"] = max(lag) if lag else None
             out["packets_per_radio_s"] = max(per_radio.values()) / wall if per_radio else None
             if getattr(emu, "errors", None):
                 out["emulator_errors"] = emu.errors
@@ -137,13 +141,14 @@ def main() -> None:
         return "-" if v is None else format(v, fmt)
 
     lines = ["| drones (radios, emulator) | plan | upload, cold cache | upload, warm | warm: upload to all started | "
-             "start: sent over / drones started within | packets a radio a second | largest tracking error | "
+             "start: sent over / drones started within (emulator's own lag) | packets a radio a second | largest tracking error | "
              "CPU / wall (warm run) | flight |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['n']} ({r['radios']}, {r['emulator']}) | {r['plan_s']:.1f} s | {r['cold_upload_s']:.1f} s"
             f"{'' if r['cold_ok'] else ' (failed)'} | {r['warm_upload_s']:.1f} s | {f(r.get('to_started_s'), '.1f')} s | "
-            f"{f(r.get('send_spread_ms'), '.1f')} ms / {f(r.get('effective_spread_ms'), '.1f')} ms | "
+            f"{f(r.get('send_spread_ms'), '.1f')} ms / {f(r.get('effective_spread_ms'), '.1f')} ms "
+            f"({f(r.get('emulator_lag_ms'), '.0f')} ms) | "
             f"{f(r.get('packets_per_radio_s'), '.0f')} | {f(r.get('max_tracking_m'), '.3f')} m | "
             f"{f(r.get('cpu_s'), '.0f')} / {f(r.get('wall_s'), '.0f')} s | {r.get('flight', '-')} |")
     text = "\n".join(["# The lab flight against the swarm's size", "",

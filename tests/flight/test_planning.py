@@ -125,6 +125,18 @@ def test_auto_continuity_falls_back_to_acceleration_only_where_that_alone_passes
     assert e.value.plan.arena.fit_continuity == "jerk" and any("fit_error" in r for r in e.value.report)
 
 
+def test_one_sample_evaluation_is_the_vectorised_one():
+    """PiecewisePoly.at (the watch loop's and the emulated drones' per-tick path)
+    gives evaluate's numbers at any time, each derivative, clamped at both ends and
+    at piece joints."""
+    rng = np.random.default_rng(3)
+    p = PiecewisePoly(rng.uniform(0.3, 2.0, 7), rng.normal(size=(7, 4, 8)))
+    ts = np.concatenate([rng.uniform(-1.0, p.duration + 1.0, 300), p.starts, [p.duration, 0.0]])
+    for d in range(4):
+        got = np.array([p.at(t, d) for t in ts])
+        assert np.allclose(got, p.evaluate(ts, d), rtol=1e-12, atol=1e-9)
+
+
 def test_poly4d_bytes_and_csv_round_trip():
     pp, _ = poly_of(lambda t: np.stack([np.sin(t), np.cos(t)], 1), [1.5, 2.5], start_rest=False, end_rest=False)
     pp = pp.as_float32()

@@ -132,7 +132,7 @@ class Flight:
             return self.stand[n], True
         if phase == "trajectory":
             tt = min(max(now - self.starts[n], 0.0), self.polys[n].duration)
-            return self.polys[n].evaluate(np.array([tt]))[0, :3], False
+            return self.polys[n].at(tt)[:3], False
         return self.end[n], True
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 import math
+import bisect
 import struct
 from dataclasses import dataclass
 
@@ -75,6 +76,24 @@ class PiecewisePoly:
         tau = t - starts[idx]
         B = _basis(tau, derivative)                       # [T, 8]
         return np.einsum("tj,taj->ta", B, self.coeffs[idx])
+
+    def at(self, t: float, derivative: int = 0) -> np.ndarray:
+        """:meth:`evaluate` at one time: ``[4]``, the same numbers, about ten times
+        faster for one sample (what a watch loop or an emulated drone asks a hundred
+        times a tick: a bisection of the piece starts, kept once, and one product)."""
+        cache = self.__dict__.get("_at_cache")
+        if cache is None or cache[0] is not self.durations:
+            starts = self.starts
+            cache = (self.durations, starts.tolist(), float(self.durations.sum()), {})
+            self.__dict__["_at_cache"] = cache
+        _, starts, duration, rows = cache
+        t = min(max(float(t), 0.0), duration)
+        k = min(max(bisect.bisect_right(starts, t) - 1, 0), len(starts) - 1)
+        tau = t - starts[k]
+        f = rows.get(derivative)
+        if f is None:
+            f = rows[derivative] = (_deriv_factors(derivative), np.clip(np.arange(NCOEF) - derivative, 0, None))
+        return self.coeffs[k] @ (f[0] * tau ** f[1])
 
     def as_float32(self) -> "PiecewisePoly":
         """The polynomial the drone flies: every number rounded to float32."""

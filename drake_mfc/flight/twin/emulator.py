@@ -445,12 +445,12 @@ class EmulatedCrazyflie:
         tt = t / plan["timescale"]
         poly, shift = plan["poly"], plan["shift"]
         if tt >= poly.duration:
-            end = poly.evaluate(np.array([poly.duration]))[0, :3] + shift
+            end = poly.at(poly.duration)[:3] + shift
             self._plan = {"kind": "hover", "t0": now, "to": end}
             self._traj_finished = True
             return end, np.zeros(3)
-        pos = poly.evaluate(np.array([tt]))[0, :3] + shift
-        vel = poly.evaluate(np.array([tt]), derivative=1)[0, :3] / plan["timescale"]
+        pos = poly.at(tt)[:3] + shift
+        vel = poly.at(tt, 1)[:3] / plan["timescale"]
         return pos, vel
 
     def _step(self, now: float, dt: float) -> None:
