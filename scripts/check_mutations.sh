@@ -206,4 +206,7 @@ mutate drake_mfc/cli/emulate.py "        signal.signal(signal.SIGINT, signal.def
 mutate drake_mfc/flight/twin/emulator.py "                self._packet_time.t = air - self._t0" "                pass" $Q -k broadcasts_to_its_drones
 mutate drake_mfc/flight/planning/poly.py "        k = min(max(bisect.bisect_right(starts, t) - 1, 0), len(starts) - 1)" "        k = min(max(bisect.bisect_left(starts, t) - 1, 0), len(starts) - 1)" tests/flight/test_planning.py -k one_sample
 mutate drake_mfc/flight/planning/poly.py "        t = min(max(float(t), 0.0), duration)" "        t = float(t)" tests/flight/test_planning.py -k one_sample
+mutate drake_mfc/flight/twin/emulator.py "                if not d._stop.is_set():
+                    d.sim_step()" "                if not d._stop.is_set():
+                    pass" $Q -k two_emulated_radios
 exit $survived

@@ -301,6 +301,7 @@ class EmulatedCrazyflie:
         self._rng = random.Random(self.faults.seed * 1_000_003 + (self.port or zlib.crc32(name.encode())))
         self._lock = threading.RLock()
         self._stop = threading.Event()
+        self._last_sim = 0.0
         self._t0 = self.clock.monotonic()
         self._addr = None
         # physical state
@@ -341,7 +342,7 @@ class EmulatedCrazyflie:
         except OSError as e:
             self._sock.close()
             raise ConfigError("port", self.port, f"a free UDP port on {self.host} ({e})") from None
-        self._sock.settimeout(0.05)
+        self._sock.settimeout(0.5)                  # close() wakes it sooner (a datagram to itself)
         self._thread = threading.Thread(target=self._serve, name=f"emulated-{name}", daemon=True)
         self._sim = threading.Thread(target=self._simulate, name=f"emulated-{name}-sim", daemon=True)
 
@@ -358,14 +359,24 @@ class EmulatedCrazyflie:
         t = getattr(self._packet_time, "t", None)
         return t if t is not None else self.clock.monotonic() - self._t0
 
-    def start(self) -> "EmulatedCrazyflie":
+    def start(self, simulate: bool = True) -> "EmulatedCrazyflie":
+        """Serve its socket; with ``simulate`` step its firmware in a thread of its own,
+        else whoever started it calls :meth:`sim_step` (:class:`EmulatedFleet`: one
+        thread for all its drones)."""
         if self._thread is not None and not self._thread.is_alive() and not self._stop.is_set():
+            self._last_sim = self.now()
             self._thread.start()
-            self._sim.start()
+            if simulate:
+                self._sim.start()
         return self
 
     def close(self) -> None:
         self._stop.set()
+        if self._thread is not None and self._thread.is_alive():
+            try:
+                self._sock.sendto(b"", (self.host, self.port))       # wakes the serve loop's wait
+            except OSError:
+                pass
         for th in (self._thread, self._sim):
             if th is not None and th.is_alive():
                 th.join(timeout=2)
@@ -568,16 +579,19 @@ class EmulatedCrazyflie:
 
     def _simulate(self) -> None:
         dt = 1.0 / self.SIM_RATE
-        last = self.now()
         while not self._stop.wait(dt):
-            now = self.now()
-            packets = self.tick(now, now - last)
-            last = now
-            for p in packets:
-                try:
-                    self._sock.sendto(p, self._addr)
-                except OSError:
-                    pass
+            self.sim_step()
+
+    def sim_step(self) -> None:
+        """One step of the firmware since the last, and the log packets it sends."""
+        now = self.now()
+        packets = self.tick(now, now - self._last_sim)
+        self._last_sim = now
+        for p in packets:
+            try:
+                self._sock.sendto(p, self._addr)
+            except OSError:
+                pass
 
     # -- serving --------------------------------------------------------------
     def _serve(self) -> None:
@@ -1035,6 +1049,7 @@ class EmulatedFleet:
                 raise ConfigError(what, unknown[0], "a drone of the fleet: " + ", ".join(names))
         #: one emulated Crazyradio per loopback host (udp://127.0.0.R: radio R), its rate shared by its drones
         self.radios: dict[str, Radio] = {}
+        self._stop, self._sim = threading.Event(), None
         self.broadcasts: list[EmulatedBroadcast] = []
         self.drones: dict[str, EmulatedCrazyflie] = {}
         try:
@@ -1065,13 +1080,30 @@ class EmulatedFleet:
         return cls([(r.name, r.uri) for r in fleet.robots], faults, **kw)
 
     def start(self) -> "EmulatedFleet":
+        """Every drone serving its socket, their firmwares stepped by one thread at
+        ``SIM_RATE`` (a thread a drone woke 1,500 times a second for 15 drones: 14% of
+        a core idle, of which the steps themselves took 2%)."""
         for d in self.drones.values():
-            d.start()
+            d.start(simulate=False)
         for b in self.broadcasts:
             b.start()
+        if self._sim is None and any(d._thread is not None for d in self.drones.values()):
+            self._sim = threading.Thread(target=self._simulate, name="emulated-fleet-sim", daemon=True)
+            self._sim.start()
         return self
 
+    def _simulate(self) -> None:
+        dt = 1.0 / EmulatedCrazyflie.SIM_RATE
+        drones = [d for d in self.drones.values() if d._thread is not None]
+        while not self._stop.wait(dt):
+            for d in drones:
+                if not d._stop.is_set():
+                    d.sim_step()
+
     def close(self) -> None:
+        self._stop.set()
+        if self._sim is not None and self._sim.is_alive():
+            self._sim.join(timeout=2)
         for b in getattr(self, "broadcasts", []):
             b.close()
         for d in self.drones.values():
