@@ -209,4 +209,6 @@ mutate drake_mfc/flight/planning/poly.py "        t = min(max(float(t), 0.0), du
 mutate drake_mfc/flight/twin/emulator.py "                if not d._stop.is_set():
                     d.sim_step()" "                if not d._stop.is_set():
                     pass" $Q -k two_emulated_radios
+mutate drake_mfc/flight/twin/emulator.py "            self._stamped = True" "            self._stamped = False" $Q -k arrival_not
+mutate drake_mfc/flight/lab/radio.py "                rounds.append((first, clock.monotonic()))" "                rounds.append((first, first))" $Q -k together
 exit $survived

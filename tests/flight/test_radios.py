@@ -76,6 +76,15 @@ def test_broadcasts_go_out_on_every_radio_together():
     assert [k for _, k, _ in sent[:6]] == [0, 1, 2, 0, 1, 2]
     assert {t for t, _, _ in sent[:3]} == {t0} and {p for _, _, p in sent} == {hl_start_trajectory(1, 0x80)}
 
+    class Slow(Rec):                            # a send that takes 1 ms: each copy's spread over the radios
+        def send_copy(self, payload):
+            super().send_copy(payload)
+            clock.sleep(0.001)
+
+    rounds = []
+    broadcast_together([Slow(0), Slow(1), Slow(2)], hl_start_trajectory(1, 0x80), 4, 1.0, clock, rounds)
+    assert len(rounds) == 4 and all(b - a == pytest.approx(0.003) for a, b in rounds)
+
 
 @pytest.mark.long(40)
 def test_thirty_drones_on_three_radios_take_off_and_start_with_one_broadcast_a_radio(plan30):
@@ -401,3 +410,34 @@ def test_radio_processes_stop_on_request_even_started_with_ctrl_c_ignored(tmp_pa
     drones = radios.drones                                         # stops them, reads their records
     assert time.monotonic() - t0 < 20
     assert not radios.errors and sorted(drones) == sorted(fleet.names)
+
+
+def test_an_emulated_radio_times_a_copy_by_its_arrival_not_by_when_its_thread_got_to_it():
+    """The emulated radio reads when a broadcast copy reached it from the kernel
+    (SO_TIMESTAMPNS): copies that waited in its socket while its thread was held
+    (here: on the radio's lock for 0.2 s, as a loaded host holds it) still go on
+    air a slot after they arrived, so the drones start when the lab sent them."""
+    import time
+
+    from conftest import free_udp_block
+
+    from drake_mfc.flight.lab.link import UdpBroadcaster
+    from drake_mfc.flight.twin.emulator import EmulatedFleet
+
+    base = free_udp_block(2)
+    robots = [("c", f"udp://127.0.0.2:{base}"), ("d", f"udp://127.0.0.2:{base + 1}")]
+    with EmulatedFleet(robots, rate=1000.0) as emu:
+        bc = UdpBroadcaster(robots[0][1], 3, 0.0)
+        with emu.radios["127.0.0.2"]._lock:
+            sent = time.monotonic()
+            for _ in range(3):
+                bc.send_copy(hl_start_trajectory(1, 0x80))
+            time.sleep(0.2)
+        bc.close()
+        t_end = time.monotonic() + 2.0
+        while time.monotonic() < t_end and not all(
+                sum(e.kind.startswith("start_trajectory") for e in emu[n].events) == 3 for n in "cd"):
+            time.sleep(0.02)
+        for n in "cd":
+            on_air = [emu[n]._t0 + e.t for e in emu[n].events if e.kind.startswith("start_trajectory")]
+            assert len(on_air) == 3 and max(abs(t - sent) for t in on_air) < 0.02, (n, [t - sent for t in on_air])

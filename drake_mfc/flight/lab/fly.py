@@ -72,6 +72,8 @@ class FlightLog:
     samples: dict[str, np.ndarray] = field(default_factory=dict)
     takeoff_spread: float = 0.0
     start_spread: float = 0.0
+    #: the largest spread of one start copy over the radios (first radio's send to the last's), s
+    start_radio_spread: float = 0.0
     start_method: str = ""
     faults: dict[str, str] = field(default_factory=dict)
     landed: bool = False
@@ -347,7 +349,7 @@ def arm(f: Flight) -> None:
     f.log(f"armed: {names_text(f.names)}")
 
 
-def broadcast(f: Flight, groups: dict, payload: bytes) -> tuple[float, float]:
+def broadcast(f: Flight, groups: dict, payload: bytes, rounds: list | None = None) -> tuple[float, float]:
     """``payload`` broadcast on every radio of ``groups`` at the same moment
     (:func:`.radio.broadcast_together`, the fleet's repeats); every radio closed after."""
     b = f.fleet.broadcasts
@@ -355,7 +357,7 @@ def broadcast(f: Flight, groups: dict, payload: bytes) -> tuple[float, float]:
     try:
         for names in groups.values():
             bcs.append(f.backend.broadcaster(broadcast_uri(f.fleet, names), b.num_repeats, b.delay_between_repeats_ms))
-        return broadcast_together(bcs, payload, b.num_repeats, b.delay_between_repeats_ms, f.clock)
+        return broadcast_together(bcs, payload, b.num_repeats, b.delay_between_repeats_ms, f.clock, rounds)
     finally:
         for bc in bcs:
             bc.close()
@@ -388,14 +390,18 @@ def start(f: Flight) -> None:
     fl, b = f.fl, f.fleet.broadcasts
     groups = broadcast_groups(f.fleet, f.names, udp=f.backend.udp_broadcasts)
     if groups is not None:
-        t0, t1 = broadcast(f, groups, hl_start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP))
+        rounds: list = []
+        t0, t1 = broadcast(f, groups, hl_start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP), rounds)
         fl.start_spread = t1 - t0
+        fl.start_radio_spread = max(b - a for a, b in rounds) if rounds else 0.0
         f.starts = {n: t0 for n in f.names}
         first = next(iter(groups.values()))[0]
         where = (f"on {f.fleet.robot(first).uri.rsplit('/', 1)[0]}/" if len(groups) == 1
                  else f"on each of {len(groups)} radios at once ({_radios(groups)})")
         fl.start_method = f"one broadcast {where} (group mask 0x{FLIGHT_GROUP:02x}, " \
-                          f"{b.num_repeats} repeats over {fl.start_spread * 1000:.1f} ms)"
+                          f"{b.num_repeats} repeats over {fl.start_spread * 1000:.1f} ms" + \
+                          (f", each on every radio within {fl.start_radio_spread * 1000:.1f} ms)"
+                           if len(groups) > 1 else ")")
     else:
         f.starts = f.send_all("start trajectory", lambda link: link.start_trajectory(TRAJECTORY_ID))
         fl.start_spread = max(f.starts.values()) - min(f.starts.values())

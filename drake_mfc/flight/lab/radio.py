@@ -296,21 +296,35 @@ def pack_poses(items) -> list[bytes]:
     return out
 
 
+#: the interpreter's switch interval while a broadcast's copies go out (s): long, so that no other thread
+#: takes the GIL from the sender between its sends (each send hands it over for the system call only)
+BROADCAST_SWITCH_S = 0.02
+
+
 def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int, delay_ms: float,
-                       clock: Clock) -> tuple[float, float]:
+                       clock: Clock, rounds: list | None = None) -> tuple[float, float]:
     """``payload`` on every radio at the same moment: copy k goes out on each
     radio in turn (microseconds apart), then the next after ``delay_ms``, as
     Crazyswarm2 repeats a broadcast. Returns when the first copy went out and
-    when the last did (a drone that missed every copy but the last starts then)."""
+    when the last did (a drone that missed every copy but the last starts then);
+    ``rounds`` gets, per copy, when it went out on the first radio and on the
+    last (a drone acts on the last copy it hears: the last round's spread is
+    the start's spread over radios). Under load (100 links' telemetry in the
+    same interpreter) the sender holds the GIL between its sends
+    (:data:`BROADCAST_SWITCH_S`): with a 0.1-ms switch interval instead, the 15
+    copies on 7 radios went out over 72 ms, not 14."""
     real = type(clock) is Clock
     switch = sys.getswitchinterval()
-    if real:                    # the GIL back within 0.1 ms, not 5: copies 1 ms apart stay 1 ms apart under load
-        sys.setswitchinterval(1e-4)
+    if real:
+        sys.setswitchinterval(BROADCAST_SWITCH_S)
     try:
         t0 = clock.monotonic()
         for k in range(int(repeats)):
+            first = clock.monotonic()
             for b in broadcasts:
                 b.send_copy(payload)
+            if rounds is not None:
+                rounds.append((first, clock.monotonic()))
             if delay_ms and k + 1 < repeats:
                 if real:                                      # time.sleep(0.001) oversleeps by milliseconds
                     until = t0 + (k + 1) * delay_ms / 1000.0

@@ -53,6 +53,7 @@ import ipaddress
 import random
 import socket
 import struct
+import sys
 import threading
 import time
 import zlib
@@ -242,15 +243,20 @@ class Radio:
         self._lock = threading.Lock()
         self._next = 0.0
 
-    def slot(self) -> None:
+    def slot(self, arrived: float | None = None) -> float:
+        """Wait for this packet's slot; returns when it is on air (monotonic s).
+        ``arrived``: when the packet reached the radio, if known (the kernel's
+        timestamp), else now."""
+        now = time.monotonic()
+        start = now if arrived is None else min(arrived, now)
         if self.rate is None:
-            return
+            return start
         with self._lock:
-            now = time.monotonic()
-            self._next = max(self._next, now) + 1.0 / self.rate
-            wait = self._next - now
-        if wait > 0:
-            time.sleep(wait)
+            self._next = max(self._next, start) + 1.0 / self.rate
+            on_air = self._next
+        if on_air > now:
+            time.sleep(on_air - now)
+        return on_air
 
 
 def _smooth(s: float) -> tuple[float, float]:
@@ -977,6 +983,10 @@ class EmulatedCrazyflie:
                   PORT_HL: lambda self, ch, d: self._hl(d)}
 
 
+#: the kernel's receive timestamps (Linux: SO_TIMESTAMPNS = 35; None where unknown)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+
+
 class EmulatedBroadcast:
     """One emulated Crazyradio channel's broadcast address: datagrams sent to
     ``udp://HOST:P-1``, P its drones' lowest port (:class:`..lab.link.UdpBroadcaster`)
@@ -996,6 +1006,11 @@ class EmulatedBroadcast:
             raise ConfigError("port", self.port, f"free on {host}: the emulated radio's broadcast address, the port "
                                                  f"below its drones' lowest ({e})") from None
         self._sock.settimeout(0.05)
+        try:
+            self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            self._stamped = True
+        except (OSError, TypeError):
+            self._stamped = False
         for d in drones:
             d.broadcast_from = (host, self.port)
         self._stop = threading.Event()
@@ -1004,17 +1019,29 @@ class EmulatedBroadcast:
     def start(self) -> None:
         self._thread.start()
 
+    def _receive(self) -> tuple[bytes, float | None]:
+        """A datagram and when it reached this socket: the kernel's timestamp
+        (SO_TIMESTAMPNS, on the monotonic clock), so a loaded host's lag in getting
+        to it is not counted as radio time; None where the kernel gives none."""
+        if not self._stamped:
+            return self._sock.recvfrom(64)[0], None
+        data, anc, _flags, _addr = self._sock.recvmsg(64, socket.CMSG_SPACE(16))
+        for level, kind, raw in anc:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(raw) >= 16:
+                sec, nsec = struct.unpack("qq", raw[:16])
+                return data, sec + nsec * 1e-9 - (time.time() - time.monotonic())
+        return data, None
+
     def _serve(self) -> None:
         while not self._stop.is_set():
             try:
-                data, _ = self._sock.recvfrom(64)
+                data, arrived = self._receive()
             except socket.timeout:
                 continue
             except OSError:
                 break
             self.received += 1
-            self.radio.slot()
-            air = self.drones[0].clock.monotonic()            # on air: every drone of the radio hears it now
+            air = self.radio.slot(arrived)                     # on air: every drone of the radio hears it then
             for d in self.drones:
                 d.air_times.append(air)
                 try:
