@@ -202,7 +202,7 @@ mutate drake_mfc/flight/lab/link.py "            incoming.stop()
 mutate drake_mfc/flight/lab/link.py "        self.cf = lab_crazyflie()(rw_cache=str(cache_dir))" "        from cflib.crazyflie import Crazyflie; self.cf = Crazyflie(rw_cache=str(cache_dir))" tests/flight/test_lab_flight.py -k packet_loss
 mutate drake_mfc/flight/lab/link.py "                        if not p.cancelled:" "                        if True:" tests/flight/test_lab_flight.py -k resends_run
 mutate drake_mfc/flight/lab/link.py "            stuck = self._busy_since is not None and now - self._busy_since > self.STUCK_S" "            stuck = False" tests/flight/test_lab_flight.py -k resends_run
-mutate drake_mfc/cli/emulate.py "        signal.signal(signal.SIGINT, signal.default_int_handler)" "        pass" $Q -k ctrl_c_ignored
+mutate drake_mfc/cli/emulate.py "    signal.signal(signal.SIGINT, signal.default_int_handler)" "    pass" $Q -k ctrl_c_ignored
 mutate drake_mfc/flight/twin/emulator.py "                self._packet_time.t = air - self._t0" "                pass" $Q -k broadcasts_to_its_drones
 mutate drake_mfc/flight/planning/poly.py "        k = min(max(bisect.bisect_right(starts, t) - 1, 0), len(starts) - 1)" "        k = min(max(bisect.bisect_left(starts, t) - 1, 0), len(starts) - 1)" tests/flight/test_planning.py -k one_sample
 mutate drake_mfc/flight/planning/poly.py "        t = min(max(float(t), 0.0), duration)" "        t = float(t)" tests/flight/test_planning.py -k one_sample

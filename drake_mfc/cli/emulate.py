@@ -82,18 +82,19 @@ def run(args) -> int:
     rate = None if args.rate == 0 else args.rate
     emu = EmulatedFleet.for_fleet(fleet, faults, rate=rate) if fleet is not None else \
         EmulatedFleet(robots, faults, rate=rate)
+    # Ctrl-C, or SIGTERM, stops it even where SIGINT was ignored when it started: a process started in the
+    # background of a non-interactive shell (nohup ... &) inherits SIGINT ignored, and Python then installs no
+    # KeyboardInterrupt handler (upload --emulate's radio processes stop on SIGINT, sent as soon as this
+    # process says "Ctrl-C to stop": the handlers are in place before it says so).
+    import signal
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     with emu:
         print(f"emulating {len(robots)} Crazyflies: " + ", ".join(f"{n} {u}" for n, u in robots))
-        print("Ctrl-C to stop" + (f" (or after {args.duration:g} s)" if args.duration else ""), flush=True)
         t_end = _time.monotonic() + args.duration if args.duration else None
-        # Ctrl-C, or SIGTERM, stops it even where SIGINT was ignored when it started: a process started
-        # in the background of a non-interactive shell (nohup ... &) inherits SIGINT ignored, and Python
-        # then installs no KeyboardInterrupt handler (upload --emulate's radio processes stop on SIGINT).
-        import signal
-
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        signal.signal(signal.SIGTERM, signal.default_int_handler)
         try:
+            print("Ctrl-C to stop" + (f" (or after {args.duration:g} s)" if args.duration else ""), flush=True)
             while t_end is None or _time.monotonic() < t_end:
                 _time.sleep(0.2)
         except KeyboardInterrupt:
