@@ -130,6 +130,7 @@ def test_emulator_serves_tables_of_contents_of_the_firmwares_size(toc):
         d.close()
 
 
+@pytest.mark.long(3)
 def test_a_link_sends_no_latency_pings(toc):
     """cflib pings every link ten times a second from a thread of its own (its
     latency statistics); the lab's links turn that off: no echo request reaches
@@ -148,6 +149,7 @@ def test_a_link_sends_no_latency_pings(toc):
         d.close()
 
 
+@pytest.mark.long(5)
 def test_closing_a_link_in_the_middle_of_an_upload_returns(plans, toc):
     """cflib's memory module sends a write's next chunk from the link's incoming
     thread under its write lock; a send on a socket closed under it raises into

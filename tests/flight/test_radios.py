@@ -385,6 +385,7 @@ def test_links_close_all_at_once_and_one_by_one_on_a_stepped_clock():
     assert all(spans[k][1] <= spans[k + 1][0] for k in range(2))         # one after another
 
 
+@pytest.mark.long(5)
 def test_radio_processes_stop_on_request_even_started_with_ctrl_c_ignored(tmp_path):
     """A lab run in the background of a non-interactive shell (nohup ... &) starts
     its emulated radios with SIGINT ignored, where Python installs no Ctrl-C
