@@ -143,9 +143,12 @@ def lab_crazyflie():
     from cflib.crazyflie import Crazyflie
 
     class LabCrazyflie(Crazyflie):
-        def send_packet(self, pk, expected_reply=(), resend=False, timeout=0.2):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
             if not (hasattr(self, "_answer_patterns") and hasattr(self, "_send_lock")):
-                return super().send_packet(pk, expected_reply, resend, timeout)
+                self.send_packet = super().send_packet           # another cflib: its own timers
+
+        def send_packet(self, pk, expected_reply=(), resend=False, timeout=0.2):
             if not pk.is_data_size_valid():
                 raise Exception("Data part of packet is too large")
             with self._send_lock:

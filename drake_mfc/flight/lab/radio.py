@@ -379,9 +379,9 @@ CLOSE_BOUND_S = 5.0
 
 def close_links(links, concurrent: bool = True, bound: float = CLOSE_BOUND_S) -> None:
     """Close every link, all at once where the backend allows it: closing a cflib
-    link joins its receive thread, which waits out its socket's 1-s timeout, and
-    its ping thread, so a hundred links closed one after another took about a
-    second each (30 emulated drones: 23 s; at once: about one second)."""
+    link joins its receive and incoming-packet threads, which wait out their 1-s
+    timeouts, so links closed one after another took about a second each (30
+    emulated drones: 23 s; at once: about one second)."""
     links = list(links)
     if not concurrent or len(links) < 2:
         for link in links:

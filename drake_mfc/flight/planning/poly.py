@@ -15,9 +15,10 @@ normalised local time for conditioning).
 """
 from __future__ import annotations
 
+import bisect
+import functools
 import io
 import math
-import bisect
 import struct
 from dataclasses import dataclass
 
@@ -36,11 +37,19 @@ def _deriv_factors(k: int) -> np.ndarray:
     return np.array([math.perm(j, k) if j >= k else 0 for j in range(NCOEF)], dtype=np.float64)
 
 
+@functools.lru_cache(maxsize=None)
+def _basis_parts(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The factors and powers of ``d^k/ds^k [1, s, ..., s^7]``: row = factors * s ** powers."""
+    f, p = _deriv_factors(k), np.clip(np.arange(NCOEF) - k, 0, None)
+    f.setflags(write=False)                      # shared by every caller
+    p.setflags(write=False)
+    return f, p
+
+
 def _basis(s: np.ndarray, k: int = 0) -> np.ndarray:
     """Rows ``d^k/ds^k [1, s, ..., s^7]`` at ``s`` -> ``[len(s), 8]``."""
     s = np.asarray(s, dtype=np.float64)
-    f = _deriv_factors(k)
-    p = np.clip(np.arange(NCOEF) - k, 0, None)
+    f, p = _basis_parts(k)
     return f * s[:, None] ** p
 
 
@@ -83,17 +92,12 @@ class PiecewisePoly:
         times a tick: a bisection of the piece starts, kept once, and one product)."""
         cache = self.__dict__.get("_at_cache")
         if cache is None or cache[0] is not self.durations:
-            starts = self.starts
-            cache = (self.durations, starts.tolist(), float(self.durations.sum()), {})
-            self.__dict__["_at_cache"] = cache
-        _, starts, duration, rows = cache
+            cache = self.__dict__["_at_cache"] = (self.durations, self.starts.tolist(), self.duration)
+        _, starts, duration = cache
         t = min(max(float(t), 0.0), duration)
         k = min(max(bisect.bisect_right(starts, t) - 1, 0), len(starts) - 1)
-        tau = t - starts[k]
-        f = rows.get(derivative)
-        if f is None:
-            f = rows[derivative] = (_deriv_factors(derivative), np.clip(np.arange(NCOEF) - derivative, 0, None))
-        return self.coeffs[k] @ (f[0] * tau ** f[1])
+        f, p = _basis_parts(derivative)
+        return self.coeffs[k] @ (f * (t - starts[k]) ** p)
 
     def as_float32(self) -> "PiecewisePoly":
         """The polynomial the drone flies: every number rounded to float32."""

@@ -47,9 +47,8 @@ only.
 """
 from __future__ import annotations
 
-from collections import deque
-import math
 import ipaddress
+import math
 import random
 import socket
 import struct
@@ -57,6 +56,7 @@ import sys
 import threading
 import time
 import zlib
+from collections import deque
 from dataclasses import dataclass, field, replace
 from urllib.parse import urlparse
 
