@@ -235,8 +235,13 @@ def test_with_an_empty_cache_one_drone_downloads_the_tables_and_the_rest_read_th
                         progress=False)
         assert rep.ok, rep.failures
         served = {n: emu[n].toc_items for n in fleet.names}
+        distinct = len(emu[fleet.names[0]].toc_served)
     first, *rest = fleet.names
-    assert served[first] == PARAM_TOC_SIZE + LOG_TOC_SIZE, served
+    # every entry of both tables from the first drone (a request resent after a
+    # timeout under load is served twice, so count distinct entries) ...
+    assert distinct == PARAM_TOC_SIZE + LOG_TOC_SIZE, (distinct, served)
+    assert served[first] >= distinct, served
+    # ... and not one entry asked of any other drone
     assert all(served[n] == 0 for n in rest), served
 
 

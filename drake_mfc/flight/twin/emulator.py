@@ -301,6 +301,7 @@ class EmulatedCrazyflie:
         self.received = 0
         self.param_reads = 0                      # parameter value requests (channel 1)
         self.toc_items = 0                        # table-of-contents entries served (TOC item requests)
+        self.toc_served: set[tuple[int, int]] = set()   # distinct (port, index) served: a resent request counts once
         self.echoes = 0                           # link echo requests (cflib's latency pings)
         self.dropped = 0
         self.hl_replies: list[tuple[int, int]] = []
@@ -699,6 +700,7 @@ class EmulatedCrazyflie:
                 return []
             g, n, t = entries[i][:3]
             self.toc_items += 1
+            self.toc_served.add((port, i))
             return [self._pk(port, 0, bytes([2]) + d[1:3] + bytes([t]) + g.encode() + b"\0" + n.encode() + b"\0")]
         return []
 
