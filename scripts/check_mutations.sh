@@ -211,4 +211,13 @@ mutate drake_mfc/flight/twin/emulator.py "                if not d._stop.is_set(
                     pass" $Q -k two_emulated_radios
 mutate drake_mfc/flight/twin/emulator.py "            self._stamped = True" "            self._stamped = False" $Q -k arrival_not
 mutate drake_mfc/flight/lab/radio.py "                rounds.append((first, clock.monotonic()))" "                rounds.append((first, first))" $Q -k together
+# packed positions for bodies tracked without an orientation (stop 41)
+mutate drake_mfc/flight/lab/radio.py "LOC_POSITION_PACKED = 2" "LOC_POSITION_PACKED = 1" $Q -k four_a_packet
+mutate drake_mfc/flight/lab/radio.py "POSITIONS_PER_PACKET = 4" "POSITIONS_PER_PACKET = 2" $Q -k four_a_packet
+mutate drake_mfc/flight/lab/setup.py "    return q is not None and len(q) == 4 and all(math.isfinite(float(v)) for v in q)" "    return q is not None and len(q) == 4" $Q -k forwarder_packs
+mutate drake_mfc/flight/lab/setup.py "                        link.send_extpos(p)" "                        link.send_extpose(p, q)" tests/flight/test_lab_flight.py -k motion_capture_positions
+mutate drake_mfc/flight/twin/emulator.py "                if self.radio_id is not None and i == self.radio_id:
+                    self._external_position(\"extpos_packed\"" "                if self.radio_id is not None:
+                    self._external_position(\"extpos_packed\"" $Q -k packed_positions
+mutate drake_mfc/flight/twin/emulator.py "            for k in range(0, len(d) - 6, 7):" "            for k in range(1, len(d) - 6, 7):" $Q -k packed_positions
 exit $survived

@@ -407,8 +407,12 @@ def test_low_battery_warning_is_reported_but_flies(plans, toc, tmp_path, arena_f
 @pytest.mark.long
 def test_motion_capture_positions_the_drones_through_extpos(plans, toc, tmp_path, arena_file):
     """The mock motion-capture system sees cf02 0.2 m off its spot: the extpose
-    stream moves cf02's estimate there and the pre-flight names it; the others pass."""
-    bodies = ";".join(f"cf{i + 1:02d}({spot(i)[0] + (0.2 if i == 1 else 0)},{spot(i)[1]},0,1,0,0,0)" for i in range(3))
+    stream moves cf02's estimate there and the pre-flight names it; the others pass.
+    cf03 is tracked without an orientation (NaN quaternion, as a single marker is):
+    it gets positions alone (extpos), never a pose."""
+    quat = ["1,0,0,0", "1,0,0,0", "nan,nan,nan,nan"]                   # w, x, y, z as the mock reads them
+    bodies = ";".join(f"cf{i + 1:02d}({spot(i)[0] + (0.2 if i == 1 else 0)},{spot(i)[1]},0,{quat[i]})"
+                      for i in range(3))
     ff = write_fleet(tmp_path, free_udp_block(3), 3, typ="cf21_mocap",
                      mocap={"type": "mock", "rigid_bodies": bodies, "frequency": 50})
     fleet = Fleet.load(ff)
@@ -421,6 +425,7 @@ def test_motion_capture_positions_the_drones_through_extpos(plans, toc, tmp_path
             rep, _ = upload(read_plan(plans(3)), fleet, arena=Arena.load(arena_file), preflight=True, toc_cache=toc,
                             progress=False, mocap=fwd)
             assert "extpose" in emu["cf01"].kinds(), (rep.failures, fwd.sent, fwd.frames, fwd.error)
+            assert "extpos" in emu["cf03"].kinds() and "extpose" not in emu["cf03"].kinds()
             assert np.allclose(emu["cf02"].estimate[:2], [spot(1)[0] + 0.2, spot(1)[1]], atol=0.01)
         assert set(rep.failures) == {"cf02"} and "0.20 m from its initial_position" in rep.failures["cf02"]
         assert fwd.sent > 0

@@ -206,6 +206,23 @@ def test_poses_pack_two_a_packet_with_each_drones_id():
     assert st.unpack("<BhhhI", out[1][1:12])[0] == 3
 
 
+def test_positions_pack_four_a_packet_on_their_own_channel_with_no_type_byte():
+    import struct as st
+
+    from drake_mfc.flight.lab.radio import LOC_POSITION_PACKED, pack_positions
+
+    # crtp_localization_service.c: EXT_POSITION_PACKED = channel 2, extPositionPackedItem
+    # {uint8 id; int16 x, y, z mm}, up to 4 a packet, read from data[0] (no type byte)
+    assert LOC_POSITION_PACKED == 2
+    items = [(i, (0.001 * i, -0.5, 1.25)) for i in range(1, 6)]
+    out = pack_positions(items)
+    assert [len(p) for p in out] == [28, 7]
+    assert [st.unpack("<Bhhh", out[0][k:k + 7]) for k in range(0, 28, 7)] == \
+        [(i, i, -500, 1250) for i in range(1, 5)]
+    assert st.unpack("<Bhhh", out[1]) == (5, 5, -500, 1250)
+    assert st.unpack("<Bhhh", pack_positions([(7, (-40.0, 0, 0))])[0])[1] == -32768   # clamped to int16 mm
+
+
 def test_the_forwarder_packs_a_radios_drones_and_sends_the_others_one_by_one():
     from drake_mfc.flight.lab.setup import MocapForwarder
 
@@ -227,6 +244,9 @@ def test_the_forwarder_packs_a_radios_drones_and_sends_the_others_one_by_one():
         def send_extpose(self, p, q):
             self.poses.append((p, q))
 
+        def send_extpos(self, p):
+            self.poses.append((p, None))
+
     import threading
     fwd = object.__new__(MocapForwarder)                      # no motion-capture child process: frames by hand
     fwd._lock, fwd.links, fwd.radios, fwd.sent, fwd.packets = threading.Lock(), {}, {}, 0, 0
@@ -243,6 +263,16 @@ def test_the_forwarder_packs_a_radios_drones_and_sends_the_others_one_by_one():
     assert links["u"].poses == [frame["u"]] and all(not links[n].poses for n in "abcde")
     assert fwd.sent == 5 and fwd.packets == 4
 
+    # bodies tracked without an orientation (the tracker's NaN quaternion): positions alone,
+    # packed four a packet on the position channel, or one extpos a link
+    nan = (float("nan"),) * 4
+    bc0.sent, bc1.sent, links["u"].poses = [], [], []
+    fwd.send_frame({**frame, "a": ((0.1, 0.2, 0.3), nan), "b": ((1.0, 2.0, 0.5), nan), "u": ((0.4, 0.5, 0.6), nan)})
+    assert [(p, c, len(x)) for p, c, x in bc0.sent] == [(6, 1, 12), (6, 2, 14)]     # c's pose; a and b packed
+    import struct as st
+    assert st.unpack("<Bhhh", bc0.sent[1][2][7:]) == (2, 1000, 2000, 500)
+    assert links["u"].poses == [((0.4, 0.5, 0.6), None)]
+
 
 def test_an_emulated_drone_takes_only_its_own_item_of_a_packed_pose():
     from drake_mfc.flight.lab.radio import pack_poses
@@ -256,6 +286,22 @@ def test_an_emulated_drone_takes_only_its_own_item_of_a_packed_pose():
     np.testing.assert_allclose(drones[0]._extpos[1], [1.0, 2.0, 0.0])
     np.testing.assert_allclose(drones[2]._extpos[1], [-1.0, 0.5, 0.25])
     assert "extpose_packed" in drones[0].kinds()
+
+
+def test_an_emulated_drone_takes_only_its_own_item_of_packed_positions():
+    from drake_mfc.flight.lab.radio import pack_positions
+    from drake_mfc.flight.twin.emulator import EmulatedCrazyflie
+
+    drones = [EmulatedCrazyflie(f"d{i}", None, clock=SimClock(), radio_id=i, positioning="extpos")
+              for i in (1, 2, 3, 4, 5, 6)]
+    items = [(i, (0.5 * i, -1.0, 0.25)) for i in (1, 3, 4, 5, 6)]      # 2 not in the frame
+    for payload in pack_positions(items):
+        for d in drones:
+            d._handle((6 << 4) | 0x0C | 2, payload)
+    assert [d.extpos_received for d in drones] == [1, 0, 1, 1, 1, 1]
+    np.testing.assert_allclose(drones[3]._extpos[1], [2.0, -1.0, 0.25])    # the fourth item of the first packet
+    np.testing.assert_allclose(drones[5]._extpos[1], [3.0, -1.0, 0.25])    # the only item of the second
+    assert "extpos_packed" in drones[0].kinds()
 
 
 def test_status_lines_count_the_drones_up_and_name_the_worst_per_radio():

@@ -420,6 +420,9 @@ class Link(DroneLink):
     def send_extpose(self, position, quaternion) -> None:
         self.cf.extpos.send_extpose(*position, *quaternion)
 
+    def send_extpos(self, position) -> None:
+        self.cf.extpos.send_extpos(*position[:3])
+
     def close(self) -> None:
         """Stop the link's incoming-packet thread first, then close: cflib's
         memory module sends a write's next chunk from that thread while holding

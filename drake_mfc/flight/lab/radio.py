@@ -198,6 +198,10 @@ class DroneLink(ABC):
         """A motion-capture pose (m; x, y, z, w)."""
 
     @abstractmethod
+    def send_extpos(self, position) -> None:
+        """A motion-capture position alone (m): a drone tracked without an orientation."""
+
+    @abstractmethod
     def close(self) -> None:
         """Close the link; never raises."""
 
@@ -236,6 +240,11 @@ PORT_LOCALIZATION, LOC_GENERIC, EXT_POSE_PACKED = 6, 1, 9
 #: extPosePackedItem: id (the address's last byte), x y z (int16 mm), compressed quaternion; 2 a packet
 POSE_ITEM = struct.Struct("<BhhhI")
 POSES_PER_PACKET = 2
+#: the service's own channel for packed positions (EXT_POSITION_PACKED: no type byte) and its
+#: extPositionPackedItem: id, x y z (int16 mm); 4 a packet
+LOC_POSITION_PACKED = 2
+POSITION_ITEM = struct.Struct("<Bhhh")
+POSITIONS_PER_PACKET = 4
 _SQRT1_2 = 0.70710678118654752440
 
 
@@ -284,16 +293,29 @@ def radio_id(uri: str) -> int | None:
     return int(parts[3], 16) & 0xFF if len(parts) > 3 else 0xE7
 
 
+def _mm(position) -> tuple[int, int, int]:
+    """A position (m) as the packed items' int16 millimetres, clamped to their range."""
+    return tuple(max(-32768, min(32767, int(round(float(v) * 1000)))) for v in position[:3])
+
+
 def pack_poses(items) -> list[bytes]:
     """Localization payloads (port 6, channel 1) of ``(id, position m, quaternion
     x y z w)`` items: ``EXT_POSE_PACKED`` then two items a packet, as
     Crazyswarm2 broadcasts motion capture to a radio's drones."""
     out = []
     for k in range(0, len(items), POSES_PER_PACKET):
-        body = b"".join(POSE_ITEM.pack(int(i), *(max(-32768, min(32767, int(round(v * 1000)))) for v in p[:3]),
-                                       quatcompress(q)) for i, p, q in items[k:k + POSES_PER_PACKET])
+        body = b"".join(POSE_ITEM.pack(int(i), *_mm(p), quatcompress(q)) for i, p, q in items[k:k + POSES_PER_PACKET])
         out.append(bytes([EXT_POSE_PACKED]) + body)
     return out
+
+
+def pack_positions(items) -> list[bytes]:
+    """Localization payloads (port 6, channel ``LOC_POSITION_PACKED``) of ``(id,
+    position m)`` items: four a packet, no type byte (``extPositionPackedHandler``),
+    as Crazyswarm2 sends the drones it tracks without an orientation (a single
+    marker: the tracker's quaternion is NaN)."""
+    return [b"".join(POSITION_ITEM.pack(int(i), *_mm(p)) for i, p in items[k:k + POSITIONS_PER_PACKET])
+            for k in range(0, len(items), POSITIONS_PER_PACKET)]
 
 
 #: the interpreter's switch interval while a broadcast's copies go out (s): long, so that no other thread

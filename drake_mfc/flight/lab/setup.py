@@ -25,7 +25,8 @@ import numpy as np
 
 from ...errors import DrakeMfcError
 from ..config import Fleet, MocapSystem
-from .radio import LOC_GENERIC, PORT_LOCALIZATION, DroneLink, Final, Transient, pack_poses
+from .radio import (LOC_GENERIC, LOC_POSITION_PACKED, PORT_LOCALIZATION, DroneLink, Final, Transient, pack_poses,
+                    pack_positions)
 
 #: parameters current firmware may no longer declare (set only where the TOC has them)
 DEPRECATED = ("commander.enHighLevel",)
@@ -142,6 +143,11 @@ while True:
 """
 
 
+def _has_orientation(q) -> bool:
+    """Whether a tracked body's quaternion is one (trackers give NaN for a position alone)."""
+    return q is not None and len(q) == 4 and all(math.isfinite(float(v)) for v in q)
+
+
 class MocapForwarder:
     """Reads the lab's motion-capture system (``motioncapture``, in a child
     process) and sends each tracked drone its rigid body's pose (``extpose``,
@@ -219,17 +225,23 @@ class MocapForwarder:
 
     def send_frame(self, data: dict) -> None:
         """One motion-capture frame ``{name: (position, quaternion x y z w)}`` to the
-        attached drones: packed (``EXT_POSE_PACKED``, two drones a packet) on each
-        radio given to :meth:`use_broadcasts`, else one ``extpose`` per link."""
+        attached drones: packed on each radio given to :meth:`use_broadcasts`
+        (``EXT_POSE_PACKED``, two drones a packet), else one ``extpose`` per link.
+        A body without an orientation (a non-finite quaternion, as the trackers
+        report a single marker) goes as a position alone, as Crazyswarm2 does:
+        ``EXT_POSITION_PACKED`` (four a packet) or one ``extpos``."""
         with self._lock:
             links, radios = dict(self.links), dict(self.radios)
         packed = set()
         for bc, ids in radios.values():
             items = [(ids[n], *data[n]) for n in ids if n in data and n in links and not links[n].lost.is_set()]
             packed |= set(ids)
-            for payload in pack_poses(items):
+            poses = [(i, p, q) for i, p, q in items if _has_orientation(q)]
+            positions = [(i, p) for i, p, q in items if not _has_orientation(q)]
+            for payload, channel in [(x, LOC_GENERIC) for x in pack_poses(poses)] + \
+                                    [(x, LOC_POSITION_PACKED) for x in pack_positions(positions)]:
                 try:
-                    bc.send_copy(payload, PORT_LOCALIZATION, LOC_GENERIC)
+                    bc.send_copy(payload, PORT_LOCALIZATION, channel)
                     self.packets += 1
                 except Exception:
                     pass
@@ -238,7 +250,10 @@ class MocapForwarder:
             if n in data and n not in packed and not link.lost.is_set():
                 p, q = data[n]
                 try:
-                    link.send_extpose(p, q)
+                    if _has_orientation(q):
+                        link.send_extpose(p, q)
+                    else:
+                        link.send_extpos(p)
                     self.sent += 1
                     self.packets += 1
                 except Exception:

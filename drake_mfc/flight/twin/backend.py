@@ -231,6 +231,9 @@ class TwinLink(DroneLink):
     def send_extpose(self, position, quaternion) -> None:
         self.send(PORT_LOC, 1, bytes([8]) + struct.pack("<7f", *position, *quaternion))
 
+    def send_extpos(self, position) -> None:
+        self.send(PORT_LOC, 0, struct.pack("<3f", *position[:3]))
+
     def close(self) -> None:
         self.closed = True
 

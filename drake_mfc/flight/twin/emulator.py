@@ -826,6 +826,11 @@ class EmulatedCrazyflie:
                     self._external_position("extpose_packed", struct.pack("<fff", x / 1000, y / 1000, z / 1000))
         elif ch == 1 and d and d[0] == 3:                    # generic: emergency stop (legacy)
             self._emergency_stop()
+        elif ch == 2:                                        # EXT_POSITION_PACKED: 4 items a packet, no type byte
+            for k in range(0, len(d) - 6, 7):
+                i, x, y, z = struct.unpack("<Bhhh", d[k:k + 7])
+                if self.radio_id is not None and i == self.radio_id:
+                    self._external_position("extpos_packed", struct.pack("<fff", x / 1000, y / 1000, z / 1000))
 
     def _external_position(self, kind: str, xyz: bytes) -> None:
         self._extpos = (self.now(), np.array(struct.unpack("<fff", xyz), dtype=float))
