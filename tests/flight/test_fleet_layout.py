@@ -112,6 +112,24 @@ def test_check_names_every_problem():
     assert check_fleet(ok, ARENA) == []
 
 
+def test_check_names_motion_capture_drones_of_a_radio_whose_addresses_end_alike():
+    """The firmware takes a packed motion-capture item by its address's last byte:
+    two tracked drones of one radio ending alike would each fly on the other's pose."""
+    def two(uri_b, enabled=True):
+        types = {"robot_types": {"cf21": {"motion_capture": {"enabled": enabled, "marker": "default"}}}}
+        robots = {"a": {"uri": "radio://0/80/2M/E7E7E7E70A", "initial_position": [0.0, 0.0, 0.0]},
+                  "b": {"uri": uri_b, "initial_position": [0.5, 0.0, 0.0]}}
+        return Fleet.from_dict({**types, "robots": {n: {"enabled": True, "type": "cf21", **r}
+                                                    for n, r in robots.items()}}, "t")
+
+    out = check_fleet(two("radio://0/80/2M/E7E7E7E80A"), ARENA)
+    assert out == ["a, b: addresses ending in the same byte 0x0A on radio 0/80/2M: the firmware takes packed motion "
+                   "capture by that byte, so each would fly on the other's pose (give each its own last byte)"]
+    assert check_fleet(two("radio://1/90/2M/E7E7E7E80A"), ARENA) == []          # another radio: never on its air
+    assert check_fleet(two("radio://0/80/2M/E7E7E7E80B"), ARENA) == []
+    assert check_fleet(two("radio://0/80/2M/E7E7E7E80A", enabled=False), ARENA) == []   # no motion capture
+
+
 def test_cli_writes_checks_and_keeps_the_template(tmp_path, capsys):
     template = {"robots": {"x": {"enabled": True, "uri": "radio://0/80/2M/E7E7E7E7E7",
                                  "initial_position": [0, 0, 0], "type": "cf21_mocap"}},

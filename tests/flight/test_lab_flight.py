@@ -433,6 +433,37 @@ def test_motion_capture_positions_the_drones_through_extpos(plans, toc, tmp_path
         fwd.close()
 
 
+@pytest.mark.long
+def test_on_emulated_radios_motion_capture_goes_packed_on_each_radios_broadcast(plans, toc, tmp_path, arena_file):
+    """Two emulated radios of two tracked drones: every frame goes out packed on each
+    radio's broadcast (poses two a packet, a body without an orientation as a packed
+    position), each drone reads its own item and none gets a packet of its own."""
+    from drake_mfc.flight.lab.link import CflibBackend
+
+    base = free_udp_block(4)
+    quat = ["1,0,0,0", "1,0,0,0", "1,0,0,0", "nan,nan,nan,nan"]
+    bodies = ";".join(f"cf{i + 1:02d}({spot(i)[0]},{spot(i)[1]},0,{quat[i]})" for i in range(4))
+    ff = write_fleet(tmp_path, base, 4, typ="cf21_mocap", mocap={"type": "mock", "rigid_bodies": bodies,
+                                                                 "frequency": 50},
+                     robot_extra={f"cf{i + 1:02d}": {"uri": f"udp://127.0.0.{1 + i // 2}:{base + p}"}
+                                  for i, p in enumerate((0, 1, 3, 2))})   # the second radio's first drone not its lowest
+    fleet = Fleet.load(ff)
+    fwd = MocapForwarder(fleet.motion_capture, fleet.names)
+    try:
+        fwd.check()
+        with EmulatedFleet.for_fleet(fleet) as emu:
+            rep, _ = upload(read_plan(plans(4)), fleet, arena=Arena.load(arena_file), preflight=True, toc_cache=toc,
+                            progress=False, mocap=fwd, backend=CflibBackend(udp_broadcasts=True))
+            kinds = {n: emu[n].kinds() for n in fleet.names}
+        assert rep.ok, (rep.failures, fwd.error)
+        assert all("extpose_packed" in kinds[n] for n in ("cf01", "cf02", "cf03")), kinds
+        assert "extpos_packed" in kinds["cf04"] and "extpose_packed" not in kinds["cf04"]
+        assert not any("extpose" in k or "extpos" in k for k in kinds.values())        # nothing one a link
+        assert 0 < fwd.packets < fwd.sent                  # a full frame: 4 drones in 3 packets (2 poses; 1; 1)
+    finally:
+        fwd.close()
+
+
 # -- the flight -----------------------------------------------------------------------
 def events(d, kind):
     return [e for e in d.events if e.kind == kind]

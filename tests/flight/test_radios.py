@@ -196,7 +196,8 @@ def test_quatcompress_is_the_firmwares():
 def test_poses_pack_two_a_packet_with_each_drones_id():
     from drake_mfc.flight.lab.radio import pack_poses, quatcompress, radio_id
 
-    assert radio_id("radio://0/80/2M/E7E7E7E70A") == 10 and radio_id("udp://127.0.0.1:1") is None
+    assert radio_id("radio://0/80/2M/E7E7E7E70A") == 10 and radio_id("radio://0/80/2M") == 0xE7
+    assert radio_id("udp://127.0.0.1:513") == 1 and radio_id("usb://0") is None
     items = [(1, (0.5, -1.25, 0.0015), (0, 0, 0, 1)), (2, (40.0, 0, 0), (0, 0, 0, 1)), (3, (0, 0, 1), (1, 0, 0, 0))]
     out = pack_poses(items)
     assert [len(p) for p in out] == [23, 12] and all(p[0] == 9 and len(p) <= 30 for p in out)
@@ -272,6 +273,44 @@ def test_the_forwarder_packs_a_radios_drones_and_sends_the_others_one_by_one():
     import struct as st
     assert st.unpack("<Bhhh", bc0.sent[1][2][7:]) == (2, 1000, 2000, 500)
     assert links["u"].poses == [((0.4, 0.5, 0.6), None)]
+
+
+def test_a_radio_whose_tracked_drones_share_a_packed_id_keeps_one_pose_packet_a_link():
+    """Packed motion capture goes to the drone whose address ends in the item's id:
+    a radio with two tracked drones ending alike is not packed (each would take the
+    other's pose), and both are warned; the other radios are."""
+    from types import SimpleNamespace
+
+    from drake_mfc.flight.lab.radio import radio_id, shared_radio_ids
+    from drake_mfc.flight.lab.upload import DroneResult, _Upload
+
+    assert radio_id("udp://127.0.0.2:20010") == 20010 & 0xFF              # an emulated drone: its port's low byte
+    doc = fleet_document(layout(6, ARENA, radios=2))
+    names = list(doc["robots"])
+    doc["robots"][names[1]]["uri"] = doc["robots"][names[1]]["uri"][:-4] + "FF" + doc["robots"][names[0]]["uri"][-2:]
+    doc["robot_types"] = {"cf21": {"motion_capture": {"enabled": True, "marker": "default"}}}
+    fleet = Fleet.from_dict(doc, "clash")
+    assert fleet.uses_mocap(names[0])
+    (key, clashes), = shared_radio_ids(fleet, names).items()
+    assert clashes == [(radio_id(fleet.robot(names[0]).uri), names[:2])]
+
+    class Mocap:
+        def use_broadcasts(self, radios):
+            self.radios = radios
+
+    class Backend:
+        udp_broadcasts = False
+
+        def broadcaster(self, uri, repeats, delay_ms):
+            return uri
+
+    up = SimpleNamespace(fleet=fleet, names=names, backend=Backend(), mocap=Mocap(),
+                         results={n: DroneResult(n, fleet.robot(n).uri) for n in names})
+    _Upload._pack_mocap(up)
+    (other, (_, ids)), = up.mocap.radios.items()
+    assert other != key and sorted(ids) == names[3:]
+    assert "packed motion-capture id" in up.results[names[0]].warnings[0] and names[1] in up.results[names[0]].warnings[0]
+    assert up.results[names[1]].warnings and not up.results[names[2]].warnings
 
 
 def test_an_emulated_drone_takes_only_its_own_item_of_a_packed_pose():

@@ -285,12 +285,31 @@ def quatdecompress(comp: int) -> tuple[float, float, float, float]:
 
 def radio_id(uri: str) -> int | None:
     """The id a drone answers to in packed localization packets: its radio
-    address's last byte (crtp_localization_service.c ``my_id``); None off a Crazyradio."""
+    address's last byte (crtp_localization_service.c ``my_id``). An emulated
+    drone (``udp://HOST:PORT``) has no radio address; the emulator gives it one
+    ending in its port's low byte, so that the drones of one emulated radio
+    (consecutive ports) answer to ids of their own. None for any other link."""
     u = urlparse(uri)
+    if u.scheme == "udp":
+        return u.port & 0xFF if u.port is not None else None
     if u.scheme != "radio":
         return None
     parts = (u.netloc + u.path).strip("/").split("/")
     return int(parts[3], 16) & 0xFF if len(parts) > 3 else 0xE7
+
+
+def shared_radio_ids(fleet, names: list[str]) -> dict[tuple, list[tuple[int, list[str]]]]:
+    """``{radio: [(id, [drones]), ...]}``: drones of one radio that answer to the same
+    packed-localization id (:func:`radio_id`), each of which would take the others'
+    motion capture for its own; empty where there are none."""
+    by: dict[tuple, dict[int, list[str]]] = {}
+    for n in names:
+        uri = fleet.robot(n).uri
+        i = radio_id(uri)
+        if i is not None:
+            by.setdefault(radio_of(uri), {}).setdefault(i, []).append(n)
+    return {k: [(i, ns) for i, ns in ids.items() if len(ns) > 1] for k, ids in by.items()
+            if any(len(ns) > 1 for ns in ids.values())}
 
 
 def _mm(position) -> tuple[int, int, int]:

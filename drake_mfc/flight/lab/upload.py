@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 from ...errors import ConfigError, UploadError
 from ..config import Arena, Fleet
 from .link import CflibBackend, toc_cache_dir
-from .radio import (Backend, DroneLink, Final, Transient, broadcast_groups, close_links, default_connect_timeout,
-                    radio_id, telemetry_rate)
+from .radio import (Backend, DroneLink, Final, Transient, broadcast_groups, broadcast_uri, close_links,
+                    default_connect_timeout, radio_id, shared_radio_ids, telemetry_rate)
 from ..formats.planfile import PlanFile
 from ..planning.poly import PiecewisePoly
 from .preflight import check_spot, estimate_of, plan_matches_fleet, supervisor_problem
@@ -185,12 +185,7 @@ class _Upload:
         self.lock = threading.Lock()
         self.starts = {n: self.clock.monotonic() for n in self.names}
         if self.mocap is not None:
-            tracked = [n for n in self.names if self.fleet.uses_mocap(n)]
-            groups = broadcast_groups(self.fleet, tracked) if tracked else None
-            if groups is not None:          # every tracked drone on a Crazyradio: poses packed, a radio's broadcast
-                self.mocap.use_broadcasts({
-                    key: (self.backend.broadcaster(self.fleet.robot(ns[0]).uri, 1, 0.0),
-                          {n: radio_id(self.fleet.robot(n).uri) for n in ns}) for key, ns in groups.items()})
+            self._pack_mocap()
         #: each drone's telemetry rate: flight.log_rate within its radio's budget (:func:`.radio.telemetry_rate`)
         self.log_rates = telemetry_rate(self.fleet, self.names, self.arena.flight.log_rate)
         slowest = min(self.log_rates.values())
@@ -198,6 +193,26 @@ class _Upload:
             raise ConfigError("flight.link_timeout", self.arena.flight.link_timeout,
                               f"at least two periods of the slowest telemetry (>= {2.0 / slowest:g} s: "
                               f"{slowest:g} Hz within its radio's budget)")
+
+    def _pack_mocap(self) -> None:
+        """Where every tracked drone is on a Crazyradio (or an emulated radio that
+        broadcasts), motion capture goes packed on each radio's broadcast; a radio
+        where two tracked drones answer to one packed id keeps one packet a link
+        (each would fly on the other's pose), and its drones are warned."""
+        tracked = [n for n in self.names if self.fleet.uses_mocap(n)]
+        groups = broadcast_groups(self.fleet, tracked, udp=self.backend.udp_broadcasts) if tracked else None
+        if groups is None:
+            return
+        shared = shared_radio_ids(self.fleet, tracked)
+        for key, clashes in shared.items():
+            for i, ns in clashes:
+                for n in ns:
+                    self.results[n].warnings.append(
+                        f"answers to packed motion-capture id {i} (its address's last byte) with "
+                        f"{', '.join(m for m in ns if m != n)} on its radio: that radio's poses go one packet a link")
+        self.mocap.use_broadcasts({
+            key: (self.backend.broadcaster(broadcast_uri(self.fleet, ns), 1, 0.0),
+                  {n: radio_id(self.fleet.robot(n).uri) for n in ns}) for key, ns in groups.items() if key not in shared})
 
     def connect(self, n: str) -> DroneLink:
         res = self.results[n]

@@ -22,8 +22,10 @@ is the rules:
   stay what the arena allows), refused where that floor is larger than the
   room the lab gives (``--floor``);
 - **checks** (:func:`check_fleet`): duplicate addresses, radios over the
-  limit, two dongles on one channel, spots closer than the separation or
-  outside the arena's bounds and the swarm's box; each problem named.
+  limit, two dongles on one channel, two motion-capture drones of a radio
+  whose addresses end in the same byte (the firmware's packed-pose id),
+  spots closer than the separation or outside the arena's bounds and the
+  swarm's box; each problem named.
 """
 from __future__ import annotations
 
@@ -203,7 +205,7 @@ def address(uri: str) -> str | None:
 
 def check_fleet(fleet, arena, per_radio: int = PER_RADIO) -> list[str]:
     """Every problem of a fleet's layout, one line each (empty: none)."""
-    from ..lab.radio import radio_of
+    from ..lab.radio import radio_of, shared_radio_ids
 
     out = []
     names, uris = fleet.names, [r.uri for r in fleet.robots]
@@ -224,6 +226,14 @@ def check_fleet(fleet, arena, per_radio: int = PER_RADIO) -> list[str]:
             where = "/".join(str(k) for k in key[1:] if k)
             out.append(f"radio {where}: {len(members)} drones ({members[0]} .. {members[-1]}), over the "
                        f"{per_radio} a radio allows (more radios, or --per-radio)")
+    tracked = [n for n in names if fleet.uses_mocap(n)]
+    for key, clashes in shared_radio_ids(fleet, tracked).items():
+        if key[0] != "radio":
+            continue
+        for i, ns in clashes:
+            out.append(f"{', '.join(ns)}: addresses ending in the same byte 0x{i:02X} on radio "
+                       f"{'/'.join(str(k) for k in key[1:] if k)}: the firmware takes packed motion capture by "
+                       "that byte, so each would fly on the other's pose (give each its own last byte)")
     channel: dict[tuple, set] = {}
     for key in groups:
         if key[0] == "radio":
