@@ -221,8 +221,8 @@ mutate drake_mfc/flight/twin/emulator.py "                if self.radio_id is no
                     self._external_position(\"extpos_packed\"" $Q -k packed_positions
 mutate drake_mfc/flight/twin/emulator.py "            for k in range(0, len(d) - 6, 7):" "            for k in range(1, len(d) - 6, 7):" $Q -k packed_positions
 mutate drake_mfc/flight/lab/radio.py "        return u.port & 0xFF if u.port is not None else None" "        return None" tests/flight/test_lab_flight.py -k packed_on_each
-mutate drake_mfc/flight/lab/upload.py "            key: (self.backend.broadcaster(broadcast_uri(self.fleet, ns), 1, 0.0)," "            key: (self.backend.broadcaster(self.fleet.robot(ns[0]).uri, 1, 0.0)," tests/flight/test_lab_flight.py -k packed_on_each
-mutate drake_mfc/flight/lab/upload.py "groups.items() if key not in shared})" "groups.items()})" $Q -k share_a_packed
+mutate drake_mfc/flight/lab/upload.py "    mocap.use_broadcasts({key: (backend.broadcaster(broadcast_uri(fleet, ns), 1, 0.0)," "    mocap.use_broadcasts({key: (backend.broadcaster(fleet.robot(ns[0]).uri, 1, 0.0)," tests/flight/test_lab_flight.py -k packed_on_each
+mutate drake_mfc/flight/lab/upload.py "                          for key, ns in groups.items() if key not in shared})" "                          for key, ns in groups.items()})" $Q -k share_a_packed
 mutate drake_mfc/flight/planning/layout.py "        if key[0] != \"radio\":
             continue" "        if key[0] == \"radio\":
             continue" tests/flight/test_fleet_layout.py -k end_alike

@@ -47,7 +47,7 @@ def _mocap_for(fleet, names, args, emulated: bool):
     except BaseException:
         fwd.close()
         raise
-    print(f"motion capture {system.describe()}: tracking {', '.join(tracked)}; forwarding extpose")
+    print(f"motion capture {system.describe()}: tracking {', '.join(tracked)}; forwarding their poses")
     return fwd
 
 

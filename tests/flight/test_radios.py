@@ -279,10 +279,8 @@ def test_a_radio_whose_tracked_drones_share_a_packed_id_keeps_one_pose_packet_a_
     """Packed motion capture goes to the drone whose address ends in the item's id:
     a radio with two tracked drones ending alike is not packed (each would take the
     other's pose), and both are warned; the other radios are."""
-    from types import SimpleNamespace
-
     from drake_mfc.flight.lab.radio import radio_id, shared_radio_ids
-    from drake_mfc.flight.lab.upload import DroneResult, _Upload
+    from drake_mfc.flight.lab.upload import pack_mocap
 
     assert radio_id("udp://127.0.0.2:20010") == 20010 & 0xFF              # an emulated drone: its port's low byte
     doc = fleet_document(layout(6, ARENA, radios=2))
@@ -304,13 +302,12 @@ def test_a_radio_whose_tracked_drones_share_a_packed_id_keeps_one_pose_packet_a_
         def broadcaster(self, uri, repeats, delay_ms):
             return uri
 
-    up = SimpleNamespace(fleet=fleet, names=names, backend=Backend(), mocap=Mocap(),
-                         results={n: DroneResult(n, fleet.robot(n).uri) for n in names})
-    _Upload._pack_mocap(up)
-    (other, (_, ids)), = up.mocap.radios.items()
+    mocap = Mocap()
+    warnings = pack_mocap(mocap, fleet, names, Backend())
+    (other, (_, ids)), = mocap.radios.items()
     assert other != key and sorted(ids) == names[3:]
-    assert "packed motion-capture id" in up.results[names[0]].warnings[0] and names[1] in up.results[names[0]].warnings[0]
-    assert up.results[names[1]].warnings and not up.results[names[2]].warnings
+    assert sorted(warnings) == names[:2]
+    assert "packed motion-capture id" in warnings[names[0]] and names[1] in warnings[names[0]]
 
 
 def test_an_emulated_drone_takes_only_its_own_item_of_a_packed_pose():

@@ -160,6 +160,26 @@ def _retrying(res: DroneResult, retries: int, work, *, after_failure=lambda: Non
     raise AssertionError("unreachable")
 
 
+def pack_mocap(mocap: MocapForwarder, fleet: Fleet, names: list[str], backend: Backend) -> dict[str, str]:
+    """Where every tracked drone of ``names`` is on a Crazyradio (or an emulated
+    radio that broadcasts), ``mocap`` sends each radio's frames packed on that
+    radio's broadcast; a radio where two tracked drones answer to one packed id
+    keeps one packet a link (each would fly on the other's pose). Returns a
+    warning for each drone of such a radio."""
+    tracked = [n for n in names if fleet.uses_mocap(n)]
+    groups = broadcast_groups(fleet, tracked, udp=backend.udp_broadcasts) if tracked else None
+    if groups is None:
+        return {}
+    shared = shared_radio_ids(fleet, tracked)
+    warnings = {n: f"answers to packed motion-capture id {i} (its address's last byte) with "
+                   f"{', '.join(m for m in ns if m != n)} on its radio: that radio's poses go one packet a link"
+                for clashes in shared.values() for i, ns in clashes for n in ns}
+    mocap.use_broadcasts({key: (backend.broadcaster(broadcast_uri(fleet, ns), 1, 0.0),
+                                {n: radio_id(fleet.robot(n).uri) for n in ns})
+                          for key, ns in groups.items() if key not in shared})
+    return warnings
+
+
 @dataclass
 class _Upload:
     """One upload's state: what every drone's stages read and write."""
@@ -185,7 +205,8 @@ class _Upload:
         self.lock = threading.Lock()
         self.starts = {n: self.clock.monotonic() for n in self.names}
         if self.mocap is not None:
-            self._pack_mocap()
+            for n, warning in pack_mocap(self.mocap, self.fleet, self.names, self.backend).items():
+                self.results[n].warnings.append(warning)
         #: each drone's telemetry rate: flight.log_rate within its radio's budget (:func:`.radio.telemetry_rate`)
         self.log_rates = telemetry_rate(self.fleet, self.names, self.arena.flight.log_rate)
         slowest = min(self.log_rates.values())
@@ -193,26 +214,6 @@ class _Upload:
             raise ConfigError("flight.link_timeout", self.arena.flight.link_timeout,
                               f"at least two periods of the slowest telemetry (>= {2.0 / slowest:g} s: "
                               f"{slowest:g} Hz within its radio's budget)")
-
-    def _pack_mocap(self) -> None:
-        """Where every tracked drone is on a Crazyradio (or an emulated radio that
-        broadcasts), motion capture goes packed on each radio's broadcast; a radio
-        where two tracked drones answer to one packed id keeps one packet a link
-        (each would fly on the other's pose), and its drones are warned."""
-        tracked = [n for n in self.names if self.fleet.uses_mocap(n)]
-        groups = broadcast_groups(self.fleet, tracked, udp=self.backend.udp_broadcasts) if tracked else None
-        if groups is None:
-            return
-        shared = shared_radio_ids(self.fleet, tracked)
-        for key, clashes in shared.items():
-            for i, ns in clashes:
-                for n in ns:
-                    self.results[n].warnings.append(
-                        f"answers to packed motion-capture id {i} (its address's last byte) with "
-                        f"{', '.join(m for m in ns if m != n)} on its radio: that radio's poses go one packet a link")
-        self.mocap.use_broadcasts({
-            key: (self.backend.broadcaster(broadcast_uri(self.fleet, ns), 1, 0.0),
-                  {n: radio_id(self.fleet.robot(n).uri) for n in ns}) for key, ns in groups.items() if key not in shared})
 
     def connect(self, n: str) -> DroneLink:
         res = self.results[n]

@@ -425,6 +425,7 @@ class EmulatedCrazyflie:
                 counts[e.kind] = counts.get(e.kind, 0) + 1
             return {"name": self.name, "uri": self.uri, "packets": self.received, "dropped": self.dropped,
                     "toc_items": self.toc_items, "broadcast_lag_ms": round(1000 * self.broadcast_lag, 2),
+                    "extpos_received": self.extpos_received,
                     "state": state, "armed": self.armed, "events": counts, "trajectories": dict(self.trajectories),
                     "position": [round(float(v), 4) for v in self.true_pos], "vbat": round(self.vbat, 3),
                     "errors": list(self.errors)}
