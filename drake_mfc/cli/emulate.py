@@ -41,14 +41,28 @@ def register(sub) -> None:
     em.add_argument("--faulty", nargs="+", metavar="NAME", help="drones the faults apply to (default: all)")
     em.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     em.add_argument("--record", metavar="FILE.json", help="write what every drone received")
+    em.add_argument("--poses-to", type=_host_port, metavar="HOST:PORT",
+                    help="send where the drones are (one JSON datagram, {\"bodies\": {name: [[x, y, z], [qx, qy, qz, "
+                         "qw]]}}, 100 times a second) to this UDP address: the emulated lab's motion capture "
+                         "(upload --emulate listens for it)")
     em.add_argument("--radio", metavar="HOST",
                     help="with --fleet: emulate only the drones on this loopback host (one emulated radio; "
                          "upload --emulate runs one such process a radio)")
     em.set_defaults(func=run)
 
 
+def _host_port(text: str) -> tuple[str, int]:
+    import argparse
+
+    host, _, port = text.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"got {text!r}; allowed: HOST:PORT with a UDP port in [1, 65535]")
+    return host, int(port)
+
+
 def run(args) -> int:
     import dataclasses
+    import threading
     import time as _time
 
     from ..flight.config import Fleet
@@ -91,6 +105,12 @@ def run(args) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     with emu:
+        streaming = threading.Event()
+        if args.poses_to:
+            from ..flight.twin.processes import stream_poses
+
+            threading.Thread(target=stream_poses, args=(emu.true_poses, args.poses_to, streaming),
+                             name="poses-to", daemon=True).start()
         print(f"emulating {len(robots)} Crazyflies: " + ", ".join(f"{n} {u}" for n, u in robots))
         t_end = _time.monotonic() + args.duration if args.duration else None
         try:
@@ -99,6 +119,7 @@ def run(args) -> int:
                 _time.sleep(0.2)
         except KeyboardInterrupt:
             pass
+        streaming.set()
         print_emulated(emu)
         if args.record:
             write_json(args.record, {n: {**d.summary(), "t0": d._t0, "log": [{"t": e.t, "kind": e.kind, **e.data}

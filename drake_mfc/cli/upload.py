@@ -24,8 +24,11 @@ def _emulated_fleet(fleet, fleet_file=None, faults=None, rate=EMULATED_RADIO_RAT
     return EmulatedFleet.for_fleet(fleet, faults, rate=rate)
 
 
-def _mocap_for(fleet, names, args, emulated: bool):
-    """The motion-capture forwarder for the robots whose type enables it (None if none)."""
+def _mocap_for(fleet, names, args, emu):
+    """The motion-capture forwarder for the robots whose type enables it (None if
+    none). Under ``--emulate`` with no system named, the emulated lab's own: it
+    sees the emulated drones where they are (a static mock system would show them
+    on their spots for the whole flight, and their estimates would stay there)."""
     from ..flight.config import MocapSystem
     from ..flight.lab.setup import MocapForwarder
 
@@ -33,10 +36,15 @@ def _mocap_for(fleet, names, args, emulated: bool):
     if not tracked:
         return None
     system = MocapSystem.parse(args.mocap) if args.mocap else fleet.motion_capture
-    if system is None and emulated:
-        bodies = ";".join(f"{n}({x},{y},{z},1,0,0,0)" for n in tracked
-                          for x, y, z in [fleet.robot(n).initial_position])
-        system = MocapSystem("mock", (("rigid_bodies", bodies), ("frequency", "50")))
+    if system is None and emu is not None:
+        fwd = MocapForwarder(MocapSystem("emulated"), tracked, source=emu.true_poses)
+        try:
+            fwd.check()
+        except BaseException:
+            fwd.close()
+            raise
+        print(f"motion capture: the emulator's, where the drones are; tracking {', '.join(tracked)}")
+        return fwd
     if system is None:
         raise DrakeMfcError(f"robots {', '.join(tracked)} are positioned by motion capture (robot_types "
                             "motion_capture.enabled) but no system is given: add --mocap TYPE@HOST or a "
@@ -147,7 +155,7 @@ def _run(args, doc: dict) -> int:
                   f"loopback host, broadcasts on each: {hosts})")
         view = _live_view(args, plan)                # its port taken before any radio traffic
         try:
-            mocap = _mocap_for(fleet, plan.names, args, emu is not None) if args.start else None
+            mocap = _mocap_for(fleet, plan.names, args, emu) if args.start else None
             try:
                 with RadioLog(Path(args.plan).with_suffix(".cflib.log")) as radio_log:
                     return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc, view)

@@ -11,7 +11,7 @@ import yaml
 from conftest import free_udp_block
 
 from drake_mfc.cli import main
-from drake_mfc.errors import ConfigError, UploadError
+from drake_mfc.errors import ConfigError, DrakeMfcError, UploadError
 from drake_mfc.flight.config import Arena, Fleet, MocapSystem
 from drake_mfc.flight.formats.planfile import read_plan, write_plan
 from drake_mfc.flight.lab.fly import broadcast_radio
@@ -462,6 +462,69 @@ def test_on_emulated_radios_motion_capture_goes_packed_on_each_radios_broadcast(
         assert 0 < fwd.packets < fwd.sent                  # a full frame: 4 drones in 3 packets (2 poses; 1; 1)
     finally:
         fwd.close()
+
+
+def test_the_emulated_lab_shows_its_motion_capture_the_bodies_not_the_estimates(tmp_path):
+    """The emulated lab's motion capture: each drone's body where it stands (cf02
+    0.2 m off its spot), not what its estimator believes; streamed from a radio's
+    process to the lab and read by the forwarder like any system's frames; a
+    source that fails is reported as the reader's end would be."""
+    from drake_mfc.flight.twin.processes import PoseReceiver, stream_poses
+
+    ff = write_fleet(tmp_path, free_udp_block(2), 2, typ="cf21_mocap")
+    fleet = Fleet.load(ff)
+    off = np.array(spot(1)) + [0.2, 0.0, 0.0]
+    with EmulatedFleet.for_fleet(fleet, {"cf02": Faults(standing_offset=(0.2, 0.0, 0.0))}) as emu:
+        poses = emu.true_poses()
+        np.testing.assert_allclose(poses["cf02"][0], off)
+        assert poses["cf02"][1] == [0.0, 0.0, 0.0, 1.0]
+        assert np.linalg.norm(emu["cf02"].estimate - off) > 0.1          # the estimate is elsewhere: not shown
+        rx, stop = PoseReceiver(), threading.Event()
+        threading.Thread(target=stream_poses, args=(emu.true_poses, rx.addr, stop), daemon=True).start()
+        fwd = MocapForwarder(MocapSystem("emulated"), fleet.names, source=rx.true_poses)
+        try:
+            fwd.check(timeout=3.0)
+            np.testing.assert_allclose(fwd.poses["cf02"][0], off)
+            np.testing.assert_allclose(fwd.poses["cf01"][0], spot(0))
+        finally:
+            fwd.close()
+            stop.set()
+            rx.close()
+
+    def gone():
+        raise OSError("the emulator stopped")
+
+    fwd = MocapForwarder(MocapSystem("emulated"), ["cf01"], source=gone)
+    try:
+        with pytest.raises(DrakeMfcError, match="no frame within .*the emulator stopped"):
+            fwd.check(timeout=1.0)
+    finally:
+        fwd.close()
+
+
+@pytest.mark.long(20)
+def test_upload_emulate_flies_a_motion_capture_fleet_on_two_radios_seen_where_it_flies(plans, tmp_path, arena_file,
+                                                                                         capsys):
+    """`upload --emulate --start` of drones positioned by motion capture, on two
+    emulated radios (a process each): the emulated lab's motion capture sees them
+    where they fly (a static system would hold their estimates on their spots and
+    the flight would abort on take-off), packed on each radio's broadcast."""
+    base = free_udp_block(4)
+    ff = write_fleet(tmp_path, base, 4, typ="cf21_mocap",
+                     robot_extra={f"cf{i + 1:02d}": {"uri": f"udp://127.0.0.{1 + i // 2}:{base + i}"} for i in range(4)})
+    plan = tmp_path / "p4.mcap"
+    plan.write_bytes(plans(4).read_bytes())
+    capsys.readouterr()
+    rc = main(["upload", str(plan), "--fleet", str(ff), "--toc-cache", str(tmp_path / "toc"), "--arena",
+               str(arena_file), "--emulate", "--start"])
+    out = capsys.readouterr()
+    assert rc == 0, out.err[-2000:]
+    assert "motion capture: the emulator's, where the drones are" in out.out
+    assert "2 emulated radio(s)" in out.out and "flight done" in out.out
+    for i in range(1, 5):
+        line = next(x for x in out.out.splitlines() if x.strip().startswith(f"emulated cf0{i} "))
+        assert "extpose_packed" in line and "start_trajectory" in line, line
+        assert float(line.rsplit("[", 1)[1].split("]")[0].split(",")[2]) >= 0.0, line      # not through the floor
 
 
 # -- the flight -----------------------------------------------------------------------

@@ -154,9 +154,14 @@ class MocapForwarder:
     rigid bodies named as the robots) at up to ``rate_hz``, for the whole flight.
 
     Connecting is bounded by ``timeout``; :meth:`check` then waits for a frame
-    holding every drone's rigid body and names the ones it lacks."""
+    holding every drone's rigid body and names the ones it lacks.
 
-    def __init__(self, system: MocapSystem, names: list[str], rate_hz: float = 25.0, timeout: float = 5.0):
+    ``source``: frames from this process instead (a callable returning ``{name:
+    (position, quaternion x y z w)}``, read at ``rate_hz``): the emulated lab's
+    motion capture, which sees the emulated drones where they are."""
+
+    def __init__(self, system: MocapSystem, names: list[str], rate_hz: float = 25.0, timeout: float = 5.0,
+                 source=None):
         import json
         import subprocess
         import sys
@@ -172,6 +177,13 @@ class MocapForwarder:
         self.error = ""
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._lines: list = []
+        self._proc = None
+        if source is not None:
+            self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
+            threading.Thread(target=self._poll, args=(source,), name="mocap-source", daemon=True).start()
+            self._thread.start()
+            return
         try:
             import motioncapture  # noqa: F401  (fail here, clearly, rather than in the child)
         except ImportError:
@@ -181,7 +193,6 @@ class MocapForwarder:
                           "rate": self.rate})
         self._proc = subprocess.Popen([sys.executable, "-c", _MOCAP_READER, cfg], stdout=subprocess.PIPE,
                                       stderr=subprocess.DEVNULL, text=True)
-        self._lines: list = []
         first = threading.Event()
 
         def read():
@@ -204,10 +215,21 @@ class MocapForwarder:
         self._thread = threading.Thread(target=self._run, name="mocap", daemon=True)
         self._thread.start()
 
+    def _poll(self, source) -> None:
+        """Frames from ``source`` at the forwarder's rate, as the reader's child would print them."""
+        period = 1.0 / self.rate
+        while not self._stop.wait(period):
+            try:
+                bodies = source()
+            except Exception as e:                       # the source is gone: say so, as a reader's exit would
+                self._lines.append({"error": f"the motion-capture source failed ({type(e).__name__}: {e})"})
+                return
+            self._lines.append({"seen": sorted(bodies), "bodies": {k: v for k, v in bodies.items() if k in self.names}})
+
     def _run(self) -> None:
         while not self._stop.is_set():
             if not self._lines:
-                if self._proc.poll() is not None:
+                if self._proc is not None and self._proc.poll() is not None:
                     self.error = self.error or f"the motion-capture reader stopped (exit {self._proc.returncode})"
                     return
                 time.sleep(0.005)
@@ -300,6 +322,8 @@ class MocapForwarder:
                 bc.close()
             except Exception:
                 pass
+        if self._proc is None:
+            return
         self._proc.kill()
         try:
             self._proc.wait(timeout=2.0)

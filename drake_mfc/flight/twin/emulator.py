@@ -492,6 +492,7 @@ class EmulatedCrazyflie:
                     self.faults.tumbled = True
                     self.crashed = self.faults.supervisor_fault == "crashed"
             sp = self._setpoint(now)
+            body_before = self.true_pos
             if held is not None:
                 # motorPowerSet overrides the controller's outputs (motors.c motorsSetRatio): the model flies
                 # no fixed-output lift, so the body stays where it is and drops while the outputs are zero; the
@@ -510,7 +511,8 @@ class EmulatedCrazyflie:
                 # the on-board controller flies the estimate onto the setpoint: the body follows it
                 err = self.estimate - self.true_pos
                 self.true_vel = vel
-                self.true_pos = target - err
+                body = target - err
+                self.true_pos = np.array([body[0], body[1], max(0.0, body[2])])     # not through the floor
                 self.flying = self.true_pos[2] > 0.02 or self.flying and self._plan is not None
                 self.has_flown |= self.flying
             elif self.flying:
@@ -519,6 +521,10 @@ class EmulatedCrazyflie:
                 self.true_vel = np.zeros(3)
                 if sp is None and self._plan is None and self.true_pos[2] <= 0.0:
                     self.flying = False
+            # the Kalman filter's prediction: the IMU sees the body move, so the estimate moves with it
+            # (without it, the estimate of a moving drone only chased its position measurements, and with a
+            # motion-capture stream's latency the controller's answer to that lag ran away)
+            self.estimate = self.estimate + (self.true_pos - body_before)
             meas = self._measurement(now)
             a = 1.0 - math.exp(-dt / 0.15)
             if meas is not None:
@@ -1152,3 +1158,10 @@ class EmulatedFleet:
 
     def __getitem__(self, name: str) -> EmulatedCrazyflie:
         return self.drones[name]
+
+    def true_poses(self) -> dict[str, tuple[list[float], list[float]]]:
+        """Where every drone is (its body, not its estimate): ``{name: (position m,
+        quaternion x y z w)}``, as a motion-capture system would see it (the
+        emulated body has no attitude: level, yaw 0)."""
+        # true_pos is replaced, never changed in place: reading the reference needs no lock
+        return {n: ([float(v) for v in d.true_pos], [0.0, 0.0, 0.0, 1.0]) for n, d in self.drones.items()}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -22,6 +23,60 @@ from ...errors import DrakeMfcError
 
 #: seconds a radio process may take to serve (its imports included), and to write its record when stopped
 READY_S, STOP_S = 60.0, 60.0
+#: how often a radio process sends where its drones are (Hz): the emulated lab's motion capture
+POSES_HZ = 100.0
+
+
+def stream_poses(true_poses, addr: tuple[str, int], stop: threading.Event, hz: float = POSES_HZ) -> None:
+    """Send ``true_poses()`` (``{name: (position, quaternion)}``) as one JSON datagram
+    to ``addr`` ``hz`` times a second until ``stop``: what a radio process's drones
+    would show a motion-capture system (:class:`PoseReceiver` reads it)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        while not stop.wait(1.0 / hz):
+            try:
+                sock.sendto(json.dumps({"bodies": true_poses()}).encode(), addr)
+            except OSError:
+                pass                                   # the lab is not listening (yet, or any more)
+    finally:
+        sock.close()
+
+
+class PoseReceiver:
+    """The lab's end of :func:`stream_poses`: a loopback UDP port; :meth:`true_poses`
+    is the latest pose of every drone any radio process has sent."""
+
+    def __init__(self):
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind(("127.0.0.1", 0))
+        self._sock.settimeout(0.5)
+        self.addr = self._sock.getsockname()
+        self._poses: dict = {}
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._read, name="emulated-poses", daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._closed.is_set():
+            try:
+                data, _ = self._sock.recvfrom(65536)
+            except socket.timeout:
+                continue
+            except OSError:
+                return
+            try:
+                bodies = json.loads(data)["bodies"]
+            except (ValueError, KeyError, TypeError):
+                continue
+            self._poses = {**self._poses, **bodies}        # replaced whole: readers need no lock
+
+    def true_poses(self) -> dict:
+        return dict(self._poses)
+
+    def close(self) -> None:
+        self._closed.set()
+        self._thread.join(timeout=1.0)
+        self._sock.close()
 
 
 def _drain(stream, tail: list[str], keep: int = 200) -> None:
@@ -59,12 +114,19 @@ class RadioProcesses:
         self.errors: list[str] = []
         self._tails: dict[str, list[str]] = {}
         self._lock = threading.Lock()
+        self._poses: PoseReceiver | None = None
+
+    def true_poses(self) -> dict:
+        """Where every drone of every radio is (its process's latest word): the emulated lab's motion capture."""
+        return self._poses.true_poses() if self._poses is not None else {}
 
     def __enter__(self) -> "RadioProcesses":
         try:
+            self._poses = PoseReceiver()
             for host in self.hosts:
                 cmd = [sys.executable, "-m", "drake_mfc", "emulate", "--fleet", self.fleet_file, "--radio", host,
-                       "--rate", str(self.rate or 0), "--record", str(self._dir / f"{host}.json")]
+                       "--rate", str(self.rate or 0), "--record", str(self._dir / f"{host}.json"),
+                       "--poses-to", f"{self._poses.addr[0]}:{self._poses.addr[1]}"]
                 self._procs[host] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                                      text=True)
             t_end = time.monotonic() + READY_S
@@ -115,6 +177,8 @@ class RadioProcesses:
                     self.errors.append(f"the emulated radio {host} wrote no record (exit {p.returncode}): "
                                        f"{(out or '')[-400:]}")
             self._drones = drones
+            if self._poses is not None:
+                self._poses.close()
 
     @property
     def drones(self) -> dict[str, RecordedDrone]:
@@ -123,4 +187,4 @@ class RadioProcesses:
         return self._drones
 
 
-__all__ = ["RadioProcesses", "RecordedDrone"]
+__all__ = ["RadioProcesses", "RecordedDrone", "PoseReceiver", "stream_poses", "POSES_HZ"]
