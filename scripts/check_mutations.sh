@@ -92,7 +92,7 @@ mutate drake_mfc/learn/run.py ', "task_params": scenario.to_dict()["task_params"
 mutate drake_mfc/flight/planning/plan.py "[c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))" "[c.describe() for c in failed])" tests/flight/test_planning.py -k failing_plan
 # the lab flight's rules (issue 34): a take-off spread over the limit aborts; a supervisor fault in flight lands all
 W=tests/flight/test_twin.py
-mutate drake_mfc/flight/lab/fly.py "and f.fl.takeoff_spread > a.flight.max_start_spread:" "and f.fl.takeoff_spread < a.flight.max_start_spread:" $W -k take_off_packets
+mutate drake_mfc/flight/lab/fly.py "    if f.fl.takeoff_spread > a.flight.max_start_spread:" "    if f.fl.takeoff_spread < a.flight.max_start_spread:" $W -k take_off_packets
 mutate drake_mfc/flight/lab/fly.py '((SV_TUMBLED, "tumbled"), (SV_CRASHED, "crashed"), (SV_LOCKED, "locked"))' '((SV_CRASHED, "crashed"), (SV_LOCKED, "locked"))' $W -k supervisor_fault
 mutate drake_mfc/flight/lab/fly.py "        if bits >> bit & 1:
             why" "        if bits >> bit & 0:
@@ -141,7 +141,7 @@ mutate drake_mfc/flight/twin/emulator.py "                if max(held) == 0:" " 
 # jerk-continuous joints (issue 34, 1)
 mutate drake_mfc/flight/planning/poly.py "        for k in range(continuity + 1):" "        for k in range(3):" $F -k jerk_is_continuous
 mutate drake_mfc/flight/planning/poly.py "            for k in range(1, continuity + 1):" "            for k in (1, 2):" $F -k jerk_is_continuous
-mutate drake_mfc/flight/planning/plan.py "            if all(c.ok for c in fallback.checks):" "            if False:" $F -k auto_continuity
+mutate drake_mfc/flight/planning/plan.py "        if fallback is not None and all(c.ok for c in fallback.checks):" "        if False:" $F -k auto_continuity
 # the cflib link reads no value it does not ask for (issue 33)
 mutate drake_mfc/flight/lab/link.py "        lazy = not read_all_params and" "        lazy = False and" tests/flight/test_lab_flight.py -k crazyswarm2_order
 # the firmware's controller (issue 34): its jerk feed-forward, derivative term, clamp, distribution and the check
@@ -168,18 +168,18 @@ mutate drake_mfc/flight/planning/plan.py "            full[:, :2] = cs[:, 2 * i:
 mutate drake_mfc/ros_msgs.py "    pad = -(len(head) - 4) % 8" "    pad = -len(head) % 8" $S -k fast_pose_encoder
 # several radios (issue 33, 3)
 Q=tests/flight/test_radios.py
-mutate drake_mfc/flight/lab/radio.py "        for b in broadcasts:
-            b.send_copy(payload)
-        if delay_ms and k + 1 < repeats:" "        for b in broadcasts:
-            b.send_copy(payload)
-            clock.sleep(delay_ms / 1000.0)
-        if False:" $Q -k together
+mutate drake_mfc/flight/lab/radio.py "            for b in broadcasts:
+                b.send_copy(payload)
+" "            for b in broadcasts:
+                b.send_copy(payload)
+                clock.sleep(delay_ms / 1000.0)
+" $Q -k together
 mutate drake_mfc/flight/lab/fly.py "    a = f.arena
-    groups = broadcast_groups(f.fleet, f.names)" "    a = f.arena
+    groups = broadcast_groups(f.fleet, f.names, udp=f.backend.udp_broadcasts)" "    a = f.arena
     groups = None" $Q -k one_broadcast_a_radio
 mutate drake_mfc/flight/lab/fly.py "        if age > 0.5 * f.arena.flight.link_timeout:" "        if age > 5 * f.arena.flight.link_timeout:" $Q -k silent_radio
-mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\":
-            return None" "        if key[0] != \"radio\":
+mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\" and not (udp and key[0] == \"udp\"):
+            return None" "        if key[0] != \"radio\" and not (udp and key[0] == \"udp\"):
             continue" $Q -k three_radios_of_ten
 mutate drake_mfc/flight/lab/radio.py "        out[n] = max(TELEMETRY_MIN_HZ, min(float(log_rate), share))" "        out[n] = float(log_rate)" $Q -k telemetry_fits
 mutate drake_mfc/flight/lab/upload.py "link.start_log(\"pose\", POSE_LOG, self.log_rates[n], op)" "link.start_log(\"pose\", POSE_LOG, 10.0, op)" $Q -k radios_rate
