@@ -232,7 +232,7 @@ L=tests/flight/test_lab_flight.py
 mutate drake_mfc/flight/twin/emulator.py "            self.estimate = self.estimate + (self.true_pos - body_before)" "            pass" $L -k seen_where_it_flies
 mutate drake_mfc/flight/twin/emulator.py "        return {n: ([float(v) for v in d.true_pos], [0.0, 0.0, 0.0, 1.0]) for n, d in self.drones.items()}" "        return {n: ([float(v) for v in d.estimate], [0.0, 0.0, 0.0, 1.0]) for n, d in self.drones.items()}" $L -k bodies_not_the_estimates
 mutate drake_mfc/flight/twin/emulator.py "                self.true_pos = np.array([body[0], body[1], max(0.0, body[2])])     # not through the floor" "                self.true_pos = body" $L -k seen_where_it_flies
-mutate drake_mfc/flight/twin/processes.py "                       \"--poses-to\", f\"{self._poses.addr[0]}:{self._poses.addr[1]}\"]" "                       ]" $L -k seen_where_it_flies
+mutate drake_mfc/flight/twin/processes.py "            if any(self.fleet.uses_mocap(n) for n in self.fleet.names):" "            if False:" $L -k seen_where_it_flies
 mutate drake_mfc/cli/upload.py "    if system is None and emu is not None:" "    if False:" $L -k seen_where_it_flies
 mutate drake_mfc/flight/lab/setup.py "                self._lines.append({\"error\": f\"the motion-capture source failed ({type(e).__name__}: {e})\"})" "                pass" $L -k bodies_not_the_estimates
 exit $survived

@@ -129,13 +129,13 @@ except Exception as e:
     print(json.dumps({"error": f"{type(e).__name__}: {e}"}), flush=True)
     sys.exit(0)
 print(json.dumps({"connected": True}), flush=True)
-last = 0.0
+period, due = 1.0 / cfg["rate"], 0.0
 while True:
     mc.waitForNextFrame()
     now = time.monotonic()
-    if now - last < 1.0 / cfg["rate"]:
+    if now < due:
         continue
-    last = now
+    due = max(due + period, now - period)      # on the rate's own schedule: a frame a little early is not skipped
     bodies = {k: [list(map(float, v.position)), [float(v.rotation.x), float(v.rotation.y), float(v.rotation.z),
                                                   float(v.rotation.w)]] for k, v in mc.rigidBodies.items()}
     print(json.dumps({"seen": sorted(bodies), "bodies": {k: v for k, v in bodies.items() if k in cfg["names"]}}),

@@ -122,11 +122,15 @@ class RadioProcesses:
 
     def __enter__(self) -> "RadioProcesses":
         try:
-            self._poses = PoseReceiver()
+            # where the drones are, only for a fleet that motion capture positions (700 datagrams a second
+            # from seven radios would otherwise take the lab's interpreter from its links for nothing)
+            if any(self.fleet.uses_mocap(n) for n in self.fleet.names):
+                self._poses = PoseReceiver()
             for host in self.hosts:
                 cmd = [sys.executable, "-m", "drake_mfc", "emulate", "--fleet", self.fleet_file, "--radio", host,
-                       "--rate", str(self.rate or 0), "--record", str(self._dir / f"{host}.json"),
-                       "--poses-to", f"{self._poses.addr[0]}:{self._poses.addr[1]}"]
+                       "--rate", str(self.rate or 0), "--record", str(self._dir / f"{host}.json")]
+                if self._poses is not None:
+                    cmd += ["--poses-to", f"{self._poses.addr[0]}:{self._poses.addr[1]}"]
                 self._procs[host] = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                                      text=True)
             t_end = time.monotonic() + READY_S
