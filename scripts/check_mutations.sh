@@ -235,4 +235,9 @@ mutate drake_mfc/flight/twin/emulator.py "                self.true_pos = np.arr
 mutate drake_mfc/flight/twin/processes.py "            if any(self.fleet.uses_mocap(n) for n in self.fleet.names):" "            if False:" $L -k seen_where_it_flies
 mutate drake_mfc/cli/upload.py "    if system is None and emu is not None:" "    if False:" $L -k seen_where_it_flies
 mutate drake_mfc/flight/lab/setup.py "                self._lines.append({\"error\": f\"the motion-capture source failed ({type(e).__name__}: {e})\"})" "                pass" $L -k bodies_not_the_estimates
+# the start's last copy closed over the radios (stop 41)
+mutate drake_mfc/flight/lab/radio.py "            if k >= planned and (len(broadcasts) < 2 or last - first <= TIGHT_ROUND_S" "            if k >= planned and (len(broadcasts) < 2 or True" $Q -k together
+mutate drake_mfc/flight/lab/radio.py "                                 or k >= planned + TIGHTEN_EXTRA):" "                                 or k >= planned + 2 * TIGHTEN_EXTRA):" $Q -k together
+mutate drake_mfc/flight/lab/radio.py "            if k >= planned and (len(broadcasts) < 2 or" "            if k >= planned and (False or" $Q -k together
+mutate drake_mfc/flight/lab/radio.py "        extra = TIGHTEN_EXTRA if len(groups) > 1 else 0" "        extra = 0" tests/flight/test_plan_realism.py -k allowance
 exit $survived

@@ -256,6 +256,7 @@ def _figures(flight, errors) -> dict:
     tracked = reh is None
     return {"start_method": flight.start_method, "start_spread_s": flight.start_spread,
             "start_radio_spread_s": flight.start_radio_spread,
+            "start_last_radio_spread_s": flight.start_last_radio_spread,
             "takeoff_spread_s": flight.takeoff_spread, "faults": flight.faults,
             "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) and tracked else None
                                      for n, e in errors.items()},

@@ -344,6 +344,12 @@ def test_start_spread_allowance_is_the_broadcast_repeats_on_one_radio():
     assert abs(s - 0.028) < 1e-12 and "broadcast" in why
     s, why = start_spread_allowance(FLEET, FLEET.names, ARENA)
     assert s == ARENA.flight.max_start_spread
+    # on several radios the broadcast may add up to TIGHTEN_EXTRA rounds to close its last copy
+    two = Fleet.from_dict({"robots": {f"cf{i}": {"uri": f"radio://{i % 2}/{80 + 10 * (i % 2)}/2M/E7E7E7E70{i}",
+                                                 "initial_position": [i, 0, 0]} for i in range(4)},
+                           "all": {"broadcasts": {"num_repeats": 15, "delay_between_repeats_ms": 2}}})
+    s, why = start_spread_allowance(two, two.names, ARENA)
+    assert abs(s - 0.038) < 1e-12 and "2 radios" in why and "up to 5" in why
 
 
 # -- check PLAN.mcap -----------------------------------------------------------------

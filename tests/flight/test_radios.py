@@ -82,8 +82,32 @@ def test_broadcasts_go_out_on_every_radio_together():
             clock.sleep(0.001)
 
     rounds = []
+    broadcast_together([Slow(0), Rec(1)], hl_start_trajectory(1, 0x80), 4, 1.0, clock, rounds)
+    assert len(rounds) == 4 and all(b - a == pytest.approx(0.001) for a, b in rounds)     # within TIGHT_ROUND_S
+
+    # a last copy wider than TIGHT_ROUND_S over the radios (the sender preempted between two sends) is
+    # followed by another round, as many as it takes up to TIGHTEN_EXTRA: the drones act on the last copy
+    from drake_mfc.flight.lab.radio import TIGHT_ROUND_S, TIGHTEN_EXTRA
+
+    late = {4, 5}                                 # rounds (0-based) whose sends stall: the last planned and the next
+
+    class Stalls(Rec):
+        def send_copy(self, payload):
+            super().send_copy(payload)
+            if self.k == 0 and len(rounds) in late:
+                clock.sleep(2 * TIGHT_ROUND_S)
+
+    rounds = []
+    t0, t1 = broadcast_together([Stalls(0), Stalls(1)], hl_start_trajectory(1, 0x80), 5, 1.0, clock, rounds)
+    assert len(rounds) == 7 and rounds[-1][1] - rounds[-1][0] <= TIGHT_ROUND_S
+    assert rounds[-1][0] - rounds[-2][0] >= 0.001                       # still the fleet's delay apart
+    rounds = []                                   # every round wide: TIGHTEN_EXTRA more, then it stops
     broadcast_together([Slow(0), Slow(1), Slow(2)], hl_start_trajectory(1, 0x80), 4, 1.0, clock, rounds)
-    assert len(rounds) == 4 and all(b - a == pytest.approx(0.003) for a, b in rounds)
+    assert len(rounds) == 4 + TIGHTEN_EXTRA
+    rounds = []                                   # one radio: nothing to close, however slow its send
+    late = set(range(10))
+    broadcast_together([Stalls(0)], hl_start_trajectory(1, 0x80), 4, 1.0, clock, rounds)
+    assert len(rounds) == 4 and rounds[-1][1] - rounds[-1][0] > TIGHT_ROUND_S
 
 
 @pytest.mark.long(40)

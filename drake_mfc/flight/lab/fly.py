@@ -74,6 +74,8 @@ class FlightLog:
     start_spread: float = 0.0
     #: the largest spread of one start copy over the radios (first radio's send to the last's), s
     start_radio_spread: float = 0.0
+    #: the last copy's spread over the radios (a drone acts on the last copy it hears: the drones' start), s
+    start_last_radio_spread: float = 0.0
     start_method: str = ""
     faults: dict[str, str] = field(default_factory=dict)
     landed: bool = False
@@ -394,13 +396,17 @@ def start(f: Flight) -> None:
         t0, t1 = broadcast(f, groups, hl_start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP), rounds)
         fl.start_spread = t1 - t0
         fl.start_radio_spread = max(b - a for a, b in rounds) if rounds else 0.0
+        fl.start_last_radio_spread = rounds[-1][1] - rounds[-1][0] if rounds else 0.0
         f.starts = {n: t0 for n in f.names}
         first = next(iter(groups.values()))[0]
         where = (f"on {f.fleet.robot(first).uri.rsplit('/', 1)[0]}/" if len(groups) == 1
                  else f"on each of {len(groups)} radios at once ({_radios(groups)})")
+        extra = len(rounds) - b.num_repeats
         fl.start_method = f"one broadcast {where} (group mask 0x{FLIGHT_GROUP:02x}, " \
                           f"{b.num_repeats} repeats over {fl.start_spread * 1000:.1f} ms" + \
-                          (f", each on every radio within {fl.start_radio_spread * 1000:.1f} ms)"
+                          (f", each on every radio within {fl.start_radio_spread * 1000:.1f} ms, the last within "
+                           f"{fl.start_last_radio_spread * 1000:.1f} ms"
+                           + (f" after {extra} more to close it" if extra > 0 else "") + ")"
                            if len(groups) > 1 else ")")
     else:
         f.starts = f.send_all("start trajectory", lambda link: link.start_trajectory(TRAJECTORY_ID))

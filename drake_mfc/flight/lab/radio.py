@@ -340,6 +340,11 @@ def pack_positions(items) -> list[bytes]:
 #: the interpreter's switch interval while a broadcast's copies go out (s): long, so that no other thread
 #: takes the GIL from the sender between its sends (each send hands it over for the system call only)
 BROADCAST_SWITCH_S = 0.02
+#: a broadcast on several radios ends with a copy that went out on all of them within TIGHT_ROUND_S: if the
+#: last round was wider (the sender preempted between two radios' sends), another round follows, at most
+#: TIGHTEN_EXTRA of them. A drone acts on the last copy it hears, so the last round is the start's spread over
+#: the radios (100 drones on 7 emulated radios, one run: the last copy over 29.7 ms, the drones within 10.3 ms)
+TIGHT_ROUND_S, TIGHTEN_EXTRA = 0.002, 5
 
 
 def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int, delay_ms: float,
@@ -350,7 +355,8 @@ def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int
     when the last did (a drone that missed every copy but the last starts then);
     ``rounds`` gets, per copy, when it went out on the first radio and on the
     last (a drone acts on the last copy it hears: the last round's spread is
-    the start's spread over radios). Under load (100 links' telemetry in the
+    the start's spread over radios, and a last round wider than
+    :data:`TIGHT_ROUND_S` is followed by another, at most :data:`TIGHTEN_EXTRA`). Under load (100 links' telemetry in the
     same interpreter) the sender holds the GIL between its sends
     (:data:`BROADCAST_SWITCH_S`): with a 0.1-ms switch interval instead, the 15
     copies on 7 radios went out over 72 ms, not 14."""
@@ -360,15 +366,21 @@ def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int
         sys.setswitchinterval(BROADCAST_SWITCH_S)
     try:
         t0 = clock.monotonic()
-        for k in range(int(repeats)):
+        k, planned = 0, int(repeats)
+        while True:
             first = clock.monotonic()
             for b in broadcasts:
                 b.send_copy(payload)
+            last = clock.monotonic()
             if rounds is not None:
-                rounds.append((first, clock.monotonic()))
-            if delay_ms and k + 1 < repeats:
+                rounds.append((first, last))
+            k += 1
+            if k >= planned and (len(broadcasts) < 2 or last - first <= TIGHT_ROUND_S
+                                 or k >= planned + TIGHTEN_EXTRA):
+                break
+            if delay_ms:
                 if real:                                      # time.sleep(0.001) oversleeps by milliseconds
-                    until = t0 + (k + 1) * delay_ms / 1000.0
+                    until = t0 + k * delay_ms / 1000.0
                     while time.monotonic() < until:
                         pass
                 else:
@@ -512,13 +524,18 @@ def broadcast_radio(fleet, names: list[str]) -> str | None:
 
 def start_spread_allowance(fleet, names: list[str], arena) -> tuple[float, str]:
     """How far apart in time (s) the drones may start their trajectories, and why:
-    a drone that misses the first copy of the start broadcast takes a repeat
-    (``(num_repeats - 1) * delay_between_repeats_ms``); without a shared radio the
-    upload holds the packets' spread to ``flight.max_start_spread``."""
+    a drone acts on the last copy of the start broadcast it hears, so one that
+    misses the later copies starts up to ``(num_repeats - 1) * delay_between_repeats_ms``
+    before the others (on several radios ``TIGHTEN_EXTRA`` rounds more, which
+    :func:`broadcast_together` may add); without a shared radio the upload holds
+    the packets' spread to ``flight.max_start_spread``."""
     groups = broadcast_groups(fleet, names)
     if groups is not None:
         b = fleet.broadcasts
-        s = (b.num_repeats - 1) * b.delay_between_repeats_ms / 1000.0
+        extra = TIGHTEN_EXTRA if len(groups) > 1 else 0
+        s = (b.num_repeats - 1 + extra) * b.delay_between_repeats_ms / 1000.0
         radios = "" if len(groups) == 1 else f" on each of {len(groups)} radios at once"
-        return s, (f"one start broadcast{radios}, {b.num_repeats} repeats {b.delay_between_repeats_ms:g} ms apart")
+        more = f" (+ up to {extra} to close the last copy over the radios)" if extra else ""
+        return s, (f"one start broadcast{radios}, {b.num_repeats} repeats{more} "
+                   f"{b.delay_between_repeats_ms:g} ms apart")
     return arena.flight.max_start_spread, "one start packet per link, spread held to flight.max_start_spread"
