@@ -16,7 +16,8 @@ process as ``upload --emulate`` runs it) with stock cflib:
 
 Prints: plan time; cold upload; warm upload and warm upload-to-all-started;
 the start broadcast's send spread (first copy to last, what the flight holds
-to ``flight.max_start_spread``) and the drones' effective start spread (the
+to ``flight.max_start_spread``; in brackets the widest spread of one copy over
+the radios and that of the last copy, which the drones act on) and the drones' effective start spread (the
 last copy each emulated drone took, at the moment it went on air at its
 radio, from its record; beside it the longest any emulated drone's thread took
 to get to a copy: the emulator's own lag on the shared cores); packets a radio takes a
@@ -102,6 +103,7 @@ def run(n: int, work: Path, processes: bool = True) -> dict:
             out["to_started_s"] = started[0] - w0 if started else None
             out["send_spread_ms"] = fl.start_spread * 1000
             out["radio_spread_ms"] = fl.start_radio_spread * 1000
+            out["last_radio_spread_ms"] = fl.start_last_radio_spread * 1000
             last, per_radio, lag = [], {}, []
             for d in emu.drones.values():           # in process, or the radios' records (stops them)
                 ev = [_t(e) for e in d.events if _kind(e) == "start_trajectory"]
@@ -142,13 +144,14 @@ def main() -> None:
         return "-" if v is None else format(v, fmt)
 
     lines = ["| drones (radios, emulator) | plan | upload, cold cache | upload, warm | warm: upload to all started | "
-             "start: sent over (a copy over the radios) / drones started within (emulator's own lag) | packets a radio a second | largest tracking error | "
+             "start: sent over (a copy over the radios, widest / last) / drones started within (emulator's own lag) | packets a radio a second | largest tracking error | "
              "CPU / wall (warm run) | flight |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r['n']} ({r['radios']}, {r['emulator']}) | {r['plan_s']:.1f} s | {r['cold_upload_s']:.1f} s"
             f"{'' if r['cold_ok'] else ' (failed)'} | {r['warm_upload_s']:.1f} s | {f(r.get('to_started_s'), '.1f')} s | "
-            f"{f(r.get('send_spread_ms'), '.1f')} ms ({f(r.get('radio_spread_ms'), '.2f')} ms) / "
+            f"{f(r.get('send_spread_ms'), '.1f')} ms ({f(r.get('radio_spread_ms'), '.2f')} / "
+            f"{f(r.get('last_radio_spread_ms'), '.2f')} ms) / "
             f"{f(r.get('effective_spread_ms'), '.1f')} ms "
             f"({f(r.get('emulator_lag_ms'), '.0f')} ms) | "
             f"{f(r.get('packets_per_radio_s'), '.0f')} | {f(r.get('max_tracking_m'), '.3f')} m | "
