@@ -185,7 +185,7 @@ mutate drake_mfc/flight/lab/radio.py "        out[n] = max(TELEMETRY_MIN_HZ, min
 mutate drake_mfc/flight/lab/upload.py "link.start_log(\"pose\", POSE_LOG, self.log_rates[n], op)" "link.start_log(\"pose\", POSE_LOG, 10.0, op)" $Q -k radios_rate
 mutate drake_mfc/flight/lab/radio.py "            mag = int(((1 << 9) - 1) * (abs(q[i]) / _SQRT1_2) + 0.5)" "            mag = int(((1 << 9) - 1) * abs(q[i]) + 0.5)" $Q -k quatcompress
 mutate drake_mfc/flight/lab/radio.py "            negbit = int((q[i] < 0) ^ negate)" "            negbit = int(q[i] < 0)" $Q -k quatcompress
-mutate drake_mfc/flight/twin/emulator.py "                if self.radio_id is not None and i == self.radio_id:" "                if self.radio_id is not None:" $Q -k own_item
+mutate drake_mfc/flight/twin/emulator.py "            self._packed_items(\"extpose_packed\", d, 1, _POSE_PACKED_ITEM)" "            self._packed_items(\"extpose_packed\", d, 0, _POSE_PACKED_ITEM)" $Q -k own_item
 mutate drake_mfc/flight/lab/setup.py "            packed |= set(ids)" "            pass" $Q -k forwarder_packs
 mutate drake_mfc/flight/lab/fly.py "            up += s[\"stateEstimate.z\"] > UP_HEIGHT" "            up += 1" $Q -k status_lines
 mutate drake_mfc/flight/lab/fly.py "        if f.clock.monotonic() >= t_status:" "        if False:" $Q -k one_broadcast_a_radio
@@ -210,16 +210,17 @@ mutate drake_mfc/flight/twin/emulator.py "                if not d._stop.is_set(
                     d.sim_step()" "                if not d._stop.is_set():
                     pass" $Q -k two_emulated_radios
 mutate drake_mfc/flight/twin/emulator.py "            self._stamped = True" "            self._stamped = False" $Q -k arrival_not
-mutate drake_mfc/flight/lab/radio.py "                rounds.append((first, clock.monotonic()))" "                rounds.append((first, first))" $Q -k together
+mutate drake_mfc/flight/lab/radio.py "                rounds.append((first, last))" "                rounds.append((first, first))" $Q -k together
 # packed positions for bodies tracked without an orientation (stop 41)
 mutate drake_mfc/flight/lab/radio.py "LOC_POSITION_PACKED = 2" "LOC_POSITION_PACKED = 1" $Q -k four_a_packet
 mutate drake_mfc/flight/lab/radio.py "POSITIONS_PER_PACKET = 4" "POSITIONS_PER_PACKET = 2" $Q -k four_a_packet
 mutate drake_mfc/flight/lab/setup.py "    return q is not None and len(q) == 4 and all(math.isfinite(float(v)) for v in q)" "    return q is not None and len(q) == 4" $Q -k forwarder_packs
 mutate drake_mfc/flight/lab/setup.py "                        link.send_extpos(p)" "                        link.send_extpose(p, q)" tests/flight/test_lab_flight.py -k motion_capture_positions
-mutate drake_mfc/flight/twin/emulator.py "                if self.radio_id is not None and i == self.radio_id:
-                    self._external_position(\"extpos_packed\"" "                if self.radio_id is not None:
-                    self._external_position(\"extpos_packed\"" $Q -k packed_positions
-mutate drake_mfc/flight/twin/emulator.py "            for k in range(0, len(d) - 6, 7):" "            for k in range(1, len(d) - 6, 7):" $Q -k packed_positions
+mutate drake_mfc/flight/twin/emulator.py "            if self.radio_id is not None and i == self.radio_id:
+                self._external_position(kind" "            if self.radio_id is not None:
+                self._external_position(kind" $Q -k packed_positions
+mutate drake_mfc/flight/twin/emulator.py "            self._packed_items(\"extpos_packed\", d, 0, _POSITION_PACKED_ITEM)" "            self._packed_items(\"extpos_packed\", d, 1, _POSITION_PACKED_ITEM)" $Q -k packed_positions
+mutate drake_mfc/flight/twin/emulator.py "        for k in range(start, len(d) - item.size + 1, item.size):" "        for k in range(start, len(d) - item.size, item.size):" $Q -k packed_positions
 mutate drake_mfc/flight/lab/radio.py "        return u.port & 0xFF if u.port is not None else None" "        return None" tests/flight/test_lab_flight.py -k packed_on_each
 mutate drake_mfc/flight/lab/upload.py "    mocap.use_broadcasts({key: (backend.broadcaster(broadcast_uri(fleet, ns), 1, 0.0)," "    mocap.use_broadcasts({key: (backend.broadcaster(fleet.robot(ns[0]).uri, 1, 0.0)," tests/flight/test_lab_flight.py -k packed_on_each
 mutate drake_mfc/flight/lab/upload.py "                          for key, ns in groups.items() if key not in shared})" "                          for key, ns in groups.items()})" $Q -k share_a_packed

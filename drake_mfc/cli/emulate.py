@@ -105,11 +105,11 @@ def run(args) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     with emu:
-        streaming = threading.Event()
+        stop_poses = threading.Event()
         if args.poses_to:
             from ..flight.twin.processes import stream_poses
 
-            threading.Thread(target=stream_poses, args=(emu.true_poses, args.poses_to, streaming),
+            threading.Thread(target=stream_poses, args=(emu.true_poses, args.poses_to, stop_poses),
                              name="poses-to", daemon=True).start()
         print(f"emulating {len(robots)} Crazyflies: " + ", ".join(f"{n} {u}" for n, u in robots))
         t_end = _time.monotonic() + args.duration if args.duration else None
@@ -119,7 +119,7 @@ def run(args) -> int:
                 _time.sleep(0.2)
         except KeyboardInterrupt:
             pass
-        streaming.set()
+        stop_poses.set()
         print_emulated(emu)
         if args.record:
             write_json(args.record, {n: {**d.summary(), "t0": d._t0, "log": [{"t": e.t, "kind": e.kind, **e.data}

@@ -36,26 +36,22 @@ def _mocap_for(fleet, names, args, emu):
     if not tracked:
         return None
     system = MocapSystem.parse(args.mocap) if args.mocap else fleet.motion_capture
+    source = None
     if system is None and emu is not None:
-        fwd = MocapForwarder(MocapSystem("emulated"), tracked, source=emu.true_poses)
-        try:
-            fwd.check()
-        except BaseException:
-            fwd.close()
-            raise
-        print(f"motion capture: the emulator's, where the drones are; tracking {', '.join(tracked)}")
-        return fwd
+        system, source = MocapSystem("emulated"), emu.true_poses
     if system is None:
         raise DrakeMfcError(f"robots {', '.join(tracked)} are positioned by motion capture (robot_types "
                             "motion_capture.enabled) but no system is given: add --mocap TYPE@HOST or a "
                             "top-level motion_capture: {type, hostname} to the fleet file")
-    fwd = MocapForwarder(system, tracked)
+    fwd = MocapForwarder(system, tracked, source=source)
     try:
         fwd.check()
     except BaseException:
         fwd.close()
         raise
-    print(f"motion capture {system.describe()}: tracking {', '.join(tracked)}; forwarding their poses")
+    who = ", ".join(tracked)
+    print(f"motion capture: the emulator's, where the drones are; tracking {who}" if source is not None
+          else f"motion capture {system.describe()}: tracking {who}; forwarding their poses")
     return fwd
 
 

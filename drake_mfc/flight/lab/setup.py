@@ -258,8 +258,12 @@ class MocapForwarder:
         for bc, ids in radios.values():
             items = [(ids[n], *data[n]) for n in ids if n in data and n in links and not links[n].lost.is_set()]
             packed |= set(ids)
-            poses = [(i, p, q) for i, p, q in items if _has_orientation(q)]
-            positions = [(i, p) for i, p, q in items if not _has_orientation(q)]
+            poses, positions = [], []
+            for i, p, q in items:
+                if _has_orientation(q):
+                    poses.append((i, p, q))
+                else:
+                    positions.append((i, p))
             for payload, channel in [(x, LOC_GENERIC) for x in pack_poses(poses)] + \
                                     [(x, LOC_POSITION_PACKED) for x in pack_positions(positions)]:
                 try:

@@ -82,6 +82,8 @@ NUM_TRAJECTORY_DEFINITIONS = 10
 LOG_MAX_BLOCKS = 16
 LOG_MAX_PAYLOAD = 26
 EXTPOS_FRESH_S = 0.2                # an extpos older than this no longer positions the estimator
+#: crtp_localization_service.c's extPosePackedItem and extPositionPackedItem: id, x y z (int16 mm)[, quat]
+_POSE_PACKED_ITEM, _POSITION_PACKED_ITEM = struct.Struct("<BhhhI"), struct.Struct("<Bhhh")
 
 # -- parameter and log types (the firmware's type bytes) ------------------------
 PARAM_RONLY = 0x40
@@ -827,17 +829,19 @@ class EmulatedCrazyflie:
         elif ch == 1 and d and d[0] == 8 and len(d) >= 29:   # generic: EXT_POSE x, y, z, qx, qy, qz, qw
             self._external_position("extpose", d[1:13])
         elif ch == 1 and d and d[0] == 9:                    # generic: EXT_POSE_PACKED, 2 items a packet
-            for k in range(1, len(d) - 10, 11):
-                i, x, y, z, _q = struct.unpack("<BhhhI", d[k:k + 11])
-                if self.radio_id is not None and i == self.radio_id:
-                    self._external_position("extpose_packed", struct.pack("<fff", x / 1000, y / 1000, z / 1000))
+            self._packed_items("extpose_packed", d, 1, _POSE_PACKED_ITEM)
         elif ch == 1 and d and d[0] == 3:                    # generic: emergency stop (legacy)
             self._emergency_stop()
         elif ch == 2:                                        # EXT_POSITION_PACKED: 4 items a packet, no type byte
-            for k in range(0, len(d) - 6, 7):
-                i, x, y, z = struct.unpack("<Bhhh", d[k:k + 7])
-                if self.radio_id is not None and i == self.radio_id:
-                    self._external_position("extpos_packed", struct.pack("<fff", x / 1000, y / 1000, z / 1000))
+            self._packed_items("extpos_packed", d, 0, _POSITION_PACKED_ITEM)
+
+    def _packed_items(self, kind: str, d: bytes, start: int, item: struct.Struct) -> None:
+        """The firmware's packed handlers: every whole item from ``start``, this drone's
+        own (its id, the address's last byte) taken as its external position."""
+        for k in range(start, len(d) - item.size + 1, item.size):
+            i, x, y, z = item.unpack_from(d, k)[:4]
+            if self.radio_id is not None and i == self.radio_id:
+                self._external_position(kind, struct.pack("<fff", x / 1000, y / 1000, z / 1000))
 
     def _external_position(self, kind: str, xyz: bytes) -> None:
         self._extpos = (self.now(), np.array(struct.unpack("<fff", xyz), dtype=float))
