@@ -296,11 +296,12 @@ def test_radio_grouping_and_the_fleet_sized_connect_bound():
 def test_fleet_params_apply_in_crazyswarm2_order_and_upload_is_byte_exact(plans, toc, tmp_path, arena_file):
     ff = write_fleet(tmp_path, free_udp_block(4), 4,
                      types={"cf21": {"battery": {"voltage_warning": 3.8, "voltage_critical": 3.7},
-                                     "firmware_params": {"stabilizer": {"controller": 1}}}},
+                                     "firmware_params": {"hlCommander": {"vtoff": 0.625}}}},
                      all_={"firmware_params": {"commander": {"enHighLevel": 1},
                                                "stabilizer": {"estimator": 2, "controller": 2},
+                                               "hlCommander": {"vtoff": 0.5},
                                                "locSrv": {"extPosStdDev": "1e-3"}}},
-                     robot_extra={"cf02": {"firmware_params": {"stabilizer": {"controller": 3}}}})
+                     robot_extra={"cf02": {"firmware_params": {"hlCommander": {"vtoff": 0.75}}}})
     fleet = Fleet.load(ff)
     pf = read_plan(plans(4))
     with EmulatedFleet.for_fleet(fleet, without_params=("commander.enHighLevel",)) as emu:
@@ -312,14 +313,17 @@ def test_fleet_params_apply_in_crazyswarm2_order_and_upload_is_byte_exact(plans,
             assert bytes(d.memory[:len(image)]) == image
             assert d.trajectories[1] == {"offset": 0, "n_pieces": 2, "type": 0, "location": 1}
             sets = [(e.data["name"], e.data["value"]) for e in d.events if e.kind == "param_set"]
-            ctrl = [v for k, v in sets if k == "stabilizer.controller"]
-            assert ctrl == ([2, 1, 3] if n == "cf02" else [2, 1])          # all, type, robot
-            assert d.params["stabilizer.controller"] == (3 if n == "cf02" else 1)
+            vtoff = [v for k, v in sets if k == "hlCommander.vtoff"]
+            assert vtoff == ([0.5, 0.625, 0.75] if n == "cf02" else [0.5, 0.625])          # all, type, robot
+            assert d.params["hlCommander.vtoff"] == (0.75 if n == "cf02" else 0.625)
+            assert [v for k, v in sets if k == "stabilizer.controller"] == [2]   # the plan's, from all
+            assert d.params["stabilizer.controller"] == 2
             assert abs(d.params["locSrv.extPosStdDev"] - 1e-3) < 1e-9
             assert d.params["hlCommander.groupmask"] == FLIGHT_GROUP
             assert "takeoff" not in d.kinds()
             assert any("enHighLevel" in note and "deprecated" in note for note in rep.results[n].notes)
-            assert d.param_reads == 0            # no value read that the flight did not ask for (stock: ~420)
+            # no value read that the flight did not ask for (stock: ~420): the controller and its gains
+            assert d.param_reads == 1 + len(pf.controller["gains"])
 
 
 @pytest.mark.long
@@ -755,7 +759,8 @@ def test_the_emulator_disarms_after_its_preflight_timeout_only_before_a_flight()
 def test_the_stock_cflib_connect_reads_every_value_and_writes_the_same(plans, toc, tmp_path, arena_file):
     """CflibBackend(read_all_params=True), cflib's own connect, reads every
     parameter before writing; the default link writes the same parameters in the
-    same order without those reads."""
+    same order without those reads: it reads only what set-up asks for (the
+    controller running and the gains the plan's check flew)."""
     from drake_mfc.flight.lab.link import CflibBackend
 
     fleet = Fleet.load(write_fleet(tmp_path, free_udp_block(2), 2))
@@ -767,7 +772,9 @@ def test_the_stock_cflib_connect_reads_every_value_and_writes_the_same(plans, to
                             backend=CflibBackend(read_all_params=stock))
             assert rep.ok, rep.failures
             reads = [emu[n].param_reads for n in fleet.names]
-            assert all(r >= len(emu[n].param_toc) for r, n in zip(reads, fleet.names)) if stock else reads == [0, 0]
+            asked = 1 + len(pf.controller["gains"])                  # stabilizer.controller and ctrlMel.*
+            assert all(r >= len(emu[n].param_toc) for r, n in zip(reads, fleet.names)) if stock else \
+                reads == [asked, asked]
             writes[stock] = {n: [(e.data["name"], e.data["value"]) for e in emu[n].events if e.kind == "param_set"]
                              for n in fleet.names}
     assert writes[True] == writes[False] and all(writes[True].values())

@@ -119,6 +119,7 @@ def write_plan(plan: Plan, path: str | Path) -> None:
         "episode_return": repr(plan.episode_return), "frame_id": FRAME,
         "pieces_sha256": json.dumps({n: _sha(im) for n, im in zip(plan.names, plan.images)}),
         "trajectory_format": plan.trajectory_format, "format_reason": plan.format_reason,
+        "controller": json.dumps(plan.controller),
     }
     with atomic_open(path, "wb") as f:
         w = _ros2_writer(f)
@@ -216,6 +217,13 @@ class PlanFile:
     @property
     def margins(self) -> dict:
         return json.loads(self.metadata.get("margins", "{}"))
+
+    @property
+    def controller(self) -> dict | None:
+        """The on-board controller the plan was checked for (``stabilizer.controller``, its name, the
+        gains its check flew), or None for a plan written before plans recorded it."""
+        raw = self.metadata.get("controller")
+        return json.loads(raw) if raw else None
 
 
 def read_plan(path: str | Path, with_poses: bool = True) -> PlanFile:

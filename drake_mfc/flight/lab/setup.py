@@ -66,6 +66,68 @@ def check_params(link: DroneLink, fleet: Fleet, name: str) -> tuple[list[tuple[s
     return writes, notes
 
 
+#: the parameter that picks the on-board controller (stabilizer.c; read back, it names the one running)
+CONTROLLER_PARAM = "stabilizer.controller"
+
+
+def _controller_name(value) -> str:
+    from ..planning.firmware import controller_name
+
+    return controller_name(value)
+
+
+def check_controller(link: DroneLink, fleet: Fleet, name: str, want: dict) -> tuple[list[tuple[str, float]],
+                                                                                       list[str]]:
+    """The fleet file's controller settings for one drone against the controller the plan
+    was checked for (``want``: :func:`..planning.firmware.controller_record`), before
+    anything is written: ``(writes, notes)``. Where the fleet file is silent the plan's
+    controller is written (as Crazyswarm2's default fleet file sets ``controller: 2``);
+    a fleet file that picks another controller or other gains is :class:`Final`, naming both."""
+    ctrl = int(want["stabilizer.controller"])
+    if not link.has_param(CONTROLLER_PARAM):
+        raise Final(f"the firmware has no {CONTROLLER_PARAM}: it cannot be told to run the controller the plan "
+                    f"was checked for ({_controller_name(ctrl)})")
+    given = {p: (v, where) for p, v, where in fleet.params_for(name)}          # the last entry wins
+    bad, writes, notes = [], [], []
+    if CONTROLLER_PARAM in given:
+        v, where = given[CONTROLLER_PARAM]
+        if int(v) != ctrl:
+            bad.append(f"{where}.firmware_params {CONTROLLER_PARAM} = {_controller_name(v)}, but the plan was "
+                       f"checked for {_controller_name(ctrl)}: set {CONTROLLER_PARAM}: {ctrl} (or remove it: "
+                       f"set-up then sets the plan's)")
+    else:
+        writes.append((CONTROLLER_PARAM, float(ctrl)))
+        notes.append(f"{CONTROLLER_PARAM} set to the plan's {_controller_name(ctrl)}")
+    for p, g in want.get("gains", {}).items():
+        if p in given and not math.isclose(given[p][0], g, rel_tol=1e-5, abs_tol=1e-9):
+            bad.append(f"{given[p][1]}.firmware_params {p} = {given[p][0]:g}, but the plan's check flew "
+                       f"{want['name']} with {p} = {g:g}: remove it from the fleet file")
+    if bad:
+        raise Final("; ".join(bad))
+    return writes, notes
+
+
+def verify_controller(link: DroneLink, want: dict, timeout: float) -> None:
+    """After the parameters are written: the drone runs the plan's controller with the gains
+    its check flew (each read back from the drone: a value the firmware keeps in its
+    persistent storage counts too). :class:`Final` naming what differs and the fix."""
+    ctrl = int(want["stabilizer.controller"])
+    got = int(link.get_param(CONTROLLER_PARAM, timeout))
+    if got != ctrl:
+        raise Final(f"runs controller {_controller_name(got)} ({CONTROLLER_PARAM} reads {got} after set-up), but "
+                    f"the plan was checked for {_controller_name(ctrl)}: set {CONTROLLER_PARAM}: {ctrl} in the "
+                    "fleet file's firmware_params, or check that this firmware build has that controller")
+    off = []
+    for p, g in want.get("gains", {}).items():
+        if link.has_param(p):
+            v = float(link.get_param(p, timeout))
+            if not math.isclose(v, g, rel_tol=1e-5, abs_tol=1e-9):
+                off.append(f"{p} = {v:g} (the plan's check flew {g:g})")
+    if off:
+        raise Final(f"its {want['name']} gains are not those the plan was checked with: {', '.join(off)}; set them "
+                    "back to the firmware's defaults (they persist on board) or in the fleet file's firmware_params")
+
+
 def write_params(link: DroneLink, writes: list[tuple[str, float]], timeout: float) -> None:
     """Write checked parameters in order, each confirmed by the drone."""
     for pname, value in writes:

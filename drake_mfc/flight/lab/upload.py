@@ -35,8 +35,9 @@ from .radio import (Backend, DroneLink, Final, Transient, broadcast_groups, broa
 from ..formats.planfile import PlanFile
 from ..planning.poly import PiecewisePoly
 from .preflight import check_spot, estimate_of, plan_matches_fleet, supervisor_problem
-from .setup import (FLIGHT_GROUP, POSE_LOG, MocapForwarder, battery_verdict, check_params, settle_estimator,
-                    write_params)
+from ..planning.firmware import controller_record
+from .setup import (FLIGHT_GROUP, POSE_LOG, MocapForwarder, battery_verdict, check_controller, check_params,
+                    settle_estimator, verify_controller, write_params)
 
 TRAJECTORY_ID = 1
 
@@ -204,6 +205,9 @@ class _Upload:
         self.links: dict[str, DroneLink] = {}
         self.lock = threading.Lock()
         self.starts = {n: self.clock.monotonic() for n in self.names}
+        #: the on-board controller the plan was checked for (a plan from before it was recorded: the
+        #: Mellinger its firmware check flew)
+        self.controller = self.plan.controller or controller_record()
         if self.mocap is not None:
             for n, warning in pack_mocap(self.mocap, self.fleet, self.names, self.backend).items():
                 self.results[n].warnings.append(warning)
@@ -227,6 +231,9 @@ class _Upload:
             with self.lock:
                 self.links[n] = link
             res._writes, res.notes = check_params(link, self.fleet, n)
+            writes, notes = check_controller(link, self.fleet, n, self.controller)
+            res._writes += writes
+            res.notes += notes
             missing = [p for p in self.required if not link.has_param(p)]
             if missing:
                 raise Final(f"the firmware has no {', '.join(missing)} (needed for {self.required_for})")
@@ -256,6 +263,7 @@ class _Upload:
     def set_up(self, n: str, link: DroneLink) -> None:
         res, arena, op = self.results[n], self.arena, self.op_timeout
         write_params(link, res._writes, op)
+        verify_controller(link, self.controller, op)
         if link.has_param("hlCommander.groupmask"):
             link.set_param("hlCommander.groupmask", FLIGHT_GROUP, op)
         tel = link.telemetry.get("pose") or link.start_log("pose", POSE_LOG, self.log_rates[n], op)

@@ -99,6 +99,35 @@ class Mellinger:
         return np.array([getattr(self, f) for f in self.__dataclass_fields__], dtype=np.float64)
 
 
+#: ``stabilizer.controller`` values (stabilizer_types.h ``ControllerType``; 0 picks the build's default, PID)
+CONTROLLER_NAMES = {0: "auto-select", 1: "PID", 2: "Mellinger", 3: "INDI", 4: "Brescianini", 5: "Lee"}
+#: the controller a plan's firmware check flies, and so the one the drones must run
+PLAN_CONTROLLER = 2
+#: the firmware parameters (group ctrlMel) of the gains the check models; the mass is the airframe's, a
+#: property of the drone rather than a tuning, so it is recorded but not required on board
+MELLINGER_GROUP = "ctrlMel"
+
+
+def controller_name(value) -> str:
+    """``stabilizer.controller``'s value in words (``2 (Mellinger)``)."""
+    v = int(value)
+    return f"{v} ({CONTROLLER_NAMES.get(v, 'unknown to this tool')})"
+
+
+def controller_record(gains: Mellinger | None = None) -> dict:
+    """What a plan records of the controller its checks modelled: ``stabilizer.controller``,
+    its name, and the gains that set-up requires on board (``ctrlMel.*`` as the check flew them),
+    with the mass it assumed."""
+    if gains is None:
+        from .quadrotor import crazyflie
+
+        gains = Mellinger(mass=crazyflie()[1]["mass"])
+    params = {f"{MELLINGER_GROUP}.{k}": float(getattr(gains, k)) for k in gains.__dataclass_fields__ if k != "mass"}
+    return {"stabilizer.controller": PLAN_CONTROLLER, "name": CONTROLLER_NAMES[PLAN_CONTROLLER],
+            "gains": params, "mass_kg": float(gains.mass),
+            "model": "controller_mellinger.c with the firmware's default gains (drake_mfc.flight.planning.firmware)"}
+
+
 @dataclass(frozen=True)
 class Motors:
     """The firmware's thrust model of a Crazyflie 2.1+ (``platform_defaults_cf2.h``,
@@ -406,4 +435,4 @@ def fly(polys, names: list[str], standing: np.ndarray, arena, *, gains: Mellinge
     return ff
 
 
-__all__ = ["Motors", "Mellinger", "hover_command", "FirmwareFlight", "fly", "rate_setpoint", "setpoints", "airframe", "UINT16_MAX"]
+__all__ = ["Motors", "Mellinger", "CONTROLLER_NAMES", "PLAN_CONTROLLER", "controller_name", "controller_record", "hover_command", "FirmwareFlight", "fly", "rate_setpoint", "setpoints", "airframe", "UINT16_MAX"]

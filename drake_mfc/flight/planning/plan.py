@@ -103,6 +103,14 @@ class Plan:
         return all(c.ok for c in self.checks)
 
     @property
+    def controller(self) -> dict:
+        """The on-board controller its checks modelled (:func:`.firmware.controller_record`): set-up
+        sets it where the fleet file is silent and refuses a drone that runs another."""
+        from .firmware import controller_record
+
+        return controller_record()
+
+    @property
     def margins(self) -> dict:
         """The checks' worst values (closest approach, peak speed and acceleration,
         worst fit error, bounds, pieces per drone) as plain data."""
@@ -550,8 +558,13 @@ def separation_budget(checks: list[Check], names: list[str], arena: Arena, fleet
         if sv < v:
             v, pair = sv, f"{spair} standing"
     if closed is not None:
-        track = 2 * closed.worst("max_error")["max_error"]
-        tsrc = "2 x the closed-loop check's worst"
+        # the controller that will fly is the firmware's Mellinger (the plan's controller, set on board at
+        # set-up): its flight's tracking counts, and the SE(3) check's where that is worse
+        se3 = closed.worst("max_error")["max_error"]
+        fw = closed.firmware.worst("max_error")["max_error"] if closed.firmware is not None else -math.inf
+        track = 2 * max(se3, fw)
+        tsrc = (f"2 x the worst of the closed-loop checks: the firmware's Mellinger {fw:.4f} m, SE(3) {se3:.4f} m"
+                if closed.firmware is not None else "2 x the closed-loop check's worst")
     else:
         track = 2 * a.closed_loop.max_tracking_error
         tsrc = "2 x closed_loop.max_tracking_error: no closed-loop check"

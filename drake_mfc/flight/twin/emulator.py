@@ -79,6 +79,8 @@ PORT_HL, PORT_SUPERVISOR, PORT_PLATFORM, PORT_LINK = 8, 9, 13, 15
 MEM_TYPE_TRAJ = 0x12
 EIO, ENOENT, E2BIG, ENOMEM, ENOEXEC, EEXIST, EBUSY, EINVAL = 5, 2, 7, 12, 8, 17, 16, 22
 NUM_TRAJECTORY_DEFINITIONS = 10
+#: stabilizer_types.h ControllerType_COUNT: auto-select, PID, Mellinger, INDI, Brescianini, Lee
+CONTROLLER_TYPE_COUNT = 6
 LOG_MAX_BLOCKS = 16
 LOG_MAX_PAYLOAD = 26
 EXTPOS_FRESH_S = 0.2                # an extpos older than this no longer positions the estimator
@@ -107,8 +109,14 @@ CORE_PARAMS = (
     ("motorPowerSet", "enable", P_U8, 0), ("motorPowerSet", "m1", P_U16, 0), ("motorPowerSet", "m2", P_U16, 0),
     ("motorPowerSet", "m3", P_U16, 0), ("motorPowerSet", "m4", P_U16, 0), ("powerDist", "idleThrust", P_U32, 0),
     ("pm", "lowVoltage", P_F, 3.2), ("pm", "criticalLowVoltage", P_F, 3.0),
-    ("ctrlMel", "kp_xy", P_F, 0.4), ("ctrlMel", "kd_xy", P_F, 0.2), ("ctrlMel", "kp_z", P_F, 1.25),
-    ("ctrlMel", "mass", P_F, 0.034), ("posCtlPid", "xKp", P_F, 2.0), ("posCtlPid", "yKp", P_F, 2.0),
+    # controller_mellinger.c's parameters with their defaults (CF_MASS: platform_defaults_cf2.h)
+    ("ctrlMel", "kp_xy", P_F, 0.4), ("ctrlMel", "kd_xy", P_F, 0.2), ("ctrlMel", "ki_xy", P_F, 0.05),
+    ("ctrlMel", "i_range_xy", P_F, 2.0), ("ctrlMel", "kp_z", P_F, 1.25), ("ctrlMel", "kd_z", P_F, 0.4),
+    ("ctrlMel", "ki_z", P_F, 0.05), ("ctrlMel", "i_range_z", P_F, 0.4), ("ctrlMel", "mass", P_F, 0.027),
+    ("ctrlMel", "massThrust", P_F, 132000.0), ("ctrlMel", "kR_xy", P_F, 70000.0), ("ctrlMel", "kR_z", P_F, 60000.0),
+    ("ctrlMel", "kw_xy", P_F, 20000.0), ("ctrlMel", "kw_z", P_F, 12000.0), ("ctrlMel", "ki_m_xy", P_F, 0.0),
+    ("ctrlMel", "ki_m_z", P_F, 500.0), ("ctrlMel", "kd_omega_rp", P_F, 200.0), ("ctrlMel", "i_range_m_xy", P_F, 1.0),
+    ("ctrlMel", "i_range_m_z", P_F, 1500.0), ("posCtlPid", "xKp", P_F, 2.0), ("posCtlPid", "yKp", P_F, 2.0),
     ("posCtlPid", "zKp", P_F, 2.0), ("posCtlPid", "thrustBase", P_U16, 36000),
     ("motion", "disable", P_U8, 0), ("lighthouse", "method", P_U8, 1), ("lighthouse", "systemType", P_U8, 2),
     ("deck", "bcLighthouse4", P_U8 | PARAM_RONLY, 1), ("deck", "bcFlow2", P_U8 | PARAM_RONLY, 0),
@@ -191,6 +199,8 @@ class Faults:
     drift_speed: float = 0.5
     supervisor_after: float | None = None
     supervisor_fault: str = "tumbled"
+    #: a firmware build that runs this controller whatever ``stabilizer.controller`` is told (None: it obeys)
+    controller_fixed: int | None = None
 
     def __post_init__(self):
         if not 0 <= self.loss < 1:
@@ -203,6 +213,9 @@ class Faults:
             raise ConfigError("memory_size", self.memory_size, "bytes in (0, 1048576]")
         if not 2.5 <= self.battery <= 4.3:
             raise ConfigError("battery", self.battery, "volts in [2.5, 4.3] (a 1S LiPo)")
+        if self.controller_fixed is not None and not 1 <= int(self.controller_fixed) < CONTROLLER_TYPE_COUNT:
+            raise ConfigError("controller_fixed", self.controller_fixed,
+                              f"null or a controller type in [1, {CONTROLLER_TYPE_COUNT - 1}] (1 PID, 2 Mellinger)")
         if self.supervisor_fault not in ("tumbled", "crashed", "locked"):
             raise ConfigError("supervisor_fault", self.supervisor_fault, "tumbled, crashed or locked")
         for k in ("link_lost_after", "drift_after", "supervisor_after"):
@@ -297,6 +310,10 @@ class EmulatedCrazyflie:
         self.param_toc = core + _filler("param", param_toc_size, core)
         self.log_toc = CORE_LOGS + _filler("log", log_toc_size, CORE_LOGS)
         self.params = {f"{g}.{n}": d for g, n, _, d in self.param_toc}
+        #: the controller running (stabilizer_types.h: 1 PID, the firmware's default, 2 Mellinger, ...)
+        self._controller = 1 if self.faults.controller_fixed is None else int(self.faults.controller_fixed)
+        if "stabilizer.controller" in self.params:
+            self.params["stabilizer.controller"] = self._controller
         self.events: list[Event] = []
         self.trajectories: dict[int, dict] = {}
         self.errors: list[str] = []
@@ -734,11 +751,30 @@ class EmulatedCrazyflie:
         self.params[key] = v
         self.record("param_set", name=key, value=v)
         reply = [self._pk(PORT_PARAM, 2, d[:2 + struct.calcsize(fmt)])]  # the firmware echoes the packet
+        if key == "stabilizer.controller":
+            self._select_controller(int(v))
         if key == "kalman.resetEstimation" and v:
             self._reset_estimator()
             self.params[key] = 0                             # the estimator clears the flag after resetting
             self.record("estimator_reset")
         return reply
+
+    def _select_controller(self, wanted: int) -> None:
+        """stabilizer.c: the stabilizer loop sees the parameter change, ``controllerInit``s
+        the type asked for (0, auto-select: the build's default, PID; a type out of range:
+        the one running stays) and writes the running type back into the parameter. The
+        write's echo already went out with the value written, as the firmware's does."""
+        running = self._controller
+        if self.faults.controller_fixed is not None:
+            running = int(self.faults.controller_fixed)
+        elif wanted == 0:
+            running = 1
+        elif 0 < wanted < CONTROLLER_TYPE_COUNT:
+            running = wanted
+        self._controller = running
+        self.params["stabilizer.controller"] = running
+        if running != wanted:
+            self.record("controller_kept", wanted=wanted, running=running)
 
     # -- logging --------------------------------------------------------------
     def _log(self, ch: int, d: bytes) -> list[bytes]:

@@ -1,0 +1,131 @@
+"""What the tool says is what happened: the controller that flies is the one the
+plan was checked for, the firmware's tables decide what is watched, and the
+reports (text, ``--json``, the flown log) say the same true thing. On the
+twin (in process, simulated clock) and the emulator over cflib's UDP driver."""
+from pathlib import Path
+
+import pytest
+import yaml
+
+from drake_mfc.flight.config import Arena, Fleet
+from drake_mfc.flight.formats.planfile import read_plan, write_plan
+from drake_mfc.flight.lab.fly import fly
+from drake_mfc.flight.lab.upload import upload
+from drake_mfc.flight.planning.firmware import PLAN_CONTROLLER, controller_record
+from drake_mfc.flight.planning.plan import make_plan
+from drake_mfc.flight.twin.backend import TwinBackend
+from drake_mfc.flight.twin.emulator import Faults
+from drake_mfc.scenario import Scenario
+
+ROOT = Path(__file__).resolve().parents[2]
+FLEET_FILE = ROOT / "flight/crazyflies.yaml"
+ARENA = Arena.load(ROOT / "flight/arena.yaml")
+FAST = ARENA.merged({"takeoff": {"duration": 1.0}, "landing": {"duration": 1.0}, "closed_loop": {"enabled": False}})
+
+
+def small_fleet(tmp_path, n=3, *, all_params=None, type_extra=None, robot_extra=None) -> Fleet:
+    """The default fleet file's first ``n`` robots, its ``all`` section's parameters
+    replaced by ``all_params`` where given."""
+    d = yaml.safe_load(FLEET_FILE.read_text())
+    d["robots"] = dict(list(d["robots"].items())[:n])
+    if all_params is not None:
+        d["all"]["firmware_params"] = all_params
+    for k, v in (type_extra or {}).items():
+        d["robot_types"]["cf21"][k] = v
+    for name, extra in (robot_extra or {}).items():
+        d["robots"][name].update(extra)
+    f = tmp_path / "fleet.yaml"
+    f.write_text(yaml.safe_dump(d, sort_keys=False))
+    return Fleet.load(f)
+
+
+@pytest.fixture(scope="module")
+def plan3(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("truth")
+    d = yaml.safe_load(FLEET_FILE.read_text())
+    d["robots"] = dict(list(d["robots"].items())[:3])
+    (folder / "fleet.yaml").write_text(yaml.safe_dump(d, sort_keys=False))
+    p = folder / "p3.mcap"
+    write_plan(make_plan(Scenario.load(ROOT / "diagrams/moving_gaussian_flight.yaml"), FAST,
+                         Fleet.load(folder / "fleet.yaml"), epochs=4), p)
+    return read_plan(p)
+
+
+def _upload(plan, fleet, faults=None, **kw):
+    b = TwinBackend(fleet, faults or {}, **kw)
+    rep, links = upload(plan, fleet, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
+    return b, rep, links
+
+
+# -- the controller is part of the plan --------------------------------------------
+def test_the_plan_records_the_controller_its_checks_modelled(plan3):
+    c = plan3.controller
+    assert c == controller_record()
+    assert c["stabilizer.controller"] == PLAN_CONTROLLER == 2 and c["name"] == "Mellinger"
+    assert c["gains"]["ctrlMel.kd_omega_rp"] == 200.0 and c["gains"]["ctrlMel.kp_xy"] == 0.4
+    assert "ctrlMel.mass" not in c["gains"]          # a property of the drone, recorded apart
+    assert c["mass_kg"] > 0
+
+
+def test_a_fleet_file_silent_on_the_controller_gets_the_plans(plan3, tmp_path):
+    """The emulated firmware runs PID (1) until told otherwise, as the real one does;
+    set-up writes the plan's controller where the fleet file does not say."""
+    fleet = small_fleet(tmp_path, all_params={"stabilizer": {"estimator": 2}})
+    b, rep, links = _upload(plan3, fleet)
+    assert rep.ok, rep.failures
+    for n in fleet.names:
+        assert b[n].params["stabilizer.controller"] == 2
+        assert any("stabilizer.controller set to the plan's 2 (Mellinger)" in x for x in rep.results[n].notes)
+    fl = fly(plan3, links, fleet, FAST, backend=b, log=lambda m: None)
+    assert fl.ok
+
+
+def test_a_fleet_file_that_picks_another_controller_is_refused_before_anything_is_written(plan3, tmp_path):
+    fleet = small_fleet(tmp_path, robot_extra={"cf02": {"firmware_params": {"stabilizer": {"controller": 1}}}})
+    b, rep, links = _upload(plan3, fleet)
+    assert not rep.ok and rep.stage == "connect" and not links
+    why = rep.results["cf02"].failure
+    assert "robots.cf02.firmware_params stabilizer.controller = 1 (PID)" in why
+    assert "checked for 2 (Mellinger)" in why and "set stabilizer.controller: 2" in why
+    assert rep.results["cf01"].ok is False and not rep.results["cf01"].failure     # nothing written anywhere
+    assert not any(e.kind == "param_set" for n in fleet.names for e in b[n].events)
+
+
+def test_a_drone_running_another_controller_is_refused_naming_both(plan3, tmp_path):
+    """A firmware that keeps PID whatever it is told: set-up reads the controller
+    back after the writes and refuses the drone, so no drone takes off."""
+    fleet = small_fleet(tmp_path)
+    b, rep, links = _upload(plan3, fleet, {"cf03": Faults(controller_fixed=1)})
+    assert not rep.ok and not links
+    why = rep.results["cf03"].failure
+    assert "runs controller 1 (PID)" in why and "checked for 2 (Mellinger)" in why
+    assert rep.results["cf01"].ok and rep.results["cf02"].ok
+    assert not any(k == "takeoff" for n in fleet.names for k in b[n].kinds())
+
+
+def test_gains_other_than_the_checked_ones_are_refused(plan3, tmp_path):
+    """A gain kept in the drone's persistent storage is read back; one set in the
+    fleet file is refused before anything is written."""
+    fleet = small_fleet(tmp_path)
+    b = TwinBackend(fleet, {})
+    b["cf01"].params["ctrlMel.kp_xy"] = 0.55                  # persisted from an earlier tuning
+    rep, links = upload(plan3, fleet, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
+    assert not rep.ok
+    assert "ctrlMel.kp_xy = 0.55 (the plan's check flew 0.4)" in rep.results["cf01"].failure
+    fleet = small_fleet(tmp_path, type_extra={"firmware_params": {"ctrlMel": {"kd_omega_rp": 150}}})
+    b, rep, links = _upload(plan3, fleet)
+    assert not rep.ok and rep.stage == "connect"
+    assert "ctrlMel.kd_omega_rp = 150, but the plan's check flew Mellinger with ctrlMel.kd_omega_rp = 200" in \
+        rep.results["cf01"].failure
+
+
+def test_the_emulated_firmware_selects_controllers_as_stabilizer_c_does():
+    from drake_mfc.flight.twin.emulator import EmulatedCrazyflie
+
+    d = EmulatedCrazyflie("x", None)
+    assert d.params["stabilizer.controller"] == 1                  # the default build runs PID
+    for wanted, running in ((2, 2), (0, 1), (5, 5), (9, 5), (3, 3)):
+        d._select_controller(wanted)
+        assert d.params["stabilizer.controller"] == running, wanted
+    with pytest.raises(Exception, match="controller_fixed"):
+        Faults(controller_fixed=7)
