@@ -231,15 +231,26 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
         doc["live"] = {"url": view.url, "messages_sent": view.sent}
     if flight is not None:
         errors = tracking_error(plan, flight)
-        doc["flight"] = {"ok": rc == 0, "landed": flight.landed, "aborted_at_s": flight.aborted_at or None,
+        # the last stage reached and how it ended; landed: true only where seen on the ground
+        doc["stage"], doc["outcome"] = flight.stage, flight.outcome
+        doc["flight"] = {"ok": rc == 0, "stage": flight.stage, "outcome": flight.outcome, "landed": flight.landed,
+                         "told_to_land": flight.told_to_land, "aborted_at_s": flight.aborted_at or None,
                          **_figures(flight, errors)}
+        for n, d in doc["drones"].items():
+            d["landed"] = flight.landed_state.get(n, "unknown")
+            d["landed_why"] = flight.landed_why.get(n, "" if d["landed"] is True else "not flown")
     if flight is not None and any(len(v) for v in flight.samples.values()):
         doc["flight"]["flown"] = _write_flown(args, plan, flight, errors, events)
     if flight is not None and flight.rehearsal is not None and flight.rehearsal["not_released"]:
         rc = 1
+    if rc == 0 and flight is not None and flight.landed is not True:
+        rc = 1                                     # flown without a fault, but not every drone was seen down
+        print(f"drake-mfc: the flight ran without a fault, but not every drone was seen landed: "
+              + "; ".join(f"{n}: {w}" for n, w in flight.landed_why.items()), file=sys.stderr)
+        doc["flight"]["ok"] = False
     if rc == 0:
         print("rehearsal done: every phase ran with the motors held off, every drone disarmed and its override "
-              "undone; no fault" if args.rehearse else "flight done: every drone landed and stopped; no fault")
+              "undone; no fault" if args.rehearse else "flight done: every drone seen landed and stopped; no fault")
     if emu is not None:
         print_emulated(emu)
     return rc

@@ -153,7 +153,9 @@ def test_a_dead_drone_or_a_silent_radio_lands_everyone_on_every_radio(plan30, de
         fly(plan30, links, FLEET30, FAST, backend=b, log=lambda m: None)
     assert set(e.value.failures) == set(victims)
     assert all("lost the link" in v for v in e.value.failures.values())
-    assert e.value.flight.landed
+    fl = e.value.flight
+    assert fl.told_to_land and fl.landed == "unknown"
+    assert fl.landed_state == {n: "unknown" if n in victims else True for n in FLEET30.names}
     for n in FLEET30.names:
         if n in victims:
             continue                                           # silent: they hear nothing more

@@ -129,3 +129,92 @@ def test_the_emulated_firmware_selects_controllers_as_stabilizer_c_does():
         assert d.params["stabilizer.controller"] == running, wanted
     with pytest.raises(Exception, match="controller_fixed"):
         Faults(controller_fixed=7)
+
+
+# -- reports are true -----------------------------------------------------------------
+def _cli_fleet(tmp_path, n=3) -> Path:
+    from conftest import free_udp_block
+
+    base = free_udp_block(n)
+    d = yaml.safe_load(FLEET_FILE.read_text())
+    d["robots"] = {k: dict(v, uri=f"udp://127.0.0.1:{base + i}") for i, (k, v) in enumerate(list(d["robots"].items())[:n])}
+    f = tmp_path / "fleet.yaml"
+    f.write_text(yaml.safe_dump(d, sort_keys=False))
+    return f
+
+
+def _json(capsys) -> dict:
+    import json
+
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.long(30)
+def test_kill_9_of_the_emulator_in_flight_gives_landed_unknown_for_every_drone(tmp_path, capsys, monkeypatch):
+    """Every link lost mid-flight: the drones were told to land, but nobody saw them
+    land: ``landed`` is "unknown" for each, with the reason, in the JSON as in the text;
+    ``stage`` is the last stage reached, ``outcome`` aborted."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from drake_mfc.cli import main
+    from drake_mfc.flight.lab import fly as fly_module
+
+    fleet = _cli_fleet(tmp_path)
+    plan = tmp_path / "p.mcap"
+    assert main(["plan", str(ROOT / "diagrams/moving_gaussian_flight.yaml"), "--epochs", "8", "--no-check",
+                 "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
+    capsys.readouterr()
+    emu = subprocess.Popen([sys.executable, "-m", "drake_mfc", "emulate", "--fleet", str(fleet)],
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        for line in emu.stdout:
+            if "Ctrl-C to stop" in line:
+                break
+        started = fly_module.start
+
+        def start_then_kill(f):
+            started(f)
+            os.kill(emu.pid, signal.SIGKILL)               # the firmware's host gone mid-flight
+
+        monkeypatch.setattr(fly_module, "start", start_then_kill)
+        rc = main(["upload", str(plan), "--fleet", str(fleet), "--start", "--json", "--quiet",
+                   "--toc-cache", str(tmp_path / "toc")])
+    finally:
+        emu.kill()
+        emu.wait(5)
+    out = capsys.readouterr()
+    import json
+
+    d = json.loads(out.out)
+    assert rc == 1 and d["ok"] is False
+    assert d["stage"] == "trajectory" and d["outcome"] == "aborted"
+    fl = d["flight"]
+    assert fl["landed"] == "unknown" and fl["told_to_land"] is True and fl["stage"] == "trajectory"
+    for n, r in d["drones"].items():
+        assert r["landed"] == "unknown", n
+        assert "not seen after the landing" in r["landed_why"] and "lost" in r["landed_why"], n
+    assert "not seen landed" in out.err or "not seen landed" in out.out
+
+
+@pytest.mark.long(20)
+def test_json_stage_is_the_last_stage_reached(tmp_path, capsys):
+    """A finished flight ends at "stopped"/"done" with every drone seen landed; an upload
+    refused at connect says "connect"; a refused pre-flight says "preflight"."""
+    from drake_mfc.cli import main
+
+    fleet = _cli_fleet(tmp_path)
+    plan = tmp_path / "p.mcap"
+    assert main(["plan", str(ROOT / "diagrams/moving_gaussian_flight.yaml"), "--epochs", "4", "--no-check",
+                 "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
+    capsys.readouterr()
+    common = ["--fleet", str(fleet), "--json", "--quiet", "--toc-cache", str(tmp_path / "toc"), "--emulate"]
+    assert main(["upload", str(plan), "--start", *common]) == 0
+    d = _json(capsys)
+    assert d["stage"] == "stopped" and d["outcome"] == "done" and d["flight"]["landed"] is True
+    assert all(r["landed"] is True and r["landed_why"] == "" for r in d["drones"].values())
+    assert main(["upload", str(plan), *common]) == 0
+    d = _json(capsys)
+    assert d["stage"] == "setup" and "flight" not in d

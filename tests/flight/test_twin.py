@@ -105,7 +105,15 @@ def test_a_fault_on_the_twin_lands_every_drone_and_names_the_one(short_plan, fau
     with pytest.raises(UploadError) as e:
         fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
     assert says in e.value.failures["cf04"] and set(e.value.failures) == {"cf04"}
-    assert e.value.flight.landed
+    fl = e.value.flight
+    assert fl.told_to_land and fl.stage == ("arming" if says == "refused to arm" else "trajectory")
+    assert fl.outcome == "aborted"
+    # landed: only what was seen on the ground; the silent drone is unknown, not landed
+    want = {n: True for n in FLEET.names}
+    if says == "lost the link":
+        want["cf04"] = "unknown"
+    assert fl.landed_state == want and fl.landed == (True if says != "lost the link" else "unknown")
+    assert set(fl.landed_why) == {n for n, v in want.items() if v is not True}
     for n in FLEET.names:
         if n == "cf04" and says == "lost the link":
             continue                       # silent: it hears nothing more
@@ -145,7 +153,11 @@ def test_a_supervisor_fault_in_flight_lands_everyone_and_names_the_drone(short_p
     with pytest.raises(UploadError) as e:
         fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
     assert e.value.failures == {"cf04": f"the supervisor reports it {what}"}
-    assert e.value.flight.landed
+    fl = e.value.flight
+    assert fl.told_to_land and fl.landed is False
+    # the faulted drone is down but not landed; every other one was seen on the ground
+    assert fl.landed_state == {n: (n != "cf04") for n in FLEET.names}
+    assert f"not landed: the supervisor reports it {what}" in fl.landed_why["cf04"]
     for n in FLEET.names:
         kinds = b[n].kinds()
         assert "start_trajectory" in kinds and "stop" in kinds, n

@@ -47,7 +47,7 @@ from ..timeline import LANDING_SETTLE, flight_timeline
 from .link import CflibBackend
 from .radio import (Backend, DroneLink, broadcast_groups, broadcast_radio, broadcast_together,  # noqa: F401
                     broadcast_uri, close_links, hl_start_trajectory, hl_takeoff, radio_of)
-from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_LOCKED, SV_TUMBLED
+from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_IS_FLYING, SV_LOCKED, SV_TUMBLED
 
 TRAJECTORY_ID = 1
 #: seconds each drone has to answer the arming request, and then to report can-fly
@@ -78,7 +78,15 @@ class FlightLog:
     start_last_radio_spread: float = 0.0
     start_method: str = ""
     faults: dict[str, str] = field(default_factory=dict)
-    landed: bool = False
+    #: every drone was told to land, then to stop (the procedure ran to its end, or the abort did)
+    told_to_land: bool = False
+    #: per drone, what was seen after the landing: True (on the ground by its estimate and its
+    #: supervisor), False (seen, but not landed: why in ``landed_why``) or "unknown" (not heard)
+    landed_state: dict[str, object] = field(default_factory=dict)
+    landed_why: dict[str, str] = field(default_factory=dict)
+    #: the last stage the flight reached (:data:`STAGES`) and how it ended: "done", "aborted", "interrupted"
+    stage: str = "arming"
+    outcome: str = ""
     #: per drone, s from its trajectory start when the flight was aborted (absent: it was not)
     aborted_at: dict[str, float] = field(default_factory=dict)
     #: a rehearsal's window (:func:`rehearsal_window`) and ``released`` / ``not_released``: the drones
@@ -86,8 +94,19 @@ class FlightLog:
     rehearsal: dict | None = None
 
     @property
+    def landed(self) -> bool | str:
+        """True only when every drone was seen on the ground; "unknown" where none was seen
+        off it but some were not heard; else False."""
+        states = list(self.landed_state.values())
+        if states and all(v is True for v in states):
+            return True
+        if states and all(v is True or v == "unknown" for v in states):
+            return "unknown"
+        return False
+
+    @property
     def ok(self) -> bool:
-        return self.landed and not self.faults
+        return self.landed is True and not self.faults
 
 
 class _Fault(Exception):
@@ -192,6 +211,14 @@ def offset_of(f: Flight, n: str, phase: str, s: dict, t: float) -> tuple[float, 
         off = float(np.linalg.norm(est - want))
     return off, est, want
 
+
+#: the stages of a flight, in order (:attr:`FlightLog.stage`: the last one reached)
+STAGES = ("rehearsal override", "arming", "takeoff", "start", "trajectory", "landing", "stopped")
+#: a drone counts as on the ground below this height (m; the estimate's)
+GROUND_Z = 0.1
+#: seconds after the stop to see every drone's supervisor report it not flying: supervisor.c's
+#: isFlyingCheck holds "flying" for supervisor.landedTimeout (3 s by default) after the motors idle
+LANDED_WAIT_S = 4.0
 
 #: seconds between the watch's status lines (one a radio)
 STATUS_S = 5.0
@@ -425,7 +452,46 @@ def land(f: Flight) -> None:
     f.send_all("land", lambda link: link.land(a.landing.height, a.landing.duration))
     watch(f, a.landing.duration + LANDING_SETTLE, "landing")
     f.send_all("stop", lambda link: link.stop())
-    f.fl.landed = True
+    f.fl.told_to_land = True
+    f.fl.stage = "stopped"
+
+
+def ground_state(f: Flight, n: str) -> tuple[object, str]:
+    """Whether drone ``n`` is seen on the ground now: ``(True, "")``, ``(False, why)`` or
+    ``("unknown", why)`` (its link lost or its telemetry stale: nothing seen of it)."""
+    link = f.links[n]
+    if link.lost.is_set():
+        return "unknown", f"its link was lost ({link.lost_why or 'link lost'}): not seen after the landing"
+    tel = link.telemetry["pose"]
+    age = tel.age()
+    if age > f.arena.flight.link_timeout:
+        return "unknown", f"no telemetry for {age:.1f} s: not seen after the landing"
+    s = tel.get()
+    z, bits = float(s["stateEstimate.z"]), int(s["supervisor.info"])
+    for bit, what in ((SV_CRASHED, "crashed"), (SV_TUMBLED, "tumbled"), (SV_LOCKED, "locked (emergency stop)")):
+        if bits >> bit & 1:
+            return False, f"at z = {z:.2f} m, not landed: the supervisor reports it {what}"
+    if z > GROUND_Z:
+        return False, f"its estimate is at z = {z:.2f} m (on the ground below {GROUND_Z:g} m)"
+    if bits >> SV_IS_FLYING & 1:
+        return False, "on the floor by its estimate, but its supervisor still reports it flying"
+    return True, ""
+
+
+def observe_landing(f: Flight) -> None:
+    """After the stop: each drone's :func:`ground_state`, waited for (bounded by
+    :data:`LANDED_WAIT_S`) while its supervisor still counts it as flying."""
+    t_end = f.clock.monotonic() + LANDED_WAIT_S
+    while True:
+        seen = {n: ground_state(f, n) for n in f.names}
+        waiting = [n for n, (v, _) in seen.items() if v is False]
+        if not waiting or f.clock.monotonic() >= t_end:
+            break
+        f.sleep(0.5 / f.arena.flight.log_rate)
+    f.fl.landed_state = {n: v for n, (v, _) in seen.items()}
+    f.fl.landed_why = {n: why for n, (v, why) in seen.items() if v is not True}
+    if f.fl.landed_why:
+        f.log("not seen landed: " + "; ".join(f"{n}: {w}" for n, w in f.fl.landed_why.items()))
 
 
 def abort(f: Flight, faults: dict[str, str]) -> None:
@@ -442,12 +508,17 @@ def abort(f: Flight, faults: dict[str, str]) -> None:
     except KeyboardInterrupt:
         pass
     _each(f, lambda link: link.stop())
-    f.fl.landed = True
+    f.fl.told_to_land = True
 
 
 def finish(f: Flight) -> None:
-    """Disarm every drone, undo a rehearsal's override, keep what each logged (t from its
-    own start), close every link."""
+    """See where every drone is (:func:`observe_landing`), disarm every drone, undo a
+    rehearsal's override, keep what each logged (t from its own start), close every link."""
+    try:
+        observe_landing(f)
+    except KeyboardInterrupt:
+        f.fl.landed_state = {n: f.fl.landed_state.get(n, "unknown") for n in f.names}
+        f.fl.landed_why = {n: "not observed: interrupted" for n in f.names if f.fl.landed_state[n] is not True}
     _each(f, lambda link: link.request_arming(False, 0.0))
     f.clock.sleep(0.1)
     if f.fl.rehearsal is not None:
@@ -486,20 +557,29 @@ def fly(plan: PlanFile, links: dict[str, DroneLink], fleet: Fleet, arena: Arena,
         with tel.lock:
             tel.history.clear()
             tel.recording = True
+    fl = f.fl
     try:
         if window is not None:
+            fl.stage = "rehearsal override"
             hold_motors(f, window)
         t_arm = f.clock.monotonic()
+        fl.stage = "arming"
         arm(f)
+        fl.stage = "takeoff"
         take_off(f)
         watch(f, tl["start"] - tl["takeoff"], "takeoff")
+        fl.stage = "start"
         start(f)
         trajectory = tl["land"] - tl["start"]
         if window is not None:                         # land by land_s from arming, whatever arming took
             trajectory = max(0.0, min(window["trajectory_s"], t_arm + window["land_s"] - f.clock.monotonic()))
+        fl.stage = "trajectory"
         watch(f, trajectory, "trajectory")
+        fl.stage = "landing"
         land(f)
+        fl.outcome = "done"
     except (_Fault, KeyboardInterrupt) as e:
+        fl.outcome = "aborted" if isinstance(e, _Fault) else "interrupted"
         abort(f, e.faults if isinstance(e, _Fault) else {"operator": "Ctrl-C"})
     finally:
         finish(f)

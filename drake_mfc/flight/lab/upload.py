@@ -361,7 +361,7 @@ def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, prefligh
     bound2 = (retries + 1) * (connect_timeout + arena.preflight.settle_timeout + 6 * op_timeout) + 5
     _run_parallel(up.names, up.stage_setup, bound2, up.results, parallel, tick)
     bar.close()
-    report = up.report(t0, "setup")
+    report = up.report(t0, "preflight" if preflight else "setup")
     if not (keep_links and report.ok):
         up.close_all()
         return report, {}

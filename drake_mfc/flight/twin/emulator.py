@@ -339,6 +339,7 @@ class EmulatedCrazyflie:
         self.extpos_received = 0
         self.vbat = float(self.faults.battery)
         self.flying = False
+        self._t_flying: float | None = None        # when the motors last ran above idle (supervisor.c)
         self.has_flown = False                # it left the ground at least once (a "landed" drone did)
         self.armed = False
         self.crashed = False
@@ -424,7 +425,7 @@ class EmulatedCrazyflie:
             bits |= (ok and not self.armed) << SV_CAN_BE_ARMED
             bits |= self.armed << SV_IS_ARMED
             bits |= (ok and self.armed) << SV_CAN_FLY
-            bits |= self.flying << SV_IS_FLYING
+            bits |= self.reports_flying() << SV_IS_FLYING
             bits |= bool(self.faults.tumbled) << SV_TUMBLED
             bits |= self.locked << SV_LOCKED
             bits |= self.crashed << SV_CRASHED
@@ -432,6 +433,14 @@ class EmulatedCrazyflie:
             bits |= self._traj_finished << SV_HL_FINISHED
             bits |= (self._plan is None) << SV_HL_DISABLED
             return bits
+
+    def reports_flying(self) -> bool:
+        """supervisor.c's isFlyingCheck: flying while the motors run above idle and for
+        ``supervisor.landedTimeout`` ms after they last did."""
+        if self.flying:
+            return True
+        t = self._t_flying
+        return t is not None and self.now() - t < self.params["supervisor.landedTimeout"] / 1000.0
 
     def summary(self) -> dict:
         """What this drone received and did, for reports and tests."""
@@ -540,6 +549,8 @@ class EmulatedCrazyflie:
                 self.true_vel = np.zeros(3)
                 if sp is None and self._plan is None and self.true_pos[2] <= 0.0:
                     self.flying = False
+            if self.flying:
+                self._t_flying = now
             # the Kalman filter's prediction: the IMU sees the body move, so the estimate moves with it
             # (without it, the estimate of a moving drone only chased its position measurements, and with a
             # motion-capture stream's latency the controller's answer to that lag ran away)
@@ -576,7 +587,7 @@ class EmulatedCrazyflie:
             "pm.state": 3 if self.vbat < 3.1 else 0,
             "pm.batteryLevel": int(max(0, min(100, (self.vbat - 3.0) / 1.2 * 100))),
             "supervisor.info": bits, "sys.canfly": (bits >> SV_CAN_FLY) & 1,
-            "sys.isFlying": int(self.flying), "sys.isTumbled": int(self.faults.tumbled),
+            "sys.isFlying": int(self.reports_flying()), "sys.isTumbled": int(self.faults.tumbled),
             "radio.rssi": 40, "radio.isConnected": 1,
         }
         if sp is not None:
