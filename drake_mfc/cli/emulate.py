@@ -38,6 +38,15 @@ def register(sub) -> None:
                     help="go silent S seconds after the trajectory starts")
     em.add_argument("--drift-after", type=nonneg_float, metavar="S",
                     help="drift off the plan (0.5 m/s) S seconds after the trajectory starts")
+    em.add_argument("--controller-fixed", type=int, choices=range(1, 6), metavar="C",
+                    help="run controller C (1 PID, 2 Mellinger, ...) whatever stabilizer.controller is told, as a "
+                         "build with its choice compiled out (default: obey the parameter, PID until told)")
+    em.add_argument("--no-pm", action="store_true",
+                    help="firmware without power management (no pm log group), as the firmware's software in the "
+                         "loop (CrazySim)")
+    em.add_argument("--protocol-version", type=int, choices=range(1, 21), default=None, metavar="V",
+                    help="the CRTP protocol version to report (default: 12; below 12 there is no supervisor port "
+                         "and arming goes over the platform port, as older firmware)")
     em.add_argument("--faulty", nargs="+", metavar="NAME", help="drones the faults apply to (default: all)")
     em.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     em.add_argument("--record", metavar="FILE.json", help="write what every drone received")
@@ -91,11 +100,14 @@ def run(args) -> int:
     f = Faults(loss=args.loss, delay=args.delay, silent_after=args.silent_after, memory_size=args.memory_size,
                corrupt_readback=args.corrupt_readback, battery=args.battery, refuse_arming=args.refuse_arming,
                standing_offset=tuple(args.wrong_spot) if args.wrong_spot else (0.0, 0.0, 0.0),
-               link_lost_after=args.link_lost_after, drift_after=args.drift_after)
+               link_lost_after=args.link_lost_after, drift_after=args.drift_after,
+               controller_fixed=args.controller_fixed)
     faults = {n: f for n in faulty} if f != Faults() else {}
     rate = None if args.rate == 0 else args.rate
-    emu = EmulatedFleet.for_fleet(fleet, faults, rate=rate) if fleet is not None else \
-        EmulatedFleet(robots, faults, rate=rate)
+    firmware = {"without_logs": ("pm",) if args.no_pm else (),
+                **({"protocol_version": args.protocol_version} if args.protocol_version else {})}
+    emu = EmulatedFleet.for_fleet(fleet, faults, rate=rate, **firmware) if fleet is not None else \
+        EmulatedFleet(robots, faults, rate=rate, **firmware)
     # Ctrl-C, or SIGTERM, stops it even where SIGINT was ignored when it started: a process started in the
     # background of a non-interactive shell (nohup ... &) inherits SIGINT ignored, and Python then installs no
     # KeyboardInterrupt handler (upload --emulate's radio processes stop on SIGINT, sent as soon as this

@@ -167,7 +167,7 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
     import time as _time
 
     from ..errors import UploadError
-    from ..flight.lab.fly import REHEARSAL_PARAMS, fly, tracking_error
+    from ..flight.lab.fly import REHEARSAL_PARAMS, fly, names_text, tracking_error
     from ..flight.lab.link import CflibBackend
     from ..flight.lab.upload import upload
 
@@ -182,11 +182,22 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
                            required_for="the rehearsal's motor override", backend=backend)
     for r in report.results.values():
         print("  " + r.describe())
+    old = sorted({r.protocol for r in report.results.values() if r.protocol is not None and r.protocol < 12})
+    if old:
+        who = [n for n, r in report.results.items() if r.protocol in old]
+        print(f"note: {names_text(who)} speak CRTP protocol {'/'.join(map(str, old))}, older than 12 (an older firmware "
+              "release, or a software-in-the-loop build of one): arming goes over the platform port, which does not "
+              "answer, so arming is confirmed by the supervisor's state alone")
+    unwatched = [n for n, r in report.results.items() if r.protocol is not None and not r.battery_watched]
+    if unwatched:
+        print(f"note: the battery of {names_text(unwatched)} is not watched (no power management on board; the "
+              "fleet file's battery.monitored: false)")
     doc.update({"plan": str(args.plan), "emulated": emu is not None, "stage": report.stage,
                      "upload_seconds": report.seconds,
                      "drones": {n: {"uri": r.uri, "ok": r.ok, "failure": r.failure, "retries": r.retries,
                                     "warnings": r.warnings, "notes": r.notes, "seconds": r.seconds, "bytes": r.bytes,
-                                    "pieces": r.pieces, "vbat": r.vbat, "estimate": r.estimate}
+                                    "pieces": r.pieces, "vbat": r.vbat, "battery_watched": r.battery_watched,
+                                    "protocol_version": r.protocol, "estimate": r.estimate}
                                 for n, r in report.results.items()},
                      "failures": report.failures})
     if not report.ok:
@@ -259,6 +270,8 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
 def _figures(flight, errors) -> dict:
     """What a flight's report keeps (the flown log's metadata and --json): how it
     started, its faults, each drone's largest tracking error and lowest battery."""
+    import numpy as np
+
     reh = flight.rehearsal
     tracked = reh is None
     return {"start_method": flight.start_method, "start_spread_s": flight.start_spread,
@@ -267,7 +280,8 @@ def _figures(flight, errors) -> dict:
             "takeoff_spread_s": flight.takeoff_spread, "faults": flight.faults,
             "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) and tracked else None
                                      for n, e in errors.items()},
-            "vbat_min_v": {n: float(s[:, 4].min()) if len(s) else None for n, s in flight.samples.items()},
+            "vbat_min_v": {n: float(np.nanmin(s[:, 4])) if len(s) and np.isfinite(s[:, 4]).any() else None
+                           for n, s in flight.samples.items()},
             "rehearsal": None if reh is None else {
                 "motors_held_off": True, "tracking_checked": False, "altitude_checked": False,
                 "preflight_timeout_ms": reh["timeout_ms"], "sequence_s": reh["sequence_s"],

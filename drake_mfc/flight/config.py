@@ -91,6 +91,9 @@ class RobotType:
     voltage_warning: float | None = None
     voltage_critical: float | None = None
     firmware_params: tuple[tuple[str, float], ...] = ()
+    #: ``battery.monitored``: false for a robot without power management to watch (the firmware's
+    #: software in the loop has no ``pm`` log group); then its battery is neither checked nor watched
+    battery_monitored: bool = True
 
     @classmethod
     def from_dict(cls, name: str, d: Any) -> "RobotType":
@@ -107,8 +110,12 @@ class RobotType:
         if not isinstance(big, bool):
             raise ConfigError(f"{key}.big_quad", big, "true or false")
         bat = d.get("battery") or {}
-        if not isinstance(bat, dict) or set(bat) - {"voltage_warning", "voltage_critical"}:
-            raise ConfigError(f"{key}.battery", bat, "a mapping with voltage_warning and voltage_critical (V)")
+        if not isinstance(bat, dict) or set(bat) - {"voltage_warning", "voltage_critical", "monitored"}:
+            raise ConfigError(f"{key}.battery", bat, "a mapping with voltage_warning and voltage_critical (V), and "
+                                                     "monitored: false for a robot without power management")
+        monitored = bat.get("monitored", True)
+        if not isinstance(monitored, bool):
+            raise ConfigError(f"{key}.battery.monitored", monitored, "true or false")
         volts = lambda v: 2.5 <= v <= 4.4
         warn = bat.get("voltage_warning")
         crit = bat.get("voltage_critical")
@@ -120,7 +127,8 @@ class RobotType:
             raise ConfigError(f"{key}.battery.voltage_critical", crit,
                               f"a voltage below voltage_warning = {warn:g} V")
         fp = _params_section(f"{key}.firmware_params", d.get("firmware_params"))
-        return cls(str(name), bool(enabled), str(mc.get("marker", "") or ""), big, warn, crit, tuple(fp.items()))
+        return cls(str(name), bool(enabled), str(mc.get("marker", "") or ""), big, warn, crit, tuple(fp.items()),
+                   monitored)
 
 
 @dataclass(frozen=True)

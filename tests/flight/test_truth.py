@@ -4,6 +4,7 @@ reports (text, ``--json``, the flown log) say the same true thing. On the
 twin (in process, simulated clock) and the emulator over cflib's UDP driver."""
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -218,3 +219,87 @@ def test_json_stage_is_the_last_stage_reached(tmp_path, capsys):
     assert main(["upload", str(plan), *common]) == 0
     d = _json(capsys)
     assert d["stage"] == "setup" and "flight" not in d
+
+
+# -- what the firmware has decides what is checked ------------------------------------
+def test_firmware_without_power_management_is_refused_unless_the_fleet_file_says_so(plan3, tmp_path):
+    """Software in the loop has no pm log group: set-up names the missing variable
+    and the fleet file's way to say there is no battery; with it, the drone flies
+    with its battery unwatched and the report says so."""
+    fleet = small_fleet(tmp_path)
+    b, rep, links = _upload(plan3, fleet, without_logs=("pm",))
+    assert not rep.ok and rep.stage == "connect"
+    why = rep.results["cf01"].failure
+    assert "no log variable pm.vbat" in why and "robot_types.cf21.battery.monitored: false" in why
+    fleet = small_fleet(tmp_path, type_extra={"battery": {"monitored": False}})
+    b, rep, links = _upload(plan3, fleet, without_logs=("pm",))
+    assert rep.ok, rep.failures
+    for n in fleet.names:
+        r = rep.results[n]
+        assert r.vbat is None and not r.battery_watched
+        assert any("battery not watched" in x for x in r.notes)
+    fl = fly(plan3, links, fleet, FAST, backend=b, log=lambda m: None)
+    assert fl.ok and all(len(s) and np.isnan(s[:, 4]).all() for s in fl.samples.values())
+    # a firmware that has it is still watched, whatever the fleet file says
+    b, rep, links = _upload(plan3, fleet)
+    assert rep.ok and all(r.battery_watched and r.vbat > 3.7 for r in rep.results.values())
+
+
+def test_battery_monitored_must_be_a_boolean(tmp_path):
+    from drake_mfc.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="battery.monitored"):
+        small_fleet(tmp_path, type_extra={"battery": {"monitored": "no"}})
+
+
+def test_old_protocol_firmware_arms_over_the_platform_port_and_flies(plan3, tmp_path):
+    """CRTP protocol 7 (no supervisor port): arming goes as cflib sends it to such
+    firmware, unanswered; the supervisor's state confirms it and the flight flies."""
+    fleet = small_fleet(tmp_path)
+    b, rep, links = _upload(plan3, fleet, protocol_version=7)
+    assert rep.ok, rep.failures
+    assert all(r.protocol == 7 for r in rep.results.values())
+    assert fly(plan3, links, fleet, FAST, backend=b, log=lambda m: None).ok
+    assert all(any(e.kind == "arming_request" and e.data["success"] for e in b[n].events) for n in fleet.names)
+
+
+@pytest.mark.long(20)
+def test_old_protocol_is_named_once_in_the_tools_words_over_cflib(tmp_path, capsys):
+    """Over stock cflib, against the emulator speaking protocol 7 without power
+    management: no cflib warning text reaches the console; one note names the
+    protocol; the JSON says the battery was not watched."""
+    import subprocess
+    import sys
+    import warnings
+
+    from drake_mfc.cli import main
+
+    d = yaml.safe_load(_cli_fleet(tmp_path).read_text())
+    d["robot_types"]["cf21"]["battery"] = {"monitored": False}
+    fleet = tmp_path / "fleet_sitl.yaml"
+    fleet.write_text(yaml.safe_dump(d, sort_keys=False))
+    plan = tmp_path / "p.mcap"
+    assert main(["plan", str(ROOT / "diagrams/moving_gaussian_flight.yaml"), "--epochs", "4", "--no-check",
+                 "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
+    capsys.readouterr()
+    emu = subprocess.Popen([sys.executable, "-m", "drake_mfc", "emulate", "--fleet", str(fleet), "--no-pm",
+                            "--protocol-version", "7"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        for line in emu.stdout:
+            if "Ctrl-C to stop" in line:
+                break
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("default")
+            rc = main(["upload", str(plan), "--fleet", str(fleet), "--start", "--json", "--quiet",
+                       "--toc-cache", str(tmp_path / "toc")])
+    finally:
+        emu.kill()
+        emu.wait(5)
+    out = capsys.readouterr()
+    doc = __import__("json").loads(out.out)
+    assert rc == 0 and doc["ok"], out.err
+    assert not any("Update your Crazyflie firmware" in str(w.message) for w in caught)
+    assert "Update your Crazyflie firmware" not in out.err
+    assert out.err.count("speak CRTP protocol 7, older than 12") == 1
+    assert all(r["protocol_version"] == 7 and r["battery_watched"] is False for r in doc["drones"].values())
+    assert all(v is None for v in doc["flight"]["vbat_min_v"].values())

@@ -67,7 +67,7 @@ REHEARSAL_PARAMS = MOTOR_OUTPUTS + (MOTOR_OVERRIDE, PREFLIGHT_TIMEOUT)
 @dataclass
 class FlightLog:
     """What was flown: per drone ``[K, 5]`` samples (t s from its own trajectory
-    start, x, y, z, vbat), the start spread and every fault."""
+    start, x, y, z, vbat; vbat NaN where the battery is not watched), the start spread and every fault."""
 
     samples: dict[str, np.ndarray] = field(default_factory=dict)
     takeoff_spread: float = 0.0
@@ -244,7 +244,8 @@ def status_lines(f: Flight, phase: str) -> list[str]:
             if not f.rehearse:
                 off = offset_of(f, n, phase, s, tel.t_latest)[0]
                 worst = max(worst, (off, n))
-            low = min(low, (float(s["pm.vbat"]), n))
+            if "pm.vbat" in s:                           # (a firmware without power management: unwatched)
+                low = min(low, (float(s["pm.vbat"]), n))
         where = "/".join(str(k) for k in key[1:] if k)
         track = f", worst tracking {worst[0]:.3f} m ({worst[1]})" if worst[1] else ""
         bat = f", lowest battery {low[0]:.2f} V ({low[1]})" if low[1] else ""
@@ -530,7 +531,7 @@ def finish(f: Flight) -> None:
             hist = list(tel.history)
         t0 = f.starts.get(n, hist[0][0] if hist else 0.0)
         f.fl.samples[n] = np.array([(t - t0, s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"],
-                                     s["pm.vbat"]) for t, s in hist], dtype=float).reshape(-1, 5)
+                                     s.get("pm.vbat", math.nan)) for t, s in hist], dtype=float).reshape(-1, 5)
     close_links([f.links[n] for n in f.names], f.backend.concurrent)
 
 

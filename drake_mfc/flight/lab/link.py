@@ -23,6 +23,7 @@ import socket
 import struct
 import threading
 import time
+import warnings
 from pathlib import Path
 from urllib.parse import urlparse
 
@@ -176,6 +177,9 @@ def init_cflib() -> None:
 
     if not cflib.crtp.CLASSES:
         cflib.crtp.init_drivers()
+    # firmware before CRTP protocol 12 (SITL builds, older releases) arms over the platform port: cflib
+    # warns at every request with its own text and source line; set-up names it once, in this tool's words
+    warnings.filterwarnings("ignore", message="The supervisor subsystem requires CRTP protocol version 12")
 
 
 class Link(DroneLink):
@@ -278,6 +282,13 @@ class Link(DroneLink):
     # -- parameters -------------------------------------------------------------
     def has_param(self, name: str) -> bool:
         return self.cf.param.toc.get_element_by_complete_name(name) is not None
+
+    def has_log(self, name: str) -> bool:
+        return self.cf.log.toc.get_element_by_complete_name(name) is not None
+
+    @property
+    def protocol_version(self) -> int:
+        return int(self.cf.platform.get_protocol_version())
 
     def param_type(self, name: str) -> str:
         return self.cf.param.toc.get_element_by_complete_name(name).ctype

@@ -138,7 +138,8 @@ class LiveView:
             self._last[n] = tel.t_latest
             self._log(self._pose[n], pose_stamped(ns, FRAME, s["stateEstimate.x"], s["stateEstimate.y"],
                                                   s["stateEstimate.z"]), ns)
-            self._log(self._battery[n], {"data": float(s["pm.vbat"])}, ns)
+            if "pm.vbat" in s:                           # unwatched where the firmware has no power management
+                self._log(self._battery[n], {"data": float(s["pm.vbat"])}, ns)
         with self._lock:
             fresh, self._resend = self._resend, set()
         if time.monotonic() - self._paths_at > PATH_EVERY_S:

@@ -137,6 +137,10 @@ class DroneLink(ABC):
     def has_param(self, name: str) -> bool: ...
 
     @abstractmethod
+    def has_log(self, name: str) -> bool:
+        """Whether the drone's log table of contents has the variable ``group.name``."""
+
+    @abstractmethod
     def param_type(self, name: str) -> str:
         """The parameter's C type (``uint8_t``, ``float``, ...)."""
 

@@ -167,6 +167,28 @@ def settle_estimator(link: DroneLink, timeout: float, threshold: float, rate_hz:
                 "(Lighthouse, Loco, motion capture) seeing it?")
 
 
+#: the battery's log variable (the firmware's power management, pm.c)
+VBAT = "pm.vbat"
+
+
+def pose_log_for(link: DroneLink, fleet: Fleet, name: str) -> tuple[list[str], str | None]:
+    """The flight's log block for one drone, from what its firmware has: :data:`POSE_LOG`,
+    or without the battery where the firmware has no power management (software in the
+    loop) and the fleet file says its robot type has no battery to watch. Returns the
+    variables and a note when the battery goes unwatched; :class:`Final` naming the fix
+    when the firmware lacks it and the fleet file does not say so."""
+    if link.has_log(VBAT):
+        return list(POSE_LOG), None
+    rt = fleet.robot_type(name)
+    if not rt.battery_monitored:
+        return [v for v in POSE_LOG if v != VBAT], (f"battery not watched: the firmware has no {VBAT} (no power "
+                                                    f"management) and robot_types.{rt.name}.battery.monitored "
+                                                    "is false")
+    raise Final(f"the firmware has no log variable {VBAT} (no power management: software in the loop?), so its "
+                f"battery cannot be checked or watched; if this robot has none, say so in the fleet file: "
+                f"robot_types.{rt.name}.battery.monitored: false")
+
+
 def battery_verdict(vbat: float, fleet: Fleet, name: str) -> tuple[str | None, str | None]:
     """``(error, warning)`` for a battery voltage against the robot type's thresholds."""
     rt = fleet.robot_type(name)

@@ -36,8 +36,8 @@ from ..formats.planfile import PlanFile
 from ..planning.poly import PiecewisePoly
 from .preflight import check_spot, estimate_of, plan_matches_fleet, supervisor_problem
 from ..planning.firmware import controller_record
-from .setup import (FLIGHT_GROUP, POSE_LOG, MocapForwarder, battery_verdict, check_controller, check_params,
-                    settle_estimator, verify_controller, write_params)
+from .setup import (FLIGHT_GROUP, VBAT, MocapForwarder, battery_verdict, check_controller, check_params,
+                    pose_log_for, settle_estimator, verify_controller, write_params)
 
 TRAJECTORY_ID = 1
 
@@ -56,8 +56,13 @@ class DroneResult:
     bytes: int = 0
     pieces: int = 0
     vbat: float | None = None
+    #: whether its battery is checked and watched (False: the firmware has no power management)
+    battery_watched: bool = True
+    #: the CRTP protocol version its firmware speaks (None: not connected)
+    protocol: int | None = None
     estimate: list[float] | None = None
     _writes: list = field(default_factory=list, repr=False)
+    _log: list = field(default_factory=list, repr=False)
 
     def fail(self, why: str) -> None:
         self.problems.append(why)
@@ -230,7 +235,12 @@ class _Upload:
             link = self.connect(n)
             with self.lock:
                 self.links[n] = link
+            res.protocol = getattr(link, "protocol_version", None)
             res._writes, res.notes = check_params(link, self.fleet, n)
+            res._log, note = pose_log_for(link, self.fleet, n)
+            res.battery_watched = note is None
+            if note:
+                res.notes.append(note)
             writes, notes = check_controller(link, self.fleet, n, self.controller)
             res._writes += writes
             res.notes += notes
@@ -266,16 +276,16 @@ class _Upload:
         verify_controller(link, self.controller, op)
         if link.has_param("hlCommander.groupmask"):
             link.set_param("hlCommander.groupmask", FLIGHT_GROUP, op)
-        tel = link.telemetry.get("pose") or link.start_log("pose", POSE_LOG, self.log_rates[n], op)
+        tel = link.telemetry.get("pose") or link.start_log("pose", res._log, self.log_rates[n], op)
         upload_trajectory(link, self.plan.polys[n], op, res, self.plan.images.get(n), self.plan.trajectory_format)
-        res.vbat = float(tel.get()["pm.vbat"])
+        res.vbat = float(tel.get()[VBAT]) if res.battery_watched else None
         if self.preflight:
             self.check_on_board(n, link)
 
     def check_on_board(self, n: str, link: DroneLink) -> None:
         """The pre-flight checks: battery, positioning (motion capture, estimator settled), spot, supervisor."""
         res, arena, fleet = self.results[n], self.arena, self.fleet
-        err, warn = battery_verdict(res.vbat, fleet, n)
+        err, warn = battery_verdict(res.vbat, fleet, n) if res.vbat is not None else (None, None)
         if err:
             res.fail(err)
         if warn:

@@ -27,7 +27,7 @@ import threading
 from ..lab.radio import (Backend, Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply,
                          broadcast_together, hl_reply, hl_start_trajectory, radio_of)
 from .emulator import (EIO, LOG_FMT, PARAM_FMT, PARAM_RONLY, PORT_HL, PORT_LOC, PORT_LOG, PORT_MEM, PORT_PARAM,
-                       PORT_SUPERVISOR, EmulatedCrazyflie, EmulatedFleet)
+                       PORT_PLATFORM, PORT_SUPERVISOR, EmulatedCrazyflie, EmulatedFleet)
 
 #: the firmware's parameter type bytes as cflib names them
 PARAM_CTYPES = {0x08: "uint8_t", 0x09: "uint16_t", 0x0A: "uint32_t", 0x0B: "uint64_t", 0x00: "int8_t",
@@ -137,6 +137,13 @@ class TwinLink(DroneLink):
     def has_param(self, name: str) -> bool:
         return name in self._params
 
+    def has_log(self, name: str) -> bool:
+        return name in self._logs
+
+    @property
+    def protocol_version(self) -> int:
+        return self.drone.protocol_version
+
     def param_type(self, name: str) -> str:
         return PARAM_CTYPES[self._params[name][1] & 0x0F]
 
@@ -222,6 +229,9 @@ class TwinLink(DroneLink):
         self._hl(struct.pack("<BBBBBBf", 13, 0, 0, 0, 0, trajectory_id, 1.0))
 
     def request_arming(self, arm: bool, timeout: float) -> tuple[bool, bool] | None:
+        if self.drone.protocol_version < 12:          # as cflib: the platform port, which does not answer
+            self.send(PORT_PLATFORM, 0, bytes([0x01, int(arm)]))
+            return None
         for port, ch, body in self.send(PORT_SUPERVISOR, 1, bytes([0x01, int(arm)])) or []:
             if port == PORT_SUPERVISOR and ch == 1 and arming_reply(body) is not None:
                 return arming_reply(body)

@@ -294,7 +294,7 @@ class EmulatedCrazyflie:
                  standing=(0.0, 0.0, 0.0), positioning: str = "onboard", radio: Radio | None = None,
                  param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE,
                  without_params: tuple[str, ...] = (), clock: Clock | None = None, radio_id: int | None = None,
-                 host: str = LOOPBACK):
+                 host: str = LOOPBACK, without_logs: tuple[str, ...] = (), protocol_version: int = PROTOCOL_VERSION):
         if positioning not in ("onboard", "extpos"):
             raise ConfigError("positioning", positioning, "onboard or extpos")
         self.name, self.port, self.host = name, None if port is None else int(port), host
@@ -308,7 +308,13 @@ class EmulatedCrazyflie:
         self.memory = bytearray(self.faults.memory_size)
         core = tuple(e for e in CORE_PARAMS if f"{e[0]}.{e[1]}" not in without_params)   # e.g. a newer firmware
         self.param_toc = core + _filler("param", param_toc_size, core)
-        self.log_toc = CORE_LOGS + _filler("log", log_toc_size, CORE_LOGS)
+        # a group ("pm") or variables ("pm.vbat") this firmware lacks: software in the loop has no power management
+        logs = tuple(e for e in CORE_LOGS if e[0] not in without_logs and f"{e[0]}.{e[1]}" not in without_logs)
+        self.log_toc = logs + _filler("log", log_toc_size, logs)
+        if not 1 <= int(protocol_version) <= 20:
+            raise ConfigError("protocol_version", protocol_version, "a CRTP protocol version in [1, 20]")
+        #: CRTP protocol version it reports; below 12 it has no supervisor port (arming on the platform port)
+        self.protocol_version = int(protocol_version)
         self.params = {f"{g}.{n}": d for g, n, _, d in self.param_toc}
         #: the controller running (stabilizer_types.h: 1 PID, the firmware's default, 2 Mellinger, ...)
         self._controller = 1 if self.faults.controller_fixed is None else int(self.faults.controller_fixed)
@@ -712,10 +718,14 @@ class EmulatedCrazyflie:
         return []
 
     def _platform(self, ch: int, d: bytes) -> list[bytes]:
+        if ch == 0 and len(d) >= 2 and d[0] == 1 and self.protocol_version < 12:
+            # platformservice.c before protocol 12: PLATFORM_REQUEST_ARMING on the command channel, no reply
+            self._arming_request(bool(d[1]))
+            return []
         if ch != 1 or not d:
             return []
         if d[0] == 0:
-            return [self._pk(PORT_PLATFORM, 1, bytes([0]) + struct.pack("<i", PROTOCOL_VERSION))]
+            return [self._pk(PORT_PLATFORM, 1, bytes([0]) + struct.pack("<i", self.protocol_version))]
         if d[0] == 1:
             return [self._pk(PORT_PLATFORM, 1, bytes([1]) + FIRMWARE_VERSION.encode()[:29])]
         if d[0] == 2:
@@ -903,8 +913,20 @@ class EmulatedCrazyflie:
         self.record("emergency_stop")
 
     # -- supervisor -----------------------------------------------------------
+    def _arming_request(self, do_arm: bool) -> bool:
+        if do_arm:
+            ok = not (self.faults.refuse_arming or self.faults.tumbled or self.locked or self.crashed)
+            if ok:
+                self.armed, self._t_armed, self._flown_since_arming = True, self.now(), False
+        else:
+            ok = not self.flying
+            if ok:
+                self.armed = False
+        self.record("arming_request", arm=do_arm, success=ok)
+        return ok
+
     def _supervisor(self, ch: int, d: bytes) -> list[bytes]:
-        if not d:
+        if not d or self.protocol_version < 12:          # no supervisor port before protocol 12
             return []
         cmd = d[0]
         if ch == 0:
@@ -917,16 +939,7 @@ class EmulatedCrazyflie:
         if ch != 1:
             return []
         if cmd == 0x01:                                      # arm / disarm
-            do_arm = bool(d[1]) if len(d) > 1 else False
-            if do_arm:
-                ok = not (self.faults.refuse_arming or self.faults.tumbled or self.locked or self.crashed)
-                if ok:
-                    self.armed, self._t_armed, self._flown_since_arming = True, self.now(), False
-            else:
-                ok = not self.flying
-                if ok:
-                    self.armed = False
-            self.record("arming_request", arm=do_arm, success=ok)
+            ok = self._arming_request(bool(d[1]) if len(d) > 1 else False)
             return [self._pk(PORT_SUPERVISOR, 1, bytes([0x80 | cmd, int(ok), int(self.armed)]))]
         if cmd == 0x02:                                      # crash recovery
             ok = self.crashed and not self.faults.tumbled
@@ -1132,7 +1145,8 @@ class EmulatedFleet:
     def __init__(self, robots: list[tuple[str, str]], faults: dict[str, Faults] | None = None, *,
                  standing: dict | None = None, positioning: dict | None = None, rate: float | None = None,
                  param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE,
-                 without_params: tuple[str, ...] = (), clock: Clock | None = None):
+                 without_params: tuple[str, ...] = (), clock: Clock | None = None,
+                 without_logs: tuple[str, ...] = (), protocol_version: int = PROTOCOL_VERSION):
         faults, standing, positioning = faults or {}, standing or {}, positioning or {}
         names = [n for n, _ in robots]
         for what, d in (("faults", faults), ("standing", standing), ("positioning", positioning)):
@@ -1152,7 +1166,8 @@ class EmulatedFleet:
                     name, port, faults.get(name), standing=standing.get(name, (0.0, 0.0, 0.0)),
                     positioning=positioning.get(name, "onboard"), radio=radio,
                     param_toc_size=param_toc_size, log_toc_size=log_toc_size, without_params=without_params,
-                    clock=clock, radio_id=radio_id_of(uri), host=host)
+                    clock=clock, radio_id=radio_id_of(uri), host=host, without_logs=without_logs,
+                    protocol_version=protocol_version)
             if clock is None:
                 for host, radio in self.radios.items():
                     self.broadcasts.append(EmulatedBroadcast(
