@@ -277,7 +277,7 @@ def _figures(flight, errors) -> dict:
     return {"start_method": flight.start_method, "start_spread_s": flight.start_spread,
             "start_radio_spread_s": flight.start_radio_spread,
             "start_last_radio_spread_s": flight.start_last_radio_spread,
-            "takeoff_spread_s": flight.takeoff_spread, "faults": flight.faults,
+            "takeoff_spread_s": flight.takeoff_spread, "faults": flight.faults, "host_stalls": flight.host_stalls,
             "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) and tracked else None
                                      for n, e in errors.items()},
             "vbat_min_v": {n: float(np.nanmin(s[:, 4])) if len(s) and np.isfinite(s[:, 4]).any() else None
@@ -316,7 +316,7 @@ def _write_flown(args, plan, flight, errors, events=()) -> str:
     fig = _figures(flight, errors)                # MCAP metadata is text: numbers as repr, the rest as JSON
     meta = {"start_method": fig["start_method"], "start_spread_s": repr(fig["start_spread_s"]),
             "takeoff_spread_s": repr(fig["takeoff_spread_s"]),
-            **{k: json.dumps(fig[k]) for k in ("faults", "tracking_error_max_m", "vbat_min_v")},
+            **{k: json.dumps(fig[k]) for k in ("faults", "tracking_error_max_m", "vbat_min_v", "host_stalls")},
             **({"rehearsal": json.dumps(fig["rehearsal"])} if fig["rehearsal"] is not None else {})}
     write_flown(plan.metadata, plan.names, flight.samples, out, meta, polys=plan.polys, events=list(events))
     fig = flown_figure(plan, flight, errors)

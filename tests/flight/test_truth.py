@@ -303,3 +303,58 @@ def test_old_protocol_is_named_once_in_the_tools_words_over_cflib(tmp_path, caps
     assert out.err.count("speak CRTP protocol 7, older than 12") == 1
     assert all(r["protocol_version"] == 7 and r["battery_watched"] is False for r in doc["drones"].values())
     assert all(v is None for v in doc["flight"]["vbat_min_v"].values())
+
+
+# -- the host's time is not the drones' -------------------------------------------------
+@pytest.mark.long(40)
+def test_a_host_stall_is_reported_as_such_and_blames_no_drone(tmp_path, capsys, monkeypatch):
+    """The lab's process paused for 1.5 s (SIGSTOP/SIGCONT) mid-trajectory, with
+    the emulated drones in a process of their own flying on: the watcher reports a
+    host stall, no drone is blamed, the flight goes on, and the flown log (every
+    sample at the drone's own time stamp) shows no tracking spike."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from drake_mfc.cli import main
+    from drake_mfc.flight.lab import fly as fly_module
+
+    fleet = _cli_fleet(tmp_path)
+    plan = tmp_path / "p.mcap"
+    assert main(["plan", str(ROOT / "diagrams/moving_gaussian_flight.yaml"), "--epochs", "12", "--no-check",
+                 "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
+    capsys.readouterr()
+    emu = subprocess.Popen([sys.executable, "-m", "drake_mfc", "emulate", "--fleet", str(fleet)],
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    pauser = []
+    try:
+        for line in emu.stdout:
+            if "Ctrl-C to stop" in line:
+                break
+        started = fly_module.start
+
+        def start_then_stall(f):
+            started(f)
+            pauser.append(subprocess.Popen(["sh", "-c", f"sleep 1; kill -STOP {os.getpid()}; sleep 1.5; "
+                                                        f"kill -CONT {os.getpid()}"]))
+
+        monkeypatch.setattr(fly_module, "start", start_then_stall)
+        rc = main(["upload", str(plan), "--fleet", str(fleet), "--start", "--json", "--quiet",
+                   "--toc-cache", str(tmp_path / "toc")])
+    finally:
+        for p in pauser:
+            p.wait(10)
+        os.kill(os.getpid(), __import__("signal").SIGCONT)      # never leave this process stopped
+        emu.kill()
+        emu.wait(5)
+    out = capsys.readouterr()
+    d = json.loads(out.out)
+    fl = d["flight"]
+    assert rc == 0 and d["ok"] and fl["faults"] == {}, out.err
+    assert len(fl["host_stalls"]) == 1 and 1.3 < fl["host_stalls"][0]["s"] < 3.0
+    assert fl["host_stalls"][0]["phase"] == "trajectory"
+    assert "host stall: the watcher ran" in out.err and "no drone is judged" in out.err
+    # a sample read 1.5 s late at 0.1-0.3 m/s would have shown as 0.15-0.45 m off the plan by its arrival
+    assert all(v < 0.03 for v in fl["tracking_error_max_m"].values()), fl["tracking_error_max_m"]
+    assert fl["landed"] is True

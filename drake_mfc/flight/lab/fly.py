@@ -77,6 +77,9 @@ class FlightLog:
     #: the last copy's spread over the radios (a drone acts on the last copy it hears: the drones' start), s
     start_last_radio_spread: float = 0.0
     start_method: str = ""
+    #: the host's own stalls while it watched: ``{"t": s from the first start (or the arming), "s":
+    #: seconds late, "phase": ...}``; no drone is judged on time the host did not listen
+    host_stalls: list = field(default_factory=list)
     faults: dict[str, str] = field(default_factory=dict)
     #: every drone was told to land, then to stop (the procedure ran to its end, or the abort did)
     told_to_land: bool = False
@@ -130,6 +133,10 @@ class Flight:
     rehearse: bool = False
     fl: FlightLog = field(default_factory=FlightLog)
     starts: dict[str, float] = field(default_factory=dict)
+    #: when the host last came back from a stall (None: none yet), and where each drone's samples
+    #: were last read up to for the status lines' worst tracking
+    resumed: float | None = None
+    status_from: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self):
         self.names = [n for n in self.plan.names if n in self.links]
@@ -172,7 +179,7 @@ def fault_of(f: Flight, n: str, phase: str) -> str | None:
     tel = link.telemetry["pose"]
     if link.lost.is_set():
         return f"lost the link ({link.lost_why or 'link lost'})"
-    age = tel.age()
+    age = heard_age(f, tel)
     if age > arena.flight.link_timeout:
         return f"lost the link (no telemetry for {age:.1f} s)"
     if link.hl_errors:
@@ -195,6 +202,13 @@ def fault_of(f: Flight, n: str, phase: str) -> str | None:
         return (f"left its plan by {off:.2f} m during the {phase} (tolerance {tol:g} m): estimate "
                 f"({est[0]:.2f}, {est[1]:.2f}, {est[2]:.2f}), plan ({want[0]:.2f}, {want[1]:.2f}, {want[2]:.2f})")
     return None
+
+
+def heard_age(f: Flight, tel) -> float:
+    """How long a drone has been silent while the host was listening: since its latest
+    sample was measured (on its own clock), or since the host came back from its last
+    stall, whichever is later (a host that did not read is no drone that did not send)."""
+    return min(tel.age(), f.clock.monotonic() - f.resumed) if f.resumed is not None else tel.age()
 
 
 def offset_of(f: Flight, n: str, phase: str, s: dict, t: float) -> tuple[float, np.ndarray, np.ndarray]:
@@ -222,6 +236,8 @@ LANDED_WAIT_S = 4.0
 
 #: seconds between the watch's status lines (one a radio)
 STATUS_S = 5.0
+#: seconds the watcher may wake late before it reports the host stalled (and at least four of its periods)
+HOST_STALL_S = 0.25
 #: a drone counts as up above this height (m)
 UP_HEIGHT = 0.2
 
@@ -242,8 +258,13 @@ def status_lines(f: Flight, phase: str) -> list[str]:
                 continue
             up += s["stateEstimate.z"] > UP_HEIGHT
             if not f.rehearse:
-                off = offset_of(f, n, phase, s, tel.t_latest)[0]
-                worst = max(worst, (off, n))
+                # the worst of every sample since the last line, each at the time its drone measured it
+                # (as the flown log has them), not only the latest one
+                start = f.status_from.get(n, 0)
+                hist = tel.timed_history(start)
+                f.status_from[n] = start + len(hist)
+                for t, x in hist or [(tel.t_latest, s)]:
+                    worst = max(worst, (offset_of(f, n, phase, x, t)[0], n))
             if "pm.vbat" in s:                           # (a firmware without power management: unwatched)
                 low = min(low, (float(s["pm.vbat"]), n))
         where = "/".join(str(k) for k in key[1:] if k)
@@ -258,7 +279,16 @@ def watch(f: Flight, seconds: float, phase: str) -> None:
     naming each faulted one; every ``STATUS_S`` a status line a radio."""
     t_end = f.clock.monotonic() + seconds
     t_status = f.clock.monotonic() + STATUS_S
+    period = 0.5 / f.arena.flight.log_rate
+    due = f.clock.monotonic()
+    for n in f.names:                                  # the status lines judge this phase's samples only
+        tel = f.links[n].telemetry["pose"]
+        with tel.lock:
+            f.status_from[n] = len(tel.history)
     while f.clock.monotonic() < t_end:
+        late = f.clock.monotonic() - due
+        if late > max(HOST_STALL_S, 4 * period):
+            host_stall(f, late, phase)
         faults = {n: why for n in f.names if (why := fault_of(f, n, phase))}
         if faults:
             raise _Fault({**faults, **silent_neighbours(f, faults)})
@@ -266,7 +296,28 @@ def watch(f: Flight, seconds: float, phase: str) -> None:
             for line in status_lines(f, phase):
                 f.log(line)
             t_status += STATUS_S
-        f.sleep(min(0.5 / f.arena.flight.log_rate, max(0.0, t_end - f.clock.monotonic())))
+        wait = min(period, max(0.0, t_end - f.clock.monotonic()))
+        due = f.clock.monotonic() + wait
+        f.sleep(wait)
+
+
+def host_stall(f: Flight, late: float, phase: str) -> None:
+    """The watcher woke ``late`` seconds after it should have: the host stalled (paused,
+    swapped, starved), not the drones, which fly their uploaded plans meanwhile. Logged
+    and recorded; the links are judged on their silence only from now on
+    (:func:`heard_age`). A drone positioned by motion capture went without its poses
+    for as long (the forwarder is this process's): past ``flight.link_timeout`` that
+    ends the flight, since its estimate has been drifting on the IMU alone."""
+    now = f.clock.monotonic()
+    f.resumed = now
+    t0 = min(f.starts.values()) if f.starts else now
+    f.fl.host_stalls.append({"t": now - t0, "s": late, "phase": phase})
+    f.log(f"host stall: the watcher ran {late:.2f} s late during the {phase} (this computer, not the drones: "
+          "they fly their uploaded plans meanwhile; no drone is judged on the time it was not heard)")
+    tracked = [n for n in f.names if f.fleet.uses_mocap(n)]
+    if tracked and late > f.arena.flight.link_timeout:
+        raise _Fault({n: f"went {late:.1f} s without motion-capture poses: this computer stalled (more than "
+                         f"flight.link_timeout {f.arena.flight.link_timeout:g} s)" for n in tracked})
 
 
 def silent_neighbours(f: Flight, faults: dict[str, str]) -> dict[str, str]:
@@ -279,7 +330,7 @@ def silent_neighbours(f: Flight, faults: dict[str, str]) -> dict[str, str]:
         key = radio_of(f.fleet.robot(n).uri)
         if n in faults or key not in radios:
             continue
-        age = f.links[n].telemetry["pose"].age()
+        age = heard_age(f, f.links[n].telemetry["pose"])
         if age > 0.5 * f.arena.flight.link_timeout:
             out[n] = f"lost the link too (no telemetry for {age:.1f} s; the radio of {radios[key]})"
     return out
@@ -464,7 +515,7 @@ def ground_state(f: Flight, n: str) -> tuple[object, str]:
     if link.lost.is_set():
         return "unknown", f"its link was lost ({link.lost_why or 'link lost'}): not seen after the landing"
     tel = link.telemetry["pose"]
-    age = tel.age()
+    age = heard_age(f, tel)
     if age > f.arena.flight.link_timeout:
         return "unknown", f"no telemetry for {age:.1f} s: not seen after the landing"
     s = tel.get()
@@ -528,7 +579,7 @@ def finish(f: Flight) -> None:
         tel = f.links[n].telemetry["pose"]
         with tel.lock:
             tel.recording = False
-            hist = list(tel.history)
+        hist = tel.timed_history()                    # each sample at the time the drone measured it
         t0 = f.starts.get(n, hist[0][0] if hist else 0.0)
         f.fl.samples[n] = np.array([(t - t0, s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"],
                                      s.get("pm.vbat", math.nan)) for t, s in hist], dtype=float).reshape(-1, 5)

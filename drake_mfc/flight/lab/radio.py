@@ -76,9 +76,21 @@ class Clock:
         time.sleep(seconds)
 
 
+#: the firmware's log timestamps: milliseconds since boot in 24 bits (log.c), wrapping every 4.66 h
+STAMP_WRAP_MS = 1 << 24
+
+
 class Telemetry:
-    """A log block's samples: the latest with its arrival time, and (while
-    ``recording``) every sample as ``(monotonic time, {variable: value})``."""
+    """A log block's samples, timed by the drone's own clock: the firmware stamps
+    every log packet with its milliseconds since boot, so a sample that the host
+    read late (a stalled or loaded host) keeps the time it was measured at.
+
+    ``offset`` maps the drone's clock onto the host's: the smallest ``arrival -
+    stamp`` seen (the least delayed sample: radio latency only). ``t_latest`` is
+    the latest sample's measurement time on the host's clock (its stamp plus the
+    offset; a sample without a stamp: its arrival), ``t_arrival`` when it arrived.
+    While ``recording`` every sample is kept as ``(arrival, drone seconds or None,
+    {variable: value})``; :meth:`timed_history` gives them on the host's clock."""
 
     def __init__(self, names: list[str], clock: Clock | None = None):
         self.names = list(names)
@@ -86,29 +98,58 @@ class Telemetry:
         self.lock = threading.Lock()
         self.latest: dict[str, float] = {}
         self.t_latest = 0.0
+        self.t_arrival = 0.0
+        self.offset: float | None = None
         self.count = 0
-        self.history: list[tuple[float, dict]] = []
+        self.history: list[tuple[float, float | None, dict]] = []
         self.recording = False
         self.window: deque = deque(maxlen=10)
         self.error = ""
+        self._last_ms: int | None = None
+        self._wrap_ms = 0
 
-    def on_data(self, _ts, data, _conf) -> None:
+    def _drone_seconds(self, ts) -> float | None:
+        if ts is None:
+            return None
+        ms = int(ts)
+        if self._last_ms is not None and ms < self._last_ms - STAMP_WRAP_MS // 2:
+            self._wrap_ms += STAMP_WRAP_MS                      # the 24-bit stamp wrapped
+        self._last_ms = ms
+        return (ms + self._wrap_ms) / 1000.0
+
+    def on_data(self, ts, data, _conf) -> None:
+        """cflib's log callback: ``ts`` the firmware's stamp (ms), ``data`` the values."""
         now = self.clock.monotonic()
         with self.lock:
+            drone = self._drone_seconds(ts)
+            if drone is not None:
+                off = now - drone
+                self.offset = off if self.offset is None else min(self.offset, off)
             self.latest = dict(data)
-            self.t_latest = now
+            self.t_latest = now if drone is None else drone + self.offset
+            self.t_arrival = now
             self.count += 1
             self.window.append(dict(data))
             if self.recording:
-                self.history.append((now, dict(data)))
+                self.history.append((now, drone, dict(data)))
 
     def age(self) -> float:
+        """Seconds since the latest sample was measured (host clock; inf before any)."""
         with self.lock:
             return self.clock.monotonic() - self.t_latest if self.count else float("inf")
 
     def get(self) -> dict[str, float]:
         with self.lock:
             return dict(self.latest)
+
+    def to_host(self, drone: float | None, arrival: float) -> float:
+        """A sample's measurement time on the host's clock (its arrival where it has no stamp)."""
+        return arrival if drone is None or self.offset is None else drone + self.offset
+
+    def timed_history(self, since: int = 0) -> list[tuple[float, dict]]:
+        """The recorded samples from index ``since`` as ``(host time measured, values)``."""
+        with self.lock:
+            return [(self.to_host(d, a), s) for a, d, s in self.history[since:]]
 
 
 class DroneLink(ABC):

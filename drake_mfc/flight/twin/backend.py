@@ -131,7 +131,7 @@ class TwinLink(DroneLink):
             fmt = LOG_FMT[fetch]
             (values[name],) = struct.unpack_from(fmt, body, off)
             off += struct.calcsize(fmt)
-        tel.on_data(None, values, None)
+        tel.on_data(int.from_bytes(packet[2:5], "little"), values, None)     # the firmware's ms stamp
 
     # -- parameters ----------------------------------------------------------------
     def has_param(self, name: str) -> bool:
