@@ -80,8 +80,9 @@ def serve(path: str) -> None:
     # SIGTERM: stop accepting, wait for the commands running, exit; their CPU time then counts in the
     # test process's (it waits for this one), as a fresh interpreter's would
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    parent = os.getppid()
     try:
-        while True:
+        while os.getppid() == parent:                              # its test process gone (Ctrl-C, killed): stop
             _reap(block=False)
             try:
                 conn, _ = srv.accept()
@@ -95,6 +96,15 @@ def serve(path: str) -> None:
             conn.close()
     finally:
         srv.close()
+        for leftover in (path, path + ".tmp"):                    # its socket folder goes with it
+            try:
+                os.unlink(leftover)
+            except OSError:
+                pass
+        try:
+            os.rmdir(os.path.dirname(path))
+        except OSError:
+            pass
         _reap(block=True)
 
 

@@ -38,7 +38,10 @@ def _run(args, doc: dict) -> int:
     arena, fleet = plan_context(pf, args)
     problems = plan_matches_fleet(pf, fleet, arena.preflight.position_tolerance, arena.takeoff.height)
     if problems:
-        raise PlanError(f"{args.plan} does not match the fleet it is checked against", problems)
+        src = fleet.source or "the plan's fleet"
+        raise PlanError(f"{args.plan} does not match the fleet it is checked against ({src}: "
+                        f"{len(fleet.names)} drones, the plan {len(pf.names)})",
+                        [f"{n}: {why}" for n, why in problems.items()])
     names = pf.names
     polys = [pf.polys[n] for n in names]
     checks = check_plan(polys, names, arena, images=[pf.images[n] for n in names],

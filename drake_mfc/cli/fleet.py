@@ -81,7 +81,16 @@ def run(args) -> int:
     if args.check:
         if args.drones is not None or args.out:
             raise DrakeMfcError("--check FILE checks a file: give no N and no --out with it")
-        fleet = Fleet.load(args.check)
+        from ..errors import ConfigError
+
+        if not Path(args.check).is_file():
+            raise DrakeMfcError(f"--check {args.check}: no such file")
+        try:
+            fleet = Fleet.load(args.check)
+        except ConfigError as e:                   # read, but wrong (a duplicate address, a bad key): a problem
+            print(f"  - {e}")
+            print(f"{args.check}: 1 problem (the file does not load as a fleet)")
+            return 1
         problems = check_fleet(fleet, arena, per_radio)
         for p in problems:
             print("  - " + p)

@@ -110,11 +110,20 @@ def _run(args, doc: dict) -> int:
         if getattr(e, "plan", None) is not None:
             doc["margins"] = e.plan.margins
         raise
-    write_plan(plan, out)
+    # the plan and its figure land together or not at all: the figure is drawn and written beside its final
+    # name first, then the plan is renamed into place, then the figure (Ctrl-C in between leaves neither new file)
+    import os
+
     import matplotlib.pyplot as plt
     fig = plan_figure(plan)
-    write_figure(png, fig)
-    plt.close(fig)
+    staged = png.with_name(f".{png.name}.{os.getpid()}.png")
+    try:
+        write_figure(staged, fig)
+        plt.close(fig)
+        write_plan(plan, out)
+        os.replace(staged, png)
+    finally:
+        staged.unlink(missing_ok=True)
     m = plan.margins
     print(f"plan {out}: {len(plan.names)} drones, {plan.epochs} epochs = {plan.duration:.1f} s "
           f"(ramps of {arena.ramp_duration:g} s in and out), {m['pieces_per_drone']} pieces per drone in the "

@@ -70,8 +70,9 @@ def register(sub) -> None:
                                     "fails, no drone takes off, the exit code is 1 and the report names every "
                                     "failed drone and why.")
     up.add_argument("plan", metavar="PLAN.mcap", help="a plan written by 'drake-mfc plan'")
-    up.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE",
-                    help=f"Crazyswarm2 crazyflies.yaml with the drones' URIs (default: {DEFAULT_FLEET})")
+    up.add_argument("--fleet", metavar="FILE",
+                    help="Crazyswarm2 crazyflies.yaml with the drones' URIs and firmware_params (default: the fleet "
+                         f"file the plan was made with, as 'check' does; {DEFAULT_FLEET} where that file is gone)")
     up.add_argument("--arena", metavar="FILE",
                     help="arena file with the pre-flight and flight tolerances (default: the one the plan was made "
                          "with, stored in it)")
@@ -130,11 +131,14 @@ def _run(args, doc: dict) -> int:
 
     for opt, given in (("--rehearse", args.rehearse), ("--live", args.live is not None)):
         if given and not args.start:
-            from ..errors import ConfigError
-
-            raise ConfigError(opt, getattr(args, opt[2:]), "only with --start (it acts on the flight)")
+            raise DrakeMfcError(f"{opt} acts on the flight: add --start (upload {args.plan} --start {opt})")
     plan = read_plan(args.plan)
-    arena, fleet = plan_context(plan, args)          # --fleet defaults to flight/crazyflies.yaml here
+    if args.fleet is None:                           # the plan's own fleet file, as check uses the plan's fleet
+        made_with = plan.metadata.get("fleet_file", "")
+        args.fleet = made_with if made_with and Path(made_with).is_file() else DEFAULT_FLEET
+        print(f"fleet: {args.fleet}" + (" (the plan was made with it)" if args.fleet == made_with else
+                                         f" (the plan's {made_with or 'fleet file'} is not here)"))
+    arena, fleet = plan_context(plan, args)
     toc = toc_cache_dir(args.toc_cache)
     # checked here too (upload checks it again), so that nothing starts, motion capture included
     problems = plan_matches_fleet(plan, fleet, arena.preflight.position_tolerance, arena.takeoff.height)

@@ -374,7 +374,10 @@ class EmulatedCrazyflie:
             self._sock.bind((self.host, self.port))
         except OSError as e:
             self._sock.close()
-            raise ConfigError("port", self.port, f"a free UDP port on {self.host} ({e})") from None
+            raise ConfigError("port", self.port, f"a free UDP port on {self.host} ({e}; another emulator may hold it: "
+                                                 f"a 'drake-mfc emulate' or 'upload --emulate' still running, or a "
+                                                 f"software-in-the-loop firmware; 'ss -ulpn | grep :{self.port}' "
+                                                 "names the process)") from None
         self._sock.settimeout(0.5)                  # close() wakes it sooner (a datagram to itself)
         self._thread = threading.Thread(target=self._serve, name=f"emulated-{name}", daemon=True)
         self._sim = threading.Thread(target=self._simulate, name=f"emulated-{name}-sim", daemon=True)
@@ -1082,7 +1085,8 @@ class EmulatedBroadcast:
         except OSError as e:
             self._sock.close()
             raise ConfigError("port", self.port, f"free on {host}: the emulated radio's broadcast address, the port "
-                                                 f"below its drones' lowest ({e})") from None
+                                                 f"below its drones' lowest ({e}; another emulator may hold it: "
+                                                 f"'ss -ulpn | grep :{self.port}' names the process)") from None
         self._sock.settimeout(0.05)
         try:
             self._sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
