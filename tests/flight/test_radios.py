@@ -379,19 +379,28 @@ def test_status_lines_count_the_drones_up_and_name_the_worst_per_radio():
 
     class Tel:
         def __init__(self, n):
-            self.n, self.t_latest = n, 0.0
+            self.n, self.t_latest, self.history = n, 0.0, []
 
         def get(self):
             return {"stateEstimate.x": off[self.n], "stateEstimate.y": 0.0, "stateEstimate.z": z[self.n],
                     "pm.vbat": 3.9 if self.n != names[3] else 3.6}
 
-    f = SimpleNamespace(names=names, fleet=FLEET30, rehearse=False, arena=FAST,
+        def timed_history(self, since=0):
+            return self.history[since:]
+
+    f = SimpleNamespace(names=names, fleet=FLEET30, rehearse=False, arena=FAST, status_from={},
                         links={n: SimpleNamespace(telemetry={"pose": Tel(n)}) for n in names},
                         expected=lambda n, phase, t: (np.array([0.0, 0.0, z[n]]), False))
     lines = status_lines(f, "trajectory")
     assert len(lines) == 2
     assert "0/80/2M: 3/4 up, worst tracking 0.120 m (cf03), lowest battery 3.60 V (cf04)" in lines[0]
     assert "1/90/2M: 2/2 up, worst tracking 0.000 m" in lines[1]
+    # the worst of every sample since the last line, not only the latest: a spike between two lines shows
+    tel = f.links[names[0]].telemetry["pose"]
+    spike = {"stateEstimate.x": 0.2, "stateEstimate.y": 0.0, "stateEstimate.z": 1.0, "pm.vbat": 3.9}
+    tel.history = [(0.1, tel.get()), (0.2, spike), (0.3, tel.get())]
+    assert "worst tracking 0.200 m (cf01)" in status_lines(f, "trajectory")[0]
+    assert "worst tracking 0.120 m (cf03)" in status_lines(f, "trajectory")[0]     # that window is read
     f.rehearse = True
     assert "worst tracking" not in status_lines(f, "trajectory")[0]      # on the floor: no tracking
 
