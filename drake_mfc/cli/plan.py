@@ -35,7 +35,9 @@ def register(sub) -> None:
     pl.add_argument("--seed", type=nonneg_int, metavar="S", help="episode seed (default: the scenario's)")
     pl.add_argument("--policy", metavar="P", help="policy file or shipped policy (default: the scenario's)")
     pl.add_argument("--c-rep", type=_c_rep, metavar="C|auto",
-                    help="repulsion coefficient (default: the scenario's, at least the arena's c_rep_min); auto: the "
+                    help="repulsion coefficient (default: the scenario's, at least the arena's c_rep_min, raised "
+                         "where that does not close the separation budget, the choice printed; a number given here "
+                         "is flown as given or refused); auto: the "
                          "smallest that closes the separation checks and the budget, searched from there by "
                          "doubling then bisecting to 10%% (each try a full plan; the choice is printed)")
     pl.add_argument("--no-check", action="store_true",
@@ -104,6 +106,19 @@ def _run(args, doc: dict) -> int:
             doc["c_rep_search"] = [{"c_rep": c, "outcome": what} for c, what in tried]
             print(f"--c-rep auto: c_rep = {plan.scenario.avoidance.c_rep:.4g}, the smallest tried that closes the "
                   f"separation ({len(tried)} plans tried)")
+        elif args.c_rep is None:
+            # the scenario's repulsion; where only the separation budget fails, the one that closes it
+            from ..flight.planning.plan import plan_closing_separation
+
+            plan, tried = plan_closing_separation(s, arena, fleet, args.epochs, closed_loop=closed_loop,
+                                                  log=None if args.quiet else lambda m: print(m, file=sys.stderr))
+            if len(tried) > 1:
+                first, chosen = tried[0][0], plan.scenario.avoidance.c_rep
+                doc["c_rep_search"] = [{"c_rep": c, "outcome": what} for c, what in tried]
+                print(f"c_rep = {chosen:.4g} chosen: the default {first:g} does not close the separation budget "
+                      f"for these {len(fleet)} drones ({sum(1 for _, w in tried if 'pieces only' not in w)} full "
+                      f"plans and {sum(1 for _, w in tried if 'pieces only' in w)} of the pieces alone; give "
+                      "--c-rep C to fly another)", file=sys.stderr)
         else:
             plan = make_plan(s, arena, fleet, epochs=args.epochs, closed_loop=closed_loop)
     except PlanError as e:

@@ -401,13 +401,136 @@ def plan_smallest_repulsion(scenario: Scenario, arena: Arena, fleet: Fleet, epoc
     return plan, tried
 
 
+def _failed(e: PlanError) -> list[str]:
+    bad = getattr(e, "plan", None)
+    return [ch.name for ch in bad.checks if not ch.ok] if bad is not None else []
+
+
+def plan_closing_separation(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None = None,
+                            closed_loop: bool | None = None, margin: float = 0.005, most: int = 6,
+                            log=None) -> tuple[Plan, list[tuple[float, str]]]:
+    """The plan at the scenario's repulsion; where only its separation fails (the
+    pieces, the flown paths or the budget), the plan at the repulsion that closes
+    it, chosen in about two plans' time rather than a search of full plans: the
+    closest approach the pieces plan grows smoothly with ``log c_rep``, so cheap
+    plans (simulation, fit and the pieces' checks, no closed-loop flight) find the
+    repulsion whose pieces keep the distance the budget needs (``separation.horizontal``
+    + the first plan's tracking and start allowances + the gap between its pieces'
+    and its flown closest approach + ``margin``) by the secant in ``log c_rep``, and
+    one full plan checks it (again, with its own figures, if it falls short). A
+    failure no repulsion fixes (bounds, speed, an unstable field, a fleet standing
+    too close) is refused as the first plan was. Returns the plan and every
+    ``(c_rep, outcome)`` tried."""
+    say = log or (lambda m: None)
+    tried: list[tuple[float, str]] = []
+    c = max(scenario.avoidance.c_rep, arena.c_rep_min) or 1e-3
+
+    def full(c: float):
+        try:
+            p = make_plan(scenario.with_options(c_rep=c), arena, fleet, epochs, closed_loop=closed_loop)
+        except PlanError as e:
+            failed = _failed(e)
+            if not failed or not set(failed) <= set(_SEPARATION):
+                tried.append((c, "refused"))
+                raise
+            tried.append((c, "separation fails"))
+            return None, e
+        tried.append((c, "passes"))
+        return p, None
+
+    def pieces_closest(c: float) -> float:
+        """The pieces' closest approach at repulsion ``c`` (a plan without the closed-loop flight)."""
+        try:
+            p = make_plan(scenario.with_options(c_rep=c), arena, fleet, epochs, closed_loop=False)
+        except PlanError as e:
+            failed = _failed(e)
+            if not failed or not set(failed) <= set(_SEPARATION):
+                tried.append((c, "refused (pieces only)"))
+                raise
+            p = e.plan
+        v = next(ch.value for ch in p.checks if ch.name == "separation")
+        tried.append((c, f"pieces only: closest {v:.3f} m"))
+        say(f"  c_rep {c:.4g}: the pieces pass {v:.3f} m apart at the closest")
+        return v
+
+    plan, err = full(c)
+    rounds = 0
+    while plan is None:
+        rounds += 1
+        b, checks = err.plan.budget, {ch.name: ch for ch in err.plan.checks}
+        if b.planned_pair.endswith("standing"):
+            raise err                              # the fleet's own spots are the closest: no repulsion helps
+        here = checks["separation"].value
+        gap = here - checks["flown_separation"].value if "flown_separation" in checks else 0.0
+        need = b.required + max(b.tracking + b.start, gap) + margin
+        say(f"  c_rep {c:.4g}: separation fails (the pieces pass {here:.3f} m apart at the closest, the budget "
+            f"needs {need:.3f} m)")
+        if rounds > 2:
+            raise err
+        pts = [(math.log(c), here)]
+        x = math.log(c) + math.log(1.5)
+        for _ in range(most):
+            v = pieces_closest(math.exp(x))
+            pts.append((x, v))
+            if v >= need:
+                break
+            (x0, v0), (x1, v1) = pts[-2], pts[-1]
+            slope = (v1 - v0) / (x1 - x0) if v1 > v0 and x1 != x0 else 0.0
+            step = (need - v1) / slope * 1.1 if slope > 0 else math.log(2.0)
+            x = x1 + min(max(step, 0.02), math.log(4.0))     # at most 4x a step, forward always
+        else:
+            raise PlanError(f"no repulsion up to c_rep {math.exp(x):.4g} keeps the pieces {need:.3f} m apart; "
+                            "nothing was written", [f"tried c_rep {v:.4g}: {what}" for v, what in tried] + err.report)
+        c = math.exp(pts[-1][0])
+        say(f"  c_rep {c:.4g}: the pieces keep {pts[-1][1]:.3f} m; the full plan at it")
+        plan, err = full(c)
+    return plan, tried
+
+
 #: what a failed separation can be fixed with (check names: pieces, flown paths, the budget)
 _SEPARATION = ("separation", "flown_separation", "separation_budget")
 
 
+def _up(v: float, digits: int = 3) -> float:
+    """``v`` rounded up at ``digits`` significant digits (a setting that then holds)."""
+    if v <= 0 or not math.isfinite(v):
+        return v
+    q = 10 ** (math.floor(math.log10(v)) - digits + 1)
+    return math.ceil(v / q - 1e-9) * q
+
+
 def remedies(failed: list[Check], arena: Arena, c_rep: float | None = None) -> list[str]:
-    """What to change for the failed checks that have a known fix (one line each)."""
+    """What to change for the failed checks that have a known fix (one line each), with
+    by how much where a setting can say it."""
     out = []
+    by = {c.name: c for c in failed}
+    spu = arena.seconds_per_unit
+    for name, power, limit_key in (("speed", 1, "v_max"), ("acceleration", 2, "a_max"), ("jerk", 3, "j_max")):
+        if name in by:
+            r = by[name].value / by[name].limit
+            out.append(f"to pass {name}: slow the plan, seconds_per_unit from {spu:g} to {_up(spu * r ** (1 / power)):g} "
+                       f"({name} scales as 1/time^{power}), or raise {limit_key} from {by[name].limit:g} to "
+                       f"{_up(by[name].value):g} where the drones allow it")
+    if "tracking" in by:
+        c = by["tracking"]
+        out.append(f"to pass tracking ({c.value:.4f} m against closed_loop.max_tracking_error {c.limit:g} m, over by "
+                   f"{c.value - c.limit:.4f} m): smooth the pieces (fit_smoothing, now {arena.fit_smoothing:g}: "
+                   f"try {_up(arena.fit_smoothing * 3):g}), slow the plan (seconds_per_unit from {spu:g} to "
+                   f"{_up(spu * 1.15):g}), or allow closed_loop.max_tracking_error {_up(c.value):g} m (below "
+                   f"flight.tracking_tolerance {arena.flight.tracking_tolerance:g} m; the separation budget counts "
+                   "the tracking flown either way)")
+    if "fit_error" in by:
+        c = by["fit_error"]
+        out.append(f"to pass fit_error: raise fit_tolerance from {c.limit:g} to {_up(c.value):g} m, or lower "
+                   f"epochs_per_piece (now {arena.epochs_per_piece}: more, shorter pieces) where the memory allows")
+    if "bounds" in by:
+        c = by["bounds"]
+        out.append(f"to pass bounds ({c.where} {c.value:.3f} m outside): widen bounds by {_up(c.value):g} m, or map "
+                   f"the swarm onto less room (metres_per_unit from {arena.metres_per_unit:g})")
+    if "separation_budget" in by and by["separation_budget"].value < by["separation_budget"].limit:
+        c = by["separation_budget"]
+        out.append(f"the separation budget is short by {c.limit - c.value:.3f} m: leave --c-rep out and 'drake-mfc "
+                   f"plan' raises the repulsion itself until it closes, or stand the fleet that much further apart")
     if any(c.name in _SEPARATION for c in failed):
         rep = f"avoidance.c_rep, now {c_rep:g}" if c_rep is not None else "avoidance.c_rep"
         out.append(f"to keep the drones further apart: raise the plan's repulsion ({rep}; the arena's c_rep_min "
