@@ -358,3 +358,38 @@ def test_a_host_stall_is_reported_as_such_and_blames_no_drone(tmp_path, capsys, 
     # a sample read 1.5 s late at 0.1-0.3 m/s would have shown as 0.15-0.45 m off the plan by its arrival
     assert all(v < 0.03 for v in fl["tracking_error_max_m"].values()), fl["tracking_error_max_m"]
     assert fl["landed"] is True
+
+
+# -- plans pass at the defaults ------------------------------------------------------------
+@pytest.mark.long(60)
+@pytest.mark.parametrize("n", [30, 50])
+def test_fleet_n_then_plan_at_the_defaults_passes(tmp_path, capsys, n):
+    """The fleet 'drake-mfc fleet' lays out, emulated (one start packet a link: the
+    budget's largest start allowance), then 'drake-mfc plan' with no option but the
+    files: the default repulsion does not close the budget, so plan raises it
+    itself, says so, and writes a plan whose every check passes."""
+    import json
+
+    from drake_mfc.cli import main
+
+    fleet, arena = tmp_path / "fleet.yaml", tmp_path / "arena.yaml"
+    assert main(["fleet", str(n), "--radios", str(-(-n // 15)), "--emulated", "--out", str(fleet),
+                 "--arena-out", str(arena)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "p.mcap"
+    rc = main(["plan", "--fleet", str(fleet), "--arena", str(arena), "--out", str(out), "--json"])
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)
+    assert rc == 0 and d["ok"] and out.is_file() and out.with_suffix(".png").is_file(), cap.err
+    assert all(m["ok"] for k, m in d["margins"].items() if isinstance(m, dict) and "ok" in m)
+    search = d["c_rep_search"]
+    assert search[0] == {"c_rep": 0.03, "outcome": "separation fails"} and search[-1]["outcome"] == "passes"
+    assert d["c_rep"] > 0.03 and d["c_rep"] == search[-1]["c_rep"]
+    full = [s for s in search if "pieces only" not in s["outcome"]]
+    assert len(full) == 2                                   # about two plans' time: two full plans
+    assert f"c_rep = {d['c_rep']:.4g} chosen: the default 0.03 does not close the separation budget" in cap.err
+    # a repulsion given is flown as given, or refused with what to change
+    rc = main(["plan", "--fleet", str(fleet), "--arena", str(arena), "--out", str(tmp_path / "q.mcap"),
+               "--c-rep", "0.03", "--no-check"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "separation budget is short by" in err and "leave --c-rep out" in err
