@@ -241,4 +241,25 @@ mutate drake_mfc/flight/lab/radio.py "            if k >= planned and (len(broad
 mutate drake_mfc/flight/lab/radio.py "                                 or k >= planned + TIGHTEN_EXTRA):" "                                 or k >= planned + 2 * TIGHTEN_EXTRA):" $Q -k together
 mutate drake_mfc/flight/lab/radio.py "            if k >= planned and (len(broadcasts) < 2 or" "            if k >= planned and (False or" $Q -k together
 mutate drake_mfc/flight/lab/radio.py "        extra = TIGHTEN_EXTRA if len(groups) > 1 else 0" "        extra = 0" tests/flight/test_plan_realism.py -k allowance
+# truth (issue 43): the controller that flies is the one checked; what the firmware has; reports that are true
+T=tests/flight/test_truth.py
+mutate drake_mfc/flight/lab/setup.py "        if int(v) != ctrl:" "        if False:" $T -k picks_another
+mutate drake_mfc/flight/lab/setup.py "    if got != ctrl:" "    if False:" $T -k running_another
+mutate drake_mfc/flight/lab/setup.py "            if not math.isclose(v, g, rel_tol=1e-5, abs_tol=1e-9):" "            if False:" $T -k gains_other
+mutate drake_mfc/flight/lab/setup.py "        writes.append((CONTROLLER_PARAM, float(ctrl)))" "        pass" $T -k silent_on_the_controller
+mutate drake_mfc/flight/twin/emulator.py "        elif wanted == 0:
+            running = 1" "        elif wanted == 0:
+            running = 2" $T -k selects_controllers
+mutate drake_mfc/flight/lab/setup.py "    if not rt.battery_monitored:" "    if True:" $T -k power_management
+mutate drake_mfc/flight/lab/fly.py "    if link.lost.is_set():
+        return \"unknown\"" "    if False:
+        return \"unknown\"" $T -k "kill_9"
+mutate drake_mfc/flight/lab/fly.py "    if z > GROUND_Z:" "    if z < GROUND_Z:" $T -k "stage_is"
+mutate drake_mfc/flight/lab/fly.py "    for bit, what in ((SV_CRASHED, \"crashed\"), (SV_TUMBLED, \"tumbled\"), (SV_LOCKED, \"locked (emergency stop)\")):" "    for bit, what in ((SV_CRASHED, \"crashed\"),):" tests/flight/test_twin.py -k supervisor_fault
+mutate drake_mfc/flight/lab/radio.py "        return arrival if drone is None or self.offset is None else drone + self.offset" "        return arrival" $T -k host_stall
+mutate drake_mfc/flight/lab/fly.py "    f.resumed = now" "    pass" $T -k host_stall
+mutate drake_mfc/flight/lab/radio.py "            self._wrap_ms += STAMP_WRAP_MS" "            pass" $T -k stamps
+mutate drake_mfc/flight/planning/plan.py "            if v >= need:
+                break" "            if True:
+                break" $T -k "defaults and 50"
 exit $survived

@@ -373,7 +373,11 @@ def test_a_separation_refusal_says_what_would_fix_it():
     assert f"separation.horizontal (now {arena.separation.horizontal:g} m)" in hint[0]
     for name in ("flown_separation", "separation_budget"):
         assert remedies([Check(name, 0.2, 0.3, "cf1-cf2", 3.0, False)], arena)
-    assert remedies([Check("speed", 2.0, 1.0, "cf1", 3.0, False)], arena) == []
+    # a limit broken says which setting moves it and by how much (speed scales as 1/time)
+    speed = remedies([Check("speed", 2.0, 1.0, "cf1", 3.0, False)], arena)
+    assert len(speed) == 1 and "seconds_per_unit from 0.5 to 1 " in speed[0] and "v_max from 1 to 2" in speed[0]
+    accel = remedies([Check("acceleration", 4.0, 2.0, "cf1", 3.0, False)], arena)
+    assert "seconds_per_unit from 0.5 to 0.708 " in accel[0]     # 1/time^2, rounded up
 
 
 def test_a_failing_plan_is_refused_with_what_would_fix_it(tmp_path, capsys):

@@ -393,3 +393,35 @@ def test_fleet_n_then_plan_at_the_defaults_passes(tmp_path, capsys, n):
                "--c-rep", "0.03", "--no-check"])
     err = capsys.readouterr().err
     assert rc == 2 and "separation budget is short by" in err and "leave --c-rep out" in err
+
+
+def test_telemetry_is_timed_by_the_drones_stamps():
+    """A sample read late keeps the time its drone measured it at; the offset is the
+    least-delayed sample's; the 24-bit millisecond stamp unwraps."""
+    from drake_mfc.flight.lab.radio import STAMP_WRAP_MS, Telemetry
+
+    class Clock:
+        t = 100.0
+
+        def monotonic(self):
+            return self.t
+
+    clock = Clock()
+    tel = Telemetry(["x"], clock)
+    tel.recording = True
+    for host, stamp in ((100.0, 5000), (100.06, 5050), (101.6, 5100), (101.61, 5150)):   # a 1.5-s host stall
+        clock.t = host
+        tel.on_data(stamp, {"x": stamp}, None)
+    assert tel.offset == pytest.approx(95.0)                       # 100.0 - 5.000 s: the least delayed
+    assert [round(t, 3) for t, _ in tel.timed_history()] == [100.0, 100.05, 100.1, 100.15]
+    assert tel.t_latest == pytest.approx(100.15) and tel.t_arrival == pytest.approx(101.61)
+    clock.t = 101.7
+    assert tel.age() == pytest.approx(1.55)                        # since it was measured, not since it came
+    # the firmware's stamp wraps at 2^24 ms (4.66 h): time goes on
+    w = Telemetry(["x"], clock)
+    w.recording = True
+    for host, stamp in ((0.0, STAMP_WRAP_MS - 20), (0.02, STAMP_WRAP_MS - 1), (0.05, 10)):
+        clock.t = host
+        w.on_data(stamp, {"x": 0}, None)
+    t = [x for x, _ in w.timed_history()]
+    assert t[2] - t[1] == pytest.approx(0.011) and t[1] > t[0]
