@@ -232,6 +232,12 @@ class DroneLink(ABC):
     def start_trajectory(self, trajectory_id: int) -> None:
         """Start the defined trajectory at absolute positions, time scale 1."""
 
+    @abstractmethod
+    def go_to(self, position, duration_s: float) -> None:
+        """The high-level commander's ``go_to`` (COMMAND_GO_TO_2, absolute, smooth, yaw 0, every
+        group): one 7th-order piece from the current setpoint to ``position`` (m), at rest
+        after ``duration_s`` (:mod:`..planner`)."""
+
     # -- supervisor and localization --------------------------------------------------
     @abstractmethod
     def request_arming(self, arm: bool, timeout: float) -> tuple[bool, bool] | None:
@@ -273,6 +279,12 @@ class Broadcast(ABC):
 def hl_start_trajectory(trajectory_id: int, group_mask: int) -> bytes:
     """COMMAND_START_TRAJECTORY_2: group mask, relative position, relative yaw, reversed, id, time scale."""
     return struct.pack("<BBBBBBf", 13, group_mask, 0, 0, 0, trajectory_id, 1.0)
+
+
+def hl_go_to(position, duration_s: float, group_mask: int = 0, relative: bool = False) -> bytes:
+    """COMMAND_GO_TO_2: group mask, relative, linear (false: smooth), x y z (m), yaw 0, duration (cflib's layout)."""
+    x, y, z = (float(v) for v in position)
+    return struct.pack("<BBBBfffff", 12, group_mask, int(relative), 0, x, y, z, 0.0, float(duration_s))
 
 
 def hl_takeoff(height_m: float, duration_s: float, group_mask: int) -> bytes:

@@ -25,7 +25,7 @@ import struct
 import threading
 
 from ..lab.radio import (Backend, Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply,
-                         broadcast_together, hl_reply, hl_start_trajectory, radio_of)
+                         broadcast_together, hl_go_to, hl_reply, hl_start_trajectory, radio_of)
 from .emulator import (EIO, LOG_FMT, PARAM_FMT, PARAM_RONLY, PORT_HL, PORT_LOC, PORT_LOG, PORT_MEM, PORT_PARAM,
                        PORT_PLATFORM, PORT_SUPERVISOR, EmulatedCrazyflie, EmulatedFleet)
 
@@ -227,6 +227,9 @@ class TwinLink(DroneLink):
 
     def start_trajectory(self, trajectory_id: int) -> None:
         self._hl(struct.pack("<BBBBBBf", 13, 0, 0, 0, 0, trajectory_id, 1.0))
+
+    def go_to(self, position, duration_s: float) -> None:
+        self._hl(hl_go_to(position, duration_s))
 
     def request_arming(self, arm: bool, timeout: float) -> tuple[bool, bool] | None:
         if self.drone.protocol_version < 12:          # as cflib: the platform port, which does not answer

@@ -67,6 +67,7 @@ from ..lab.radio import Clock
 from ..lab.radio import emulated_broadcast_port
 from ..lab.radio import radio_id as radio_id_of
 from ..planning.compressed import CompressedError, decode
+from ..planner import evaluate, go_to_piece
 from ..planning.poly import PIECE_BYTES, PiecewisePoly, rest_to_rest
 
 PROTOCOL_VERSION = 12
@@ -141,7 +142,7 @@ PARAM_TOC_SIZE, LOG_TOC_SIZE = 420, 700
 
 # high-level commander commands
 HL_SET_GROUP_MASK, HL_TAKEOFF, HL_LAND, HL_STOP, HL_GO_TO, HL_START_TRAJECTORY, HL_DEFINE_TRAJECTORY = 0, 1, 2, 3, 4, 5, 6
-HL_TAKEOFF_2, HL_LAND_2, HL_START_TRAJECTORY_2 = 7, 8, 13
+HL_TAKEOFF_2, HL_LAND_2, HL_GO_TO_2, HL_START_TRAJECTORY_2 = 7, 8, 12, 13
 TRAJ_POLY4D, TRAJ_POLY4D_COMPRESSED = 0, 1
 
 # supervisor bitfield (firmware supervisor.c / cflib Supervisor)
@@ -199,6 +200,11 @@ class Faults:
     drift_speed: float = 0.5
     supervisor_after: float | None = None
     supervisor_fault: str = "tumbled"
+    #: a gust: ``push_after`` seconds after the drone's first high-level command in the air (its
+    #: trajectory's start, or the closed loop's first go_to) its body is pushed ``push`` metres off its
+    #: setpoint; the on-board controller flies it back (time constant :data:`PUSH_RECOVERY_S`)
+    push_after: float | None = None
+    push: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: a firmware build that runs this controller whatever ``stabilizer.controller`` is told (None: it obeys)
     controller_fixed: int | None = None
 
@@ -274,10 +280,8 @@ class Radio:
         return on_air
 
 
-def _smooth(s: float) -> tuple[float, float]:
-    """The firmware's take-off / landing blend 0 -> 1 on s in [0, 1] (planner.c:
-    a 7th-order rest-to-rest polynomial) and its derivative (per unit s)."""
-    return float(rest_to_rest(s)), float(rest_to_rest(s, 1))
+#: seconds of the on-board controller's recovery from a push (its position loop: about 1 s to 95 %)
+PUSH_RECOVERY_S = 0.3
 
 
 class EmulatedCrazyflie:
@@ -357,6 +361,8 @@ class EmulatedCrazyflie:
         self._traj_finished = False
         self._silent = False
         self._drift = np.zeros(3)
+        self._push = np.zeros(3)                  # a gust's displacement, decaying as the controller recovers
+        self.go_tos = 0                           # go_to commands taken (not recorded one by one: 5 a second)
         self._logs: dict[int, dict] = {}
         self._reset_estimator()
         self._sock = self._thread = self._sim = None
@@ -484,30 +490,45 @@ class EmulatedCrazyflie:
 
     def _setpoint(self, now: float):
         """Position and velocity the high-level commander asks for, or None (idle)."""
+        sp = self._goal(now)
+        return None if sp is None else sp[:2]
+
+    def _goal(self, now: float):
+        """The planner's current goal (planner.c ``plan_current_goal``): position, velocity and
+        acceleration of what it flies now (after a piece's end: its end point at rest), or None (idle)."""
         plan = self._plan
         if plan is None:
             return None
         kind, t = plan["kind"], now - plan["t0"]
+        zero = np.zeros(3)
         if kind in ("takeoff", "land", "hover"):
             if kind == "hover":
-                return plan["to"], np.zeros(3)
-            s, ds = _smooth(t / plan["duration"])
-            pos = plan["from"] + s * (plan["to"] - plan["from"])
-            vel = ds / plan["duration"] * (plan["to"] - plan["from"]) if t < plan["duration"] else np.zeros(3)
+                return plan["to"], zero, zero
+            d, span = plan["duration"], plan["to"] - plan["from"]
+            if t >= d:
+                self._plan = {"kind": "hover", "t0": now, "to": plan["to"]}
+                return plan["to"], zero, zero
+            u = t / d
+            return (plan["from"] + float(rest_to_rest(u)) * span, float(rest_to_rest(u, 1)) / d * span,
+                    float(rest_to_rest(u, 2)) / d ** 2 * span)
+        if kind == "goto":
+            # one 7th-order piece from the goal at the command (planner.c plan_go_to_from)
             if t >= plan["duration"]:
                 self._plan = {"kind": "hover", "t0": now, "to": plan["to"]}
-            return pos, vel
+                self._traj_finished = True
+                return plan["to"], zero, zero
+            p, v, a = evaluate(plan["coeffs"], plan["duration"], t)
+            return p[0], v[0], a[0]
         # trajectory: Poly4D pieces from memory, time scaled
-        tt = t / plan["timescale"]
+        ts = plan["timescale"]
+        tt = t / ts
         poly, shift = plan["poly"], plan["shift"]
         if tt >= poly.duration:
             end = poly.at(poly.duration)[:3] + shift
             self._plan = {"kind": "hover", "t0": now, "to": end}
             self._traj_finished = True
-            return end, np.zeros(3)
-        pos = poly.at(tt)[:3] + shift
-        vel = poly.at(tt, 1)[:3] / plan["timescale"]
-        return pos, vel
+            return end, zero, zero
+        return poly.at(tt)[:3] + shift, poly.at(tt, 1)[:3] / ts, poly.at(tt, 2)[:3] / ts ** 2
 
     def _step(self, now: float, dt: float) -> None:
         with self._lock:
@@ -544,7 +565,8 @@ class EmulatedCrazyflie:
                 if self._traj_started is not None and self.faults.drift_after is not None \
                         and now - self._traj_started > self.faults.drift_after:
                     self._drift += np.array([1.0, 0.0, 0.0]) * self.faults.drift_speed * dt
-                target = pos + self._drift
+                self._maybe_pushed(now, dt)
+                target = pos + self._drift + self._push
                 # the on-board controller flies the estimate onto the setpoint: the body follows it
                 err = self.estimate - self.true_pos
                 self.true_vel = vel
@@ -572,6 +594,18 @@ class EmulatedCrazyflie:
             else:
                 self.variance = self.variance + 0.02 * dt
             self.vbat = float(self.faults.battery - (0.35 if self.flying else 0.0))   # sag under the motors' load
+
+    def _maybe_pushed(self, now: float, dt: float) -> None:
+        """A gust (:attr:`Faults.push_after`): the body pushed off its setpoint at once, then flown back."""
+        after = self.faults.push_after
+        if after is not None and self._traj_started is not None and now - self._traj_started >= after:
+            self.faults.push_after = None                                    # once
+            self._push = np.asarray(self.faults.push, dtype=float).copy()
+            self.record("pushed", by=[round(float(v), 3) for v in self._push])
+        elif self._push.any():
+            self._push = self._push * math.exp(-dt / PUSH_RECOVERY_S)
+            if float(np.abs(self._push).max()) < 1e-4:
+                self._push = np.zeros(3)
 
     def _motor_override(self) -> tuple[int, int, int, int] | None:
         """The motors' outputs while ``motorPowerSet.enable`` overrides the controller (1: m1..m4;
@@ -999,6 +1033,29 @@ class EmulatedCrazyflie:
             if self.true_pos[2] < 0.05:
                 self.flying = False                          # motors off on the ground: landed
             self.record("stop", group_mask=mask)
+            return 0
+        if cmd in (HL_GO_TO, HL_GO_TO_2):
+            # crtp_commander_high_level.c go_to / go_to2: the planner's piece from its current goal, or
+            # from the state estimate (zero acceleration) where it is stopped
+            if cmd == HL_GO_TO:
+                _, mask, rel, x, y, z, _yaw, duration = struct.unpack("<BBBfffff", d[:23])
+                linear = 0
+            else:
+                _, mask, rel, linear, x, y, z, _yaw, duration = struct.unpack("<BBBBfffff", d[:24])
+            if self._blocked():
+                self.record("go_to_refused", why="busy (not armed)" if not self.armed else "busy")
+                return EBUSY
+            if not self._in_group(mask):
+                return 0
+            goal = self._goal(now)
+            if goal is None:
+                goal = (self.estimate.copy(), self.true_vel.copy(), np.zeros(3))
+            coeffs, to = go_to_piece(*goal, np.array([x, y, z]), duration, bool(rel), bool(linear))
+            self._plan = {"kind": "goto", "t0": now, "coeffs": coeffs, "duration": float(duration), "to": to}
+            if self._traj_started is None:
+                self._traj_started = now                   # the first command in the air: the faults' clock
+            self._traj_finished = False
+            self.go_tos += 1
             return 0
         if cmd == HL_DEFINE_TRAJECTORY:
             _, tid, location, typ, offset, n = struct.unpack("<BBBBIB", d[:9])
