@@ -71,10 +71,12 @@ class SwarmDiagram:
     diagram: Diagram
     systems: dict[str, object]
     loggers: dict[str, VectorLogSink]
+    #: the name of the system in the plant's place (``swarm_plant``, or e.g. a fleet's ``fleet_plant``)
+    plant_name: str = "swarm_plant"
 
     @property
     def plant(self) -> SwarmPlant:
-        return self.systems["swarm_plant"]
+        return self.systems[self.plant_name]
 
     @property
     def controller(self):
@@ -163,7 +165,7 @@ INSERT_POINTS = ("positions", "velocities")
 
 def build_diagram(scenario: Scenario, avoidance: bool | None = None,
                   avoidance_system=None, log_substeps: bool = False, inserts: dict | None = None,
-                  customize=None) -> SwarmDiagram:
+                  customize=None, plant=None) -> SwarmDiagram:
     """Compose the diagram of ``scenario`` (its policy, control mode and collision
     avoidance). ``avoidance_system``, a LeafSystem with inputs ``positions`` and
     ``targets`` and outputs ``velocities`` and ``min_distance`` (and optionally
@@ -176,7 +178,13 @@ def build_diagram(scenario: Scenario, avoidance: bool | None = None,
     wire; it is added under its own name (``set_name``) or the point's, and
     needs avoidance on (the wires exist only then). ``customize(builder,
     systems)`` runs last, before the diagram is built: add and connect
-    anything else (loggers, monitors) to the named systems there."""
+    anything else (loggers, monitors) to the named systems there.
+
+    ``plant``: a LeafSystem in the swarm plant's place with its ports (inputs
+    ``velocities``, ``min_distance``, ``step_stats``; outputs ``positions``,
+    ``histogram``; avoidance on), e.g. the lab's fleet
+    (:class:`drake_mfc.flight.lab.closedloop.FleetPlant`): every other system is
+    the simulation's. The builder takes it as a part and never imports what it is."""
     s = scenario
     on = s.avoidance_enabled if avoidance is None else avoidance
     on = on or avoidance_system is not None
@@ -189,8 +197,13 @@ def build_diagram(scenario: Scenario, avoidance: bool | None = None,
     layout = TaskStateLayout(template) if template else None
     systems: dict[str, object] = {}
 
-    plant = b.AddSystem(SwarmPlant(s, avoidance=on))
-    systems["swarm_plant"] = plant
+    if plant is not None and not on:
+        from .errors import ConfigError
+        raise ConfigError("plant", plant.get_name(), "a plant of your own with collision avoidance on (it takes "
+                          "the potential field's velocities)")
+    plant = b.AddSystem(plant if plant is not None else SwarmPlant(s, avoidance=on))
+    plant_name = plant.get_name() or "swarm_plant"
+    systems[plant_name] = plant
     if s.open_loop:
         rules = open_loop_rules(s, s.policy)
         ctl = b.AddSystem(OpenLoopController(s, rules))
@@ -277,7 +290,7 @@ def build_diagram(scenario: Scenario, avoidance: bool | None = None,
         customize(b, systems)
     diagram = b.Build()
     diagram.set_name(f"{s.name or s.task}_swarm")
-    return SwarmDiagram(s, diagram, systems, loggers)
+    return SwarmDiagram(s, diagram, systems, loggers, plant_name)
 
 
 def simulate(scenario: Scenario, seed: int | None = None, avoidance: bool | None = None) -> Rollout:

@@ -112,3 +112,77 @@ def test_a_gust_pushes_the_body_off_its_setpoint_and_the_controller_flies_it_bac
     assert d.true_pos[0] == pytest.approx(0.5, abs=0.1) and "pushed" in d.kinds()
     clock.sleep(1.5)
     assert abs(d.true_pos[0]) < 0.01
+
+
+# -- the fleet in the plant's place ------------------------------------------------------
+from pathlib import Path  # noqa: E402
+
+import yaml  # noqa: E402
+
+from drake_mfc.flight.config import Arena, Fleet  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+FAST = Arena.load(ROOT / "flight/arena.yaml").merged({"takeoff": {"duration": 1.0}, "landing": {"duration": 1.0}})
+
+
+def fleet_of(tmp_path, n=4) -> Fleet:
+    d = yaml.safe_load((ROOT / "flight/crazyflies.yaml").read_text())
+    d["robots"] = dict(list(d["robots"].items())[:n])
+    f = tmp_path / "fleet.yaml"
+    f.write_text(yaml.safe_dump(d, sort_keys=False))
+    return Fleet.load(f)
+
+
+def formation(n: int, epochs: int = 4):
+    from drake_mfc.flight.planning.plan import plan_scenario
+    from drake_mfc.scenario import Scenario
+
+    s = Scenario.load(ROOT / "diagrams/formation.yaml")
+    return s, epochs
+
+
+def closed(tmp_path, n=4, epochs=4, faults=None, seed=3, arena=FAST):
+    """Set-up (no trajectories) and a closed-loop formation on ``n`` twin drones."""
+    from drake_mfc.flight.lab.closedloop import fly_closed_loop, hover_plan
+    from drake_mfc.flight.lab.upload import upload
+    from drake_mfc.flight.planning.plan import plan_scenario
+    from drake_mfc.flight.twin.backend import TwinBackend
+    from drake_mfc.scenario import Scenario
+
+    fleet = fleet_of(tmp_path, n)
+    s = plan_scenario(Scenario.load(ROOT / "diagrams/formation.yaml"), arena, fleet, epochs, control=None)
+    plan = hover_plan(fleet, arena, s.horizon * s.avoidance.dt * arena.seconds_per_unit, s, seed)
+    b = TwinBackend(fleet, faults or {})
+    rep, links = upload(plan, fleet, arena=arena, preflight=True, keep_links=True, progress=False, backend=b,
+                        trajectories=False)
+    assert rep.ok, rep.failures
+    lines = []
+    out = fly_closed_loop(s, links, fleet, arena, plan, b, seed, log=lines.append)
+    return s, b, out, lines
+
+
+def test_a_closed_loop_formation_flies_on_twin_drones_and_replays(tmp_path):
+    from drake_mfc.flight.lab.closedloop import replay
+
+    s, b, (fl, rec), lines = closed(tmp_path)
+    assert fl.ok and fl.stage == "stopped" and fl.outcome == "done", (fl.faults, lines)
+    T = s.horizon
+    assert rec.positions.shape == (T + 1, 4, 2) and rec.moves.shape == (T, 4, 2)
+    assert len(rec.measured) == round(T * s.avoidance.dt / rec.period)
+    assert all(d.go_tos > 10 for d in b.fleet.drones.values())
+    # the positions the diagram saw are the drones' estimates (mapped into the swarm box)
+    assert rec.positions[0] == pytest.approx(np.asarray(rec.initial))
+    # the flown log replays the decisions: the same moves from the latched positions and the seed
+    again = replay(s, rec.as_dict())
+    assert again == pytest.approx(rec.moves, abs=1e-9)
+
+
+def test_the_flown_setpoint_is_the_accepted_pieces_and_tracking_is_judged_against_it(tmp_path):
+    s, b, (fl, rec), lines = closed(tmp_path, n=3, epochs=3)
+    for n, poly in rec.paths.items():
+        e = rec.tracking[n]
+        assert len(e) > 20 and e[:, 1].max() < 0.02                        # the twin flies its setpoint
+        # the pieces as one trajectory are continuous (each go_to blends from the last)
+        t = np.linspace(0, poly.duration, 400)
+        p = poly.evaluate(t)[:, :3]
+        assert np.abs(np.diff(p, axis=0)).max() < 0.01

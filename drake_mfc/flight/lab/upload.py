@@ -202,6 +202,8 @@ class _Upload:
     mocap: MocapForwarder | None
     required: tuple[str, ...] = ()
     required_for: str = "this flight"
+    #: write and verify each drone's trajectory (False: the closed loop, which commands go_to instead)
+    trajectories: bool = True
 
     def __post_init__(self):
         self.clock = self.backend.clock
@@ -277,7 +279,8 @@ class _Upload:
         if link.has_param("hlCommander.groupmask"):
             link.set_param("hlCommander.groupmask", FLIGHT_GROUP, op)
         tel = link.telemetry.get("pose") or link.start_log("pose", res._log, self.log_rates[n], op)
-        upload_trajectory(link, self.plan.polys[n], op, res, self.plan.images.get(n), self.plan.trajectory_format)
+        if self.trajectories:
+            upload_trajectory(link, self.plan.polys[n], op, res, self.plan.images.get(n), self.plan.trajectory_format)
         res.vbat = float(tel.get()[VBAT]) if res.battery_watched else None
         if self.preflight:
             self.check_on_board(n, link)
@@ -323,14 +326,16 @@ def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, prefligh
            connect_timeout: float | None = None, op_timeout: float = 20.0, retries: int = 2,
            parallel: bool = True, progress: bool = True, keep_links: bool = False, toc_cache=None,
            mocap: MocapForwarder | None = None, backend: Backend | None = None,
-           required: tuple[str, ...] = (), required_for: str = "") -> tuple[UploadReport, dict]:
+           required: tuple[str, ...] = (), required_for: str = "",
+           trajectories: bool = True) -> tuple[UploadReport, dict]:
     """Set every drone up and upload its pieces (and, with ``preflight``, run the
     on-board checks); returns the report and (with ``keep_links``, when every
     drone passed) the open links, for :func:`fly.fly`. Raises :class:`UploadError`
     when the plan was not made for this fleet (nothing is sent then). ``backend``:
     what carries the packets (:mod:`.radio`; default stock cflib). ``required``:
     parameters every drone's firmware must have (checked at connect, before
-    anything is written; ``required_for`` says what for)."""
+    anything is written; ``required_for`` says what for). ``trajectories`` False: set up
+    and check without writing trajectories (the closed loop's, which sends go_to)."""
     from tqdm.auto import tqdm
 
     arena = arena or Arena()
@@ -344,7 +349,7 @@ def upload(plan: PlanFile, fleet: Fleet, *, arena: Arena | None = None, prefligh
     backend.prepare()
     parallel = parallel and backend.concurrent
     up = _Upload(plan, fleet, arena, preflight, connect_timeout, op_timeout, retries, backend, cache, mocap,
-                 tuple(required), required_for or "this flight")
+                 tuple(required), required_for or "this flight", trajectories)
     t0 = up.clock.monotonic()
     bar = tqdm(total=2 * len(up.names), desc="upload", unit="step", disable=None if progress else True, leave=False)
 

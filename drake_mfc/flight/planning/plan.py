@@ -142,14 +142,16 @@ def margins(checks: list, poly, arena, trajectory_format: str, format_reason: st
     return out
 
 
-def plan_scenario(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None = None) -> Scenario:
-    """The scenario the plan simulates: one agent per drone, open loop, avoidance
+def plan_scenario(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None = None,
+                  control: str | None = "open_loop") -> Scenario:
+    """The scenario the plan simulates (``control`` None: the scenario's own, as the closed
+    loop flies it): one agent per drone, open loop, avoidance
     on with the arena's speed limit (or the scenario's, if lower) and at least the
     arena's ``c_rep_min`` repulsion (the swarm scenarios' c_rep is tuned for
     hundreds of simulated agents; ten drones need a stronger one to stay apart)."""
     av = scenario.avoidance
     limit = arena.swarm_speed_limit if av.max_speed is None else min(av.max_speed, arena.swarm_speed_limit)
-    s = scenario.replace(agents=len(fleet), control="open_loop", avoidance_enabled=True,
+    s = scenario.replace(agents=len(fleet), control=control or scenario.control, avoidance_enabled=True,
                          avoidance=dataclasses.replace(av, max_speed=limit, c_rep=max(av.c_rep, arena.c_rep_min)))
     if epochs is not None:
         s = s.replace(steps=int(epochs))
@@ -481,6 +483,21 @@ def plan_closing_separation(scenario: Scenario, arena: Arena, fleet: Fleet, epoc
         else:
             raise PlanError(f"no repulsion up to c_rep {math.exp(x):.4g} keeps the pieces {need:.3f} m apart; "
                             "nothing was written", [f"tried c_rep {v:.4g}: {what}" for v, what in tried] + err.report)
+        # a long last step overshoots where the closest approach rises late: back off between the
+        # last repulsion that fell short and the one that passed (regula falsi, at most twice),
+        # so the swarm is not pushed apart harder than the budget needs
+        (xf, vf), (xp, vp) = pts[-2], pts[-1]
+        for _ in range(2):
+            if xp - xf < math.log(1.25) or vp <= vf:
+                break
+            xr = xf + (need - vf) / (vp - vf) * (xp - xf)
+            xr = min(max(xr + 0.05 * (xp - xf), xf + 0.1 * (xp - xf)), xp - 0.1 * (xp - xf))
+            vr = pieces_closest(math.exp(xr))
+            if vr >= need:
+                xp, vp = xr, vr
+            else:
+                xf, vf = xr, vr
+        pts.append((xp, vp))
         c = math.exp(pts[-1][0])
         say(f"  c_rep {c:.4g}: the pieces keep {pts[-1][1]:.3f} m; the full plan at it")
         plan, err = full(c)

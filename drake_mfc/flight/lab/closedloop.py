@@ -1,0 +1,569 @@
+"""Closed loop: the scenario's Drake diagram flown on the fleet's clock, the fleet in the swarm
+plant's place (docs/flight.md, "Closed loop").
+
+The diagram is :func:`drake_mfc.diagram.build_diagram`'s, with :class:`FleetPlant` given as its
+plant: the policy controller, the zero-order hold, the task source, the reward meter and the
+potential field are the simulation's own systems. Each command round (``COMMAND_PERIOD_S`` of
+flight)::
+
+    round m at swarm time m P:  m P - lead   FleetPlant: latch every drone's estimate (swarm units)
+                                m P          policy controller: decide the epoch's targets (epochs only)
+                                m P + 0.005  zero-order hold samples them
+                                m P + 0.01   FleetPlant: the potential field's velocities at the
+                                             latched positions -> each drone's go_to target -> checked
+                                             (:class:`Commander`) -> sent
+
+The command path is the firmware's high-level ``go_to`` (one packet a drone a round): its
+7th-order piece from the drone's current setpoint (:mod:`..planner`), so the host knows the
+path every drone will fly from a command before it sends it. A command whose path leaves the
+arena's bounds, breaks its speed or acceleration limits, or comes inside another drone's
+separation ellipsoid (against that drone's newest accepted path) is not sent: the drone flies
+on its last accepted piece, which ends at rest on a target that was checked (it holds), and the
+refusal is logged.
+
+The flight around it is the open-loop flight's (:mod:`.fly`): arm, take off together, watched
+(lost links, stale poses, supervisor, tracking against the setpoint the host predicts), land
+everyone on a fault or Ctrl-C, observe the landing, disarm.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from ...scenario import Scenario
+from ...systems._common import PLANT_OFFSET
+from ..config import Arena, Fleet
+from ..formats.planfile import PlanFile
+from ..planner import PP_SIZE, go_to_piece
+from ..planning.firmware import controller_record
+from ..planning.poly import PiecewisePoly
+from .fly import (HOST_STALL_S, STATUS_S, Flight, FlightLog, _Fault, abort, arm, fault_of, finish, host_stall, land,
+                  names_text, silent_neighbours, status_lines, take_off, watch)
+from .radio import Backend, DroneLink
+
+#: seconds of flight between command rounds (5 an epoch at the default 1-s epoch)
+COMMAND_PERIOD_S = 0.2
+#: seconds each go_to piece lasts (it is replaced every round; where the host stops, the drone
+#: comes to rest on the last target within this)
+GO_TO_DURATION_S = 0.8
+#: the go_to target: where the potential field carries the drone in this fraction of the piece
+#: (with the piece's own blend the drone then flies the field's velocity: benchmarks/closed_loop.py)
+TARGET_LEAD = 0.5
+#: swarm time before each round at which the drones' estimates are latched
+MEASURE_LEAD = 0.002
+#: the prediction's sampling rate (Hz) for the command checks
+CHECK_RATE = 50.0
+#: a round that starts this late (s) is reported late (and never silently stretched)
+LATE_S = 0.05
+
+
+def _paths(coeffs: np.ndarray, t0: np.ndarray, dur: np.ndarray, times: np.ndarray, derivative: int = 0):
+    """Each drone's piece ``coeffs [N, 3, 8]`` (started at ``t0 [N]``, lasting ``dur [N]``) at
+    ``times [K]``: ``[N, K, 3]``, as the firmware evaluates it (after the end: at rest)."""
+    tau = times[None, :] - t0[:, None]
+    after = tau > dur[:, None]
+    tau = np.clip(tau, 0.0, dur[:, None])
+    c = coeffs
+    for _ in range(derivative):                 # d/dt sum c_k t^k = sum (j + 1) c_(j+1) t^j
+        c = c[..., 1:] * np.arange(1, c.shape[-1], dtype=float)
+    P = tau[..., None] ** np.arange(c.shape[-1])
+    out = np.einsum("ndk,ntk->ntd", c, P)
+    if derivative:
+        out[after] = 0.0
+    return out
+
+
+def _shifted(c: np.ndarray, s: float) -> np.ndarray:
+    """Coefficients ``[..., 8]`` of ``p(t + s)`` (the binomial expansion)."""
+    from math import comb
+
+    out = np.zeros_like(c)
+    for k in range(c.shape[-1]):
+        for j in range(k + 1):
+            out[..., j] += c[..., k] * comb(k, j) * s ** (k - j)
+    return out
+
+
+@dataclass
+class Commander:
+    """Every drone's setpoint as its firmware holds it (its last accepted go_to piece, from the
+    host's clock time it was sent) and the check of each new command against the others."""
+
+    names: list[str]
+    arena: Arena
+    start: np.ndarray                     # [N, 3] where each hovers when the loop begins (m)
+    t_begin: float
+    #: refused commands: ``{"t": s from the loop's start, "drone": name, "why": ...}``
+    refused: list = field(default_factory=list)
+    sent: int = 0
+
+    def __post_init__(self):
+        N = len(self.names)
+        self.coeffs = np.zeros((N, 3, PP_SIZE))
+        self.coeffs[:, :, 0] = self.start
+        self.t0 = np.full(N, float(self.t_begin))
+        self.dur = np.zeros(N)
+        #: every drone's accepted pieces in order: (sent at, duration, coefficients [3, 8])
+        self.pieces = [[(self.t0[i], 0.0, self.coeffs[i].copy())] for i in range(N)]
+
+    def as_polys(self, t_start: float, t_end: float) -> dict[str, PiecewisePoly]:
+        """Each drone's setpoint from ``t_start`` to ``t_end`` (host times) as the pieces it flew:
+        every accepted go_to piece up to the next one's sending (a hold where it ended before),
+        times from ``t_start`` (the flown log's ``/<name>/path``)."""
+        out = {}
+        for i, n in enumerate(self.names):
+            durs, coeffs = [], []
+            hist = [h for h in self.pieces[i] if h[0] < t_end]
+            for k, (t0, dur, c) in enumerate(hist):
+                nxt = hist[k + 1][0] if k + 1 < len(hist) else t_end
+                a, b = max(t0, t_start), nxt
+                if b <= a:
+                    continue
+                # the piece from a (shifted to start there: re-expand in local time a - t0)
+                shift = a - t0
+                run = min(b, t0 + dur) - a
+                if run > 1e-9:
+                    durs.append(run)
+                    coeffs.append(_shifted(c, shift))
+                if b - max(a, t0 + dur) > 1e-9:                       # at rest on its target until the next
+                    end = _paths(c[None], np.array([t0]), np.array([dur]), np.array([t0 + dur]))[0, 0]
+                    hold = np.zeros((3, PP_SIZE))
+                    hold[:, 0] = end
+                    durs.append(b - max(a, t0 + dur))
+                    coeffs.append(hold)
+            full = np.zeros((len(durs), 4, PP_SIZE))
+            if durs:
+                full[:, :3] = np.asarray(coeffs)
+            out[n] = PiecewisePoly(np.asarray(durs), full)
+        return out
+
+    def setpoint_of(self, i: int, t: float) -> np.ndarray:
+        """Drone ``i``'s setpoint (m) at host time ``t``, past ones included: the piece it flew then."""
+        import bisect
+
+        hist = self.pieces[i]
+        k = max(0, bisect.bisect_right([h[0] for h in hist], t) - 1) if t < hist[-1][0] else len(hist) - 1
+        t0, dur, c = hist[k]
+        return _paths(c[None], np.array([t0]), np.array([dur]), np.array([t]))[0, 0]
+
+    def setpoint(self, t: float, derivative: int = 0) -> np.ndarray:
+        """``[N, 3]``: every drone's setpoint (or its derivative) at host time ``t``."""
+        return _paths(self.coeffs, self.t0, self.dur, np.array([t]), derivative)[:, 0]
+
+    def propose(self, t: float, targets: np.ndarray, durations=(GO_TO_DURATION_S, 2 * GO_TO_DURATION_S),
+                which: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Check go_to ``targets [N, 3]`` (m) sent at host time ``t``: each drone's path over the
+        first of ``durations`` that keeps every limit and every pair apart (a gentler, longer
+        piece where the first breaks a limit: it avoids rather than stops) is accepted; the
+        rest are refused and logged. Returns which were accepted (only they are to be sent) and
+        each one's duration."""
+        N = len(self.names)
+        pending = np.ones(N, bool) if which is None else np.asarray(which, bool).copy()
+        accepted, chosen, why = np.zeros(N, bool), np.zeros(N), {}
+        for D in durations:
+            ok, w = self._check(t, targets, float(D), pending)
+            accepted |= ok
+            chosen[ok] = D
+            pending &= ~ok
+            why = {**why, **w}
+            if not pending.any():
+                break
+        for i in np.flatnonzero(pending):
+            self.refused.append({"t": t - self.t_begin, "drone": self.names[i], "why": why[i]})
+        self.sent += int(accepted.sum())
+        return accepted, chosen
+
+    def _check(self, t: float, targets: np.ndarray, duration: float, which: np.ndarray):
+        """The drones of ``which`` whose new piece of ``duration`` passes, committed; why each other failed."""
+        a, N = self.arena, len(self.names)
+        p, v, acc = (self.setpoint(t, d) for d in (0, 1, 2))
+        new, _ = go_to_piece(p, v, acc, targets, duration)
+        times = t + np.linspace(0.0, duration, max(2, int(math.ceil(duration * CHECK_RATE)) + 1))
+        t0n, durn = np.full(N, t), np.full(N, duration)
+        P_new = _paths(new, t0n, durn, times)
+        P_old = _paths(self.coeffs, self.t0, self.dur, times)
+        why: dict[int, str] = {}
+        lo, hi = np.asarray(a.bounds.low), np.asarray(a.bounds.high)
+        speed = np.linalg.norm(_paths(new, t0n, durn, times, 1), axis=-1).max(axis=1)
+        accel = np.linalg.norm(_paths(new, t0n, durn, times, 2), axis=-1).max(axis=1)
+        for i in np.flatnonzero(which):
+            if (P_new[i] < lo).any() or (P_new[i] > hi).any():
+                why[i] = "its path leaves the arena's bounds"
+            elif speed[i] > a.v_max:
+                why[i] = f"its path's speed {speed[i]:.2f} m/s is over v_max {a.v_max:g}"
+            elif accel[i] > a.a_max:
+                why[i] = f"its path's acceleration {accel[i]:.2f} m/s^2 is over a_max {a.a_max:g}"
+        ok = which.copy()
+        ok[list(why)] = False
+        req = a.separation.horizontal
+        iu, ju = np.triu_indices(N, 1)
+        while ok.any() and N > 1:
+            P = np.where(ok[:, None, None], P_new, P_old)
+            d = a.ellipsoid_distance(P[iu] - P[ju]).min(axis=1)            # [pairs]
+            bad = (d < req) & (ok[iu] | ok[ju])
+            if not bad.any():
+                break
+            for i, j, dij in zip(iu[bad], ju[bad], d[bad]):
+                for x, y in ((i, j), (j, i)):
+                    if ok[x]:
+                        ok[x] = False
+                        why[x] = f"its path would come {dij:.3f} m from {self.names[y]}'s (separation {req:g} m)"
+        self.coeffs[ok], self.t0[ok], self.dur[ok] = new[ok], t, duration
+        for i in np.flatnonzero(ok):
+            self.pieces[i].append((t, duration, new[i].copy()))
+        return ok, why
+
+
+class FleetPlant(LeafSystem):
+    """The fleet in the swarm plant's place: the same ports as
+    :class:`drake_mfc.systems.SwarmPlant` with avoidance on (inputs ``velocities``,
+    ``min_distance``, ``step_stats``; outputs ``positions``, ``histogram``).
+
+    Its state is the drones' positions as last measured (swarm units), latched by
+    ``measure() -> [N, D]`` at ``MEASURE_LEAD`` before every round of ``period`` (swarm
+    time); at ``PLANT_OFFSET`` into each round it hands the potential field's velocities
+    at those positions to ``command(t, positions [N, D], velocities [N, D])``. ``measure``
+    and ``command`` are the lab's (:class:`ClosedLoop`) or a replay's."""
+
+    def __init__(self, scenario: Scenario, period: float, measure, command):
+        LeafSystem.__init__(self)
+        self.set_name("fleet_plant")
+        self.scenario, self.space = scenario, scenario.space
+        self.N, self.D = scenario.agents, scenario.space.dim
+        self.period, self.measure, self.command = float(period), measure, command
+        n = self.N * self.D
+        self.avoidance = scenario.avoidance
+        self._x = self.DeclareDiscreteState(n)
+        self._dmin = self.DeclareDiscreteState(1)
+        self._stats = self.DeclareDiscreteState(2)
+        self._vel = self.DeclareVectorInputPort("velocities", n)
+        self._md = self.DeclareVectorInputPort("min_distance", 1)
+        self._ss = self.DeclareVectorInputPort("step_stats", 2)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, self.period - MEASURE_LEAD, self._latch)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, PLANT_OFFSET, self._command)
+        self.DeclareStateOutputPort("positions", self._x)
+        self.DeclareVectorOutputPort("histogram", self.space.num_bins, self._histogram,
+                                     prerequisites_of_calc={self.discrete_state_ticket(self._x)})
+
+    def set_positions(self, context, positions) -> None:
+        context.SetDiscreteState(int(self._x), np.asarray(positions, dtype=np.float64).reshape(-1))
+        context.SetDiscreteState(int(self._dmin), np.array([math.inf]))
+        context.SetDiscreteState(int(self._stats), np.zeros(2))
+
+    def min_distance(self, context) -> float:
+        return float(context.get_discrete_state(self._dmin).GetAtIndex(0))
+
+    def step_stats(self, context) -> tuple[float, float]:
+        v = context.get_discrete_state(self._stats).value()
+        return float(v[0]), float(v[1])
+
+    def _latch(self, context, discrete_state):
+        x = np.asarray(self.measure(), dtype=np.float64).reshape(self.N, self.D)
+        x = np.clip(x, np.asarray(self.space.low), np.asarray(self.space.high))      # the swarm's box X
+        discrete_state.get_mutable_vector(int(self._x)).SetFromVector(x.reshape(-1))
+
+    def _command(self, context, discrete_state):
+        x = context.get_discrete_state(self._x).value().reshape(self.N, self.D)
+        v = self._vel.Eval(context).reshape(self.N, self.D)
+        d = self._md.Eval(context)[0]
+        dm = discrete_state.get_mutable_value(int(self._dmin))
+        dm[0] = min(dm[0], d)
+        self.command(context.get_time(), x.copy(), v.copy())
+
+    def _histogram(self, context, output: BasicVector):
+        import torch
+
+        x = context.get_discrete_state(self._x).value().reshape(1, self.N, self.D)
+        output.SetFromVector(self.space.histogram(torch.from_numpy(x.copy()))[0].numpy())
+
+
+def hover_plan(fleet: Fleet, arena: Arena, duration: float, scenario: Scenario, seed: int) -> PlanFile:
+    """The closed loop's "plan" for set-up, the checks against the fleet and the watch: each
+    drone above its ``initial_position`` at the take-off height for ``duration`` s (where it
+    holds if no command comes); nothing of it is written to the drones."""
+    polys = {}
+    for n in fleet.names:
+        c = np.zeros((1, 4, 8))
+        c[0, :3, 0] = [*fleet.robot(n).initial_position[:2], arena.takeoff.height]
+        polys[n] = PiecewisePoly(np.array([duration]), c)
+    meta = {"scenario_name": scenario.name or scenario.task, "seed": str(seed), "control": "closed_loop",
+            "controller": json.dumps(controller_record())}
+    return PlanFile(list(fleet.names), polys, meta, {})
+
+
+@dataclass
+class ClosedLoopRecord:
+    """What the closed loop decided and measured (the flown log keeps it: :meth:`as_dict`)."""
+
+    period: float                                  # swarm time between rounds
+    seed: int
+    initial: list = field(default_factory=list)    # [N, D] swarm positions when the loop began
+    measured: list = field(default_factory=list)   # per round: [N, D] swarm positions latched
+    latency: list = field(default_factory=list)    # per round: s from the latch to the last command out
+    pose_age: list = field(default_factory=list)   # per round: s since the oldest pose used was measured
+    late: list = field(default_factory=list)       # {"round", "s"}: rounds that started late
+    accepted: list = field(default_factory=list)   # per round: commands sent
+    positions: np.ndarray | None = None            # [T+1, N, D] at the epochs (the diagram's logger)
+    moves: np.ndarray | None = None                # [T, N, D]
+    rewards: np.ndarray | None = None              # [T]: the task's reward from the measured positions
+    refused: list = field(default_factory=list)
+    closest: float = math.inf                      # m, the closest pair of estimates seen (ellipsoid)
+    #: per drone ``[K, 2]``: (s from the loop's start, distance of its estimate from its setpoint)
+    tracking: dict = field(default_factory=dict)
+    #: per drone, the setpoint it flew (the accepted go_to pieces), from the loop's start
+    paths: dict = field(default_factory=dict)
+
+    @property
+    def flown_return(self) -> float:
+        return float(np.sum(self.rewards)) if self.rewards is not None else math.nan
+
+    def latency_stats(self) -> dict:
+        lat = np.asarray(self.latency) * 1000.0
+        if not len(lat):
+            return {}
+        return {"median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
+                "worst_ms": float(lat.max())}
+
+    def as_dict(self) -> dict:
+        return {"period_swarm": self.period, "seed": self.seed, "rounds": len(self.measured),
+                "initial": np.round(np.asarray(self.initial), 6).tolist(),
+                "measured": np.round(np.asarray(self.measured), 6).tolist(),
+                "moves": None if self.moves is None else np.round(self.moves, 9).tolist(),
+                "rewards": None if self.rewards is None else self.rewards.tolist(),
+                "flown_return": self.flown_return, "latency": self.latency_stats(),
+                "late": self.late, "refused": self.refused, "commands_sent": int(sum(self.accepted)),
+                "closest_m": self.closest}
+
+
+class ClosedLoop:
+    """One closed-loop flight's loop: the diagram with :class:`FleetPlant`, paced by the
+    backend's clock, its commands checked by a :class:`Commander`."""
+
+    def __init__(self, f: Flight, scenario: Scenario, seed: int):
+        from ...diagram import build_diagram
+
+        self.f, self.scenario, self.seed = f, scenario, int(seed)
+        self.arena = f.arena
+        self.names = f.names
+        spu = self.arena.seconds_per_unit
+        self.spu = spu
+        self.period = COMMAND_PERIOD_S / spu                       # swarm time a round
+        dt = scenario.avoidance.dt
+        if abs(dt / self.period - round(dt / self.period)) > 1e-9:
+            self.period = dt / max(1, round(dt / self.period))     # whole rounds an epoch
+        self.record = ClosedLoopRecord(self.period, self.seed)
+        self.plant = FleetPlant(scenario, self.period, self._measure, self._command)
+        self.sd = build_diagram(scenario, plant=self.plant)
+        self.commander: Commander | None = None
+        self._t_latch = 0.0
+        self.t_loop_end: float | None = None
+
+    # -- the plant's two ends --------------------------------------------------------
+    def estimates(self) -> tuple[np.ndarray, float]:
+        """Every drone's latest estimate ``[N, 3]`` (m) and the oldest one's host time."""
+        out, oldest = [], math.inf
+        for n in self.names:
+            tel = self.f.links[n].telemetry["pose"]
+            s = tel.get()
+            out.append([s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]])
+            oldest = min(oldest, tel.t_latest)
+        return np.asarray(out, dtype=float), oldest
+
+    def _measure(self) -> np.ndarray:
+        p, oldest = self.estimates()
+        self._t_latch = self.f.clock.monotonic()
+        x = self.arena.to_swarm(p)
+        self.record.measured.append(x.copy())
+        self.record.pose_age.append(self._t_latch - oldest)
+        if len(p) > 1:
+            iu, ju = np.triu_indices(len(p), 1)
+            self.record.closest = min(self.record.closest,
+                                      float(self.arena.ellipsoid_distance(p[iu] - p[ju]).min()))
+        return x
+
+    def _command(self, t_swarm: float, x: np.ndarray, v: np.ndarray) -> None:
+        a, sp = self.arena, self.scenario.space
+        lead = TARGET_LEAD * GO_TO_DURATION_S / self.spu             # swarm time the target looks ahead
+        goal = np.clip(x + v * lead, np.asarray(sp.low), np.asarray(sp.high))
+        targets = a.to_arena(goal)
+        now = self.f.clock.monotonic()
+        ok, duration = self.commander.propose(now, targets)
+        for i, n in enumerate(self.names):
+            if ok[i]:
+                self.f.links[n].go_to(targets[i], duration[i])
+        self.record.accepted.append(int(ok.sum()))
+        self.record.latency.append(self.f.clock.monotonic() - self._t_latch)
+
+    # -- the loop --------------------------------------------------------------------
+    def run(self) -> None:
+        """Round 0 at once (epoch 0 decided from where the drones hover), then each round's
+        latch at its time on the clock, watched while it waits; the last latch is x_T."""
+        f, sd, s = self.f, self.sd, self.scenario
+        T, dt, P = s.horizon, s.avoidance.dt, self.period
+        rounds = int(round(T * dt / P))
+        p0, _ = self.estimates()
+        self.commander = Commander(self.names, self.arena, np.array([f.polys[n].at(0.0)[:3] for n in self.names]),
+                                   f.clock.monotonic())
+        sim = Simulator(sd.diagram)
+        ctx = sim.get_mutable_context()
+        ctx.SetTime(0.0)
+        sd.set_seed(ctx, self.seed)
+        self.record.initial = self.arena.to_swarm(p0)
+        self.plant.set_positions(self.plant.GetMyMutableContextFromRoot(ctx), self.record.initial)
+        for lg in sd.loggers.values():
+            lg.FindMutableLog(ctx).Clear()
+        sim.Initialize()
+        for n in self.names:                        # the status lines judge the loop's samples only
+            tel = f.links[n].telemetry["pose"]
+            with tel.lock:
+                f.status_from[n] = len(tel.history)
+        self._t_latch = t_wall0 = f.clock.monotonic()
+        t_status = t_wall0 + STATUS_S
+        for m in range(rounds + 1):
+            if m:
+                self._wait_until(t_wall0 + (m * P - MEASURE_LEAD) * self.spu, m)
+            if f.clock.monotonic() >= t_status:
+                for line in status_lines(f, "closed loop"):
+                    f.log(line)
+                t_status += STATUS_S
+            sim.AdvanceTo(m * P + PLANT_OFFSET + 1e-9 if m < rounds else T * dt)
+        self.t_loop_end = f.clock.monotonic()
+        self.record.positions, self.record.moves, self.record.rewards = _rollout(sd, ctx, s)
+        self.record.refused = list(self.commander.refused)
+        f.end = {n: self.commander.setpoint(f.clock.monotonic())[i] for i, n in enumerate(self.names)}
+
+    def _wait_until(self, due: float, m: int) -> None:
+        """Until host time ``due``, checking every drone meanwhile; a round that starts late is
+        reported (a host stall past :data:`.fly.HOST_STALL_S` as such), never stretched."""
+        f = self.f
+        while True:
+            faults = {n: why for n in self.names if (why := fault_of(f, n, "closed loop"))}
+            if faults:
+                raise _Fault({**faults, **silent_neighbours(f, faults)})
+            wait = due - f.clock.monotonic()
+            if wait <= 0:
+                break
+            f.sleep(min(wait, 0.5 / self.arena.flight.log_rate))
+        late = f.clock.monotonic() - due
+        if late > LATE_S:
+            self.record.late.append({"round": m, "s": late})
+            if late > HOST_STALL_S:
+                host_stall(f, late, "closed loop")
+            else:
+                f.log(f"closed loop: round {m} started {late * 1000:.0f} ms late")
+
+
+def _rollout(sd, ctx, s: Scenario):
+    """The diagram's logged epochs: positions ``[T+1, N, D]`` (as measured), moves, rewards."""
+    T, dt, N, D = s.horizon, s.avoidance.dt, s.agents, s.space.dim
+
+    def samples(name):
+        log = sd.loggers[name].FindLog(ctx)
+        return {int(round(t / dt)): log.data()[:, i] for i, t in enumerate(log.sample_times())}
+
+    pos, mv, rw = samples("positions"), samples("moves"), samples("reward")
+    positions = np.stack([pos[k] for k in range(T + 1) if k in pos]).reshape(-1, N, D)
+    moves = np.stack([mv[k] for k in range(1, T + 1) if k in mv]).reshape(-1, N, D)
+    rewards = np.array([rw[k][0] for k in range(1, T + 1) if k in rw])
+    return positions, moves, rewards
+
+
+@dataclass
+class ClosedFlight(Flight):
+    """A :class:`Flight` whose trajectory phase is the closed loop: tracking is judged
+    against the setpoint the host predicts for each drone's last accepted command."""
+
+    loop: ClosedLoop | None = None
+
+    def expected(self, n: str, phase: str, now: float):
+        if phase == "closed loop" and self.loop is not None and self.loop.commander is not None:
+            return self.loop.commander.setpoint_of(self.names.index(n), now), False
+        return super().expected(n, phase, now)          # take-off: its spot; after: where the loop left it
+
+
+def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Fleet, arena: Arena,
+                    plan: PlanFile, backend: Backend, seed: int, log=print) -> tuple[FlightLog, ClosedLoopRecord]:
+    """Arm, take off together, hover, the closed loop for the scenario's horizon, land, stop.
+    Raises :class:`~drake_mfc.errors.UploadError` naming every faulted drone (after landing
+    everyone; ``flight`` and ``record`` attached)."""
+    from ...errors import UploadError
+
+    f = ClosedFlight(plan, links, fleet, arena, backend, log)
+    loop = ClosedLoop(f, scenario, seed)
+    f.loop = loop
+    for n in f.names:
+        tel = links[n].telemetry["pose"]
+        with tel.lock:
+            tel.history.clear()
+            tel.recording = True
+    fl = f.fl
+    try:
+        fl.stage = "arming"
+        arm(f)
+        fl.stage = "takeoff"
+        take_off(f)
+        watch(f, arena.takeoff.duration + 1.0, "takeoff")
+        fl.stage = "closed loop"
+        f.starts = {n: f.clock.monotonic() for n in f.names}
+        log(f"closed loop: {scenario.horizon} epochs of {scenario.avoidance.dt * arena.seconds_per_unit:g} s, "
+            f"a go_to round every {loop.period * arena.seconds_per_unit:g} s to {names_text(f.names)}")
+        loop.run()
+        watch(f, 1.0, "hover")
+        fl.stage = "landing"
+        land(f)
+        fl.outcome = "done"
+    except (_Fault, KeyboardInterrupt) as e:
+        fl.outcome = "aborted" if isinstance(e, _Fault) else "interrupted"
+        if loop.commander is not None:
+            f.end = {n: loop.commander.setpoint(f.clock.monotonic())[i] for i, n in enumerate(f.names)}
+        abort(f, e.faults if isinstance(e, _Fault) else {"operator": "Ctrl-C"})
+    finally:
+        finish(f)
+    cm = loop.commander
+    if cm is not None:
+        loop.record.refused = list(cm.refused)
+        t_start = cm.t_begin
+        t_end = t_start + max((s_[-1, 0] for s_ in fl.samples.values() if len(s_)), default=0.0)
+        loop.record.paths = cm.as_polys(t_start, max(t_end, t_start + 1e-3))
+        stop = f.clock.monotonic() if not fl.aborted_at else t_start + max(fl.aborted_at.values())
+        for i, n in enumerate(f.names):
+            smp = fl.samples.get(n, np.zeros((0, 5)))
+            m = (smp[:, 0] >= 0) & (smp[:, 0] + t_start <= min(stop, loop.t_loop_end or stop))
+            want = np.array([cm.setpoint_of(i, t + t_start) for t in smp[m, 0]]).reshape(-1, 3)
+            loop.record.tracking[n] = np.stack([smp[m, 0], np.linalg.norm(smp[m, 1:4] - want, axis=1)], axis=1) \
+                if m.any() else np.zeros((0, 2))
+    if fl.faults:
+        err = UploadError("flight aborted, every drone told to land and stop", fl.faults)
+        err.flight, err.record = fl, loop.record
+        raise err
+    return fl, loop.record
+
+
+def replay(scenario: Scenario, record: dict) -> np.ndarray:
+    """The decisions again from a flown log's record: the same diagram, its plant fed the
+    positions latched in flight (from where the loop began); returns the moves ``[T, N, D]``
+    it decides (the flown ones: every draw is keyed by the seed, the epoch and the agent)."""
+    from ...diagram import build_diagram
+
+    measured = iter(np.asarray(record["measured"], dtype=float))
+    plant = FleetPlant(scenario, float(record["period_swarm"]), lambda: next(measured), lambda *a: None)
+    sd = build_diagram(scenario, plant=plant)
+    sim = Simulator(sd.diagram)
+    ctx = sim.get_mutable_context()
+    sd.set_seed(ctx, int(record["seed"]))
+    plant.set_positions(plant.GetMyMutableContextFromRoot(ctx), np.asarray(record["initial"], dtype=float))
+    for lg in sd.loggers.values():
+        lg.FindMutableLog(ctx).Clear()
+    sim.Initialize()
+    sim.AdvanceTo(scenario.horizon * scenario.avoidance.dt)
+    return _rollout(sd, ctx, scenario)[1]
+
+
+__all__ = ["COMMAND_PERIOD_S", "ClosedFlight", "ClosedLoop", "ClosedLoopRecord", "Commander", "FleetPlant",
+           "fly_closed_loop", "hover_plan", "replay"]
