@@ -21,6 +21,10 @@ def register(sub) -> None:
     g.add_argument("--c-rep", type=nonneg_float, metavar="C", help="draw with collision avoidance on")
     g.add_argument("--no-avoidance", action="store_true", help="draw with collision avoidance off")
     g.add_argument("--open-loop", action="store_true", help="draw the open-loop controller")
+    g.add_argument("--closed-loop-flight", metavar="FLEET.yaml",
+                   help="draw the diagram 'drake-mfc fly' flies for this fleet: its fleet_plant in the swarm "
+                        "plant's place, every other system the simulation's (with --arena)")
+    g.add_argument("--arena", metavar="FILE", help="arena file for --closed-loop-flight (default: flight/arena.yaml)")
     g.add_argument("--quiet", action="store_true", help="print nothing but errors")
     g.set_defaults(func=run, seed=None)
 
@@ -37,7 +41,20 @@ def run(args) -> int:
         raise DrakeMfcError(f"-o {out}: unknown format {out.suffix or '(none)'!r}; "
                             f"allowed: {', '.join(_GRAPH_FORMATS)}")
     s = scenario_from_args(args)
-    dot_text = build_diagram(s).graphviz(max_depth=1)
+    if args.closed_loop_flight:
+        from ..flight.config import Arena, Fleet
+        from ..flight.lab.closedloop import COMMAND_PERIOD_S, FleetPlant
+        from ..flight.planning.plan import plan_scenario
+        from ._common import DEFAULT_ARENA
+
+        arena, fleet = Arena.load(args.arena or DEFAULT_ARENA), Fleet.load(args.closed_loop_flight)
+        s = plan_scenario(s.replace(control="closed_loop"), arena, fleet, control=None)
+        plant = FleetPlant(s, COMMAND_PERIOD_S / arena.seconds_per_unit, lambda: None, lambda *a: None)
+        dot_text = build_diagram(s, plant=plant).graphviz(max_depth=1)
+    else:
+        if args.arena:
+            raise DrakeMfcError("--arena goes with --closed-loop-flight FLEET.yaml")
+        dot_text = build_diagram(s).graphviz(max_depth=1)
     if out.suffix == ".dot":
         with atomic_open(out, "w") as f:
             f.write(dot_text)

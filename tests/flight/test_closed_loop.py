@@ -2,6 +2,7 @@
 it, the fleet in the diagram's plant's place, the checked commands, the flight end to end."""
 from __future__ import annotations
 
+import math
 import struct
 
 import numpy as np
@@ -186,3 +187,159 @@ def test_the_flown_setpoint_is_the_accepted_pieces_and_tracking_is_judged_agains
         t = np.linspace(0, poly.duration, 400)
         p = poly.evaluate(t)[:, :3]
         assert np.abs(np.diff(p, axis=0)).max() < 0.01
+
+
+# -- what the closed loop pins ----------------------------------------------------------
+def test_a_displaced_drone_changes_the_histogram_and_the_next_targets(tmp_path):
+    """The decisions follow the measured positions: the same flight's latches with one drone
+    moved 0.6 m at a round before an epoch give another histogram, so other decision rules
+    and other moves from that epoch on (and the same moves before it)."""
+    from drake_mfc.flight.lab.closedloop import replay
+
+    s, b, (fl, rec), lines = closed(tmp_path, n=4, epochs=4)
+    d = rec.as_dict()
+    per_epoch = round(s.avoidance.dt / rec.period)
+    k = 2                                                      # the latch just before epoch 2's decision
+    moved = [np.asarray(m).copy() for m in d["measured"]]
+    moved[k * per_epoch - 1][0] += [0.6, 0.0]
+    again = replay(s, {**d, "measured": [m.tolist() for m in moved]})
+    assert again[:k] == pytest.approx(rec.moves[:k], abs=1e-12)
+    assert np.abs(again[k] - rec.moves[k]).max() > 1e-3
+    # and in flight: a gust pushes cf01 0.25 m (within flight.tracking_tolerance); the next latch sees it
+    (tmp_path / "gust").mkdir()
+    s2, b2, (fl2, rec2), _ = closed(tmp_path / "gust", n=4, epochs=4,
+                                    faults={"cf01": Faults(push_after=1.5, push=(0.25, 0.0, 0.0))})
+    assert fl2.ok and "pushed" in b2["cf01"].kinds()
+    jump = [np.asarray(m)[0, 0] - np.asarray(r)[0, 0] for m, r in zip(rec2.measured, rec.measured)]
+    assert max(jump) > 0.12
+
+
+def test_a_command_that_would_break_the_separation_is_not_sent():
+    from drake_mfc.flight.lab.closedloop import Commander
+
+    start = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0], [2.0, 0.0, 1.0]])
+    cm = Commander(["a", "b", "c"], FAST, start, 10.0)
+    ok, dur = cm.propose(10.0, np.array([[0.12, 0.0, 1.0], [0.38, 0.0, 1.0], [2.1, 0.0, 1.0]]))
+    assert list(ok) == [False, False, True]                     # a and b would pass 0.26 m apart
+    assert {r["drone"] for r in cm.refused} == {"a", "b"} and "separation" in cm.refused[0]["why"]
+    assert cm.setpoint(11.0)[:2] == pytest.approx(start[:2])       # refused: they hold
+    # one of them alone may go (the other holds where it was checked against)
+    ok, _ = cm.propose(11.0, np.array([[0.1, 0.0, 1.0], [0.5, 0.0, 1.0], [2.1, 0.0, 1.0]]))
+    assert ok.all()
+    # a path out of the arena, or faster than v_max even over the longer piece: not sent
+    ok, _ = cm.propose(12.0, np.array([[0.1, 0.0, 2.5], [0.5, 0.0, 1.0], [2.1, 0.0, 1.0]]))
+    assert list(ok) == [False, True, True] and "bounds" in cm.refused[-1]["why"]
+    ok, dur = cm.propose(13.0, np.array([[1.5, 1.5, 1.0], [0.5, 0.0, 1.0], [2.1, 0.0, 1.0]]))
+    assert not ok[0] and "speed" in cm.refused[-1]["why"]
+    # where the first piece breaks the acceleration limit a longer one goes instead
+    ok, dur = cm.propose(14.0, np.array([[0.1, 0.0, 1.0], [0.5, 0.3, 1.0], [2.1, 0.0, 1.0]]))
+    assert ok.all() and dur[1] == pytest.approx(1.6) and dur[0] == pytest.approx(0.8)
+
+
+def test_the_twin_only_flies_the_commands_that_were_sent(tmp_path):
+    """Commands refused are not sent: each drone's go_to count is the rounds minus its refusals.
+    An arena whose separation (0.4995 m) the fleet's 0.5-m spots barely keep: the swarm's first
+    moves would break it; they are refused, and every pair stays apart as flown."""
+    arena = FAST.merged({"separation": {"horizontal": 0.4995}})
+    s, b, (fl, rec), _ = closed(tmp_path, n=4, epochs=3, arena=arena)
+    rounds = len(rec.accepted)
+    assert fl.ok and len(rec.refused) > 5 and rec.closest >= 0.4995
+    for n, d in b.fleet.drones.items():
+        assert d.go_tos == rounds - sum(r["drone"] == n for r in rec.refused)
+
+
+def test_a_lost_pose_lands_everyone(tmp_path):
+    from drake_mfc.errors import UploadError
+
+    with pytest.raises(UploadError) as e:
+        closed(tmp_path, n=4, epochs=6, faults={"cf02": Faults(link_lost_after=2.0)})
+    fl = e.value.flight
+    assert "cf02" in fl.faults and "lost the link" in fl.faults["cf02"]
+    assert fl.told_to_land and fl.outcome == "aborted" and fl.stage == "closed loop"
+    assert fl.landed_state["cf02"] == "unknown"
+    assert all(fl.landed_state[n] is True for n in ("cf01", "cf03", "cf04"))
+
+
+@pytest.mark.long(25)
+def test_fly_emulate_start_json_flies_closed_loop_over_cflib_and_its_log_replays(tmp_path, capsys):
+    """``drake-mfc fly --emulate --start --json``: stock cflib over UDP to the emulator; the
+    JSON says what happened, the flown MCAP holds each drone's pose and commanded path and the
+    decisions, which replay to the same moves."""
+    import json
+
+    from mcap.reader import make_reader
+
+    from conftest import free_udp_block
+    from drake_mfc.cli import main
+    from drake_mfc.flight.lab.closedloop import replay
+
+    base = free_udp_block(3)
+    d = yaml.safe_load((ROOT / "flight/crazyflies.yaml").read_text())
+    d["robots"] = {k: dict(v, uri=f"udp://127.0.0.1:{base + i}") for i, (k, v) in enumerate(list(d["robots"].items())[:3])}
+    fleet = tmp_path / "fleet.yaml"
+    fleet.write_text(yaml.safe_dump(d, sort_keys=False))
+    flown = tmp_path / "f.mcap"
+    rc = main(["fly", "diagrams/formation.yaml", "--fleet", str(fleet), "--emulate", "--start", "--epochs", "4",
+               "--flown", str(flown), "--json", "--quiet", "--toc-cache", str(tmp_path / "toc")])
+    doc = json.loads(capsys.readouterr().out)
+    assert rc == 0 and doc["ok"] and doc["stage"] == "stopped" and doc["outcome"] == "done", doc
+    fl = doc["flight"]
+    assert fl["landed"] is True and all(v["landed"] is True for v in doc["drones"].values())
+    cl = fl["closed_loop"]
+    assert cl["rounds"] == 4 * 5 and cl["commands_sent"] + len(cl["commands_refused"]) == 3 * 4 * 5
+    assert cl["closest_pair_m"] >= cl["separation_required_m"]
+    assert set(cl["decision_latency_ms"]) == {"median_ms", "p99_ms", "worst_ms"}
+    assert math.isfinite(cl["flown_return"]) and math.isfinite(cl["diagram_return"])
+    reader = make_reader(open(flown, "rb"))
+    topics = {c.topic for c in reader.get_summary().channels.values()}
+    assert {"/cf01/pose", "/cf01/path", "/flight/events"} <= topics
+    meta = {m.name: m.metadata for m in reader.iter_metadata()}["drake_mfc_flown"]
+    assert meta["control"] == "closed_loop"
+    rec = json.loads(meta["closed_loop"])
+    from drake_mfc.cli.fly import _scenario
+    from types import SimpleNamespace
+
+    s = _scenario(SimpleNamespace(scenario="diagrams/formation.yaml", policy=None, c_rep=None, seed=None,
+                                  epochs=4), FAST, Fleet.load(fleet))
+    assert replay(s, rec) == pytest.approx(np.asarray(rec["moves"]), abs=1e-6)
+    assert (tmp_path / "f.png").exists()
+
+
+def test_the_closed_loop_diagram_is_the_simulations_but_for_its_plant(tmp_path):
+    """Every system but the plant is the simulation's own (the same classes, names, ports and
+    wiring); the graph of a closed-loop flight shows the fleet in the plant's place; the
+    diagram builder and systems/ never import the lab."""
+    import ast
+
+    from drake_mfc.cli import main
+    from drake_mfc.diagram import build_diagram
+    from drake_mfc.flight.lab.closedloop import FleetPlant
+    from drake_mfc.flight.planning.plan import plan_scenario
+    from drake_mfc.scenario import Scenario
+
+    fleet = fleet_of(tmp_path, 4)
+    s = plan_scenario(Scenario.load(ROOT / "diagrams/moving_gaussian.yaml"), FAST, fleet, 3, control=None)
+    sim = build_diagram(s)
+    fly = build_diagram(s, plant=FleetPlant(s, 0.4, lambda: None, lambda *a: None))
+    assert set(sim.systems) - {"swarm_plant"} == set(fly.systems) - {"fleet_plant"}
+    for name, sys_ in sim.systems.items():
+        if name == "swarm_plant":
+            continue
+        other = fly.systems[name]
+        assert type(other) is type(sys_), name
+        assert [other.get_input_port(i).get_name() for i in range(other.num_input_ports())] == \
+               [sys_.get_input_port(i).get_name() for i in range(sys_.num_input_ports())]
+    wires = lambda d: sorted(str(x) for x in d.diagram.GetGraphvizString(max_depth=1).replace("fleet_plant", "P")
+                             .replace("swarm_plant", "P").split("->")[1:])
+    assert len(wires(sim)) == len(wires(fly))
+    for port in ("positions", "histogram"):
+        assert fly.plant.HasOutputPort(port) and sim.plant.HasOutputPort(port)
+    out = tmp_path / "g.dot"
+    assert main(["graph", "diagrams/moving_gaussian.yaml", "--closed-loop-flight", str(tmp_path / "fleet.yaml"),
+                 "-o", str(out), "--quiet"]) == 0
+    assert "fleet_plant" in out.read_text() and "swarm_plant" not in out.read_text()
+    for f in [ROOT / "drake_mfc/diagram.py", *(ROOT / "drake_mfc/systems").glob("*.py")]:
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                mod = getattr(node, "module", None) or ""
+                assert "flight" not in mod and not any("flight" in a.name for a in node.names), f

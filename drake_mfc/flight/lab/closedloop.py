@@ -364,6 +364,27 @@ class ClosedLoop:
         self._t_latch = 0.0
         self.t_loop_end: float | None = None
 
+    def warm(self, positions: np.ndarray) -> float:
+        """One epoch of the same scenario's diagram, on the ground, fed ``positions`` (swarm units)
+        and sending nothing: the compiled kernels and the policy warm before take-off, not in
+        the loop's first rounds (there they cost 0.3-0.5 s). Returns its seconds."""
+        from ...diagram import build_diagram
+
+        t0 = time.perf_counter()
+        s = self.scenario.replace(steps=1)
+        plant = FleetPlant(s, self.period, lambda: positions, lambda *a: None)
+        sd = build_diagram(s, plant=plant)
+        sim = Simulator(sd.diagram)
+        ctx = sim.get_mutable_context()
+        sd.set_seed(ctx, self.seed)
+        plant.set_positions(plant.GetMyMutableContextFromRoot(ctx), positions)
+        sim.Initialize()
+        sim.AdvanceTo(s.avoidance.dt)
+        self.commander = None
+        Commander(self.names, self.arena, self.arena.to_arena(positions), 0.0).propose(
+            0.0, self.arena.to_arena(positions))
+        return time.perf_counter() - t0
+
     # -- the plant's two ends --------------------------------------------------------
     def estimates(self) -> tuple[np.ndarray, float]:
         """Every drone's latest estimate ``[N, 3]`` (m) and the oldest one's host time."""
@@ -494,9 +515,11 @@ def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Flee
     everyone; ``flight`` and ``record`` attached)."""
     from ...errors import UploadError
 
-    f = ClosedFlight(plan, links, fleet, arena, backend, log)
+    f = ClosedFlight(plan, links, fleet, arena, backend, log,
+                     meanwhile="each flies its last go_to piece to rest on its target meanwhile")
     loop = ClosedLoop(f, scenario, seed)
     f.loop = loop
+    loop.warm(arena.to_swarm(np.array([f.polys[n].at(0.0)[:3] for n in f.names])))
     for n in f.names:
         tel = links[n].telemetry["pose"]
         with tel.lock:
@@ -511,6 +534,8 @@ def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Flee
         watch(f, arena.takeoff.duration + 1.0, "takeoff")
         fl.stage = "closed loop"
         f.starts = {n: f.clock.monotonic() for n in f.names}
+        fl.start_method = (f"closed loop: a go_to to every drone each {loop.period * arena.seconds_per_unit:g} s, "
+                           f"{scenario.horizon} epochs")
         log(f"closed loop: {scenario.horizon} epochs of {scenario.avoidance.dt * arena.seconds_per_unit:g} s, "
             f"a go_to round every {loop.period * arena.seconds_per_unit:g} s to {names_text(f.names)}")
         loop.run()

@@ -137,6 +137,8 @@ class Flight:
     #: were last read up to for the status lines' worst tracking
     resumed: float | None = None
     status_from: dict[str, int] = field(default_factory=dict)
+    #: what the drones fly while the host does not listen (the host-stall line says it)
+    meanwhile: str = "they fly their uploaded plans meanwhile"
 
     def __post_init__(self):
         self.names = [n for n in self.plan.names if n in self.links]
@@ -313,7 +315,7 @@ def host_stall(f: Flight, late: float, phase: str) -> None:
     t0 = min(f.starts.values()) if f.starts else now
     f.fl.host_stalls.append({"t": now - t0, "s": late, "phase": phase})
     f.log(f"host stall: the watcher ran {late:.2f} s late during the {phase} (this computer, not the drones: "
-          "they fly their uploaded plans meanwhile; no drone is judged on the time it was not heard)")
+          f"{f.meanwhile}; no drone is judged on the time it was not heard)")
     tracked = [n for n in f.names if f.fleet.uses_mocap(n)]
     if tracked and late > f.arena.flight.link_timeout:
         raise _Fault({n: f"went {late:.1f} s without motion-capture poses: this computer stalled (more than "

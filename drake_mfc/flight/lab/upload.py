@@ -72,13 +72,17 @@ class DroneResult:
     def failure(self) -> str:
         return "; ".join(([self.error] if self.error else []) + self.problems)
 
+    #: whether a trajectory was to be written (False: the closed loop's set-up)
+    trajectory: bool = True
+
     def describe(self) -> str:
         r = f"; retried {len(self.retries)}x ({'; '.join(self.retries)})" if self.retries else ""
         extra = "".join(f"; {w}" for w in self.notes + [f"warning: {w}" for w in self.warnings])
         if not self.ok and not self.failure:
             what = "not set up"
         elif self.ok:
-            what = f"ok: {self.pieces} pieces ({self.bytes} bytes) written, read back identical, defined"
+            what = (f"ok: {self.pieces} pieces ({self.bytes} bytes) written, read back identical, defined"
+                    if self.trajectory else "ok: set up (no trajectory written: the closed loop sends go_to)")
             if self.vbat is not None:
                 what += f"; battery {self.vbat:.2f} V"
             if self.estimate is not None:
@@ -209,6 +213,8 @@ class _Upload:
         self.clock = self.backend.clock
         self.names = list(self.plan.names)
         self.results = {n: DroneResult(n, self.fleet.robot(n).uri) for n in self.names}
+        for r in self.results.values():
+            r.trajectory = self.trajectories
         self.links: dict[str, DroneLink] = {}
         self.lock = threading.Lock()
         self.starts = {n: self.clock.monotonic() for n in self.names}

@@ -1,0 +1,239 @@
+"""``drake-mfc fly``: the policy flown closed loop, the fleet in the diagram's plant's place."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from ..errors import DrakeMfcError
+from ._common import (DEFAULT_ARENA, DEFAULT_FLEET, DEFAULT_FLIGHT_SCENARIO, JsonReport, json_option, nonneg_float,
+                      nonneg_int, positive_float, positive_int)
+from ._flight import EMULATED_RADIO_RATE, RadioLog, loopback_hint, print_emulated
+
+
+def register(sub) -> None:
+    p = sub.add_parser("fly", help="fly a scenario's policy closed loop on the fleet (the Drake diagram in real time)",
+                       description="Closed loop: the scenario's Drake diagram run on the clock with the fleet in the "
+                                   "swarm plant's place. Every 0.2 s of flight the drones' estimates are mapped into "
+                                   "the swarm's box; at each decision epoch the policy decides from their histogram "
+                                   "(the same policy controller, zero-order hold and potential field as in "
+                                   "simulation); each round every drone gets one go_to (the firmware's 7th-order "
+                                   "piece from its current setpoint, predicted exactly by the host), checked "
+                                   "against the arena's bounds, speed and acceleration limits and every other "
+                                   "drone's path (separation ellipsoid) before it is sent: a command that fails is "
+                                   "not sent and the drone holds. Set-up and --start's pre-flight, arming, take-off "
+                                   "together, watch, landing on any fault or Ctrl-C are the open-loop flight's "
+                                   "(upload --start). Without --start: connect, set up and check only. Writes the "
+                                   "flown log (MCAP: each drone's pose and commanded path, the decisions) and its "
+                                   "figure.")
+    p.add_argument("scenario", metavar="SCENARIO", nargs="?", default=DEFAULT_FLIGHT_SCENARIO,
+                   help=f"scenario YAML with a policy (default: {DEFAULT_FLIGHT_SCENARIO}); flown with its own "
+                        "control mode's policy, closed loop")
+    p.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE", help=f"Crazyswarm2 crazyflies.yaml (default: "
+                                                                           f"{DEFAULT_FLEET})")
+    p.add_argument("--arena", default=DEFAULT_ARENA, metavar="FILE", help=f"arena file (default: {DEFAULT_ARENA})")
+    p.add_argument("--start", action="store_true", help="pre-flight checks, arm, take off, fly the closed loop, land")
+    p.add_argument("--emulate", action="store_true",
+                   help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
+    p.add_argument("--epochs", type=positive_int, metavar="T", help="decision epochs to fly (default: the scenario's)")
+    p.add_argument("--seed", type=nonneg_int, metavar="S", help="episode seed of the decisions (default: the "
+                                                                "scenario's)")
+    p.add_argument("--policy", metavar="P", help="policy file or shipped policy (default: the scenario's)")
+    p.add_argument("--c-rep", type=nonneg_float, metavar="C",
+                   help="repulsion coefficient (default: the scenario's, at least the arena's c_rep_min)")
+    p.add_argument("--mocap", metavar="TYPE[@HOST]",
+                   help="motion-capture system for robots whose type enables motion_capture (as upload's)")
+    p.add_argument("--connect-timeout", type=positive_float, metavar="S",
+                   help="seconds to wait for each connection (default: 10 + 8 per drone sharing a radio)")
+    p.add_argument("--toc-cache", metavar="DIR", help="folder of cflib's table-of-contents cache (default: "
+                                                      "$DRAKE_MFC_TOC_CACHE or ~/.cache/drake-mfc/toc)")
+    p.add_argument("--timeout", type=positive_float, default=20.0, metavar="S",
+                   help="seconds to wait for each set-up step (default: 20)")
+    p.add_argument("--retries", type=nonneg_int, default=2, metavar="R",
+                   help="extra attempts per drone after a timeout or lost link (default: 2)")
+    p.add_argument("--flown", metavar="FILE.mcap",
+                   help="where to write the flown log (default: flight/plans/<scenario>.closed.mcap, + .png)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    json_option(p)
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    with JsonReport(args, "fly") as report:
+        rc = _run(args, report.doc)
+        report.doc["ok"] = rc == 0
+        return rc
+
+
+def _scenario(args, arena, fleet):
+    from ..flight.planning.plan import initial_swarm_positions, plan_scenario
+    from ..scenario import Scenario
+
+    s = Scenario.load(args.scenario)
+    opts = {k: v for k, v in (("policy", args.policy), ("c_rep", args.c_rep), ("seed", args.seed)) if v is not None}
+    if opts:
+        s = s.with_options(**opts)
+    s = s.replace(control="closed_loop")
+    s = plan_scenario(s, arena, fleet, args.epochs, control=None)
+    initial_swarm_positions(arena, fleet, s)              # the fleet stands in the box, apart
+    return s
+
+
+def _run(args, doc: dict) -> int:
+    import contextlib
+    from urllib.parse import urlparse
+
+    from ..flight.config import Arena, Fleet
+    from ..flight.lab.closedloop import hover_plan
+    from ..flight.lab.link import default_connect_timeout, toc_cache_dir
+    from .upload import _emulated_fleet, _mocap_for
+
+    arena, fleet = Arena.load(args.arena), Fleet.load(args.fleet)
+    s = _scenario(args, arena, fleet)
+    seed = s.seed if args.seed is None else args.seed
+    seconds = s.horizon * s.avoidance.dt * arena.seconds_per_unit
+    plan = hover_plan(fleet, arena, seconds, s, seed)
+    toc = toc_cache_dir(args.toc_cache)
+    timeout = args.connect_timeout or default_connect_timeout([fleet.robot(n).uri for n in fleet.names])
+    doc.update({"scenario": str(args.scenario), "task": s.task, "policy": str(s.policy), "drones_n": len(fleet),
+                "epochs": s.horizon, "seed": seed, "seconds": seconds})
+    emu_ctx = _emulated_fleet(fleet, args.fleet) if args.emulate else contextlib.nullcontext(None)
+    with emu_ctx as emu:
+        if emu is not None:
+            hosts = ", ".join(f"{h} ({sum(urlparse(fleet.robot(n).uri).hostname == h for n in fleet.names)})"
+                              for h in emu.radios)
+            print(f"emulating {len(fleet.names)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
+                  f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each: {hosts})")
+        mocap = _mocap_for(fleet, fleet.names, args, emu) if args.start else None
+        try:
+            out = _flight_dir(args)
+            with RadioLog(out.with_suffix(".cflib.log")) as radio_log:
+                return _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc)
+        finally:
+            if mocap is not None:
+                mocap.close()
+
+
+def _flight_dir(args) -> Path:
+    if args.flown:
+        return Path(args.flown)
+    return Path("flight/plans") / f"{Path(args.scenario).stem}.closed.mcap"
+
+
+def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc) -> int:
+    from ..diagram import build_diagram
+    from ..errors import UploadError
+    from ..flight.lab.closedloop import fly_closed_loop
+    from ..flight.lab.fly import names_text
+    from ..flight.lab.link import CflibBackend
+    from ..flight.lab.upload import upload
+
+    backend = CflibBackend(udp_broadcasts=emu is not None)
+    print(f"connecting to {len(fleet.names)} drones (connect timeout {timeout:g} s, TOC cache {toc})")
+    report, links = upload(plan, fleet, arena=arena, preflight=args.start, connect_timeout=timeout,
+                           op_timeout=args.timeout, retries=args.retries, progress=not args.quiet,
+                           keep_links=args.start, toc_cache=toc, mocap=mocap, backend=backend, trajectories=False)
+    for r in report.results.values():
+        print("  " + r.describe())
+    doc.update({"emulated": emu is not None, "stage": report.stage, "upload_seconds": report.seconds,
+                "drones": {n: {"uri": r.uri, "ok": r.ok, "failure": r.failure, "warnings": r.warnings,
+                               "notes": r.notes, "vbat": r.vbat, "battery_watched": r.battery_watched,
+                               "protocol_version": r.protocol, "estimate": r.estimate}
+                           for n, r in report.results.items()},
+                "failures": report.failures})
+    if not report.ok:
+        silent = report.stage == "connect" and len(report.failures) == len(report.results)
+        print(f"drake-mfc: set-up failed for {len(report.failures)} of {len(report.results)} drone(s): "
+              + "; ".join(f"{n}: {w}" for n, w in report.failures.items()) + "; no drone was told to take off"
+              + radio_log.mention() + (loopback_hint([fleet.robot(n).uri for n in fleet.names])
+                                       if silent and emu is None else ""), file=sys.stderr)
+        if emu is not None:
+            print_emulated(emu)
+        return 1
+    print(f"set up {len(report.results)} drones in {report.seconds:.2f} s"
+          + ("; every pre-flight check passed" if args.start else " (add --start to fly)"))
+    if not args.start:
+        if emu is not None:
+            print_emulated(emu)
+        return 0
+    events: list[str] = []
+    rc, flight, record = 0, None, None
+    try:
+        flight, record = fly_closed_loop(s, links, fleet, arena, plan, backend, seed,
+                                         log=lambda m: (print(m), events.append(m)))
+    except UploadError as e:
+        flight, record = getattr(e, "flight", None), getattr(e, "record", None)
+        print(f"drake-mfc: {e}{radio_log.mention()}", file=sys.stderr)
+        events.append(f"aborted: {e}")
+        rc = 1
+    if flight is not None:
+        doc["stage"], doc["outcome"] = flight.stage, flight.outcome
+        doc["flight"] = {"ok": rc == 0, "stage": flight.stage, "outcome": flight.outcome, "landed": flight.landed,
+                         "told_to_land": flight.told_to_land, "faults": flight.faults,
+                         "host_stalls": flight.host_stalls}
+        for n, d in doc["drones"].items():
+            d["landed"] = flight.landed_state.get(n, "unknown")
+            d["landed_why"] = flight.landed_why.get(n, "" if d["landed"] is True else "not flown")
+    if record is not None and record.rewards is not None:
+        # the diagram's prediction at the same N, from where the drones stood when the loop began
+        import numpy as np
+
+        predicted = build_diagram(s).simulate(seed, initial_positions=np.asarray(record.initial)).episode_return
+        lat = record.latency_stats()
+        req = arena.separation.horizontal
+        doc["flight"]["closed_loop"] = {
+            "flown_return": record.flown_return, "diagram_return": predicted, "rounds": len(record.measured),
+            "decision_latency_ms": lat, "pose_age_ms_max": 1000 * max(record.pose_age, default=0.0),
+            "rounds_late": record.late, "commands_sent": int(sum(record.accepted)),
+            "commands_refused": record.refused, "closest_pair_m": record.closest, "separation_required_m": req,
+            "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) else None for n, e in record.tracking.items()}}
+        print(f"closed loop: flown return {record.flown_return:.3f} (the diagram predicts {predicted:.3f} at "
+              f"N = {s.agents}); decision latency median {lat.get('median_ms', 0):.1f} ms, 99th percentile "
+              f"{lat.get('p99_ms', 0):.1f} ms, worst {lat.get('worst_ms', 0):.1f} ms; {len(record.late)} round(s) "
+              f"late; {int(sum(record.accepted))} commands sent, {len(record.refused)} refused; closest pair "
+              f"{record.closest:.3f} m (separation {req:g} m)")
+    if flight is not None and any(len(v) for v in flight.samples.values()):
+        doc["flight"]["flown"] = _write_flown(args, s, seed, plan, flight, record, events)
+    if rc == 0 and flight is not None and flight.landed is not True:
+        rc = 1
+        print("drake-mfc: the flight ran without a fault, but not every drone was seen landed: "
+              + "; ".join(f"{n}: {w}" for n, w in flight.landed_why.items()), file=sys.stderr)
+        doc["flight"]["ok"] = False
+    if rc == 0:
+        print(f"flight done: {names_text(list(fleet.names))} seen landed and stopped; no fault")
+    if emu is not None:
+        print_emulated(emu)
+    return rc
+
+
+def _write_flown(args, s, seed, plan, flight, record, events) -> str:
+    import json
+
+    import matplotlib.pyplot as plt
+
+    from ..flight.formats.planfile import write_flown
+    from ..io import write_figure
+    from ..plots import flown_figure
+
+    out = _flight_dir(args)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    meta = {"control": "closed_loop", "faults": json.dumps(flight.faults),
+            "host_stalls": json.dumps(flight.host_stalls)}
+    paths = plan.polys
+    if record is not None:
+        meta["closed_loop"] = json.dumps(record.as_dict())
+        meta["tracking_error_max_m"] = json.dumps({n: float(e[:, 1].max()) if len(e) else None
+                                                   for n, e in record.tracking.items()})
+        paths = record.paths or plan.polys
+    plan_meta = {**plan.metadata, "seed": str(seed)}
+    write_flown(plan_meta, plan.names, flight.samples, out, meta, polys=paths, events=list(events))
+    if record is not None and record.paths:
+        from dataclasses import replace
+
+        fig = flown_figure(replace(plan, polys=record.paths), flight, record.tracking)
+        write_figure(out.with_suffix(".png"), fig)
+        plt.close(fig)
+    print(f"wrote the flown log {out}" + (f" and {out.with_suffix('.png')}" if record is not None and record.paths
+                                          else ""))
+    return str(out)
+
+
