@@ -262,4 +262,17 @@ mutate drake_mfc/flight/lab/radio.py "            self._wrap_ms += STAMP_WRAP_MS
 mutate drake_mfc/flight/planning/plan.py "            if v >= need:
                 break" "            if True:
                 break" $T -k "defaults and 50"
+# closed loop (issue 42): the firmware's go_to, the checked commands, the fleet as the plant
+C=tests/flight/test_closed_loop.py
+mutate drake_mfc/flight/planner.py "    c[..., 2] = ddx0 / 2" "    c[..., 2] = ddx0" $C -k blends
+mutate drake_mfc/flight/planner.py "        goal = goal + p0" "        goal = goal" $C -k relative
+mutate drake_mfc/flight/twin/emulator.py "                goal = (self.estimate.copy(), self.true_vel.copy(), np.zeros(3))" "                goal = (self.true_pos * 0, self.true_vel.copy(), np.zeros(3))" $C -k stopped_planner
+mutate drake_mfc/flight/twin/emulator.py "            self._push = self._push * math.exp(-dt / PUSH_RECOVERY_S)" "            self._push = self._push" $C -k gust_pushes
+mutate drake_mfc/flight/lab/closedloop.py "            bad = (d < req) & (ok[iu] | ok[ju])" "            bad = (d < 0) & (ok[iu] | ok[ju])" $C -k "break_the_separation"
+mutate drake_mfc/flight/lab/closedloop.py "            if ok[i]:
+                self.f.links[n].go_to" "            if True:
+                self.f.links[n].go_to" $C -k only_flies
+mutate drake_mfc/flight/lab/closedloop.py "        discrete_state.get_mutable_vector(int(self._x)).SetFromVector(x.reshape(-1))" "        pass" $C -k displaced
+mutate drake_mfc/flight/lab/closedloop.py "        if phase == \"closed loop\" and self.loop is not None" "        if False and self.loop is not None" $C -k "judged_against"
+mutate drake_mfc/tasks/base.py "        state = res.state" "        pass" $C -k measured_positions
 exit $survived

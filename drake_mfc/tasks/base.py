@@ -179,3 +179,20 @@ def positive_number(owner: str, name: str, value, allow_zero: bool = False):
 def positive_int(owner: str, name: str, value):
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ConfigError(f"task_params.{name}", value, f"an integer >= 1 ({owner})")
+
+
+def episode_rewards(task: "Task", space: Space, positions, moves, seed: int) -> torch.Tensor:
+    """Rewards ``[T]`` of one swarm's episode ``x_0 .. x_{T-1}`` (``positions [T(+1), N, D]``)
+    with moves ``[T, N, D]``, the task's state run forward from its reset for ``seed``: the
+    reward meter's r_t = r(x_t, u_t, s_t), e.g. of positions measured in flight."""
+    x = torch.as_tensor(positions, dtype=torch.float64)
+    u = torch.as_tensor(moves, dtype=torch.float64)
+    seeds = torch.tensor([int(seed)], dtype=torch.int64)
+    state = task.reset(seeds, space)
+    out = []
+    for t in range(u.shape[0]):
+        res = task.step(x[t][None], u[t][None], t, seeds, state, space, need_reward=True)
+        out.append(res.reward[0])
+        state = res.state
+    return torch.stack(out) if out else torch.zeros(0, dtype=torch.float64)
+

@@ -343,3 +343,17 @@ def test_the_closed_loop_diagram_is_the_simulations_but_for_its_plant(tmp_path):
             if isinstance(node, (ast.Import, ast.ImportFrom)):
                 mod = getattr(node, "module", None) or ""
                 assert "flight" not in mod and not any("flight" in a.name for a in node.names), f
+
+
+@pytest.mark.parametrize("scenario", ["formation.yaml", "moving_gaussian.yaml", "task_allocation.yaml"])
+def test_the_flown_return_is_the_diagrams_reward_of_the_measured_positions(tmp_path, scenario):
+    """episode_rewards (how a flown log is scored) is the reward meter's, epoch for epoch."""
+    from drake_mfc.diagram import build_diagram
+    from drake_mfc.flight.planning.plan import plan_scenario
+    from drake_mfc.scenario import Scenario
+    from drake_mfc.tasks import episode_rewards
+
+    s = plan_scenario(Scenario.load(ROOT / "diagrams" / scenario), FAST, fleet_of(tmp_path, 6), 5, control=None)
+    ro = build_diagram(s).simulate(4)
+    r = episode_rewards(s.task_obj, s.space, ro.positions, ro.moves, 4).numpy()
+    assert r == pytest.approx(ro.rewards, abs=1e-9)
