@@ -32,6 +32,13 @@ def register(sub) -> None:
                                                                            f"{DEFAULT_FLEET})")
     p.add_argument("--arena", default=DEFAULT_ARENA, metavar="FILE", help=f"arena file (default: {DEFAULT_ARENA})")
     p.add_argument("--start", action="store_true", help="pre-flight checks, arm, take off, fly the closed loop, land")
+    p.add_argument("--rehearse", action="store_true",
+                   help="with --start: the whole sequence with the motors held off by the firmware's override (as "
+                        "upload's --rehearse): the drones stay on the floor, the loop decides from where they stand; "
+                        "tracking and altitude are not judged; cut short by the preflight timeout (65.5 s at most)")
+    p.add_argument("--live", nargs="?", const=8765, type=nonneg_int, metavar="PORT",
+                   help="with --start: a Foxglove live view on ws://127.0.0.1:PORT (default 8765) of each drone's "
+                        "pose and battery and the flight's events (as upload's --live)")
     p.add_argument("--emulate", action="store_true",
                    help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
     p.add_argument("--epochs", type=positive_int, metavar="T", help="decision epochs to fly (default: the scenario's)")
@@ -82,6 +89,10 @@ def _run(args, doc: dict) -> int:
     import contextlib
     from urllib.parse import urlparse
 
+    for opt, given in (("--rehearse", args.rehearse), ("--live", args.live is not None)):
+        if given and not args.start:
+            raise DrakeMfcError(f"{opt} acts on the flight: add --start (fly {args.scenario} --start {opt})")
+
     from ..flight.config import Arena, Fleet
     from ..flight.lab.closedloop import hover_plan
     from ..flight.lab.link import default_connect_timeout, toc_cache_dir
@@ -103,14 +114,20 @@ def _run(args, doc: dict) -> int:
                               for h in emu.radios)
             print(f"emulating {len(fleet.names)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
                   f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each: {hosts})")
+        from .upload import _live_view
+
+        view = _live_view(args, plan)                # its port taken before any radio traffic
         mocap = _mocap_for(fleet, fleet.names, args, emu) if args.start else None
         try:
             out = _flight_dir(args)
             with RadioLog(out.with_suffix(".cflib.log")) as radio_log:
-                return _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc)
+                return _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc,
+                                       view)
         finally:
             if mocap is not None:
                 mocap.close()
+            if view is not None:
+                view.close()
 
 
 def _flight_dir(args) -> Path:
@@ -119,7 +136,7 @@ def _flight_dir(args) -> Path:
     return Path("flight/plans") / f"{Path(args.scenario).stem}.closed.mcap"
 
 
-def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc) -> int:
+def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc, view=None) -> int:
     from ..diagram import build_diagram
     from ..errors import UploadError
     from ..flight.lab.closedloop import fly_closed_loop
@@ -129,9 +146,13 @@ def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu,
 
     backend = CflibBackend(udp_broadcasts=emu is not None)
     print(f"connecting to {len(fleet.names)} drones (connect timeout {timeout:g} s, TOC cache {toc})")
+    from ..flight.lab.fly import REHEARSAL_PARAMS
+
     report, links = upload(plan, fleet, arena=arena, preflight=args.start, connect_timeout=timeout,
                            op_timeout=args.timeout, retries=args.retries, progress=not args.quiet,
-                           keep_links=args.start, toc_cache=toc, mocap=mocap, backend=backend, trajectories=False)
+                           keep_links=args.start, toc_cache=toc, mocap=mocap, backend=backend, trajectories=False,
+                           required=REHEARSAL_PARAMS if args.rehearse else (),
+                           required_for="the rehearsal's motor override")
     for r in report.results.values():
         print("  " + r.describe())
     doc.update({"emulated": emu is not None, "stage": report.stage, "upload_seconds": report.seconds,
@@ -157,19 +178,31 @@ def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu,
         return 0
     events: list[str] = []
     rc, flight, record = 0, None, None
+    if view is not None:
+        view.links.update(links)
+
+    def event(message: str) -> None:
+        events.append(message)
+        if view is not None:
+            view.event(message)
+
     try:
         flight, record = fly_closed_loop(s, links, fleet, arena, plan, backend, seed,
-                                         log=lambda m: (print(m), events.append(m)))
+                                         log=lambda m: (print(m), event(m)), rehearse=args.rehearse)
     except UploadError as e:
         flight, record = getattr(e, "flight", None), getattr(e, "record", None)
         print(f"drake-mfc: {e}{radio_log.mention()}", file=sys.stderr)
-        events.append(f"aborted: {e}")
+        event(f"aborted: {e}")
         rc = 1
+    if view is not None:
+        doc["live"] = {"url": view.url, "messages_sent": view.sent}
     if flight is not None:
         doc["stage"], doc["outcome"] = flight.stage, flight.outcome
         doc["flight"] = {"ok": rc == 0, "stage": flight.stage, "outcome": flight.outcome, "landed": flight.landed,
                          "told_to_land": flight.told_to_land, "faults": flight.faults,
-                         "host_stalls": flight.host_stalls}
+                         "host_stalls": flight.host_stalls, "rehearsal": flight.rehearsal is not None}
+        if flight.rehearsal is not None and flight.rehearsal["not_released"]:
+            rc = 1
         for n, d in doc["drones"].items():
             d["landed"] = flight.landed_state.get(n, "unknown")
             d["landed_why"] = flight.landed_why.get(n, "" if d["landed"] is True else "not flown")
@@ -185,6 +218,7 @@ def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu,
             "decision_latency_ms": lat, "pose_age_ms_max": 1000 * max(record.pose_age, default=0.0),
             "rounds_late": record.late, "commands_sent": int(sum(record.accepted)),
             "commands_refused": record.refused, "closest_pair_m": record.closest, "separation_required_m": req,
+            "radios": _radio_load(fleet, arena, record),
             "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) else None for n, e in record.tracking.items()}}
         print(f"closed loop: flown return {record.flown_return:.3f} (the diagram predicts {predicted:.3f} at "
               f"N = {s.agents}); decision latency median {lat.get('median_ms', 0):.1f} ms, 99th percentile "
@@ -203,6 +237,25 @@ def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu,
     if emu is not None:
         print_emulated(emu)
     return rc
+
+
+def _radio_load(fleet, arena, record) -> dict:
+    """Per radio: its drones, the go_to packets it carried a second of the loop (host to drones)
+    and the telemetry packets a second its drones send (one log packet a sample)."""
+    from ..flight.lab.radio import radio_of, telemetry_rate
+
+    names = list(fleet.names)
+    seconds = len(record.accepted) * record.period * arena.seconds_per_unit
+    rates = telemetry_rate(fleet, names, arena.flight.log_rate)
+    share = (sum(record.accepted) / len(names)) if names else 0.0          # commands a drone, on average
+    out: dict[str, dict] = {}
+    for n in names:
+        key = "/".join(str(k) for k in radio_of(fleet.robot(n).uri)[1:] if k) or fleet.robot(n).uri
+        r = out.setdefault(key, {"drones": 0, "go_to_per_s": 0.0, "telemetry_per_s": 0.0})
+        r["drones"] += 1
+        r["go_to_per_s"] += share / seconds if seconds else 0.0
+        r["telemetry_per_s"] += rates[n]
+    return out
 
 
 def _write_flown(args, s, seed, plan, flight, record, events) -> str:

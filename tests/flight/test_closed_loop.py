@@ -357,3 +357,27 @@ def test_the_flown_return_is_the_diagrams_reward_of_the_measured_positions(tmp_p
     ro = build_diagram(s).simulate(4)
     r = episode_rewards(s.task_obj, s.space, ro.positions, ro.moves, 4).numpy()
     assert r == pytest.approx(ro.rewards, abs=1e-9)
+
+
+@pytest.mark.long(20)
+def test_fly_rehearses_with_the_motors_off_and_serves_the_live_view(tmp_path, capsys):
+    import json
+
+    from conftest import free_udp_block
+    from drake_mfc.cli import main
+
+    base = free_udp_block(2)
+    d = yaml.safe_load((ROOT / "flight/crazyflies.yaml").read_text())
+    d["robots"] = {k: dict(v, uri=f"udp://127.0.0.1:{base + i}") for i, (k, v) in enumerate(list(d["robots"].items())[:2])}
+    fleet = tmp_path / "fleet.yaml"
+    fleet.write_text(yaml.safe_dump(d, sort_keys=False))
+    assert main(["fly", "--fleet", str(fleet), "--rehearse"]) == 2
+    assert "add --start" in capsys.readouterr().err
+    rc = main(["fly", "diagrams/formation.yaml", "--fleet", str(fleet), "--emulate", "--start", "--rehearse", "--live",
+               "0", "--epochs", "3", "--flown", str(tmp_path / "r.mcap"), "--json", "--quiet",
+               "--toc-cache", str(tmp_path / "toc")])
+    out = capsys.readouterr()
+    doc = json.loads(out.out)
+    assert rc == 0 and doc["flight"]["rehearsal"] is True and doc["live"]["messages_sent"] > 0
+    assert doc["flight"]["closed_loop"]["commands_sent"] > 0
+    assert out.err.count("on the ground (never took off)") == 2              # the motors stayed off

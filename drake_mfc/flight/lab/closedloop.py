@@ -427,7 +427,7 @@ class ClosedLoop:
         latch at its time on the clock, watched while it waits; the last latch is x_T."""
         f, sd, s = self.f, self.sd, self.scenario
         T, dt, P = s.horizon, s.avoidance.dt, self.period
-        rounds = int(round(T * dt / P))
+        rounds = full = int(round(T * dt / P))
         p0, _ = self.estimates()
         self.commander = Commander(self.names, self.arena, np.array([f.polys[n].at(0.0)[:3] for n in self.names]),
                                    f.clock.monotonic())
@@ -440,6 +440,8 @@ class ClosedLoop:
         for lg in sd.loggers.values():
             lg.FindMutableLog(ctx).Clear()
         sim.Initialize()
+        if f.fl.rehearsal is not None:              # the rehearsal lands by its window (the preflight timeout)
+            rounds = min(rounds, int(f.fl.rehearsal["trajectory_s"] / (P * self.spu)))
         for n in self.names:                        # the status lines judge the loop's samples only
             tel = f.links[n].telemetry["pose"]
             with tel.lock:
@@ -453,7 +455,7 @@ class ClosedLoop:
                 for line in status_lines(f, "closed loop"):
                     f.log(line)
                 t_status += STATUS_S
-            sim.AdvanceTo(m * P + PLANT_OFFSET + 1e-9 if m < rounds else T * dt)
+            sim.AdvanceTo(m * P + PLANT_OFFSET + 1e-9 if m < rounds else (T * dt if rounds == full else rounds * P))
         self.t_loop_end = f.clock.monotonic()
         self.record.positions, self.record.moves, self.record.rewards = _rollout(sd, ctx, s)
         self.record.refused = list(self.commander.refused)
@@ -509,13 +511,17 @@ class ClosedFlight(Flight):
 
 
 def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Fleet, arena: Arena,
-                    plan: PlanFile, backend: Backend, seed: int, log=print) -> tuple[FlightLog, ClosedLoopRecord]:
+                    plan: PlanFile, backend: Backend, seed: int, log=print,
+                    rehearse: bool = False) -> tuple[FlightLog, ClosedLoopRecord]:
     """Arm, take off together, hover, the closed loop for the scenario's horizon, land, stop.
     Raises :class:`~drake_mfc.errors.UploadError` naming every faulted drone (after landing
-    everyone; ``flight`` and ``record`` attached)."""
+    everyone; ``flight`` and ``record`` attached). ``rehearse``: the same with the motors
+    held off (:func:`.fly.hold_motors`): the drones stay on the floor, so the loop decides from
+    where they stand and its commands move setpoints only; tracking is not judged."""
     from ...errors import UploadError
+    from .fly import hold_motors, rehearsal_window
 
-    f = ClosedFlight(plan, links, fleet, arena, backend, log,
+    f = ClosedFlight(plan, links, fleet, arena, backend, log, rehearse=rehearse,
                      meanwhile="each flies its last go_to piece to rest on its target meanwhile")
     loop = ClosedLoop(f, scenario, seed)
     f.loop = loop
@@ -526,7 +532,11 @@ def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Flee
             tel.history.clear()
             tel.recording = True
     fl = f.fl
+    window = rehearsal_window(arena, f.duration) if rehearse else None
     try:
+        if window is not None:
+            fl.stage = "rehearsal override"
+            hold_motors(f, window)
         fl.stage = "arming"
         arm(f)
         fl.stage = "takeoff"

@@ -466,6 +466,8 @@ class EmulatedCrazyflie:
             counts: dict[str, int] = {}
             for e in ev:
                 counts[e.kind] = counts.get(e.kind, 0) + 1
+            if self.go_tos:
+                counts["go_to"] = self.go_tos                # counted, not recorded one by one
             return {"name": self.name, "uri": self.uri, "packets": self.received, "dropped": self.dropped,
                     "toc_items": self.toc_items, "broadcast_lag_ms": round(1000 * self.broadcast_lag, 2),
                     "extpos_received": self.extpos_received,
