@@ -215,7 +215,7 @@ def test_a_displaced_drone_changes_the_histogram_and_the_next_targets(tmp_path):
 
 
 def test_a_command_that_would_break_the_separation_is_not_sent():
-    from drake_mfc.flight.lab.closedloop import Commander
+    from drake_mfc.flight.lab.closedloop import GO_TO_DURATION_S, Commander
 
     start = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0], [2.0, 0.0, 1.0]])
     cm = Commander(["a", "b", "c"], FAST, start, 10.0)
@@ -232,8 +232,8 @@ def test_a_command_that_would_break_the_separation_is_not_sent():
     ok, dur = cm.propose(13.0, np.array([[1.5, 1.5, 1.0], [0.5, 0.0, 1.0], [2.1, 0.0, 1.0]]))
     assert not ok[0] and "speed" in cm.refused[-1]["why"]
     # where the first piece breaks the acceleration limit a longer one goes instead
-    ok, dur = cm.propose(14.0, np.array([[0.1, 0.0, 1.0], [0.5, 0.3, 1.0], [2.1, 0.0, 1.0]]))
-    assert ok.all() and dur[1] == pytest.approx(1.6) and dur[0] == pytest.approx(0.8)
+    ok, dur = cm.propose(14.0, np.array([[0.1, 0.0, 1.0], [0.5, 0.2, 1.0], [2.1, 0.0, 1.0]]))
+    assert ok.all() and dur[1] == pytest.approx(2 * GO_TO_DURATION_S) and dur[0] == pytest.approx(GO_TO_DURATION_S)
 
 
 def test_the_twin_only_flies_the_commands_that_were_sent(tmp_path):
@@ -381,3 +381,26 @@ def test_fly_rehearses_with_the_motors_off_and_serves_the_live_view(tmp_path, ca
     assert rc == 0 and doc["flight"]["rehearsal"] is True and doc["live"]["messages_sent"] > 0
     assert doc["flight"]["closed_loop"]["commands_sent"] > 0
     assert out.err.count("on the ground (never took off)") == 2              # the motors stayed off
+
+
+def test_the_pair_prefilter_keeps_every_pair_that_can_meet():
+    """Only pairs whose horizon boxes are within the separation are compared: every pair whose
+    sampled paths come within it is among them (random swarms, brute force)."""
+    from drake_mfc.flight.lab.closedloop import Commander
+
+    rng = np.random.default_rng(1)
+    req = FAST.separation.horizontal
+    for trial in range(20):
+        N, K = 30, 12
+        P_new = rng.uniform(-2, 2, (N, 1, 3)) * [1, 1, 0.2] + np.cumsum(rng.normal(0, 0.05, (N, K, 3)), axis=1)
+        P_old = P_new + rng.normal(0, 0.1, (N, K, 3))
+        cm = Commander([f"d{i}" for i in range(N)], FAST, P_old[:, 0], 0.0)
+        iu, ju = cm._near_pairs(P_new, P_old, req)
+        kept = set(zip(iu.tolist(), ju.tolist()))
+        for i in range(N):
+            for j in range(i + 1, N):
+                for A in (P_new, P_old):
+                    for B in (P_new, P_old):
+                        if FAST.ellipsoid_distance(A[i] - B[j]).min() < req:
+                            assert (i, j) in kept, (trial, i, j)
+        assert len(kept) < N * (N - 1) // 2

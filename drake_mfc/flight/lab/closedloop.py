@@ -50,10 +50,13 @@ from .radio import Backend, DroneLink
 #: seconds of flight between command rounds (5 an epoch at the default 1-s epoch)
 COMMAND_PERIOD_S = 0.2
 #: seconds each go_to piece lasts (it is replaced every round; where the host stops, the drone
-#: comes to rest on the last target within this)
-GO_TO_DURATION_S = 0.8
+#: comes to rest on the last target within this). Shorter answers the field sooner, longer
+#: accelerates less: 0.5 s with a 0.25-s lead flew the moving Gaussian 2.0 below the diagram at
+#: N = 10 where 0.8 s with 0.4 s did 3.9, and formation 0.6 above it (0.5 below); 0.3 s fell
+#: 9 behind (three flights each, benchmarks/closed_loop.py's twin)
+GO_TO_DURATION_S = 0.5
 #: the go_to target: where the potential field carries the drone in this fraction of the piece
-#: (with the piece's own blend the drone then flies the field's velocity: benchmarks/closed_loop.py)
+#: (with the piece's own blend the drone then flies the field's velocity)
 TARGET_LEAD = 0.5
 #: swarm time before each round at which the drones' estimates are latched
 MEASURE_LEAD = 0.002
@@ -109,8 +112,9 @@ class Commander:
         self.coeffs[:, :, 0] = self.start
         self.t0 = np.full(N, float(self.t_begin))
         self.dur = np.zeros(N)
-        #: every drone's accepted pieces in order: (sent at, duration, coefficients [3, 8])
+        #: every drone's accepted pieces in order: (sent at, duration, coefficients [3, 8]), and when each was sent
         self.pieces = [[(self.t0[i], 0.0, self.coeffs[i].copy())] for i in range(N)]
+        self._sent_at = [[self.t0[i]] for i in range(N)]
 
     def as_polys(self, t_start: float, t_end: float) -> dict[str, PiecewisePoly]:
         """Each drone's setpoint from ``t_start`` to ``t_end`` (host times) as the pieces it flew:
@@ -148,7 +152,7 @@ class Commander:
         import bisect
 
         hist = self.pieces[i]
-        k = max(0, bisect.bisect_right([h[0] for h in hist], t) - 1) if t < hist[-1][0] else len(hist) - 1
+        k = max(0, bisect.bisect_right(self._sent_at[i], t) - 1) if t < hist[-1][0] else len(hist) - 1
         t0, dur, c = hist[k]
         return _paths(c[None], np.array([t0]), np.array([dur]), np.array([t]))[0, 0]
 
@@ -156,7 +160,7 @@ class Commander:
         """``[N, 3]``: every drone's setpoint (or its derivative) at host time ``t``."""
         return _paths(self.coeffs, self.t0, self.dur, np.array([t]), derivative)[:, 0]
 
-    def propose(self, t: float, targets: np.ndarray, durations=(GO_TO_DURATION_S, 2 * GO_TO_DURATION_S),
+    def propose(self, t: float, targets: np.ndarray, durations=None,
                 which: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Check go_to ``targets [N, 3]`` (m) sent at host time ``t``: each drone's path over the
         first of ``durations`` that keeps every limit and every pair apart (a gentler, longer
@@ -164,6 +168,7 @@ class Commander:
         rest are refused and logged. Returns which were accepted (only they are to be sent) and
         each one's duration."""
         N = len(self.names)
+        durations = durations or (GO_TO_DURATION_S, 2 * GO_TO_DURATION_S)
         pending = np.ones(N, bool) if which is None else np.asarray(which, bool).copy()
         accepted, chosen, why = np.zeros(N, bool), np.zeros(N), {}
         for D in durations:
@@ -178,6 +183,20 @@ class Commander:
             self.refused.append({"t": t - self.t_begin, "drone": self.names[i], "why": why[i]})
         self.sent += int(accepted.sum())
         return accepted, chosen
+
+    def _near_pairs(self, P_new: np.ndarray, P_old: np.ndarray, req: float) -> tuple[np.ndarray, np.ndarray]:
+        """The pairs whose paths (new or old, ``[N, K, 3]``) can come within ``req`` of each other:
+        in the ellipsoid's scaled space, those whose bounding boxes over the horizon are closer
+        than ``req`` (the others cannot meet, so their samples are not compared: at 100 drones
+        about 8 neighbours a drone instead of 99)."""
+        a = self.arena
+        scale = a.separation.horizontal / np.asarray(a.radii, dtype=float)
+        lo = np.minimum(P_new.min(axis=1), P_old.min(axis=1)) * scale
+        hi = np.maximum(P_new.max(axis=1), P_old.max(axis=1)) * scale
+        iu, ju = np.triu_indices(len(lo), 1)
+        gap = np.maximum(0.0, np.maximum(lo[ju] - hi[iu], lo[iu] - hi[ju]))
+        near = np.einsum("pd,pd->p", gap, gap) < req * req
+        return iu[near], ju[near]
 
     def _check(self, t: float, targets: np.ndarray, duration: float, which: np.ndarray):
         """The drones of ``which`` whose new piece of ``duration`` passes, committed; why each other failed."""
@@ -202,8 +221,8 @@ class Commander:
         ok = which.copy()
         ok[list(why)] = False
         req = a.separation.horizontal
-        iu, ju = np.triu_indices(N, 1)
-        while ok.any() and N > 1:
+        iu, ju = self._near_pairs(P_new, P_old, req)
+        while ok.any() and len(iu):
             P = np.where(ok[:, None, None], P_new, P_old)
             d = a.ellipsoid_distance(P[iu] - P[ju]).min(axis=1)            # [pairs]
             bad = (d < req) & (ok[iu] | ok[ju])
@@ -217,6 +236,7 @@ class Commander:
         self.coeffs[ok], self.t0[ok], self.dur[ok] = new[ok], t, duration
         for i in np.flatnonzero(ok):
             self.pieces[i].append((t, duration, new[i].copy()))
+            self._sent_at[i].append(t)
         return ok, why
 
 
