@@ -58,7 +58,7 @@ def run(n: int, work: Path, processes: bool = True) -> dict:
     from drake_mfc.flight.lab.upload import upload
     from drake_mfc.flight.planning.layout import fleet_document, layout
     from drake_mfc.flight.planning.plan import make_plan
-    from drake_mfc.cli.upload import _emulated_fleet
+    from drake_mfc.cli._flight import emulated_fleet
     from drake_mfc.scenario import Scenario
 
     arena = Arena.load(ROOT / "flight/arena.yaml")
@@ -77,7 +77,7 @@ def run(n: int, work: Path, processes: bool = True) -> dict:
     out = {"n": n, "radios": RADIOS[n], "plan_s": t_plan, "emulator": "a process a radio" if processes and
            RADIOS[n] > 1 else "in process"}
     for kind in ("cold", "warm"):
-        with _emulated_fleet(fleet, fleet_file if processes else None) as emu:
+        with emulated_fleet(fleet, fleet_file if processes else None) as emu:
             backend = CflibBackend(udp_broadcasts=True)
             c0, w0 = time.process_time(), time.perf_counter()
             rep, links = upload(plan, fleet, arena=arena, preflight=True, keep_links=kind == "warm", progress=False,

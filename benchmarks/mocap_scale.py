@@ -51,7 +51,7 @@ class _Attached:
 
 
 def run(n: int, work: Path, seconds: float, rate: float) -> dict:
-    from drake_mfc.cli.upload import _emulated_fleet
+    from drake_mfc.cli._flight import emulated_fleet
     from drake_mfc.flight.config import Arena, Fleet, MocapSystem
     from drake_mfc.flight.lab.link import CflibBackend
     from drake_mfc.flight.lab.radio import RADIO_ROUND_TRIPS, radio_of
@@ -72,7 +72,7 @@ def run(n: int, work: Path, seconds: float, rate: float) -> dict:
                       f"{'nan,nan,nan,nan' if r.name in no_orientation else '1,0,0,0'})" for r in fleet.robots)
     system = MocapSystem("mock", (("rigid_bodies", bodies), ("frequency", "100")))
     out = {"n": n, "radios": radios, "emulator": "a process a radio" if radios > 1 else "in process"}
-    with _emulated_fleet(fleet, fleet_file) as emu:
+    with emulated_fleet(fleet, fleet_file) as emu:
         fwd = MocapForwarder(system, fleet.names, rate_hz=rate)
         try:
             fwd.check()

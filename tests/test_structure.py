@@ -114,7 +114,9 @@ def test_flight_is_planning_formats_lab_and_twin_and_the_old_paths_still_import(
 
     from drake_mfc.flight import MOVED
 
-    shared = ("__init__", "config", "timeline")          # what planning, the lab and the twin all read
+    # what planning, the lab and the twin all read (planner: the firmware's go_to, flown by the twin and
+    # predicted by the lab's closed loop)
+    shared = ("__init__", "config", "timeline", "planner")
     flat = sorted(f.stem for f in (PKG / "flight").glob("*.py") if f.stem not in shared)
     assert flat == [], f"modules left flat in flight/: {flat}"
     assert {n.split(".")[0] for n in MOVED.values()} == {"planning", "formats", "lab", "twin"}

@@ -1,5 +1,9 @@
-"""What the flight commands (plan, check, export, upload, emulate) share."""
+"""What the flight commands (plan, check, export, upload, fly, emulate) share."""
 from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import DrakeMfcError
 
 
 def print_plan_report(checks, closed, budget, arena, no_check: bool) -> None:
@@ -132,3 +136,62 @@ def print_emulated(emu) -> None:
 
 #: round trips a second the emulated fleet shares, as one Crazyradio serves them
 EMULATED_RADIO_RATE = 1000.0
+
+
+def emulated_fleet(fleet, fleet_file=None, faults=None, rate=EMULATED_RADIO_RATE):
+    """The emulated fleet for ``--emulate``: in this process for one radio, one
+    process a radio for several (:mod:`..flight.twin.processes`)."""
+    from urllib.parse import urlparse
+
+    from ..flight.twin.emulator import EmulatedFleet
+
+    hosts = {urlparse(r.uri).hostname for r in fleet.robots}
+    if len(hosts) > 1 and fleet_file is not None and not faults:
+        from ..flight.twin.processes import RadioProcesses
+
+        return RadioProcesses(fleet, fleet_file, rate)
+    return EmulatedFleet.for_fleet(fleet, faults, rate=rate)
+
+
+def mocap_for(fleet, names, args, emu):
+    """The motion-capture forwarder for the robots whose type enables it (None if
+    none). Under ``--emulate`` with no system named, the emulated lab's own: it
+    sees the emulated drones where they are (a static mock system would show them
+    on their spots for the whole flight, and their estimates would stay there)."""
+    from ..flight.config import MocapSystem
+    from ..flight.lab.setup import MocapForwarder
+
+    tracked = [n for n in names if fleet.uses_mocap(n)]
+    if not tracked:
+        return None
+    system = MocapSystem.parse(args.mocap) if args.mocap else fleet.motion_capture
+    source = None
+    if system is None and emu is not None:
+        system, source = MocapSystem("emulated"), emu.true_poses
+    if system is None:
+        raise DrakeMfcError(f"robots {', '.join(tracked)} are positioned by motion capture (robot_types "
+                            "motion_capture.enabled) but no system is given: add --mocap TYPE@HOST or a "
+                            "top-level motion_capture: {type, hostname} to the fleet file")
+    fwd = MocapForwarder(system, tracked, source=source)
+    try:
+        fwd.check()
+    except BaseException:
+        fwd.close()
+        raise
+    who = ", ".join(tracked)
+    print(f"motion capture: the emulator's, where the drones are; tracking {who}" if source is not None
+          else f"motion capture {system.describe()}: tracking {who}; forwarding their poses")
+    return fwd
+
+
+def live_view(args, plan):
+    """The Foxglove live view where --live asks for one (started, its address printed), else None."""
+    if args.live is None:
+        return None
+    from ..flight.lab.live import LiveView
+
+    view = LiveView(plan, port=args.live).start()
+    layout = Path(__file__).resolve().parents[2] / "flight" / "foxglove_layout.json"
+    print(f"live view: {view.url} (Foxglove: Open connection > Foxglove WebSocket; layout "
+          f"{layout if layout.is_file() else 'flight/foxglove_layout.json in the repository'})")
+    return view

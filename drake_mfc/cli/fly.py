@@ -7,7 +7,7 @@ from pathlib import Path
 from ..errors import DrakeMfcError
 from ._common import (DEFAULT_ARENA, DEFAULT_FLEET, DEFAULT_FLIGHT_SCENARIO, JsonReport, json_option, nonneg_float,
                       nonneg_int, positive_float, positive_int)
-from ._flight import EMULATED_RADIO_RATE, RadioLog, loopback_hint, print_emulated
+from ._flight import EMULATED_RADIO_RATE, RadioLog, emulated_fleet, live_view, loopback_hint, mocap_for, print_emulated
 
 
 def register(sub) -> None:
@@ -96,7 +96,6 @@ def _run(args, doc: dict) -> int:
     from ..flight.config import Arena, Fleet
     from ..flight.lab.closedloop import hover_plan
     from ..flight.lab.link import default_connect_timeout, toc_cache_dir
-    from .upload import _emulated_fleet, _mocap_for
 
     arena, fleet = Arena.load(args.arena), Fleet.load(args.fleet)
     s = _scenario(args, arena, fleet)
@@ -107,17 +106,15 @@ def _run(args, doc: dict) -> int:
     timeout = args.connect_timeout or default_connect_timeout([fleet.robot(n).uri for n in fleet.names])
     doc.update({"scenario": str(args.scenario), "task": s.task, "policy": str(s.policy), "drones_n": len(fleet),
                 "epochs": s.horizon, "seed": seed, "seconds": seconds})
-    emu_ctx = _emulated_fleet(fleet, args.fleet) if args.emulate else contextlib.nullcontext(None)
+    emu_ctx = emulated_fleet(fleet, args.fleet) if args.emulate else contextlib.nullcontext(None)
     with emu_ctx as emu:
         if emu is not None:
             hosts = ", ".join(f"{h} ({sum(urlparse(fleet.robot(n).uri).hostname == h for n in fleet.names)})"
                               for h in emu.radios)
             print(f"emulating {len(fleet.names)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
                   f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each: {hosts})")
-        from .upload import _live_view
-
-        view = _live_view(args, plan)                # its port taken before any radio traffic
-        mocap = _mocap_for(fleet, fleet.names, args, emu) if args.start else None
+        view = live_view(args, plan)                # its port taken before any radio traffic
+        mocap = mocap_for(fleet, fleet.names, args, emu) if args.start else None
         try:
             out = _flight_dir(args)
             with RadioLog(out.with_suffix(".cflib.log")) as radio_log:

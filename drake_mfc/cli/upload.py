@@ -6,53 +6,8 @@ from pathlib import Path
 
 from ..errors import DrakeMfcError
 from ._common import DEFAULT_FLEET, JsonReport, json_option, nonneg_int, positive_float
-from ._flight import EMULATED_RADIO_RATE, RadioLog, loopback_hint, plan_context, print_emulated
-
-
-def _emulated_fleet(fleet, fleet_file=None, faults=None, rate=EMULATED_RADIO_RATE):
-    """The emulated fleet for ``--emulate``: in this process for one radio, one
-    process a radio for several (:mod:`..flight.twin.processes`)."""
-    from urllib.parse import urlparse
-
-    from ..flight.twin.emulator import EmulatedFleet
-
-    hosts = {urlparse(r.uri).hostname for r in fleet.robots}
-    if len(hosts) > 1 and fleet_file is not None and not faults:
-        from ..flight.twin.processes import RadioProcesses
-
-        return RadioProcesses(fleet, fleet_file, rate)
-    return EmulatedFleet.for_fleet(fleet, faults, rate=rate)
-
-
-def _mocap_for(fleet, names, args, emu):
-    """The motion-capture forwarder for the robots whose type enables it (None if
-    none). Under ``--emulate`` with no system named, the emulated lab's own: it
-    sees the emulated drones where they are (a static mock system would show them
-    on their spots for the whole flight, and their estimates would stay there)."""
-    from ..flight.config import MocapSystem
-    from ..flight.lab.setup import MocapForwarder
-
-    tracked = [n for n in names if fleet.uses_mocap(n)]
-    if not tracked:
-        return None
-    system = MocapSystem.parse(args.mocap) if args.mocap else fleet.motion_capture
-    source = None
-    if system is None and emu is not None:
-        system, source = MocapSystem("emulated"), emu.true_poses
-    if system is None:
-        raise DrakeMfcError(f"robots {', '.join(tracked)} are positioned by motion capture (robot_types "
-                            "motion_capture.enabled) but no system is given: add --mocap TYPE@HOST or a "
-                            "top-level motion_capture: {type, hostname} to the fleet file")
-    fwd = MocapForwarder(system, tracked, source=source)
-    try:
-        fwd.check()
-    except BaseException:
-        fwd.close()
-        raise
-    who = ", ".join(tracked)
-    print(f"motion capture: the emulator's, where the drones are; tracking {who}" if source is not None
-          else f"motion capture {system.describe()}: tracking {who}; forwarding their poses")
-    return fwd
+from ._flight import (EMULATED_RADIO_RATE, RadioLog, emulated_fleet, live_view, loopback_hint, mocap_for,
+                      plan_context, print_emulated)
 
 
 def register(sub) -> None:
@@ -145,7 +100,7 @@ def _run(args, doc: dict) -> int:
     if problems:
         raise UploadError(f"{args.plan} was not made for {args.fleet}; nothing was sent", problems)
     timeout = args.connect_timeout or default_connect_timeout([fleet.robot(n).uri for n in plan.names])
-    emu_ctx = _emulated_fleet(fleet, args.fleet) if args.emulate else contextlib.nullcontext(None)
+    emu_ctx = emulated_fleet(fleet, args.fleet) if args.emulate else contextlib.nullcontext(None)
     with emu_ctx as emu:
         if emu is not None:
             hosts = ", ".join(f"{h} ({sum(urlparse(fleet.robot(n).uri).hostname == h for n in fleet.names)})"
@@ -153,9 +108,9 @@ def _run(args, doc: dict) -> int:
             print(f"emulating {len(fleet.names)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
                   f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each, one a "
                   f"loopback host, broadcasts on each: {hosts})")
-        view = _live_view(args, plan)                # its port taken before any radio traffic
+        view = live_view(args, plan)                # its port taken before any radio traffic
         try:
-            mocap = _mocap_for(fleet, plan.names, args, emu) if args.start else None
+            mocap = mocap_for(fleet, plan.names, args, emu) if args.start else None
             try:
                 with RadioLog(Path(args.plan).with_suffix(".cflib.log")) as radio_log:
                     return _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc, view)
@@ -291,19 +246,6 @@ def _figures(flight, errors) -> dict:
                 "preflight_timeout_ms": reh["timeout_ms"], "sequence_s": reh["sequence_s"],
                 "trajectory_rehearsed_s": reh["trajectory_s"], "trajectory_shortened": reh["shortened"],
                 "override_undone": reh["released"], "override_not_undone": reh["not_released"]}}
-
-
-def _live_view(args, plan):
-    """The Foxglove live view where --live asks for one (started, its address printed), else None."""
-    if args.live is None:
-        return None
-    from ..flight.lab.live import LiveView
-
-    view = LiveView(plan, port=args.live).start()
-    layout = Path(__file__).resolve().parents[2] / "flight" / "foxglove_layout.json"
-    print(f"live view: {view.url} (Foxglove: Open connection > Foxglove WebSocket; layout "
-          f"{layout if layout.is_file() else 'flight/foxglove_layout.json in the repository'})")
-    return view
 
 
 def _write_flown(args, plan, flight, errors, events=()) -> str:
