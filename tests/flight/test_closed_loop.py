@@ -404,3 +404,20 @@ def test_the_pair_prefilter_keeps_every_pair_that_can_meet():
                         if FAST.ellipsoid_distance(A[i] - B[j]).min() < req:
                             assert (i, j) in kept, (trial, i, j)
         assert len(kept) < N * (N - 1) // 2
+
+
+def test_past_setpoints_are_the_pieces_flown_then():
+    """setpoints_of (the status lines', many times at once) is setpoint_of at each time, and
+    each is the piece accepted last before it."""
+    from drake_mfc.flight.lab.closedloop import Commander
+
+    start = np.array([[0.0, 0.0, 1.0], [0.5, 0.0, 1.0]])
+    cm = Commander(["a", "b"], FAST, start, 0.0)
+    for k in range(1, 6):
+        cm.propose(0.2 * k, start + [[0.05 * k, 0, 0], [0, 0.04 * k, 0]])
+    ts = np.linspace(-0.1, 2.0, 57)
+    many = cm.setpoints_of(0, ts)
+    assert many == pytest.approx(np.array([cm.setpoint_of(0, t) for t in ts]), abs=1e-12)
+    assert many[0] == pytest.approx(start[0])                          # before any command: where it hovered
+    assert cm.setpoint_of(0, 0.2) == pytest.approx(start[0])           # a piece starts where the last one was
+    assert cm.setpoint_of(0, 5.0) == pytest.approx(start[0] + [0.25, 0, 0])

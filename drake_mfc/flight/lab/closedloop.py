@@ -147,6 +147,22 @@ class Commander:
             out[n] = PiecewisePoly(np.asarray(durs), full)
         return out
 
+    def setpoints_of(self, i: int, times: np.ndarray) -> np.ndarray:
+        """Drone ``i``'s setpoints ``[K, 3]`` at host times ``times``, each from the piece it flew then."""
+        times = np.asarray(times, dtype=float)
+        hist = self.pieces[i]
+        k = np.clip(np.searchsorted(np.asarray(self._sent_at[i]), times, side="right") - 1, 0, len(hist) - 1)
+        t0 = np.array([hist[j][0] for j in k])
+        dur = np.array([hist[j][1] for j in k])
+        c = np.stack([hist[j][2] for j in k])                           # [K, 3, 8]
+        return self._each(c, t0, dur, times)
+
+    @staticmethod
+    def _each(c: np.ndarray, t0: np.ndarray, dur: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Piece ``c[k]`` (sent at ``t0[k]``, lasting ``dur[k]``) at ``times[k]``, for every k: ``[K, 3]``."""
+        tau = np.clip(times - t0, 0.0, dur)
+        return np.einsum("kdj,kj->kd", c, tau[:, None] ** np.arange(c.shape[-1]))
+
     def setpoint_of(self, i: int, t: float) -> np.ndarray:
         """Drone ``i``'s setpoint (m) at host time ``t``, past ones included: the piece it flew then."""
         import bisect
@@ -471,11 +487,11 @@ class ClosedLoop:
         for m in range(rounds + 1):
             if m:
                 self._wait_until(t_wall0 + (m * P - MEASURE_LEAD) * self.spu, m)
-            if f.clock.monotonic() >= t_status:
+            sim.AdvanceTo(m * P + PLANT_OFFSET + 1e-9 if m < rounds else (T * dt if rounds == full else rounds * P))
+            if f.clock.monotonic() >= t_status:          # after the round's commands: in its slack
                 for line in status_lines(f, "closed loop"):
                     f.log(line)
                 t_status += STATUS_S
-            sim.AdvanceTo(m * P + PLANT_OFFSET + 1e-9 if m < rounds else (T * dt if rounds == full else rounds * P))
         self.t_loop_end = f.clock.monotonic()
         self.record.positions, self.record.moves, self.record.rewards = _rollout(sd, ctx, s)
         self.record.refused = list(self.commander.refused)
@@ -523,6 +539,11 @@ class ClosedFlight(Flight):
     against the setpoint the host predicts for each drone's last accepted command."""
 
     loop: ClosedLoop | None = None
+
+    def expected_many(self, n: str, phase: str, times):
+        if phase == "closed loop" and self.loop is not None and self.loop.commander is not None:
+            return self.loop.commander.setpoints_of(self.names.index(n), times), False
+        return super().expected_many(n, phase, times)
 
     def expected(self, n: str, phase: str, now: float):
         if phase == "closed loop" and self.loop is not None and self.loop.commander is not None:

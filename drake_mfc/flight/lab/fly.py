@@ -167,6 +167,15 @@ class Flight:
             return self.polys[n].at(tt)[:3], False
         return self.end[n], True
 
+    def expected_many(self, n: str, phase: str, times: np.ndarray):
+        """:meth:`expected` at many times at once: ``([K, 3] places, horizontal only?)``."""
+        times = np.asarray(times, dtype=float)
+        if phase == "trajectory":
+            tt = np.clip(times - self.starts[n], 0.0, self.polys[n].duration)
+            return self.polys[n].evaluate(tt)[:, :3], False
+        want, horizontal = self.expected(n, phase, float(times[0]) if len(times) else 0.0)
+        return np.broadcast_to(want, (len(times), 3)), horizontal
+
 
 def names_text(names: list[str], most: int = 12) -> str:
     """The drones a log line is about: named up to ``most``, else counted."""
@@ -211,6 +220,19 @@ def heard_age(f: Flight, tel) -> float:
     sample was measured (on its own clock), or since the host came back from its last
     stall, whichever is later (a host that did not read is no drone that did not send)."""
     return min(tel.age(), f.clock.monotonic() - f.resumed) if f.resumed is not None else tel.age()
+
+
+def offsets_of(f: Flight, n: str, phase: str, samples: list) -> np.ndarray:
+    """:func:`offset_of` of many samples ``[(t, s), ...]`` of drone ``n`` at once (the status lines')."""
+    if not samples:
+        return np.zeros(0)
+    tol, h = f.arena.flight.tracking_tolerance, f.arena.takeoff.height
+    est = np.array([[s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]] for _, s in samples])
+    want, horizontal = f.expected_many(n, phase, np.array([t for t, _ in samples]))
+    if horizontal:
+        off = np.hypot(est[:, 0] - want[:, 0], est[:, 1] - want[:, 1])
+        return np.maximum(off, np.maximum(est[:, 2] - (h + tol), -tol - est[:, 2]))
+    return np.linalg.norm(est - want, axis=1)
 
 
 def offset_of(f: Flight, n: str, phase: str, s: dict, t: float) -> tuple[float, np.ndarray, np.ndarray]:
@@ -265,8 +287,8 @@ def status_lines(f: Flight, phase: str) -> list[str]:
                 start = f.status_from.get(n, 0)
                 hist = tel.timed_history(start)
                 f.status_from[n] = start + len(hist)
-                for t, x in hist or [(tel.t_latest, s)]:
-                    worst = max(worst, (offset_of(f, n, phase, x, t)[0], n))
+                offs = offsets_of(f, n, phase, hist or [(tel.t_latest, s)])
+                worst = max(worst, (float(offs.max()), n))
             if "pm.vbat" in s:                           # (a firmware without power management: unwatched)
                 low = min(low, (float(s["pm.vbat"]), n))
         where = "/".join(str(k) for k in key[1:] if k)
