@@ -38,6 +38,12 @@ def register(sub) -> None:
                     help="go silent S seconds after the trajectory starts")
     em.add_argument("--drift-after", type=nonneg_float, metavar="S",
                     help="drift off the plan (0.5 m/s) S seconds after the trajectory starts")
+    em.add_argument("--push-after", type=nonneg_float, metavar="S",
+                    help="a gust: S seconds after its first high-level command in the air (the trajectory's start, "
+                         "or the closed loop's first go_to) the drone is pushed --push metres off its setpoint, and "
+                         "its controller flies it back")
+    em.add_argument("--push", type=float, nargs=3, metavar=("DX", "DY", "DZ"), default=(0.5, 0.0, 0.0),
+                    help="the gust's displacement in metres (default: 0.5 0 0)")
     em.add_argument("--controller-fixed", type=int, choices=range(1, 6), metavar="C",
                     help="run controller C (1 PID, 2 Mellinger, ...) whatever stabilizer.controller is told, as a "
                          "build with its choice compiled out (default: obey the parameter, PID until told)")
@@ -101,7 +107,8 @@ def run(args) -> int:
                corrupt_readback=args.corrupt_readback, battery=args.battery, refuse_arming=args.refuse_arming,
                standing_offset=tuple(args.wrong_spot) if args.wrong_spot else (0.0, 0.0, 0.0),
                link_lost_after=args.link_lost_after, drift_after=args.drift_after,
-               controller_fixed=args.controller_fixed)
+               controller_fixed=args.controller_fixed, push_after=args.push_after,
+               push=tuple(args.push) if args.push_after is not None else (0.0, 0.0, 0.0))
     faults = {n: f for n in faulty} if f != Faults() else {}
     rate = None if args.rate == 0 else args.rate
     firmware = {"without_logs": ("pm",) if args.no_pm else (),

@@ -421,3 +421,23 @@ def test_past_setpoints_are_the_pieces_flown_then():
     assert many[0] == pytest.approx(start[0])                          # before any command: where it hovered
     assert cm.setpoint_of(0, 0.2) == pytest.approx(start[0])           # a piece starts where the last one was
     assert cm.setpoint_of(0, 5.0) == pytest.approx(start[0] + [0.25, 0, 0])
+
+
+def test_emulate_takes_the_gust_fault(monkeypatch):
+    from drake_mfc.cli import main
+    from drake_mfc.flight.twin import emulator
+
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def capture(self, robots, faults=None, **kw):
+        seen.update(faults or {})
+        raise Stop
+
+    monkeypatch.setattr(emulator.EmulatedFleet, "__init__", capture)
+    with pytest.raises(Stop):
+        main(["emulate", "--drones", "2", "--base-port", "23990", "--push-after", "3", "--push", "0", "0.4", "0",
+              "--faulty", "cf01", "--duration", "0.1"])
+    assert set(seen) == {"cf01"} and seen["cf01"].push_after == 3.0 and seen["cf01"].push == (0.0, 0.4, 0.0)
