@@ -121,7 +121,8 @@ def quick_start(body: str) -> str:
 #: side; a block there that needs an earlier one fails on its own
 BLOCKWISE = ("README.md",)
 #: what a page's blocks must leave behind (path in the workspace, a text its block holds)
-LEAVES = {"README.md": [("flight/plans/moving_gaussian_flight.flown.mcap", "--emulate --start"),   # the main job flew
+LEAVES = {"README.md": [("flight/plans/moving_gaussian_flight.flown.mcap",            # the main job flew
+                         "upload flight/plans/moving_gaussian_flight.mcap --emulate --start"),
                         ("runs/agg/policy.safetensors", "--out runs/agg\n")],
           "docs/extending.md": [("examples/draw_cover/runs/coverage/policy.safetensors", "--out runs/coverage\n"),
                                 ("examples/draw_cover/runs/coverage.mcap", "--out runs/coverage.mcap")]}

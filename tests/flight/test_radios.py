@@ -390,7 +390,8 @@ def test_status_lines_count_the_drones_up_and_name_the_worst_per_radio():
 
     f = SimpleNamespace(names=names, fleet=FLEET30, rehearse=False, arena=FAST, status_from={},
                         links={n: SimpleNamespace(telemetry={"pose": Tel(n)}) for n in names},
-                        expected=lambda n, phase, t: (np.array([0.0, 0.0, z[n]]), False))
+                        expected=lambda n, phase, t: (np.array([0.0, 0.0, z[n]]), False),
+                        expected_many=lambda n, phase, ts: (np.tile([0.0, 0.0, z[n]], (len(ts), 1)), False))
     lines = status_lines(f, "trajectory")
     assert len(lines) == 2
     assert "0/80/2M: 3/4 up, worst tracking 0.120 m (cf03), lowest battery 3.60 V (cf04)" in lines[0]
