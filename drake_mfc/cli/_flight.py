@@ -195,3 +195,54 @@ def live_view(args, plan):
     print(f"live view: {view.url} (Foxglove: Open connection > Foxglove WebSocket; layout "
           f"{layout if layout.is_file() else 'flight/foxglove_layout.json in the repository'})")
     return view
+
+
+def link_options(p, flight: str) -> None:
+    """The options of a command that connects to the fleet (upload, fly); ``flight``: what its
+    --start flies, for --rehearse's and --live's help."""
+    from ._common import nonneg_int, positive_float
+
+    p.add_argument("--rehearse", action="store_true",
+                   help=f"with --start: the whole sequence ({flight}) with the motors held off by the firmware's "
+                        "override (motorPowerSet.enable = 1, m1..m4 = 0; undone after the disarm, also on a fault or "
+                        "Ctrl-C), to test radios, positioning, timing and the watchdog on the floor; tracking and "
+                        "altitude checks are skipped; where the sequence outlasts the firmware's preflight timeout "
+                        "(65.5 s at most) the flight is cut short")
+    p.add_argument("--live", nargs="?", const=8765, type=nonneg_int, metavar="PORT",
+                   help="with --start: a live view for Foxglove while it flies: a Foxglove WebSocket server on "
+                        "127.0.0.1:PORT (default 8765) publishing the flown log's topics (each drone's pose, "
+                        "battery and path, the flight's events); in Foxglove open a connection to "
+                        "ws://127.0.0.1:PORT and import flight/foxglove_layout.json. Off by default")
+    p.add_argument("--emulate", action="store_true",
+                   help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
+    p.add_argument("--mocap", metavar="TYPE[@HOST]",
+                   help="motion-capture system for robots whose type enables motion_capture (vicon, optitrack, "
+                        "qualisys, vrpn, ...; default: the fleet file's top-level motion_capture)")
+    p.add_argument("--connect-timeout", type=positive_float, metavar="S",
+                   help="seconds to wait for each connection (default: 10 + 8 per drone sharing a radio, "
+                        "e.g. 90 s for 10 drones on one Crazyradio)")
+    p.add_argument("--toc-cache", metavar="DIR",
+                   help="folder of cflib's table-of-contents cache (default: $DRAKE_MFC_TOC_CACHE or "
+                        "~/.cache/drake-mfc/toc)")
+    p.add_argument("--timeout", type=positive_float, default=20.0, metavar="S",
+                   help="seconds to wait for each step (parameter, write, read-back) (default: 20)")
+    p.add_argument("--retries", type=nonneg_int, default=2, metavar="R",
+                   help="extra attempts per drone after a timeout, lost link or read-back mismatch (default: 2)")
+
+
+def needs_start(args, command: str) -> None:
+    """--rehearse and --live act on the flight: refused without --start, saying what to add."""
+    for opt, given in (("--rehearse", args.rehearse), ("--live", args.live is not None)):
+        if given and not args.start:
+            raise DrakeMfcError(f"{opt} acts on the flight: add --start ({command} --start {opt})")
+
+
+def say_emulating(fleet, emu) -> None:
+    """The line that says the fleet is emulated, and on which loopback radios."""
+    from urllib.parse import urlparse
+
+    hosts = ", ".join(f"{h} ({sum(urlparse(fleet.robot(n).uri).hostname == h for n in fleet.names)})"
+                      for h in emu.radios)
+    print(f"emulating {len(fleet.names)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
+          f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each, one a "
+          f"loopback host, broadcasts on each: {hosts})")

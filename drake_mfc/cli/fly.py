@@ -4,10 +4,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..errors import DrakeMfcError
 from ._common import (DEFAULT_ARENA, DEFAULT_FLEET, DEFAULT_FLIGHT_SCENARIO, JsonReport, json_option, nonneg_float,
-                      nonneg_int, positive_float, positive_int)
-from ._flight import EMULATED_RADIO_RATE, RadioLog, emulated_fleet, live_view, loopback_hint, mocap_for, print_emulated
+                      nonneg_int, positive_int)
+from ._flight import (RadioLog, emulated_fleet, link_options, live_view, loopback_hint, mocap_for, needs_start,
+                      print_emulated, say_emulating)
 
 
 def register(sub) -> None:
@@ -32,31 +32,14 @@ def register(sub) -> None:
                                                                            f"{DEFAULT_FLEET})")
     p.add_argument("--arena", default=DEFAULT_ARENA, metavar="FILE", help=f"arena file (default: {DEFAULT_ARENA})")
     p.add_argument("--start", action="store_true", help="pre-flight checks, arm, take off, fly the closed loop, land")
-    p.add_argument("--rehearse", action="store_true",
-                   help="with --start: the whole sequence with the motors held off by the firmware's override (as "
-                        "upload's --rehearse): the drones stay on the floor, the loop decides from where they stand; "
-                        "tracking and altitude are not judged; cut short by the preflight timeout (65.5 s at most)")
-    p.add_argument("--live", nargs="?", const=8765, type=nonneg_int, metavar="PORT",
-                   help="with --start: a Foxglove live view on ws://127.0.0.1:PORT (default 8765) of each drone's "
-                        "pose and battery and the flight's events (as upload's --live)")
-    p.add_argument("--emulate", action="store_true",
-                   help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
     p.add_argument("--epochs", type=positive_int, metavar="T", help="decision epochs to fly (default: the scenario's)")
     p.add_argument("--seed", type=nonneg_int, metavar="S", help="episode seed of the decisions (default: the "
                                                                 "scenario's)")
     p.add_argument("--policy", metavar="P", help="policy file or shipped policy (default: the scenario's)")
     p.add_argument("--c-rep", type=nonneg_float, metavar="C",
                    help="repulsion coefficient (default: the scenario's, at least the arena's c_rep_min)")
-    p.add_argument("--mocap", metavar="TYPE[@HOST]",
-                   help="motion-capture system for robots whose type enables motion_capture (as upload's)")
-    p.add_argument("--connect-timeout", type=positive_float, metavar="S",
-                   help="seconds to wait for each connection (default: 10 + 8 per drone sharing a radio)")
-    p.add_argument("--toc-cache", metavar="DIR", help="folder of cflib's table-of-contents cache (default: "
-                                                      "$DRAKE_MFC_TOC_CACHE or ~/.cache/drake-mfc/toc)")
-    p.add_argument("--timeout", type=positive_float, default=20.0, metavar="S",
-                   help="seconds to wait for each set-up step (default: 20)")
-    p.add_argument("--retries", type=nonneg_int, default=2, metavar="R",
-                   help="extra attempts per drone after a timeout or lost link (default: 2)")
+    link_options(p, "connect, set-up, pre-flight, arming, take-off, the closed loop, land: the loop decides from where "
+                    "the drones stand")
     p.add_argument("--flown", metavar="FILE.mcap",
                    help="where to write the flown log (default: flight/plans/<scenario>.closed.mcap, + .png)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -87,11 +70,8 @@ def _scenario(args, arena, fleet):
 
 def _run(args, doc: dict) -> int:
     import contextlib
-    from urllib.parse import urlparse
 
-    for opt, given in (("--rehearse", args.rehearse), ("--live", args.live is not None)):
-        if given and not args.start:
-            raise DrakeMfcError(f"{opt} acts on the flight: add --start (fly {args.scenario} --start {opt})")
+    needs_start(args, f"fly {args.scenario}")
 
     from ..flight.config import Arena, Fleet
     from ..flight.lab.closedloop import hover_plan
@@ -109,10 +89,7 @@ def _run(args, doc: dict) -> int:
     emu_ctx = emulated_fleet(fleet, args.fleet) if args.emulate else contextlib.nullcontext(None)
     with emu_ctx as emu:
         if emu is not None:
-            hosts = ", ".join(f"{h} ({sum(urlparse(fleet.robot(n).uri).hostname == h for n in fleet.names)})"
-                              for h in emu.radios)
-            print(f"emulating {len(fleet.names)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
-                  f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each: {hosts})")
+            say_emulating(fleet, emu)
         view = live_view(args, plan)                # its port taken before any radio traffic
         mocap = mocap_for(fleet, fleet.names, args, emu) if args.start else None
         try:

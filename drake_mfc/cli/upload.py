@@ -4,10 +4,9 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..errors import DrakeMfcError
-from ._common import DEFAULT_FLEET, JsonReport, json_option, nonneg_int, positive_float
-from ._flight import (EMULATED_RADIO_RATE, RadioLog, emulated_fleet, live_view, loopback_hint, mocap_for,
-                      plan_context, print_emulated)
+from ._common import DEFAULT_FLEET, JsonReport, json_option
+from ._flight import (RadioLog, emulated_fleet, link_options, live_view, loopback_hint, mocap_for, needs_start,
+                      plan_context, print_emulated, say_emulating)
 
 
 def register(sub) -> None:
@@ -33,33 +32,7 @@ def register(sub) -> None:
                          "with, stored in it)")
     up.add_argument("--start", action="store_true",
                     help="after a verified upload: pre-flight checks, arm, take off, fly, land, flown log")
-    up.add_argument("--rehearse", action="store_true",
-                    help="with --start: the whole sequence (connect, set-up, pre-flight, arming, take-off, start, "
-                         "watch, land) with the motors held off by the firmware's override (motorPowerSet.enable "
-                         "= 1, m1..m4 = 0; undone after the disarm, also on a fault or Ctrl-C), to test radios, "
-                         "positioning, timing and the watchdog on the floor; tracking and altitude checks are "
-                         "skipped; where the sequence outlasts the firmware's preflight timeout (65.5 s at most) "
-                         "the trajectory is cut short. Log: PLAN.rehearsal.mcap")
-    up.add_argument("--live", nargs="?", const=8765, type=nonneg_int, metavar="PORT",
-                    help="with --start: a live view for Foxglove while it flies: a Foxglove WebSocket server on "
-                         "127.0.0.1:PORT (default 8765) publishing the flown log's topics (each drone's pose, "
-                         "battery and planned path, the flight's events); in Foxglove open a connection to "
-                         "ws://127.0.0.1:PORT and import flight/foxglove_layout.json. Off by default")
-    up.add_argument("--emulate", action="store_true",
-                    help="first start emulated Crazyflies on the fleet's udp://127.0.0.1 URIs (a dry run)")
-    up.add_argument("--mocap", metavar="TYPE[@HOST]",
-                    help="motion-capture system for robots whose type enables motion_capture (vicon, optitrack, "
-                         "qualisys, vrpn, ...; default: the fleet file's top-level motion_capture)")
-    up.add_argument("--connect-timeout", type=positive_float, metavar="S",
-                    help="seconds to wait for each connection (default: 10 + 8 per drone sharing a radio, "
-                         "e.g. 90 s for 10 drones on one Crazyradio)")
-    up.add_argument("--toc-cache", metavar="DIR",
-                    help="folder of cflib's table-of-contents cache (default: $DRAKE_MFC_TOC_CACHE or "
-                         "~/.cache/drake-mfc/toc)")
-    up.add_argument("--timeout", type=positive_float, default=20.0, metavar="S",
-                    help="seconds to wait for each step (parameter, write, read-back) (default: 20)")
-    up.add_argument("--retries", type=nonneg_int, default=2, metavar="R",
-                    help="extra attempts per drone after a timeout, lost link or read-back mismatch (default: 2)")
+    link_options(up, "connect, set-up, pre-flight, arming, take-off, start, watch, land; log: PLAN.rehearsal.mcap")
     up.add_argument("--flown", metavar="FILE.mcap",
                     help="where to write the flown log (default: PLAN.flown.mcap beside the plan, + .png)")
     up.add_argument("--sequential", action="store_true", help="one drone after another (default: in parallel)")
@@ -77,16 +50,13 @@ def run(args) -> int:
 
 def _run(args, doc: dict) -> int:
     import contextlib
-    from urllib.parse import urlparse
 
     from ..errors import UploadError
     from ..flight.lab.link import default_connect_timeout, toc_cache_dir
     from ..flight.formats.planfile import read_plan
     from ..flight.lab.preflight import plan_matches_fleet
 
-    for opt, given in (("--rehearse", args.rehearse), ("--live", args.live is not None)):
-        if given and not args.start:
-            raise DrakeMfcError(f"{opt} acts on the flight: add --start (upload {args.plan} --start {opt})")
+    needs_start(args, f"upload {args.plan}")
     plan = read_plan(args.plan)
     if args.fleet is None:                           # the plan's own fleet file, as check uses the plan's fleet
         made_with = plan.metadata.get("fleet_file", "")
@@ -103,11 +73,7 @@ def _run(args, doc: dict) -> int:
     emu_ctx = emulated_fleet(fleet, args.fleet) if args.emulate else contextlib.nullcontext(None)
     with emu_ctx as emu:
         if emu is not None:
-            hosts = ", ".join(f"{h} ({sum(urlparse(fleet.robot(n).uri).hostname == h for n in fleet.names)})"
-                              for h in emu.radios)
-            print(f"emulating {len(fleet.names)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
-                  f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each, one a "
-                  f"loopback host, broadcasts on each: {hosts})")
+            say_emulating(fleet, emu)
         view = live_view(args, plan)                # its port taken before any radio traffic
         try:
             mocap = mocap_for(fleet, plan.names, args, emu) if args.start else None

@@ -44,7 +44,7 @@ from ..planner import PP_SIZE, go_to_piece
 from ..planning.firmware import controller_record
 from ..planning.poly import PiecewisePoly
 from .fly import (HOST_STALL_S, STATUS_S, Flight, FlightLog, _Fault, abort, arm, fault_of, finish, host_stall, land,
-                  names_text, silent_neighbours, status_lines, take_off, watch)
+                  names_text, silent_neighbours, start_recording, status_lines, take_off, watch)
 from .radio import Backend, DroneLink
 
 #: seconds of flight between command rounds (5 an epoch at the default 1-s epoch)
@@ -567,11 +567,7 @@ def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Flee
     loop = ClosedLoop(f, scenario, seed)
     f.loop = loop
     loop.warm(arena.to_swarm(np.array([f.polys[n].at(0.0)[:3] for n in f.names])))
-    for n in f.names:
-        tel = links[n].telemetry["pose"]
-        with tel.lock:
-            tel.history.clear()
-            tel.recording = True
+    start_recording(f)
     fl = f.fl
     window = rehearsal_window(arena, f.duration) if rehearse else None
     try:

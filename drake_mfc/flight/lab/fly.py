@@ -610,6 +610,15 @@ def finish(f: Flight) -> None:
     close_links([f.links[n] for n in f.names], f.backend.concurrent)
 
 
+def start_recording(f: Flight) -> None:
+    """Every drone's pose samples kept from now on (the flown log), none from before."""
+    for n in f.names:
+        tel = f.links[n].telemetry["pose"]
+        with tel.lock:
+            tel.history.clear()
+            tel.recording = True
+
+
 def _each(f: Flight, command) -> None:
     for n in f.names:
         try:
@@ -628,11 +637,7 @@ def fly(plan: PlanFile, links: dict[str, DroneLink], fleet: Fleet, arena: Arena,
     f = Flight(plan, links, fleet, arena, backend or CflibBackend(), log, sleep, rehearse)
     tl = flight_timeline(arena, f.duration)
     window = rehearsal_window(arena, f.duration) if rehearse else None
-    for n in f.names:
-        tel = links[n].telemetry["pose"]
-        with tel.lock:
-            tel.history.clear()
-            tel.recording = True
+    start_recording(f)
     fl = f.fl
     try:
         if window is not None:
