@@ -94,6 +94,7 @@ def _run(args, doc: dict) -> int:
         mocap = mocap_for(fleet, fleet.names, args, emu) if args.start else None
         try:
             out = _flight_dir(args)
+            out.parent.mkdir(parents=True, exist_ok=True)
             with RadioLog(out.with_suffix(".cflib.log")) as radio_log:
                 return _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc,
                                        view)
