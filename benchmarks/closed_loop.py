@@ -21,6 +21,8 @@
    --radios 7 --emulated`` then ``drake-mfc fly --emulate --start --json``): decision latency
    (latch to last command out), rounds late, commands sent and refused, go_to packets a radio
    a second, the closest pair of estimates against the separation required.
+4. **The twin against real time**: formation seed 0 on the default 10 drones flown by ``drake-mfc fly --emulate
+   --start`` (real time, stock cflib, the emulator's UDP drones) beside the twin's flight of the same seed.
 
 Writes benchmarks/results/closed_loop.md. One run on this machine (2 cores).
 """
@@ -155,6 +157,23 @@ def returns(flights: int, epochs: int, folder: Path) -> tuple[list, list]:
     return rows, gusts
 
 
+def crosscheck(epochs: int, folder: Path) -> dict:
+    """Formation seed 0 closed loop on the default fleet in real time over stock cflib (``drake-mfc fly
+    --emulate --start``): the twin's flight of the same seed should say the same."""
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([sys.executable, "-m", "drake_mfc", "fly", "diagrams/formation.yaml", "--emulate", "--start",
+                        "--epochs", str(epochs), "--seed", "0", "--json", "--quiet", "--flown", str(folder / "x.mcap"),
+                        "--toc-cache", str(folder / "toc")], env=env, cwd=ROOT, capture_output=True, text=True)
+    try:
+        doc = json.loads(r.stdout)
+    except json.JSONDecodeError:
+        return {"error": (r.stderr or r.stdout)[-1000:]}
+    cl = doc.get("flight", {}).get("closed_loop", {})
+    return {"ok": doc.get("ok"), "flown": cl.get("flown_return"), "predicted": cl.get("diagram_return"),
+            "latency": cl.get("decision_latency_ms", {}), "late": len(cl.get("rounds_late", [])),
+            "refused": len(cl.get("commands_refused", []))}
+
+
 def big(n: int, epochs: int, folder: Path) -> dict:
     env = {**os.environ, "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     fleet, arena = folder / f"fleet{n}.yaml", folder / f"arena{n}.yaml"
@@ -217,6 +236,18 @@ def main() -> None:
     for g in gusts:
         lines.append(f"| {g['task']} | {_cell(g['cl_loss'])} | {_cell(g['ol_loss']) if g['ol_loss'] else '-'} | "
                      f"{rec(g['cl_rec'])} | {rec(g['ol_rec'])} |")
+    x = crosscheck(a.epochs, folder)
+    twin = rows[0]["cl"][0]
+    lines += ["", "## The twin against real time (formation, seed 0, the default 10 drones)", "",
+              "| flight | flown return | the diagram | refused | rounds late | decision latency |", "|---|---|---|---|---|---|",
+              f"| twin (simulated clock) | {twin['flown']:.2f} | {twin['predicted']:.2f} | {twin['refused']} | {twin['late']} | - |"]
+    if "error" in x:
+        lines.append(f"| real time over cflib | failed: {x['error'][-300:]} | | | | |")
+    else:
+        L = x["latency"]
+        lines.append(f"| real time over cflib (`drake-mfc fly --emulate --start --seed 0`) | {x['flown']:.2f} | "
+                     f"{x['predicted']:.2f} | {x['refused']} | {x['late']} | median {L.get('median_ms', float('nan')):.1f} ms, "
+                     f"worst {L.get('worst_ms', float('nan')):.1f} ms |")
     if a.big:
         b = big(a.big, a.big_epochs, folder)
         print(b, flush=True)
@@ -230,6 +261,10 @@ def main() -> None:
                       f"| flight | ok {b['ok']}, stage {b['stage']}, faults {b['faults'] or 'none'}, {b['wall']:.0f} s |",
                       f"| decision latency (latch to last command out) | median {L.get('median_ms', float('nan')):.1f} ms, "
                       f"99th percentile {L.get('p99_ms', float('nan')):.1f} ms, worst {L.get('worst_ms', float('nan')):.1f} ms |",
+                      f"| where it goes: the diagram (decision, field) / the check / sending, median (worst) | "
+                      f"{L.get('diagram_median_ms', float('nan')):.1f} ({L.get('diagram_worst_ms', float('nan')):.1f}) / "
+                      f"{L.get('check_median_ms', float('nan')):.1f} ({L.get('check_worst_ms', float('nan')):.1f}) / "
+                      f"{L.get('send_median_ms', float('nan')):.1f} ({L.get('send_worst_ms', float('nan')):.1f}) ms |",
                       f"| oldest pose used | {b.get('pose_age_ms_max', float('nan')):.0f} ms |",
                       f"| rounds late | {len(b.get('rounds_late', []))} of {b.get('rounds')} |",
                       f"| commands | {b.get('commands_sent')} sent, {len(b.get('commands_refused', []))} refused |",

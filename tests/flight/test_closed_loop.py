@@ -288,7 +288,9 @@ def test_fly_emulate_start_json_flies_closed_loop_over_cflib_and_its_log_replays
     cl = fl["closed_loop"]
     assert cl["rounds"] == 4 * 5 and cl["commands_sent"] + len(cl["commands_refused"]) == 3 * 4 * 5
     assert cl["closest_pair_m"] >= cl["separation_required_m"]
-    assert set(cl["decision_latency_ms"]) == {"median_ms", "p99_ms", "worst_ms"}
+    lat = cl["decision_latency_ms"]
+    assert {"median_ms", "p99_ms", "worst_ms", "check_median_ms", "send_worst_ms"} <= set(lat)
+    assert lat["median_ms"] <= lat["worst_ms"] and lat["check_median_ms"] <= lat["worst_ms"]
     assert math.isfinite(cl["flown_return"]) and math.isfinite(cl["diagram_return"])
     reader = make_reader(open(flown, "rb"))
     topics = {c.topic for c in reader.get_summary().channels.values()}

@@ -227,12 +227,13 @@ class Commander:
         lo, hi = np.asarray(a.bounds.low), np.asarray(a.bounds.high)
         speed = np.linalg.norm(_paths(new, t0n, durn, times, 1), axis=-1).max(axis=1)
         accel = np.linalg.norm(_paths(new, t0n, durn, times, 2), axis=-1).max(axis=1)
-        for i in np.flatnonzero(which):
-            if (P_new[i] < lo).any() or (P_new[i] > hi).any():
+        out = ((P_new < lo) | (P_new > hi)).any(axis=(1, 2))
+        for i in np.flatnonzero(which & (out | (speed > a.v_max) | (accel > a.a_max))):
+            if out[i]:
                 why[i] = "its path leaves the arena's bounds"
             elif speed[i] > a.v_max:
                 why[i] = f"its path's speed {speed[i]:.2f} m/s is over v_max {a.v_max:g}"
-            elif accel[i] > a.a_max:
+            else:
                 why[i] = f"its path's acceleration {accel[i]:.2f} m/s^2 is over a_max {a.a_max:g}"
         ok = which.copy()
         ok[list(why)] = False
@@ -343,6 +344,9 @@ class ClosedLoopRecord:
     measured: list = field(default_factory=list)   # per round: [N, D] swarm positions latched
     latency: list = field(default_factory=list)    # per round: s from the latch to the last command out
     pose_age: list = field(default_factory=list)   # per round: s since the oldest pose used was measured
+    #: per round, where its latency went: (the diagram: latch to the command event, with the decision at an
+    #: epoch and the potential field; the commands' check; sending them), s
+    parts: list = field(default_factory=list)
     late: list = field(default_factory=list)       # {"round", "s"}: rounds that started late
     accepted: list = field(default_factory=list)   # per round: commands sent
     positions: np.ndarray | None = None            # [T+1, N, D] at the epochs (the diagram's logger)
@@ -363,8 +367,13 @@ class ClosedLoopRecord:
         lat = np.asarray(self.latency) * 1000.0
         if not len(lat):
             return {}
-        return {"median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
-                "worst_ms": float(lat.max())}
+        out = {"median_ms": float(np.median(lat)), "p99_ms": float(np.percentile(lat, 99)),
+               "worst_ms": float(lat.max())}
+        if self.parts:
+            P = np.asarray(self.parts) * 1000.0
+            for k, name in enumerate(("diagram", "check", "send")):
+                out[f"{name}_median_ms"], out[f"{name}_worst_ms"] = float(np.median(P[:, k])), float(P[:, k].max())
+        return out
 
     def as_dict(self) -> dict:
         return {"period_swarm": self.period, "seed": self.seed, "rounds": len(self.measured),
@@ -451,11 +460,14 @@ class ClosedLoop:
         targets = a.to_arena(goal)
         now = self.f.clock.monotonic()
         ok, duration = self.commander.propose(now, targets)
+        checked = self.f.clock.monotonic()
         for i, n in enumerate(self.names):
             if ok[i]:
                 self.f.links[n].go_to(targets[i], duration[i])
+        done = self.f.clock.monotonic()
         self.record.accepted.append(int(ok.sum()))
-        self.record.latency.append(self.f.clock.monotonic() - self._t_latch)
+        self.record.latency.append(done - self._t_latch)
+        self.record.parts.append((now - self._t_latch, checked - now, done - checked))
 
     # -- the loop --------------------------------------------------------------------
     def run(self) -> None:
