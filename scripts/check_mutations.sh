@@ -273,7 +273,7 @@ mutate drake_mfc/flight/lab/closedloop.py "            if ok[i]:
                 self.f.links[n].go_to" "            if True:
                 self.f.links[n].go_to" $C -k only_flies
 mutate drake_mfc/flight/lab/closedloop.py "        discrete_state.get_mutable_vector(int(self._x)).SetFromVector(x.reshape(-1))" "        pass" $C -k displaced
-mutate drake_mfc/flight/lab/closedloop.py "        if phase == \"closed loop\" and self.loop is not None" "        if False and self.loop is not None" $C -k "judged_against"
+mutate drake_mfc/flight/lab/closedloop.py "        return phase == \"closed loop\" and self.loop is not None" "        return False and self.loop is not None" $C -k "judged_against"
 mutate drake_mfc/tasks/base.py "        state = res.state" "        pass" $C -k measured_positions
 mutate drake_mfc/flight/lab/closedloop.py "        near = np.einsum(\"pd,pd->p\", gap, gap) < req * req" "        near = np.einsum(\"pd,pd->p\", gap, gap) < 0.25 * req * req" $C -k prefilter
 exit $survived

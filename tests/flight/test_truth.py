@@ -2,6 +2,9 @@
 plan was checked for, the firmware's tables decide what is watched, and the
 reports (text, ``--json``, the flown log) say the same true thing. On the
 twin (in process, simulated clock) and the emulator over cflib's UDP driver."""
+import contextlib
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -144,6 +147,30 @@ def _cli_fleet(tmp_path, n=3) -> Path:
     return f
 
 
+def _plan(fleet, out: Path, epochs: int) -> Path:
+    """A short plan of the flight scenario for ``fleet`` (no closed-loop check)."""
+    from drake_mfc.cli import main
+
+    assert main(["plan", str(ROOT / "diagrams/moving_gaussian_flight.yaml"), "--epochs", str(epochs), "--no-check",
+                 "--quiet", "--fleet", str(fleet), "--out", str(out)]) == 0
+    return out
+
+
+@contextlib.contextmanager
+def _emulator(fleet, *options):
+    """``drake-mfc emulate --fleet FLEET OPTIONS`` in a process of its own, serving once it says so; killed after."""
+    emu = subprocess.Popen([sys.executable, "-m", "drake_mfc", "emulate", "--fleet", str(fleet), *options],
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        for line in emu.stdout:
+            if "Ctrl-C to stop" in line:
+                break
+        yield emu
+    finally:
+        emu.kill()
+        emu.wait(5)
+
+
 def _json(capsys) -> dict:
     import json
 
@@ -157,23 +184,14 @@ def test_kill_9_of_the_emulator_in_flight_gives_landed_unknown_for_every_drone(t
     ``stage`` is the last stage reached, ``outcome`` aborted."""
     import os
     import signal
-    import subprocess
-    import sys
 
     from drake_mfc.cli import main
     from drake_mfc.flight.lab import fly as fly_module
 
     fleet = _cli_fleet(tmp_path)
-    plan = tmp_path / "p.mcap"
-    assert main(["plan", str(ROOT / "diagrams/moving_gaussian_flight.yaml"), "--epochs", "8", "--no-check",
-                 "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
+    plan = _plan(fleet, tmp_path / "p.mcap", 8)
     capsys.readouterr()
-    emu = subprocess.Popen([sys.executable, "-m", "drake_mfc", "emulate", "--fleet", str(fleet)],
-                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        for line in emu.stdout:
-            if "Ctrl-C to stop" in line:
-                break
+    with _emulator(fleet) as emu:
         started = fly_module.start
 
         def start_then_kill(f):
@@ -183,9 +201,6 @@ def test_kill_9_of_the_emulator_in_flight_gives_landed_unknown_for_every_drone(t
         monkeypatch.setattr(fly_module, "start", start_then_kill)
         rc = main(["upload", str(plan), "--fleet", str(fleet), "--start", "--json", "--quiet",
                    "--toc-cache", str(tmp_path / "toc")])
-    finally:
-        emu.kill()
-        emu.wait(5)
     out = capsys.readouterr()
     import json
 
@@ -268,8 +283,6 @@ def test_old_protocol_is_named_once_in_the_tools_words_over_cflib(tmp_path, caps
     """Over stock cflib, against the emulator speaking protocol 7 without power
     management: no cflib warning text reaches the console; one note names the
     protocol; the JSON says the battery was not watched."""
-    import subprocess
-    import sys
     import warnings
 
     from drake_mfc.cli import main
@@ -278,23 +291,12 @@ def test_old_protocol_is_named_once_in_the_tools_words_over_cflib(tmp_path, caps
     d["robot_types"]["cf21"]["battery"] = {"monitored": False}
     fleet = tmp_path / "fleet_sitl.yaml"
     fleet.write_text(yaml.safe_dump(d, sort_keys=False))
-    plan = tmp_path / "p.mcap"
-    assert main(["plan", str(ROOT / "diagrams/moving_gaussian_flight.yaml"), "--epochs", "4", "--no-check",
-                 "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
+    plan = _plan(fleet, tmp_path / "p.mcap", 4)
     capsys.readouterr()
-    emu = subprocess.Popen([sys.executable, "-m", "drake_mfc", "emulate", "--fleet", str(fleet), "--no-pm",
-                            "--protocol-version", "7"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
-    try:
-        for line in emu.stdout:
-            if "Ctrl-C to stop" in line:
-                break
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("default")
-            rc = main(["upload", str(plan), "--fleet", str(fleet), "--start", "--json", "--quiet",
-                       "--toc-cache", str(tmp_path / "toc")])
-    finally:
-        emu.kill()
-        emu.wait(5)
+    with _emulator(fleet, "--no-pm", "--protocol-version", "7"), warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("default")
+        rc = main(["upload", str(plan), "--fleet", str(fleet), "--start", "--json", "--quiet",
+                   "--toc-cache", str(tmp_path / "toc")])
     out = capsys.readouterr()
     doc = __import__("json").loads(out.out)
     assert rc == 0 and doc["ok"], out.err
@@ -314,24 +316,15 @@ def test_a_host_stall_is_reported_as_such_and_blames_no_drone(tmp_path, capsys, 
     sample at the drone's own time stamp) shows no tracking spike."""
     import json
     import os
-    import subprocess
-    import sys
 
     from drake_mfc.cli import main
     from drake_mfc.flight.lab import fly as fly_module
 
     fleet = _cli_fleet(tmp_path)
-    plan = tmp_path / "p.mcap"
-    assert main(["plan", str(ROOT / "diagrams/moving_gaussian_flight.yaml"), "--epochs", "12", "--no-check",
-                 "--quiet", "--fleet", str(fleet), "--out", str(plan)]) == 0
+    plan = _plan(fleet, tmp_path / "p.mcap", 12)
     capsys.readouterr()
-    emu = subprocess.Popen([sys.executable, "-m", "drake_mfc", "emulate", "--fleet", str(fleet)],
-                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     pauser = []
-    try:
-        for line in emu.stdout:
-            if "Ctrl-C to stop" in line:
-                break
+    with _emulator(fleet):
         started = fly_module.start
 
         def start_then_stall(f):
@@ -340,14 +333,13 @@ def test_a_host_stall_is_reported_as_such_and_blames_no_drone(tmp_path, capsys, 
                                                         f"kill -CONT {os.getpid()}"]))
 
         monkeypatch.setattr(fly_module, "start", start_then_stall)
-        rc = main(["upload", str(plan), "--fleet", str(fleet), "--start", "--json", "--quiet",
-                   "--toc-cache", str(tmp_path / "toc")])
-    finally:
-        for p in pauser:
-            p.wait(10)
-        os.kill(os.getpid(), __import__("signal").SIGCONT)      # never leave this process stopped
-        emu.kill()
-        emu.wait(5)
+        try:
+            rc = main(["upload", str(plan), "--fleet", str(fleet), "--start", "--json", "--quiet",
+                       "--toc-cache", str(tmp_path / "toc")])
+        finally:
+            for p in pauser:
+                p.wait(10)
+            os.kill(os.getpid(), __import__("signal").SIGCONT)      # never leave this process stopped
     out = capsys.readouterr()
     d = json.loads(out.out)
     fl = d["flight"]

@@ -27,6 +27,7 @@ everyone on a fault or Ctrl-C, observe the landing, disarm.
 """
 from __future__ import annotations
 
+import functools
 import json
 import math
 import time
@@ -165,12 +166,9 @@ class Commander:
 
     def setpoint_of(self, i: int, t: float) -> np.ndarray:
         """Drone ``i``'s setpoint (m) at host time ``t``, past ones included: the piece it flew then."""
-        import bisect
-
-        hist = self.pieces[i]
-        k = max(0, bisect.bisect_right(self._sent_at[i], t) - 1) if t < hist[-1][0] else len(hist) - 1
-        t0, dur, c = hist[k]
-        return _paths(c[None], np.array([t0]), np.array([dur]), np.array([t]))[0, 0]
+        if t >= self.t0[i]:                      # the piece it flies now: the watch's question, every 25 ms
+            return _paths(self.coeffs[i][None], self.t0[i:i + 1], self.dur[i:i + 1], np.array([t]))[0, 0]
+        return self.setpoints_of(i, np.array([t]))[0]
 
     def setpoint(self, t: float, derivative: int = 0) -> np.ndarray:
         """``[N, 3]``: every drone's setpoint (or its derivative) at host time ``t``."""
@@ -278,10 +276,9 @@ class FleetPlant(LeafSystem):
         self.avoidance = scenario.avoidance
         self._x = self.DeclareDiscreteState(n)
         self._dmin = self.DeclareDiscreteState(1)
-        self._stats = self.DeclareDiscreteState(2)
         self._vel = self.DeclareVectorInputPort("velocities", n)
         self._md = self.DeclareVectorInputPort("min_distance", 1)
-        self._ss = self.DeclareVectorInputPort("step_stats", 2)
+        self.DeclareVectorInputPort("step_stats", 2)          # the builder wires it; a fleet has no substeps
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, self.period - MEASURE_LEAD, self._latch)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, PLANT_OFFSET, self._command)
         self.DeclareStateOutputPort("positions", self._x)
@@ -291,14 +288,10 @@ class FleetPlant(LeafSystem):
     def set_positions(self, context, positions) -> None:
         context.SetDiscreteState(int(self._x), np.asarray(positions, dtype=np.float64).reshape(-1))
         context.SetDiscreteState(int(self._dmin), np.array([math.inf]))
-        context.SetDiscreteState(int(self._stats), np.zeros(2))
 
     def min_distance(self, context) -> float:
         return float(context.get_discrete_state(self._dmin).GetAtIndex(0))
 
-    def step_stats(self, context) -> tuple[float, float]:
-        v = context.get_discrete_state(self._stats).value()
-        return float(v[0]), float(v[1])
 
     def _latch(self, context, discrete_state):
         x = np.asarray(self.measure(), dtype=np.float64).reshape(self.N, self.D)
@@ -418,14 +411,8 @@ class ClosedLoop:
         t0 = time.perf_counter()
         s = self.scenario.replace(steps=1)
         plant = FleetPlant(s, self.period, lambda: positions, lambda *a: None)
-        sd = build_diagram(s, plant=plant)
-        sim = Simulator(sd.diagram)
-        ctx = sim.get_mutable_context()
-        sd.set_seed(ctx, self.seed)
-        plant.set_positions(plant.GetMyMutableContextFromRoot(ctx), positions)
-        sim.Initialize()
+        sim, _ = _started(build_diagram(s, plant=plant), self.seed, positions)
         sim.AdvanceTo(s.avoidance.dt)
-        self.commander = None
         Commander(self.names, self.arena, self.arena.to_arena(positions), 0.0).propose(
             0.0, self.arena.to_arena(positions))
         return time.perf_counter() - t0
@@ -479,15 +466,8 @@ class ClosedLoop:
         p0, _ = self.estimates()
         self.commander = Commander(self.names, self.arena, np.array([f.polys[n].at(0.0)[:3] for n in self.names]),
                                    f.clock.monotonic())
-        sim = Simulator(sd.diagram)
-        ctx = sim.get_mutable_context()
-        ctx.SetTime(0.0)
-        sd.set_seed(ctx, self.seed)
         self.record.initial = self.arena.to_swarm(p0)
-        self.plant.set_positions(self.plant.GetMyMutableContextFromRoot(ctx), self.record.initial)
-        for lg in sd.loggers.values():
-            lg.FindMutableLog(ctx).Clear()
-        sim.Initialize()
+        sim, ctx = _started(sd, self.seed, self.record.initial)
         if f.fl.rehearsal is not None:              # the rehearsal lands by its window (the preflight timeout)
             rounds = min(rounds, int(f.fl.rehearsal["trajectory_s"] / (P * self.spu)))
         for n in self.names:                        # the status lines judge the loop's samples only
@@ -530,6 +510,20 @@ class ClosedLoop:
                 f.log(f"closed loop: round {m} started {late * 1000:.0f} ms late")
 
 
+def _started(sd, seed: int, positions: np.ndarray):
+    """A simulator of ``sd`` (its plant a :class:`FleetPlant`) at time 0: seeded, the plant at ``positions``
+    (swarm units), the loggers empty, initialised; with its context."""
+    sim = Simulator(sd.diagram)
+    ctx = sim.get_mutable_context()
+    ctx.SetTime(0.0)
+    sd.set_seed(ctx, seed)
+    sd.plant.set_positions(sd.plant.GetMyMutableContextFromRoot(ctx), positions)
+    for lg in sd.loggers.values():
+        lg.FindMutableLog(ctx).Clear()
+    sim.Initialize()
+    return sim, ctx
+
+
 def _rollout(sd, ctx, s: Scenario):
     """The diagram's logged epochs: positions ``[T+1, N, D]`` (as measured), moves, rewards."""
     T, dt, N, D = s.horizon, s.avoidance.dt, s.agents, s.space.dim
@@ -552,14 +546,23 @@ class ClosedFlight(Flight):
 
     loop: ClosedLoop | None = None
 
+    @functools.cached_property
+    def index(self) -> dict[str, int]:
+        """Each drone's row in the commander's arrays."""
+        return {n: i for i, n in enumerate(self.names)}
+
+    def _looping(self, phase: str) -> bool:
+        """Whether ``phase`` is judged against the commander's setpoints (the loop is flying)."""
+        return phase == "closed loop" and self.loop is not None and self.loop.commander is not None
+
     def expected_many(self, n: str, phase: str, times):
-        if phase == "closed loop" and self.loop is not None and self.loop.commander is not None:
-            return self.loop.commander.setpoints_of(self.names.index(n), times), False
+        if self._looping(phase):
+            return self.loop.commander.setpoints_of(self.index[n], times), False
         return super().expected_many(n, phase, times)
 
     def expected(self, n: str, phase: str, now: float):
-        if phase == "closed loop" and self.loop is not None and self.loop.commander is not None:
-            return self.loop.commander.setpoint_of(self.names.index(n), now), False
+        if self._looping(phase):
+            return self.loop.commander.setpoint_of(self.index[n], now), False
         return super().expected(n, phase, now)          # take-off: its spot; after: where the loop left it
 
 
@@ -638,13 +641,7 @@ def replay(scenario: Scenario, record: dict) -> np.ndarray:
     measured = iter(np.asarray(record["measured"], dtype=float))
     plant = FleetPlant(scenario, float(record["period_swarm"]), lambda: next(measured), lambda *a: None)
     sd = build_diagram(scenario, plant=plant)
-    sim = Simulator(sd.diagram)
-    ctx = sim.get_mutable_context()
-    sd.set_seed(ctx, int(record["seed"]))
-    plant.set_positions(plant.GetMyMutableContextFromRoot(ctx), np.asarray(record["initial"], dtype=float))
-    for lg in sd.loggers.values():
-        lg.FindMutableLog(ctx).Clear()
-    sim.Initialize()
+    sim, ctx = _started(sd, int(record["seed"]), np.asarray(record["initial"], dtype=float))
     sim.AdvanceTo(scenario.horizon * scenario.avoidance.dt)
     return _rollout(sd, ctx, scenario)[1]
 

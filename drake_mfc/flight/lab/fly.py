@@ -222,32 +222,36 @@ def heard_age(f: Flight, tel) -> float:
     return min(tel.age(), f.clock.monotonic() - f.resumed) if f.resumed is not None else tel.age()
 
 
+def _offsets(f: Flight, est: np.ndarray, want: np.ndarray, horizontal: bool) -> np.ndarray:
+    """Distances ``[K]`` of estimates ``est [K, 3]`` from places ``want [K, 3]``: horizontal, and
+    outside the take-off band, while hovering or climbing; else in 3-D (m)."""
+    if not horizontal:
+        return np.linalg.norm(est - want, axis=1)
+    tol, h = f.arena.flight.tracking_tolerance, f.arena.takeoff.height
+    off = np.hypot(est[:, 0] - want[:, 0], est[:, 1] - want[:, 1])
+    return np.maximum(off, np.maximum(est[:, 2] - (h + tol), -tol - est[:, 2]))
+
+
+def _estimates(samples) -> np.ndarray:
+    return np.array([[s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]] for s in samples],
+                    dtype=float).reshape(-1, 3)
+
+
 def offsets_of(f: Flight, n: str, phase: str, samples: list) -> np.ndarray:
     """:func:`offset_of` of many samples ``[(t, s), ...]`` of drone ``n`` at once (the status lines')."""
     if not samples:
         return np.zeros(0)
-    tol, h = f.arena.flight.tracking_tolerance, f.arena.takeoff.height
-    est = np.array([[s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]] for _, s in samples])
     want, horizontal = f.expected_many(n, phase, np.array([t for t, _ in samples]))
-    if horizontal:
-        off = np.hypot(est[:, 0] - want[:, 0], est[:, 1] - want[:, 1])
-        return np.maximum(off, np.maximum(est[:, 2] - (h + tol), -tol - est[:, 2]))
-    return np.linalg.norm(est - want, axis=1)
+    return _offsets(f, _estimates([s for _, s in samples]), np.asarray(want), horizontal)
 
 
 def offset_of(f: Flight, n: str, phase: str, s: dict, t: float) -> tuple[float, np.ndarray, np.ndarray]:
     """How far drone ``n``'s estimate (log sample ``s`` at ``t``) is from where it
     should be in ``phase`` (m; horizontal, and outside the take-off band, while
     hovering or climbing), with the estimate and that place."""
-    tol, h = f.arena.flight.tracking_tolerance, f.arena.takeoff.height
-    est = np.array([s["stateEstimate.x"], s["stateEstimate.y"], s["stateEstimate.z"]])
+    est = _estimates([s])[0]
     want, horizontal = f.expected(n, phase, t)
-    if horizontal:
-        off = float(np.hypot(*(est[:2] - want[:2])))
-        off = max(off, est[2] - (h + tol), -tol - est[2])
-    else:
-        off = float(np.linalg.norm(est - want))
-    return off, est, want
+    return float(_offsets(f, est[None], np.asarray(want, dtype=float)[None], horizontal)[0]), est, want
 
 
 #: the stages of a flight, in order (:attr:`FlightLog.stage`: the last one reached)

@@ -427,29 +427,27 @@ def plan_closing_separation(scenario: Scenario, arena: Arena, fleet: Fleet, epoc
     tried: list[tuple[float, str]] = []
     c = max(scenario.avoidance.c_rep, arena.c_rep_min) or 1e-3
 
-    def full(c: float):
+    def attempt(c: float, closed, refused: str):
+        """The plan at repulsion ``c`` and None, or None and its refusal where only the separation
+        fails; any other refusal is raised (``refused`` recorded)."""
         try:
-            p = make_plan(scenario.with_options(c_rep=c), arena, fleet, epochs, closed_loop=closed_loop)
+            return make_plan(scenario.with_options(c_rep=c), arena, fleet, epochs, closed_loop=closed), None
         except PlanError as e:
             failed = _failed(e)
             if not failed or not set(failed) <= set(_SEPARATION):
-                tried.append((c, "refused"))
+                tried.append((c, refused))
                 raise
-            tried.append((c, "separation fails"))
             return None, e
-        tried.append((c, "passes"))
-        return p, None
+
+    def full(c: float):
+        p, e = attempt(c, closed_loop, "refused")
+        tried.append((c, "passes" if e is None else "separation fails"))
+        return p, e
 
     def pieces_closest(c: float) -> float:
         """The pieces' closest approach at repulsion ``c`` (a plan without the closed-loop flight)."""
-        try:
-            p = make_plan(scenario.with_options(c_rep=c), arena, fleet, epochs, closed_loop=False)
-        except PlanError as e:
-            failed = _failed(e)
-            if not failed or not set(failed) <= set(_SEPARATION):
-                tried.append((c, "refused (pieces only)"))
-                raise
-            p = e.plan
+        p, e = attempt(c, False, "refused (pieces only)")
+        p = p if e is None else e.plan
         v = next(ch.value for ch in p.checks if ch.name == "separation")
         tried.append((c, f"pieces only: closest {v:.3f} m"))
         say(f"  c_rep {c:.4g}: the pieces pass {v:.3f} m apart at the closest")
