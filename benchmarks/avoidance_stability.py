@@ -15,7 +15,7 @@ import argparse
 import time
 from pathlib import Path
 
-from drake_mfc.evaluate import evaluate
+from drake_mfc.env.evaluate import evaluate
 from drake_mfc.scenario import Scenario
 
 C_REPS = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0)

@@ -56,7 +56,7 @@ def _cell(v) -> str:
 
 
 def closed_flight(scenario, arena, fleet, seed: int, faults=None) -> dict:
-    from drake_mfc.diagram import build_diagram
+    from drake_mfc.diagram.builder import build_diagram
     from drake_mfc.flight.lab.closedloop import fly_closed_loop, hover_plan
     from drake_mfc.flight.lab.upload import upload
     from drake_mfc.flight.twin.backend import TwinBackend
@@ -75,11 +75,11 @@ def closed_flight(scenario, arena, fleet, seed: int, faults=None) -> dict:
 
 def open_flight(scenario, arena, fleet, seed: int, folder: Path, faults=None) -> dict:
     from drake_mfc.flight.formats.planfile import read_plan, write_plan
-    from drake_mfc.flight.lab.fly import fly
+    from drake_mfc.flight.lab.phases import fly_plan
     from drake_mfc.flight.lab.upload import upload
     from drake_mfc.flight.planning.plan import make_plan, unwarp, warp
     from drake_mfc.flight.twin.backend import TwinBackend
-    from drake_mfc.tasks import episode_rewards
+    from drake_mfc.core.tasks import episode_rewards
 
     plan = make_plan(scenario, arena, fleet, seed=seed)
     path = folder / f"ol_{scenario.task}_{seed}.mcap"
@@ -88,7 +88,7 @@ def open_flight(scenario, arena, fleet, seed: int, folder: Path, faults=None) ->
     b = TwinBackend(fleet, faults or {})
     rep, links = upload(pf, fleet, arena=arena, preflight=True, keep_links=True, progress=False, backend=b)
     assert rep.ok, rep.failures
-    fl = fly(pf, links, fleet, arena, log=lambda m: None, backend=b)
+    fl = fly_plan(pf, links, fleet, arena, log=lambda m: None, backend=b)
     s = plan.scenario
     T, dt, spu = s.horizon, s.avoidance.dt, arena.seconds_per_unit
     flown_T, sigma = warp(arena, T * dt * spu)
@@ -277,7 +277,7 @@ def main() -> None:
                   f"--flights {a.flights} --epochs {a.epochs} --big {a.big} --big-epochs {a.big_epochs}`."]
     text = "# Closed loop against open loop, flown\n\n" + "\n".join(lines) + "\n"
     print(text)
-    from drake_mfc.io import atomic_open
+    from drake_mfc.common.io import atomic_open
 
     with atomic_open(a.out, "w") as f:
         f.write(text)

@@ -10,9 +10,9 @@ import argparse
 import time
 from pathlib import Path
 
-from drake_mfc.evaluate import evaluate
+from drake_mfc.env.evaluate import evaluate
 from drake_mfc.scenario import Scenario
-from drake_mfc.tasks import task_names
+from drake_mfc.core.tasks import task_names
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -18,9 +18,9 @@ import warnings
 
 import torch
 
-from drake_mfc.diagram import build_diagram
-from drake_mfc.env import SwarmEnv
-from drake_mfc.evaluate import resolve_controller
+from drake_mfc.diagram.builder import build_diagram
+from drake_mfc.env.swarm import SwarmEnv
+from drake_mfc.env.evaluate import resolve_controller
 from drake_mfc.scenario import Scenario
 
 warnings.filterwarnings("ignore")

@@ -23,11 +23,11 @@ import numpy as np
 import ot
 import torch
 
-from drake_mfc.avoidance import Avoidance, velocities
-from drake_mfc.env import MFCView, SwarmEnv
+from drake_mfc.core.avoidance import Avoidance, velocities
+from drake_mfc.env.swarm import MFCView, SwarmEnv
 from drake_mfc.scenario import Scenario
-from drake_mfc.space import Space
-from drake_mfc.tasks import task_names
+from drake_mfc.core.space import Space
+from drake_mfc.core.tasks import task_names
 
 N = 300
 
@@ -152,7 +152,7 @@ def pair_rate(B: int, reps: int) -> tuple[float, float, float]:
 
 def formation_breakdown(B: int, steps: int) -> dict:
     """Where a formation step's time goes: exact W1 (POT) vs everything else."""
-    from drake_mfc import transport
+    from drake_mfc.core import transport
     s = Scenario(task="formation", agents=N, name="formation")
     env = SwarmEnv(s)
     view = MFCView(env)
@@ -169,7 +169,7 @@ def formation_breakdown(B: int, steps: int) -> dict:
         w1_time += time.perf_counter() - t
         return r
 
-    import drake_mfc.tasks.formation as fm
+    import drake_mfc.core.tasks.formation as fm
     fm.transport.w1 = timed
     try:
         t0 = time.perf_counter()

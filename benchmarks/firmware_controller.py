@@ -36,7 +36,7 @@ def jerk_step(polys) -> float:
 
 
 def main() -> None:
-    from drake_mfc.errors import PlanError
+    from drake_mfc.core.errors import PlanError
     from drake_mfc.flight.config import Arena, Fleet
     from drake_mfc.flight.planning.firmware import UINT16_MAX
     from drake_mfc.flight.planning.plan import make_plan

@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def one(pf, fleet, arena, cache, rate, read_all_params: bool) -> dict:
     import resource
 
-    from drake_mfc.flight.lab.fly import fly
+    from drake_mfc.flight.lab.phases import fly_plan
     from drake_mfc.flight.lab.link import CflibBackend
     from drake_mfc.flight.lab.upload import upload
     from drake_mfc.flight.twin.emulator import EmulatedFleet
@@ -47,7 +47,7 @@ def one(pf, fleet, arena, cache, rate, read_all_params: bool) -> dict:
         def log(msg):
             if msg.startswith("take off") and "take-off sent" not in marks:
                 marks["take-off sent"] = time.monotonic() - t0
-        fly(pf, links, fleet, arena, log=log, backend=backend)
+        fly_plan(pf, links, fleet, arena, log=log, backend=backend)
     return marks
 
 

@@ -50,10 +50,10 @@ def _kind(e):
 
 
 def run(n: int, work: Path, processes: bool = True) -> dict:
-    from drake_mfc.errors import UploadError
+    from drake_mfc.core.errors import UploadError
     from drake_mfc.flight.config import Arena, Fleet
     from drake_mfc.flight.formats.planfile import read_plan, write_plan
-    from drake_mfc.flight.lab.fly import fly, tracking_error
+    from drake_mfc.flight.lab.phases import fly_plan, tracking_error
     from drake_mfc.flight.lab.link import CflibBackend
     from drake_mfc.flight.lab.upload import upload
     from drake_mfc.flight.planning.layout import fleet_document, layout
@@ -92,7 +92,7 @@ def run(n: int, work: Path, processes: bool = True) -> dict:
                 continue
             said: list[tuple[float, str]] = []
             try:
-                fl = fly(plan, links, fleet, arena, backend=backend,
+                fl = fly_plan(plan, links, fleet, arena, backend=backend,
                          log=lambda m: said.append((time.perf_counter(), m)))
                 out["flight"] = "flown, every drone landed"
             except UploadError as e:

@@ -24,7 +24,7 @@ RADIOS = {10: 1, 30: 3, 100: 7}
 
 
 def one(n: int, scenario, arena) -> dict:
-    from drake_mfc.errors import PlanError
+    from drake_mfc.core.errors import PlanError
     from drake_mfc.flight.config import Fleet
     from drake_mfc.flight.planning.layout import fleet_document, layout
     from drake_mfc.flight.planning.plan import make_plan, plan_smallest_repulsion

@@ -8,7 +8,7 @@ avoidance), with a 95% interval from a paired bootstrap over episodes.
 ``--tasks`` takes scenario names (``diagrams/<name>.yaml``, shipped policy
 ``policies/<name>``): aggregation, formation, moving_gaussian, task_allocation,
 task_allocation_slots. ``rules`` is the action-class reference (observation
-only, per-bin decision rules; drake_mfc/controllers.py), ``oracle`` the
+only, per-bin decision rules; drake_mfc/env/controllers.py), ``oracle`` the
 full-information reference.
 
 The policy acts with the mean of its Gaussian (deterministic decision rules;
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 from curve_runs import parse_run
 
-from drake_mfc.evaluate import evaluate, shipped_policies
+from drake_mfc.env.evaluate import evaluate, shipped_policies
 from drake_mfc.scenario import Scenario
 
 

@@ -45,12 +45,12 @@ from pathlib import Path
 
 import torch
 
-from drake_mfc.controllers import Controller
+from drake_mfc.env.controllers import Controller
 from drake_mfc.learn import PPOConfig
 from drake_mfc.learn.config import preset_key, preset_settings
 from drake_mfc.learn.run import first_reaching, read_progress, train
 from drake_mfc.learn.score import Scorer
-from drake_mfc.rules import DecisionRules
+from drake_mfc.core.rules import DecisionRules
 from drake_mfc.scenario import Scenario
 
 warnings.filterwarnings("ignore")
@@ -118,7 +118,7 @@ def sb3(scn: Scenario, scorer: Scorer, lr: float, max_steps: int, max_wall: floa
     from stable_baselines3.common.callbacks import BaseCallback
     from torch import nn
 
-    from drake_mfc.gym_env import MFCEnv
+    from drake_mfc.env.gym import MFCEnv
 
     cfg = PPOConfig()
     evals: list[tuple[int, float, float]] = []

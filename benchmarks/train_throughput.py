@@ -42,7 +42,7 @@ def sb3(scn: Scenario, cfg: PPOConfig, batches: int) -> float:
                          "pip install -c constraints.txt -e \".[bench]\"") from None
     from torch import nn
 
-    from drake_mfc.gym_env import MFCEnv
+    from drake_mfc.env.gym import MFCEnv
 
     env = MFCEnv(scn.task, scenario=scn)
     model = PPO("MlpPolicy", env, n_steps=cfg.train_batch, batch_size=cfg.minibatch, n_epochs=cfg.sgd_iters,

@@ -50,7 +50,7 @@ def _fleet(n: int, folder: Path) -> tuple[Path, Path]:
 
 
 def plans_at_defaults(n: int, folder: Path) -> dict:
-    from drake_mfc.errors import PlanError
+    from drake_mfc.core.errors import PlanError
     from drake_mfc.flight.config import Arena, Fleet
     from drake_mfc.flight.planning.plan import plan_closing_separation, plan_smallest_repulsion
     from drake_mfc.scenario import Scenario
@@ -168,7 +168,7 @@ def main() -> None:
               f"Machine: {os.uname().machine}, {os.cpu_count()} cores; `python benchmarks/truth.py`."]
     text = "# Truth: plans at the defaults, tracking per controller\n\n" + "\n".join(lines) + "\n"
     print(text)
-    from drake_mfc.io import atomic_open
+    from drake_mfc.common.io import atomic_open
 
     with atomic_open(a.out, "w") as f:
         f.write(text)

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def one(backend_name: str, plan, fleet, arena, cache) -> dict:
-    from drake_mfc.flight.lab.fly import fly, tracking_error
+    from drake_mfc.flight.lab.phases import fly_plan, tracking_error
     from drake_mfc.flight.lab.upload import upload
     from drake_mfc.flight.twin.backend import TwinBackend
     from drake_mfc.flight.twin.emulator import EmulatedFleet
@@ -36,7 +36,7 @@ def one(backend_name: str, plan, fleet, arena, cache) -> dict:
                             progress=False, backend=backend)
         assert rep.ok, rep.failures
         t1 = time.perf_counter()
-        fl = fly(plan, links, fleet, arena, log=lambda m: None, backend=backend)
+        fl = fly_plan(plan, links, fleet, arena, log=lambda m: None, backend=backend)
         t2 = time.perf_counter()
         err = max(e[:, 1].max() for e in tracking_error(plan, fl).values())
         return {"upload_s": t1 - t0, "fly_s": t2 - t1, "total_s": t2 - t0, "tracking_m": err}

@@ -2,7 +2,7 @@
 faster? A shortest-augmenting-path assignment solver (Hungarian, numba, exact:
 it must give POT's value to 1e-9) started cold (row and column reductions) or
 warm (the previous epoch's row potentials of the same swarm, columns by
-c-transform), against POT's network simplex (drake_mfc.transport), on the
+c-transform), against POT's network simplex (drake_mfc.core.transport), on the
 W1 problems of a formation episode of the shipped policy (N = 300 agents
 against 300 fresh target samples per epoch).
 
@@ -20,10 +20,10 @@ import time
 import numba as nb
 import numpy as np
 
-from drake_mfc.env import SwarmEnv
-from drake_mfc.evaluate import resolve_controller
+from drake_mfc.env.swarm import SwarmEnv
+from drake_mfc.env.evaluate import resolve_controller
 from drake_mfc.scenario import Scenario
-from drake_mfc.transport import w1_single
+from drake_mfc.core.transport import w1_single
 
 @nb.njit(cache=True, nogil=True)
 def assign(x, y, u, warm, match_row):

@@ -1,15 +1,21 @@
 """drake_mfc: learned mean-field control of robot swarms.
 
-- the core: ``space``, ``rules``, ``dynamics``, ``avoidance``, ``tasks/``,
-  ``_kernels``, ``rng``, ``transport`` (optimal transport): plain batched code
-  with a leading swarm axis, never importing pydrake or cflib;
-- the shells: the batched environment (``env``, ``gym_env``, ``marl_env``,
-  ``controllers``, ``evaluate``, ``learn/``), the Drake diagram (``systems/``,
-  ``diagram``) and flight (``flight/``: planning, formats, lab, twin);
-- the studies: ``limit``, ``sweep``, ``reproduce``; the command line: ``cli/``;
-  settings defined once: ``settings``.
+The folders are the architecture (docs/architecture.md):
 
-docs/architecture.md is the map, with where each kind of change goes.
+- ``core/``: the model, once (space, decision rules, dynamics, avoidance,
+  tasks, optimal transport, random streams, kernels, errors); plain batched
+  code that imports no pydrake, no cflib and no shell;
+- the shells over it: ``env/`` (the batched environment, its Gymnasium and
+  PettingZoo adapters, controllers, evaluation), ``learn/`` (PPO on it),
+  ``diagram/`` (the Drake diagram: the builder and ``systems/``), ``flight/``
+  (planning, formats, the lab, the twin);
+- ``studies/`` (the mean-field limit, sweeps, the paper's figures) and ``cli/``
+  (one module a command) on top; ``common/`` (settings, atomic files, shipped
+  files, ROS messages) shared above the core.
+
+The public face, imported lazily: :class:`Scenario`, :func:`build_diagram`,
+:func:`simulate`, :class:`SwarmEnv`, :func:`evaluate`, :func:`load_policy`, the
+errors, the Gymnasium ids (registered on import).
 """
 __version__ = "0.1.0"
 
@@ -30,20 +36,40 @@ def register_gym_envs() -> None:
         return
     for task, env_id in {**GYM_IDS, None: SWARM_ID}.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(env_id, entry_point="drake_mfc.gym_env:MFCEnv",
-                               vector_entry_point="drake_mfc.gym_env:MFCVectorEnv",
+            gymnasium.register(env_id, entry_point="drake_mfc.env.gym:MFCEnv",
+                               vector_entry_point="drake_mfc.env.gym:MFCVectorEnv",
                                kwargs={"task": task}, disable_env_checker=True)
 
 
 def load_policy(path_or_name: str, scenario=None):
     """A trained policy as a controller factory: ``load_policy("policies/formation")``
     or a ``policy.safetensors`` path. Returns a :class:`drake_mfc.learn.policy.PolicyFile`
-    whose ``controller(env)`` gives the controller for a :class:`~drake_mfc.env.SwarmEnv`;
+    whose ``controller(env)`` gives the controller for a :class:`~drake_mfc.env.swarm.SwarmEnv`;
     its path (``.path``) is what ``Scenario.with_options(policy=...)`` takes for
     ``evaluate`` and ``build_diagram``."""
     from .learn.policy import load_policy_named
 
     return load_policy_named(path_or_name)
+
+
+#: names imported on first use, so ``import drake_mfc`` stays light (no torch, no pydrake)
+_LAZY = {"Scenario": "scenario", "build_diagram": "diagram.builder", "simulate": "diagram.builder",
+         "SwarmEnv": "env.swarm", "evaluate": "env.evaluate",
+         **{e: "core.errors" for e in ("DrakeMfcError", "ConfigError", "PolicyError", "PlanError", "UploadError")}}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'drake_mfc' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))
 
 
 register_gym_envs()

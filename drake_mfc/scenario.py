@@ -21,7 +21,7 @@ Example (every key but ``task`` is optional; values shown are the defaults)::
       stable_fraction: 0.5     # a substep longer than this x min(range, neighbour distance) is unstable
     noise: {std: [0.0, 0.0]}
     space: {low: [-2, -2], high: [2, 2], u_max: 0.2, bins: 6}
-    task_params: {}            # the task's own parameters (see drake_mfc.tasks)
+    task_params: {}            # the task's own parameters (see drake_mfc.core.tasks)
 
 Unknown keys, wrong types and out-of-range values raise :class:`ConfigError`
 naming the field, the value and what is allowed.
@@ -35,10 +35,10 @@ from pathlib import Path
 from typing import Any
 
 
-from .avoidance import Avoidance
-from .errors import ConfigError
-from .space import Space
-from .tasks import Task, make_task, task_class, task_names
+from .core.avoidance import Avoidance
+from .core.errors import ConfigError
+from .core.space import Space
+from .core.tasks import Task, make_task, task_class, task_names
 
 CONTROL_MODES = ("closed_loop", "open_loop")
 
@@ -187,8 +187,8 @@ class Scenario:
     @classmethod
     def load(cls, path: str | Path) -> "Scenario":
         """Read and validate a scenario YAML file."""
-        from .errors import naming_file
-        from .io import load_yaml
+        from .core.errors import naming_file
+        from .common.io import load_yaml
 
         with naming_file(path):
             return cls.from_dict(load_yaml(path, "scenario"), name=Path(path).stem)

@@ -7,9 +7,9 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from drake_mfc.diagram import build_diagram, simulate
+from drake_mfc.diagram.builder import build_diagram, simulate
 from drake_mfc.scenario import Scenario
-from drake_mfc.systems import PotentialFieldAvoidance
+from drake_mfc.diagram.systems import PotentialFieldAvoidance
 
 ROOT = Path(__file__).resolve().parents[1]
 

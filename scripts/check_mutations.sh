@@ -23,17 +23,17 @@ PY
     mv "$f.mutbak" "$f"
 }
 P=tests/core/test_formulas.py
-mutate drake_mfc/_kernels.py "sd[m, k] = math.sqrt(variances[bm, m, k])" "sd[m, k] = variances[bm, m, k]" $P -k variances_are
-mutate drake_mfc/rules.py "means + torch.sqrt(variances) * z" "means + variances * z" $P -k variances_are
-mutate drake_mfc/tasks/moving_gaussian.py "math.sqrt(self.variance) * z" "self.variance * z" $P -k moving
-mutate drake_mfc/tasks/task_allocation.py '        tasks = state["tasks"]
+mutate drake_mfc/core/_kernels.py "sd[m, k] = math.sqrt(variances[bm, m, k])" "sd[m, k] = variances[bm, m, k]" $P -k variances_are
+mutate drake_mfc/core/rules.py "means + torch.sqrt(variances) * z" "means + variances * z" $P -k variances_are
+mutate drake_mfc/core/tasks/moving_gaussian.py "math.sqrt(self.variance) * z" "self.variance * z" $P -k moving
+mutate drake_mfc/core/tasks/task_allocation.py '        tasks = state["tasks"]
         record' '        tasks = self._arrivals(state["tasks"], state["tasks"][..., 3] > 0, t, seeds, space)
         record' $P -k before_arrivals
-mutate drake_mfc/_kernels.py "pos[b, i, k] = lo[k] if x < lo[k] else (hi[k] if x > hi[k] else x)" "pos[b, i, k] = x" $P -k clips
-mutate drake_mfc/avoidance.py "return space.clip(positions + av.h * vel)" "return positions + av.h * vel" $P -k clips
+mutate drake_mfc/core/_kernels.py "pos[b, i, k] = lo[k] if x < lo[k] else (hi[k] if x > hi[k] else x)" "pos[b, i, k] = x" $P -k clips
+mutate drake_mfc/core/avoidance.py "return space.clip(positions + av.h * vel)" "return positions + av.h * vel" $P -k clips
 mutate drake_mfc/learn/ppo.py "            nv = self.value(self._flat(nxt))" "            nv = self.value(self._flat(nxt)) * (0.0 if done else 1.0)" $P -k bootstraps
 mutate drake_mfc/learn/ppo.py "per = r.repeat_interleave(self.env.agents) if marl else r" "per = (r.repeat_interleave(self.env.agents) * torch.linspace(0.5, 1.5, r.numel() * self.env.agents)) if marl else r" $P -k common
-mutate drake_mfc/tasks/formation.py "return means[comp] + math.sqrt(self.variance) * z" "return means[comp] + self.variance * z" $P -k formation_mixture
+mutate drake_mfc/core/tasks/formation.py "return means[comp] + math.sqrt(self.variance) * z" "return means[comp] + self.variance * z" $P -k formation_mixture
 # plan realism (issue 20): each a behaviour a flight plan must keep
 F=tests/flight/test_planning.py
 R=tests/flight/test_plan_realism.py
@@ -68,22 +68,22 @@ mutate drake_mfc/learn/run.py 'clock0 = time.perf_counter() - (rows[-1]["elapsed
 mutate drake_mfc/learn/score.py '"episodes": episodes, "model"' '"model"' $S -k cached
 mutate drake_mfc/learn/run.py 'rows[-1].get("score", math.nan) >= stop_score' 'rows[-1].get("score", math.nan) > stop_score + 1e12' $S -k stop_at
 # issue 22, section 5: behaviours no earlier test pinned
-mutate drake_mfc/limit.py "mu, w, var = _target(task, t)" "mu, w, var = _target(task, t + 1)" tests/studies/test_limit.py -k own_target
-mutate drake_mfc/limit.py "jc -= grid_w1(x, mu, w, var, lo, hi, max(4, grid // 2))" "jc -= grid_w1(x, mu, w, var, lo, hi, grid)" tests/studies/test_limit.py -k own_target
-mutate drake_mfc/limit.py "student_t.ppf(0.975, replicas - 1)" "student_t.ppf(0.95, replicas - 1)" tests/studies/test_limit.py -k 975
-mutate drake_mfc/sweep.py '"episodes": self.episodes, ' '' tests/studies/test_sweep.py -k episode_count
-mutate drake_mfc/sweep.py '    if "policy_safetensors_hex" in rec:' '    write_json(out / "cells" / f"{cid}.json", rec)
+mutate drake_mfc/studies/limit.py "mu, w, var = _target(task, t)" "mu, w, var = _target(task, t + 1)" tests/studies/test_limit.py -k own_target
+mutate drake_mfc/studies/limit.py "jc -= grid_w1(x, mu, w, var, lo, hi, max(4, grid // 2))" "jc -= grid_w1(x, mu, w, var, lo, hi, grid)" tests/studies/test_limit.py -k own_target
+mutate drake_mfc/studies/limit.py "student_t.ppf(0.975, replicas - 1)" "student_t.ppf(0.95, replicas - 1)" tests/studies/test_limit.py -k 975
+mutate drake_mfc/studies/sweep/spec.py '"episodes": self.episodes, ' '' tests/studies/test_sweep.py -k episode_count
+mutate drake_mfc/studies/sweep/cells.py '    if "policy_safetensors_hex" in rec:' '    write_json(out / "cells" / f"{cid}.json", rec)
     if "policy_safetensors_hex" in rec:' tests/studies/test_sweep.py -k after_its_policy
-mutate drake_mfc/controllers.py "return shape + nxt, nxt - now" "return shape + nxt, now - nxt" tests/env/test_rules_controller.py -k lead_the_target
-mutate drake_mfc/evaluate.py "bad = ratios > av.stable_fraction" "bad = ratios > 2 * av.stable_fraction" tests/core/test_avoidance.py -k stability_threshold
+mutate drake_mfc/env/controllers.py "return shape + nxt, nxt - now" "return shape + nxt, now - nxt" tests/env/test_rules_controller.py -k lead_the_target
+mutate drake_mfc/env/evaluate.py "bad = ratios > av.stable_fraction" "bad = ratios > 2 * av.stable_fraction" tests/core/test_avoidance.py -k stability_threshold
 Q=drake_mfc/flight/planning/quadrotor.py
 mutate $Q "mx += -k_flap * rho * ly" "mx += k_flap * rho * ly" $R -k kernel_flies
 mutate $Q "                cmd[k] = min(max(cmd[k], w_min), w_max)" "                pass" $R -k kernel_flies
 mutate $Q "y[i] = s[i] + dt * (k2[i] - k1[i] * (1.0 / 3.0))" "y[i] = s[i] + dt * (k2[i] - k1[i] * 0.5)" $R -k kernel_flies
-mutate drake_mfc/avoidance.py "scale = np.minimum(av.range, np.sqrt(dmin2_agent))" "scale = np.sqrt(dmin2_agent)" tests/core/test_avoidance.py -k stability_threshold
+mutate drake_mfc/core/avoidance.py "scale = np.minimum(av.range, np.sqrt(dmin2_agent))" "scale = np.sqrt(dmin2_agent)" tests/core/test_avoidance.py -k stability_threshold
 mutate drake_mfc/cli/plan.py '    check_output(out, (".mcap",), "--out")
     png' '    png' tests/cli/test_messages.py -k wrong_suffix
-mutate drake_mfc/gym_env.py "        if unknown:
+mutate drake_mfc/env/gym.py "        if unknown:
             raise TypeError(f\"drake_mfc env:" "        if False:
             raise TypeError(f\"drake_mfc env:" tests/env/test_adapters.py -k keyword_typo
 mutate drake_mfc/learn/run.py 'return [] if found == ["config.yaml"] else found' 'return found' tests/learn/test_ppo.py -k interrupted
@@ -92,17 +92,17 @@ mutate drake_mfc/learn/run.py ', "task_params": scenario.to_dict()["task_params"
 mutate drake_mfc/flight/planning/plan.py "[c.describe() for c in failed] + remedies(failed, arena, s.avoidance.c_rep))" "[c.describe() for c in failed])" tests/flight/test_planning.py -k failing_plan
 # the lab flight's rules (issue 34): a take-off spread over the limit aborts; a supervisor fault in flight lands all
 W=tests/flight/test_twin.py
-mutate drake_mfc/flight/lab/fly.py "    if f.fl.takeoff_spread > a.flight.max_start_spread:" "    if f.fl.takeoff_spread < a.flight.max_start_spread:" $W -k take_off_packets
-mutate drake_mfc/flight/lab/fly.py '((SV_TUMBLED, "tumbled"), (SV_CRASHED, "crashed"), (SV_LOCKED, "locked"))' '((SV_CRASHED, "crashed"), (SV_LOCKED, "locked"))' $W -k supervisor_fault
-mutate drake_mfc/flight/lab/fly.py "        if bits >> bit & 1:
+mutate drake_mfc/flight/lab/phases.py "    if f.fl.takeoff_spread > a.flight.max_start_spread:" "    if f.fl.takeoff_spread < a.flight.max_start_spread:" $W -k take_off_packets
+mutate drake_mfc/flight/lab/phases.py '((SV_TUMBLED, "tumbled"), (SV_CRASHED, "crashed"), (SV_LOCKED, "locked"))' '((SV_CRASHED, "crashed"), (SV_LOCKED, "locked"))' $W -k supervisor_fault
+mutate drake_mfc/flight/lab/phases.py "        if bits >> bit & 1:
             why" "        if bits >> bit & 0:
             why" $W -k supervisor_fault
 # messages (issue 34, section 5)
 M=tests/cli/test_messages.py
 mutate drake_mfc/cli/_common.py "            with tempfile.TemporaryFile(dir=out):
                 pass" "            pass" $M -k cannot_be_made
-mutate drake_mfc/flight/lab/fly.py "<= min(poly.duration, fl.aborted_at.get(n, math.inf)))" "<= poly.duration)" $M -k aborted_flight
-mutate drake_mfc/resolve.py "    pol.check_fits(env)                 #" "    pass                 #" $M -k another_task
+mutate drake_mfc/flight/lab/phases.py "<= min(poly.duration, fl.aborted_at.get(n, math.inf)))" "<= poly.duration)" $M -k aborted_flight
+mutate drake_mfc/env/resolve.py "    pol.check_fits(env)                 #" "    pass                 #" $M -k another_task
 J=tests/cli/test_json.py
 mutate drake_mfc/cli/_common.py "            sys.stdout = sys.stderr
 " "
@@ -115,8 +115,8 @@ mutate drake_mfc/flight/planning/plan.py "        if p is None:
             lo = mid" "        if p is not None:
             lo = mid" $F -k c_rep_auto
 X=tests/test_extending.py
-mutate drake_mfc/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
-mutate drake_mfc/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users
+mutate drake_mfc/core/tasks/base.py "eps = [ep for ep in entry_points(group=ENTRY_POINT_GROUP) if ep.name == name]" "eps = []" $X -k entry_point
+mutate drake_mfc/env/resolve.py "if not (isinstance(cls, type) and issubclass(cls, Controller)):" "if False:" $X -k controller_of_the_users
 mutate drake_mfc/learn/run.py "                run.write_all(final=done)" "                run.write_all()" tests/learn/test_ppo.py -k curve_is_redrawn
 mutate drake_mfc/learn/run.py "if final or time.perf_counter() - self.drawn >= CURVE_EVERY_S:" "if True:" tests/learn/test_ppo.py -k curve_is_redrawn
 T=tests/learn/test_training_score.py
@@ -125,18 +125,18 @@ mutate benchmarks/time_to_score.py 'else max(r["ran_wall"], top) for r in mid)' 
 mutate benchmarks/time_to_score.py 'return value, any(r["wall"] is None for r in mid)' 'return value, mid[0]["wall"] is None' $T -k median_time
 # the rehearsal (issue 34, 2): motors held, checks skipped only where they cannot hold, override undone
 H=tests/flight/test_rehearsal.py
-mutate drake_mfc/flight/lab/fly.py "            if link.set_param(MOTOR_OVERRIDE, 1, OVERRIDE_WRITE_S) != 1:" "            if link.set_param(MOTOR_OVERRIDE, 0, OVERRIDE_WRITE_S) != 0:" $H -k every_phase
-mutate drake_mfc/flight/lab/fly.py "    if f.fl.rehearsal is not None:
+mutate drake_mfc/flight/lab/phases.py "            if link.set_param(MOTOR_OVERRIDE, 1, OVERRIDE_WRITE_S) != 1:" "            if link.set_param(MOTOR_OVERRIDE, 0, OVERRIDE_WRITE_S) != 0:" $H -k every_phase
+mutate drake_mfc/flight/lab/phases.py "    if f.fl.rehearsal is not None:
         release_motors(f)" "    pass" $H -k every_phase
-mutate drake_mfc/flight/lab/fly.py "    if f.rehearse:
+mutate drake_mfc/flight/lab/phases.py "    if f.rehearse:
         return None " "    if f.rehearse and False:
         return None " $H -k every_phase
-mutate drake_mfc/flight/lab/fly.py '    link, arena = f.links[n], f.arena
+mutate drake_mfc/flight/lab/phases.py '    link, arena = f.links[n], f.arena
     tel = link.telemetry["pose"]' '    if f.rehearse:
         return None
     link, arena = f.links[n], f.arena
     tel = link.telemetry["pose"]' $H -k ignores_tracking
-mutate drake_mfc/flight/lab/fly.py "    if sequence + REHEARSAL_MARGIN_S <= PREFLIGHT_TIMEOUT_MAX_S:" "    if True:" $H -k window_fits
+mutate drake_mfc/flight/lab/phases.py "    if sequence + REHEARSAL_MARGIN_S <= PREFLIGHT_TIMEOUT_MAX_S:" "    if True:" $H -k window_fits
 mutate drake_mfc/flight/twin/emulator.py "                if max(held) == 0:" "                if False:" $H -k holds_the_motors
 # jerk-continuous joints (issue 34, 1)
 mutate drake_mfc/flight/planning/poly.py "        for k in range(continuity + 1):" "        for k in range(3):" $F -k jerk_is_continuous
@@ -165,7 +165,7 @@ S=tests/flight/test_plan_scale.py
 mutate drake_mfc/flight/planning/pairs.py "                dz = (P[g, j, 2] - zi) * inv_radii[2]" "                dz = (P[g, j, 2] - zi) * inv_radii[0]" $S -k brute_force
 mutate drake_mfc/flight/planning/plan.py "                    if failed and set(failed) <= FIT_SENSITIVE else None)" "                    if failed else None)" $S -k fitted_twice
 mutate drake_mfc/flight/planning/plan.py "            full[:, :2] = cs[:, 2 * i:2 * i + 2]" "            full[:, :2] = cs[:, i:i + 2]" $R -k budget_agree
-mutate drake_mfc/ros_msgs.py "    pad = -(len(head) - 4) % 8" "    pad = -len(head) % 8" $S -k fast_pose_encoder
+mutate drake_mfc/common/ros_msgs.py "    pad = -(len(head) - 4) % 8" "    pad = -len(head) % 8" $S -k fast_pose_encoder
 # several radios (issue 33, 3)
 Q=tests/flight/test_radios.py
 mutate drake_mfc/flight/lab/radio.py "            for b in broadcasts:
@@ -174,10 +174,10 @@ mutate drake_mfc/flight/lab/radio.py "            for b in broadcasts:
                 b.send_copy(payload)
                 clock.sleep(delay_ms / 1000.0)
 " $Q -k together
-mutate drake_mfc/flight/lab/fly.py "    a = f.arena
+mutate drake_mfc/flight/lab/phases.py "    a = f.arena
     groups = broadcast_groups(f.fleet, f.names, udp=f.backend.udp_broadcasts)" "    a = f.arena
     groups = None" $Q -k one_broadcast_a_radio
-mutate drake_mfc/flight/lab/fly.py "        if age > 0.5 * f.arena.flight.link_timeout:" "        if age > 5 * f.arena.flight.link_timeout:" $Q -k silent_radio
+mutate drake_mfc/flight/lab/phases.py "        if age > 0.5 * f.arena.flight.link_timeout:" "        if age > 5 * f.arena.flight.link_timeout:" $Q -k silent_radio
 mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\" and not (udp and key[0] == \"udp\"):
             return None" "        if key[0] != \"radio\" and not (udp and key[0] == \"udp\"):
             continue" $Q -k three_radios_of_ten
@@ -187,8 +187,8 @@ mutate drake_mfc/flight/lab/radio.py "            mag = int(((1 << 9) - 1) * (ab
 mutate drake_mfc/flight/lab/radio.py "            negbit = int((q[i] < 0) ^ negate)" "            negbit = int(q[i] < 0)" $Q -k quatcompress
 mutate drake_mfc/flight/twin/emulator.py "            self._packed_items(\"extpose_packed\", d, 1, _POSE_PACKED_ITEM)" "            self._packed_items(\"extpose_packed\", d, 0, _POSE_PACKED_ITEM)" $Q -k own_item
 mutate drake_mfc/flight/lab/setup.py "            packed |= set(ids)" "            pass" $Q -k forwarder_packs
-mutate drake_mfc/flight/lab/fly.py "            up += s[\"stateEstimate.z\"] > UP_HEIGHT" "            up += 1" $Q -k status_lines
-mutate drake_mfc/flight/lab/fly.py "        if f.clock.monotonic() >= t_status:" "        if False:" $Q -k one_broadcast_a_radio
+mutate drake_mfc/flight/lab/phases.py "            up += s[\"stateEstimate.z\"] > UP_HEIGHT" "            up += 1" $Q -k status_lines
+mutate drake_mfc/flight/lab/phases.py "        if f.clock.monotonic() >= t_status:" "        if False:" $Q -k one_broadcast_a_radio
 mutate drake_mfc/flight/twin/emulator.py "            if addr == self.broadcast_from:                 # no acknowledgement for the broadcast address
                 continue" "            if False:
                 continue" $Q -k emulated_radio_broadcasts
@@ -251,13 +251,13 @@ mutate drake_mfc/flight/twin/emulator.py "        elif wanted == 0:
             running = 1" "        elif wanted == 0:
             running = 2" $T -k selects_controllers
 mutate drake_mfc/flight/lab/setup.py "    if not rt.battery_monitored:" "    if True:" $T -k power_management
-mutate drake_mfc/flight/lab/fly.py "    if link.lost.is_set():
+mutate drake_mfc/flight/lab/phases.py "    if link.lost.is_set():
         return \"unknown\"" "    if False:
         return \"unknown\"" $T -k "kill_9"
-mutate drake_mfc/flight/lab/fly.py "    if z > GROUND_Z:" "    if z < GROUND_Z:" $T -k "stage_is"
-mutate drake_mfc/flight/lab/fly.py "    for bit, what in ((SV_CRASHED, \"crashed\"), (SV_TUMBLED, \"tumbled\"), (SV_LOCKED, \"locked (emergency stop)\")):" "    for bit, what in ((SV_CRASHED, \"crashed\"),):" tests/flight/test_twin.py -k supervisor_fault
+mutate drake_mfc/flight/lab/phases.py "    if z > GROUND_Z:" "    if z < GROUND_Z:" $T -k "stage_is"
+mutate drake_mfc/flight/lab/phases.py "    for bit, what in ((SV_CRASHED, \"crashed\"), (SV_TUMBLED, \"tumbled\"), (SV_LOCKED, \"locked (emergency stop)\")):" "    for bit, what in ((SV_CRASHED, \"crashed\"),):" tests/flight/test_twin.py -k supervisor_fault
 mutate drake_mfc/flight/lab/radio.py "        return arrival if drone is None or self.offset is None else drone + self.offset" "        return arrival" $T -k host_stall
-mutate drake_mfc/flight/lab/fly.py "    f.resumed = now" "    pass" $T -k host_stall
+mutate drake_mfc/flight/lab/phases.py "    f.resumed = now" "    pass" $T -k host_stall
 mutate drake_mfc/flight/lab/radio.py "            self._wrap_ms += STAMP_WRAP_MS" "            pass" $T -k stamps
 mutate drake_mfc/flight/planning/plan.py "            if v >= need:
                 break" "            if True:
@@ -274,6 +274,6 @@ mutate drake_mfc/flight/lab/closedloop.py "            if ok[i]:
                 self.f.links[n].go_to" $C -k only_flies
 mutate drake_mfc/flight/lab/closedloop.py "        discrete_state.get_mutable_vector(int(self._x)).SetFromVector(x.reshape(-1))" "        pass" $C -k displaced
 mutate drake_mfc/flight/lab/closedloop.py "        return phase == \"closed loop\" and self.loop is not None" "        return False and self.loop is not None" $C -k "judged_against"
-mutate drake_mfc/tasks/base.py "        state = res.state" "        pass" $C -k measured_positions
+mutate drake_mfc/core/tasks/base.py "        state = res.state" "        pass" $C -k measured_positions
 mutate drake_mfc/flight/lab/closedloop.py "        near = np.einsum(\"pd,pd->p\", gap, gap) < req * req" "        near = np.einsum(\"pd,pd->p\", gap, gap) < 0.25 * req * req" $C -k prefilter
 exit $survived

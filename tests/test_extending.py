@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from drake_mfc.cli import main
-from drake_mfc.errors import ConfigError, PolicyError
+from drake_mfc.core.errors import ConfigError, PolicyError
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE = ROOT / "examples" / "draw_cover"
@@ -40,9 +40,9 @@ def test_module_class_and_file_class_name_the_same_task(userdir):
 
 
 def test_an_entry_point_names_a_task(userdir):
-    """A package that declares [drake_mfc.tasks] coverage_ep = usertasks:Coverage."""
+    """A package that declares [drake_mfc.core.tasks] coverage_ep = usertasks:Coverage."""
     from drake_mfc.scenario import Scenario
-    from drake_mfc.tasks.base import ENTRY_POINT_GROUP
+    from drake_mfc.core.tasks.base import ENTRY_POINT_GROUP
 
     dist = userdir / "userpkg-0.1.dist-info"
     dist.mkdir()
@@ -55,8 +55,8 @@ def test_an_entry_point_names_a_task(userdir):
 @pytest.mark.parametrize("spec, says", [
     ("nosuchmodule:Task", "an importable module"),
     ("usertasks:Nope", "a name defined in usertasks"),
-    ("usertasks:ConfigError", "a frozen dataclass subclass of drake_mfc.tasks.Task with a name"),
-    ("usertasks:torch", "a frozen dataclass subclass of drake_mfc.tasks.Task with a name"),
+    ("usertasks:ConfigError", "a frozen dataclass subclass of drake_mfc.core.tasks.Task with a name"),
+    ("usertasks:torch", "a frozen dataclass subclass of drake_mfc.core.tasks.Task with a name"),
     ("missing.py:Coverage", "an existing Python file"),
     ("no_such_task", "module:Class or file.py:Class of your own code, or an entry point"),
 ])
@@ -90,9 +90,9 @@ def test_the_user_task_in_gymnasium_pettingzoo_and_the_diagram(userdir):
     import gymnasium as gym
 
     import drake_mfc  # noqa: F401
-    from drake_mfc.diagram import build_diagram
-    from drake_mfc.evaluate import evaluate
-    from drake_mfc.marl_env import SwarmParallelEnv
+    from drake_mfc.diagram.builder import build_diagram
+    from drake_mfc.env.evaluate import evaluate
+    from drake_mfc.env.marl import SwarmParallelEnv
     from drake_mfc.scenario import Scenario
 
     (userdir / "s.yaml").write_text("task: usertasks:Coverage\n" + SMALL)
@@ -117,9 +117,9 @@ def test_a_controller_of_the_users_code(userdir, capsys):
     assert "userrules:TowardsRing" in capsys.readouterr().out
     assert main(["evaluate", "s.yaml", "--policy", "userrules:DecisionRules", "--episodes", "1", "--out", "ev2",
                  "--quiet"]) == 2
-    assert "not a subclass of drake_mfc.controllers.Controller" in capsys.readouterr().err
-    from drake_mfc.env import SwarmEnv
-    from drake_mfc.resolve import resolve_controller
+    assert "not a subclass of drake_mfc.env.controllers.Controller" in capsys.readouterr().err
+    from drake_mfc.env.swarm import SwarmEnv
+    from drake_mfc.env.resolve import resolve_controller
     from drake_mfc.scenario import Scenario
     with pytest.raises(PolicyError, match="an importable module"):
         resolve_controller("nosuch_ctrl_mod:X", SwarmEnv(Scenario.load("s.yaml")))

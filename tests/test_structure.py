@@ -75,7 +75,7 @@ def test_the_import_graph_has_no_circle():
 def test_the_cycle_finder_finds_a_circle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     g = import_graph()
-    assert "drake_mfc.resolve" in g["drake_mfc.evaluate"] and "drake_mfc.shipped" in g["drake_mfc.learn.policy"]
+    assert "drake_mfc.env.resolve" in g["drake_mfc.env.evaluate"] and "drake_mfc.common.shipped" in g["drake_mfc.learn.policy"]
 
 
 @pytest.mark.long
@@ -147,3 +147,71 @@ def test_only_the_lab_imports_cflib_at_module_level():
             if any(n.split(".")[0] == "cflib" for n in names) and not rel.startswith("flight/lab/"):
                 bad.append(rel)
     assert bad == []
+
+
+#: what the core may import besides itself: the standard library and the numeric stack
+CORE_THIRD_PARTY = {"numpy", "torch", "numba", "scipy", "ot"}
+
+
+def outside_imports(pkg: Path, folder: str, allowed: set[str]) -> list[str]:
+    """Every import (module level or in a function) of ``pkg/folder``'s modules that
+    leaves the folder: another part of the package, or a third-party module not in
+    ``allowed``; as ``file: module`` lines."""
+    import sys
+
+    inside = f"{pkg.name}.{folder.replace('/', '.')}"
+    bad = []
+    for f in sorted((pkg / folder).rglob("*.py")):
+        name = ".".join(f.relative_to(pkg.parent).with_suffix("").parts)
+        here = name if f.name == "__init__.py" else name.rsplit(".", 1)[0]
+        if f.name == "__init__.py":
+            here = name[: -len(".__init__")]
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = here.split(".")[: len(here.split(".")) - node.level + 1]
+                targets = [".".join(base + ([node.module] if node.module else []))]
+            elif isinstance(node, ast.ImportFrom):
+                targets = [node.module or ""]
+            elif isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            else:
+                continue
+            for t in targets:
+                top = t.split(".")[0]
+                if top == pkg.name:
+                    ok = t == inside or t.startswith(inside + ".")
+                else:
+                    ok = top in sys.stdlib_module_names or top in allowed or top == "__future__"
+                if not ok:
+                    bad.append(f"{f.relative_to(pkg).as_posix()}: {t}")
+    return bad
+
+
+def test_the_core_imports_nothing_outside_itself():
+    """drake_mfc/core/ is the model, once: no pydrake, no cflib, no shell (env/, diagram/,
+    flight/, learn/, studies/, cli/) and no plumbing above it; only the standard library
+    and the numeric stack. Bug it catches: a core module reaching for a shell's helper
+    (``from ..env.swarm import ...``) or pydrake."""
+    assert outside_imports(PKG, "core", CORE_THIRD_PARTY) == []
+
+
+def test_the_core_check_finds_an_import_that_leaves_the_core(tmp_path):
+    pkg = tmp_path / "drake_mfc"
+    (pkg / "core" / "tasks").mkdir(parents=True)
+    (pkg / "core" / "__init__.py").write_text("")
+    (pkg / "core" / "tasks" / "__init__.py").write_text("from ..space import Space\n")
+    (pkg / "core" / "space.py").write_text("import numpy\nfrom . import rng\n")
+    (pkg / "core" / "bad.py").write_text("def f():\n    from ..env.swarm import SwarmEnv\n    import pydrake.systems\n")
+    (pkg / "core" / "tasks" / "worse.py").write_text("from ...common.io import load_yaml\nimport cflib\n")
+    assert outside_imports(pkg, "core", CORE_THIRD_PARTY) == [
+        "core/bad.py: drake_mfc.env.swarm", "core/bad.py: pydrake.systems",
+        "core/tasks/worse.py: drake_mfc.common.io", "core/tasks/worse.py: cflib"]
+
+
+def test_the_package_root_is_its_public_face():
+    """The root holds at most 8 modules (the public face: ``__init__``, ``__main__``,
+    ``scenario``); everything else lives in the folder of its layer."""
+    mods = sorted(f.stem for f in PKG.glob("*.py"))
+    assert len(mods) <= 8, mods
+    assert {"core", "env", "diagram", "flight", "learn", "studies", "cli", "common"} <= {
+        d.name for d in PKG.iterdir() if (d / "__init__.py").is_file()}

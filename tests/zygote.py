@@ -27,7 +27,7 @@ import sys
 #: what the server imports before it forks: the heavy libraries every command pays for
 PRELOAD = ("numpy", "scipy.optimize", "scipy.stats", "yaml", "torch", "gymnasium", "mcap.reader", "mcap.writer",
            "pydrake.systems.framework", "pydrake.systems.analysis", "pydrake.systems.primitives", "cflib.crazyflie",
-           "tqdm.auto", "drake_mfc.cli", "drake_mfc.env", "drake_mfc.learn.ppo", "drake_mfc.diagram",
+           "tqdm.auto", "drake_mfc.cli", "drake_mfc.env.swarm", "drake_mfc.learn.ppo", "drake_mfc.diagram.builder",
            "drake_mfc.flight.planning.plan", "drake_mfc.flight.lab.upload", "drake_mfc.flight.twin.emulator")
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from drake_mfc.evaluate import evaluate
+from drake_mfc.env.evaluate import evaluate
 from drake_mfc.learn.config import PPOConfig
 from drake_mfc.learn.networks import DTYPE
 from drake_mfc.learn.policy import save_policy, space_header

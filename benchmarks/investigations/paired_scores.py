@@ -13,7 +13,7 @@ import argparse
 import numpy as np
 import torch
 
-from drake_mfc.evaluate import evaluate
+from drake_mfc.env.evaluate import evaluate
 from drake_mfc.scenario import Scenario
 
 

@@ -1,7 +1,7 @@
 """The task-allocation rules controller's constants on a grid: every combination
 of own-bin gain, own-bin variance and the other bins' variance, scored on
 validation seeds (1000.. by default, never the report's 0..99). The grids
-behind the constants in drake_mfc/controllers.py (RESULTS.md, slots) are runs
+behind the constants in drake_mfc/env/controllers.py (RESULTS.md, slots) are runs
 of it:
 
     python benchmarks/investigations/rules_grid.py diagrams/task_allocation_slots.yaml --episodes 150 \
@@ -19,8 +19,8 @@ import itertools
 
 import torch
 
-from drake_mfc.controllers import Rules
-from drake_mfc.evaluate import evaluate
+from drake_mfc.env.controllers import Rules
+from drake_mfc.env.evaluate import evaluate
 from drake_mfc.scenario import Scenario
 
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from drake_mfc.env import SwarmEnv
-from drake_mfc.evaluate import resolve_controller
+from drake_mfc.env.swarm import SwarmEnv
+from drake_mfc.env.evaluate import resolve_controller
 from drake_mfc.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -30,9 +30,9 @@ import math
 import numpy as np
 import torch
 
-from drake_mfc.controllers import Controller, register, towards
-from drake_mfc.evaluate import evaluate
-from drake_mfc.rules import V_MIN, DecisionRules
+from drake_mfc.env.controllers import Controller, register, towards
+from drake_mfc.env.evaluate import evaluate
+from drake_mfc.core.rules import V_MIN, DecisionRules
 from drake_mfc.scenario import Scenario
 
 TIGHT = 0.05

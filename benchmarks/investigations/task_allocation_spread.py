@@ -19,8 +19,8 @@ import math
 
 import torch
 
-from drake_mfc.env import SwarmEnv
-from drake_mfc.evaluate import resolve_controller
+from drake_mfc.env.swarm import SwarmEnv
+from drake_mfc.env.evaluate import resolve_controller
 from drake_mfc.scenario import Scenario
 
 EDGES = (0.0, 0.08, 0.16, 0.25, 0.34)
@@ -43,7 +43,7 @@ def main():
     for name in a.policies:
         env = SwarmEnv(s)
         if name == "rules" and a.rules_own_variance is not None:
-            from drake_mfc.controllers import Rules
+            from drake_mfc.env.controllers import Rules
             ctl = Rules(env, own_variance=a.rules_own_variance)
             name = f"rules (own variance {a.rules_own_variance:g})"
         else:

@@ -12,7 +12,7 @@ import time
 import numpy as np
 import ot
 
-from drake_mfc import transport
+from drake_mfc.core import transport
 
 
 def _emd2(x, y):

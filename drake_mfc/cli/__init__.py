@@ -15,7 +15,7 @@ import argparse
 import importlib
 import sys
 
-from ..errors import DrakeMfcError
+from ..core.errors import DrakeMfcError
 
 #: the commands in the order ``drake-mfc --help`` lists them (each a module here)
 COMMANDS = ("evaluate", "simulate", "graph", "info", "plan", "check", "export", "sweep", "reproduce", "fleet",

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import yaml
 
-from ..errors import DrakeMfcError
+from ..core.errors import DrakeMfcError
 # the argparse types for plain numbers live with the settings' kinds, so a bound is written once
-from ..settings import int_at_least, nonneg_float, nonneg_int, positive_float, positive_int, unit_float  # noqa: F401
+from ..common.settings import int_at_least, nonneg_float, nonneg_int, positive_float, positive_int, unit_float  # noqa: F401
 
 
 def run_options(p: argparse.ArgumentParser, default_episodes: int = 100) -> None:
@@ -159,8 +159,8 @@ def json_option(p) -> None:
 
 def write_run(out: Path, s, metrics: dict, rollout: dict, title: str) -> None:
     """metrics.json, rollout.npz, snapshots.png and the resolved scenario.yaml (each atomically)."""
-    from ..io import atomic_open, write_figure, write_json, write_npz
-    from ..plots import snapshots
+    from ..common.io import atomic_open, write_figure, write_json, write_npz
+    from ..studies.plots import snapshots
 
     write_json(out / "metrics.json", metrics)
     write_npz(out / "rollout.npz", rollout)
@@ -194,7 +194,7 @@ def print_metrics(s, m: dict) -> None:
 
 
 def warn_unstable(m: dict) -> None:
-    from ..evaluate import stability_warning
+    from ..env.evaluate import stability_warning
 
     w = stability_warning(m["avoidance"])
     if w:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import DrakeMfcError
+from ..core.errors import DrakeMfcError
 
 
 def print_plan_report(checks, closed, budget, arena, no_check: bool) -> None:
@@ -190,10 +190,12 @@ def live_view(args, plan):
         return None
     from ..flight.lab.live import LiveView
 
+    from ..common.shipped import shipped_file
+
     view = LiveView(plan, port=args.live).start()
-    layout = Path(__file__).resolve().parents[2] / "flight" / "foxglove_layout.json"
+    layout = shipped_file("flight/foxglove_layout.json")
     print(f"live view: {view.url} (Foxglove: Open connection > Foxglove WebSocket; layout "
-          f"{layout if layout.is_file() else 'flight/foxglove_layout.json in the repository'})")
+          f"{layout or 'flight/foxglove_layout.json in the repository'})")
     return view
 
 

@@ -29,7 +29,7 @@ def run(args) -> int:
 def _run(args, doc: dict) -> int:
     import types
 
-    from ..errors import PlanError
+    from ..core.errors import PlanError
     from ..flight.planning.plan import check_plan, closed_loop_checks, separation_budget
     from ..flight.formats.planfile import read_plan
     from ..flight.lab.preflight import plan_matches_fleet
@@ -61,8 +61,8 @@ def _run(args, doc: dict) -> int:
     if args.figure:
         import matplotlib.pyplot as plt
 
-        from ..io import write_figure
-        from ..plots import plan_figure
+        from ..common.io import write_figure
+        from ..studies.plots import plan_figure
         view = types.SimpleNamespace(names=names, polys=polys, arena=arena, closed=closed,
                                      duration=max(p.duration for p in polys))
         fig = plan_figure(view, title=f"check of {args.plan}")

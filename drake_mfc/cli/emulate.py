@@ -1,7 +1,7 @@
 """``drake-mfc emulate``: emulated Crazyflies on loopback UDP."""
 from __future__ import annotations
 
-from ..errors import DrakeMfcError
+from ..core.errors import DrakeMfcError
 from ._common import DEFAULT_FLEET, int_at_least, nonneg_float, nonneg_int, positive_float, positive_int, unit_float
 from ._flight import EMULATED_RADIO_RATE, print_emulated
 
@@ -82,7 +82,7 @@ def run(args) -> int:
 
     from ..flight.config import Fleet
     from ..flight.twin.emulator import EmulatedFleet, Faults
-    from ..io import write_json
+    from ..common.io import write_json
 
     if args.drones is not None:
         robots = [(f"cf{i + 1:02d}", f"udp://127.0.0.1:{args.base_port + i}") for i in range(args.drones)]

@@ -36,7 +36,7 @@ def _score(s) -> tuple[float, str]:
     import math
 
     from ..learn.score import EVAL_AGENTS, EVAL_EPISODES, Scorer
-    from ..resolve import resolve_controller
+    from ..env.resolve import resolve_controller
 
     scorer = Scorer(s, EVAL_EPISODES)
     if scorer.refs is None:
@@ -46,18 +46,18 @@ def _score(s) -> tuple[float, str]:
 
 
 def _run(args, doc: dict) -> int:
-    from ..evaluate import evaluate
+    from ..env.evaluate import evaluate
 
     s = scenario_from_args(args)
     out = Path(args.out or Path("runs") / (s.name or s.task))
     check_out_dir(out)
     if args.limit:
-        from ..limit import check_memory
+        from ..studies.limit import check_memory
         check_memory(args.limit_agents, 1, s.space.dim, False, "mean-field limit swarm")
     res = evaluate(s, episodes=args.episodes, progress=not args.quiet)
     m = res.metrics()
     if args.limit:
-        from ..limit import limit_return
+        from ..studies.limit import limit_return
         lim = limit_return(s, agents=args.limit_agents, progress=not args.quiet)
         m["limit"] = lim.to_dict()
     write_run(out, s, m, res.rollout, f"{s.name or s.task}: {s.policy}, N = {s.agents}, episode 0 (seed {s.seed})")

@@ -23,7 +23,7 @@ def run(args) -> int:
 
     import yaml as _yaml
 
-    from ..io import load_yaml
+    from ..common.io import load_yaml
 
     pf = read_plan(args.plan, with_poses=False)
     arena, fleet = plan_context(pf, args)

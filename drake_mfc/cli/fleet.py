@@ -24,7 +24,7 @@ def _channels(text: str) -> tuple[int, ...]:
 
 
 def register(sub) -> None:
-    from ..settings import int_at_least, positive_float
+    from ..common.settings import int_at_least, positive_float
     from ._common import DEFAULT_ARENA
 
     fl = sub.add_parser("fleet", help="write (or --check) a crazyflies.yaml for N drones on R radios",
@@ -69,11 +69,11 @@ def register(sub) -> None:
 def run(args) -> int:
     import yaml
 
-    from ..errors import DrakeMfcError
+    from ..core.errors import DrakeMfcError
     from ..flight.config import Arena, Fleet
     from ..flight.planning.layout import PER_RADIO, check_fleet, fleet_document, layout
-    from ..io import atomic_open, load_yaml
-    from ..settings import to_dict
+    from ..common.io import atomic_open, load_yaml
+    from ..common.settings import to_dict
     from ._common import check_output
 
     arena = Arena.load(args.arena)
@@ -81,7 +81,7 @@ def run(args) -> int:
     if args.check:
         if args.drones is not None or args.out:
             raise DrakeMfcError("--check FILE checks a file: give no N and no --out with it")
-        from ..errors import ConfigError
+        from ..core.errors import ConfigError
 
         if not Path(args.check).is_file():
             raise DrakeMfcError(f"--check {args.check}: no such file")

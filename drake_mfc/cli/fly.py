@@ -112,16 +112,16 @@ def _flight_dir(args) -> Path:
 
 
 def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc, view=None) -> int:
-    from ..diagram import build_diagram
-    from ..errors import UploadError
+    from ..diagram.builder import build_diagram
+    from ..core.errors import UploadError
     from ..flight.lab.closedloop import fly_closed_loop
-    from ..flight.lab.fly import names_text
+    from ..flight.lab.phases import names_text
     from ..flight.lab.link import CflibBackend
     from ..flight.lab.upload import upload
 
     backend = CflibBackend(udp_broadcasts=emu is not None)
     print(f"connecting to {len(fleet.names)} drones (connect timeout {timeout:g} s, TOC cache {toc})")
-    from ..flight.lab.fly import REHEARSAL_PARAMS
+    from ..flight.lab.phases import REHEARSAL_PARAMS
 
     report, links = upload(plan, fleet, arena=arena, preflight=args.start, connect_timeout=timeout,
                            op_timeout=args.timeout, retries=args.retries, progress=not args.quiet,
@@ -239,8 +239,8 @@ def _write_flown(args, s, seed, plan, flight, record, events) -> str:
     import matplotlib.pyplot as plt
 
     from ..flight.formats.planfile import write_flown
-    from ..io import write_figure
-    from ..plots import flown_figure
+    from ..common.io import write_figure
+    from ..studies.plots import flown_figure
 
     out = _flight_dir(args)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import DrakeMfcError
+from ..core.errors import DrakeMfcError
 from ._common import nonneg_float, positive_int, scenario_from_args
 
 
@@ -33,8 +33,8 @@ def run(args) -> int:
     import shutil
     import subprocess
 
-    from ..diagram import build_diagram
-    from ..io import atomic_open
+    from ..diagram.builder import build_diagram
+    from ..common.io import atomic_open
 
     out = Path(args.output)
     if out.suffix not in _GRAPH_FORMATS:

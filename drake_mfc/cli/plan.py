@@ -68,13 +68,13 @@ def run(args) -> int:
 def _run(args, doc: dict) -> int:
     import time
 
-    from ..errors import PlanError
+    from ..core.errors import PlanError
 
     from ..flight.config import Arena, Fleet
     from ..flight.planning.plan import make_plan, plan_scenario
     from ..flight.formats.planfile import write_plan
-    from ..io import write_figure
-    from ..plots import plan_figure
+    from ..common.io import write_figure
+    from ..studies.plots import plan_figure
     from ..scenario import Scenario
 
     arena, fleet = Arena.load(args.arena), Fleet.load(args.fleet)

@@ -9,7 +9,7 @@ from ._common import backend_options, check_out_dir, positive_int
 def register(sub) -> None:
     rp = sub.add_parser("reproduce", help="regenerate the paper's figures (PNG + CSV) through the sweep engine",
                         description="Write the paper's experiments as figures with the numbers behind each "
-                                    "(see drake_mfc/reproduce.py): training curves, formation snapshots, J_N against "
+                                    "(see drake_mfc/studies/reproduce.py): training curves, formation snapshots, J_N against "
                                     "N with the mean-field limit, closed against open loop, collision avoidance, "
                                     "the flight scenario. Evaluations run as sweeps under DIR/sweeps, so a rerun "
                                     "resumes. Default: 10 episodes per cell; --full: the paper's 100.")
@@ -26,7 +26,7 @@ def register(sub) -> None:
 def run(args) -> int:
     import time
 
-    from ..reproduce import reproduce
+    from ..studies.reproduce import reproduce
 
     out = Path(args.out)
     check_out_dir(out)

@@ -22,10 +22,10 @@ def run(args) -> int:
     import numpy as np
     from tqdm.auto import tqdm
 
-    from ..diagram import build_diagram
-    from ..evaluate import EvalResult
-    from ..export import meshcat_html, write_trajectories_mcap
-    from ..io import atomic_open
+    from ..diagram.builder import build_diagram
+    from ..env.evaluate import EvalResult
+    from ..diagram.export import meshcat_html, write_trajectories_mcap
+    from ..common.io import atomic_open
 
     s = scenario_from_args(args)
     out = Path(args.out or Path("runs") / f"{s.name or s.task}-diagram")

@@ -10,7 +10,7 @@ from ._common import backend_options, check_out_dir
 def register(sub) -> None:
     sw = sub.add_parser("sweep", help="run a grid of evaluations or training runs (local processes or Ray)",
                         description="Run every cell of a sweep file (a scenario, a grid and shared settings; see "
-                                    "drake_mfc/sweep.py) as its own evaluation or training run, each stored in "
+                                    "drake_mfc/studies/sweep/) as its own evaluation or training run, each stored in "
                                     "DIR/cells/<id>.json; a rerun skips finished cells and redoes missing or broken "
                                     "ones; DIR/results.csv has one row per cell.")
     sw.add_argument("sweep", metavar="SWEEP.yaml", help="sweep file")
@@ -20,7 +20,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from ..sweep import SweepSpec, run_sweep
+    from ..studies.sweep import SweepSpec, run_sweep
 
     spec = SweepSpec.load(args.sweep)
     out = Path(args.out or Path("runs/sweeps") / Path(args.sweep).stem)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..errors import DrakeMfcError
+from ..core.errors import DrakeMfcError
 from ._common import nonneg_int, positive_int
 
 
@@ -12,7 +12,7 @@ def ppo_options() -> list[tuple[str, str, object, str]]:
     """(option, PPOConfig field, argparse type, help) for every hyperparameter, in
     the fields' order: each is defined once, in :class:`drake_mfc.learn.config.PPOConfig`."""
     from ..learn.config import PPOConfig
-    from ..settings import options
+    from ..common.settings import options
 
     return [(opt, f.name, f.metadata["parse"], f.metadata["help"]) for opt, f in options(PPOConfig)]
 
@@ -23,7 +23,7 @@ def __getattr__(name: str):
     if name == "PPO_OPTIONS":
         return ppo_options()
     if name == "parse_bool":
-        from ..settings import parse_bool
+        from ..common.settings import parse_bool
         return parse_bool
     if name == "parse_widths":
         from ..learn.config import _widths

@@ -51,7 +51,7 @@ def run(args) -> int:
 def _run(args, doc: dict) -> int:
     import contextlib
 
-    from ..errors import UploadError
+    from ..core.errors import UploadError
     from ..flight.lab.link import default_connect_timeout, toc_cache_dir
     from ..flight.formats.planfile import read_plan
     from ..flight.lab.preflight import plan_matches_fleet
@@ -91,8 +91,8 @@ def _run(args, doc: dict) -> int:
 def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc, view=None) -> int:
     import time as _time
 
-    from ..errors import UploadError
-    from ..flight.lab.fly import REHEARSAL_PARAMS, fly, names_text, tracking_error
+    from ..core.errors import UploadError
+    from ..flight.lab.phases import REHEARSAL_PARAMS, fly_plan, names_text, tracking_error
     from ..flight.lab.link import CflibBackend
     from ..flight.lab.upload import upload
 
@@ -156,7 +156,7 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
             view.event(message)
 
     try:
-        flight = fly(plan, links, fleet, arena, rehearse=args.rehearse, log=lambda m: (print(m), event(m)),
+        flight = fly_plan(plan, links, fleet, arena, rehearse=args.rehearse, log=lambda m: (print(m), event(m)),
                      backend=backend)
     except UploadError as e:
         flight = getattr(e, "flight", None)
@@ -220,8 +220,8 @@ def _write_flown(args, plan, flight, errors, events=()) -> str:
     import matplotlib.pyplot as plt
 
     from ..flight.formats.planfile import write_flown
-    from ..io import write_figure
-    from ..plots import flown_figure
+    from ..common.io import write_figure
+    from ..studies.plots import flown_figure
 
     default = ".rehearsal.mcap" if flight.rehearsal is not None else ".flown.mcap"
     out = Path(args.flown) if args.flown else Path(args.plan).with_suffix(default)

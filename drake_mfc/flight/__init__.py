@@ -41,7 +41,7 @@ __all__ = ["Arena", "Fleet", "Robot", "Check", "Plan", "make_plan", "PiecewisePo
 MOVED = {"plan": "planning.plan", "poly": "planning.poly", "compressed": "planning.compressed",
          "closedloop": "planning.closedloop", "planfile": "formats.planfile", "crazyswarm2": "formats.crazyswarm2",
          "link": "lab.link", "setup": "lab.setup", "preflight": "lab.preflight", "upload": "lab.upload",
-         "fly": "lab.fly", "emulator": "twin.emulator"}
+         "fly": "lab.phases", "emulator": "twin.emulator"}
 
 
 class _MovedModule(importlib.abc.MetaPathFinder, importlib.abc.Loader):

@@ -25,10 +25,10 @@ from typing import Any
 
 import numpy as np
 
-from .. import settings
-from ..errors import ConfigError, naming_file
-from ..io import load_yaml
-from ..settings import BOOL, choice, integer, number, section, setting, validate, vector
+from ..common import settings
+from ..core.errors import ConfigError, naming_file
+from ..common.io import load_yaml
+from ..common.settings import BOOL, choice, integer, number, section, setting, validate, vector
 
 #: Crazyflie trajectory memory (bytes) and the size of one Poly4D piece
 TRAJECTORY_MEMORY = 4096

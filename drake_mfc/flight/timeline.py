@@ -1,7 +1,7 @@
 """The lab flight's timeline, once: take-off, hover, the trajectory, hover, land.
 
 The closed-loop check flies it through the quadrotor model
-(:mod:`.planning.closedloop`), the watcher waits on it (:mod:`.lab.fly`), and
+(:mod:`.planning.closedloop`), the watcher waits on it (:mod:`.lab.phases`), and
 the Crazyswarm2 script flies it (:mod:`.formats.crazyswarm2`)::
 
     0 ── take-off ──> takeoff.duration ── hover ──> start ── trajectory ──> end ── hover ──> land ── landing ──> done

@@ -10,8 +10,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from ..errors import ConfigError
-from ..settings import (BOOL, UNIT, Kind, choice, integer, nonneg_float, number, optional, positive_float,
+from ..core.errors import ConfigError
+from ..common.settings import (BOOL, UNIT, Kind, choice, integer, nonneg_float, number, optional, positive_float,
                         setting, validate)
 
 MODES = ("mfc", "marl")
@@ -116,7 +116,7 @@ POSITIVE_NUMBER = number(lambda v: 0 < v < float("inf"), "a finite number > 0", 
 class PPOConfig:
     """Every PPO setting, defined once: its default, its check and, for the
     hyperparameters, the ``drake-mfc train`` option and help (the command line is
-    built from these fields, in this order; :func:`drake_mfc.settings.options`)."""
+    built from these fields, in this order; :func:`drake_mfc.common.settings.options`)."""
 
     #: ``mfc``: one agent observing histograms, acting with the M*2D decision rule;
     #: ``marl``: the N agents of each swarm share one policy (docs/model.md, "The MFC MDP and the MARL baseline")

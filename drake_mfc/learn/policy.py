@@ -36,11 +36,11 @@ from typing import Any
 
 import torch
 
-from ..controllers import Controller
-from ..env import Moves, SwarmEnv
-from ..errors import DrakeMfcError, PolicyError
-from ..io import atomic_open
-from ..rules import DecisionRules, draw_agent_moves
+from ..env.controllers import Controller
+from ..env.swarm import Moves, SwarmEnv
+from ..core.errors import DrakeMfcError, PolicyError
+from ..common.io import atomic_open
+from ..core.rules import DecisionRules, draw_agent_moves
 from .networks import DTYPE, NETWORKS, BinwisePolicy, GaussianPolicy
 
 FORMAT = "drake_mfc.policy"
@@ -239,7 +239,7 @@ def load_policy(path: str | Path) -> PolicyFile:
 
 def _header_net(h: dict, obs: int, act: int, hidden: tuple[int, ...], scale: float, path: str):
     """The (uninitialised-weight) network a header describes, or a PolicyError."""
-    from ..space import Space
+    from ..core.space import Space
 
     network = h.get("network", "mlp")
     gen = torch.Generator().manual_seed(0)
@@ -294,7 +294,7 @@ class LearnedPolicy(Controller):
 
 def load_policy_named(path_or_name: str) -> "PolicyFile":
     """:func:`load_policy` of a file path or a shipped policy name (``policies/<task>``)."""
-    from ..shipped import policy_path, shipped_policies
+    from ..common.shipped import policy_path, shipped_policies
 
     p = policy_path(str(path_or_name))
     if p is None:

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..env import MARLView, MFCView, SwarmEnv
+from ..env.swarm import MARLView, MFCView, SwarmEnv
 from ..scenario import Scenario
 from .config import PPOConfig
 from .networks import DTYPE, ValueNet, entropy, kl_divergence, log_prob
@@ -66,7 +66,7 @@ def training_reward_pairs(task: str, swarms: int, states: int, samples: int):
     """(exact, training) rewards ``[2 * swarms * states]`` along oracle and random
     rollouts (N = 300, every third epoch): the exact W1 against the scenario's
     300 target samples and the training reward against ``samples``."""
-    from ..resolve import resolve_controller
+    from ..env.resolve import resolve_controller
 
     s = Scenario(task=task, agents=300, name=task)
     fast = training_scenario(s, samples)
@@ -375,7 +375,7 @@ class Trainer:
     def _rules(self):
         """The task's rules controller (the cloning teacher), made once."""
         if self._rules_ctl is None:
-            from ..controllers import make_controller
+            from ..env.controllers import make_controller
             self._rules_ctl = make_controller("rules", self.env)
         return self._rules_ctl
 
@@ -385,7 +385,7 @@ class Trainer:
         clips at -1, so a small regression error keeps it on the floor instead of
         adding a variance 0.125 * error (0.0013 for an error of 0.01 would add
         moves of 0.035 to every agent)."""
-        from ..rules import V_MIN
+        from ..core.rules import V_MIN
 
         sp = self.env.space
         B, M, D = rules.means.shape

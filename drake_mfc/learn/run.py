@@ -22,8 +22,8 @@ from pathlib import Path
 import yaml
 from tqdm.auto import tqdm
 
-from ..errors import ConfigError, DrakeMfcError
-from ..io import atomic_open, write_figure
+from ..core.errors import ConfigError, DrakeMfcError
+from ..common.io import atomic_open, write_figure
 from ..scenario import Scenario
 from .config import PPOConfig
 from .policy import read_safetensors, save_policy, space_header

@@ -27,7 +27,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..errors import DrakeMfcError
+from ..core.errors import DrakeMfcError
 from ..scenario import Scenario
 
 #: N of the score's episodes (the paper's swarm size)
@@ -49,11 +49,11 @@ def _model_source_hash() -> str:
     """SHA-256 over the modules that define the environment, rewards and the
     reference controllers (not the learning, flight or Drake shells)."""
     h = hashlib.sha256()
-    files = sorted(_PACKAGE.glob("*.py")) + sorted((_PACKAGE / "tasks").glob("*.py"))
+    files = sorted(_PACKAGE.glob("*.py")) + sorted(f for d in ("core", "env", "common") for f in (_PACKAGE / d).rglob("*.py"))
     for f in files:
         if f.name == "__main__.py":
             continue
-        h.update(f.name.encode())
+        h.update(f.relative_to(_PACKAGE).as_posix().encode())
         h.update(f.read_bytes())
     return h.hexdigest()
 
@@ -102,8 +102,8 @@ def references(scenario: Scenario, episodes: int = EVAL_EPISODES, agents: int = 
                cache: bool = True) -> References:
     """J_zero and J_oracle of ``scenario`` (evaluated as :func:`eval_scenario`
     says), from the cache when it holds them, else computed and stored."""
-    from ..evaluate import evaluate
-    from ..io import atomic_open
+    from ..env.evaluate import evaluate
+    from ..common.io import atomic_open
 
     scn = eval_scenario(scenario, agents)
     path = cache_dir() / f"{scn.task_obj.name}-{_key(scn, episodes)}.json"
@@ -136,9 +136,9 @@ class Scorer:
 
     def __init__(self, scenario: Scenario, episodes: int = EVAL_EPISODES, agents: int = EVAL_AGENTS):
         if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
-            from ..errors import ConfigError
+            from ..core.errors import ConfigError
             raise ConfigError("eval_episodes", episodes, "an integer >= 1")
-        from ..errors import PolicyError
+        from ..core.errors import PolicyError
 
         self.scenario = eval_scenario(scenario, agents)
         self.episodes = episodes
@@ -161,8 +161,8 @@ class Scorer:
 
     def controller_score(self, make) -> tuple[float, float]:
         """(J, score) of the closed-loop controller ``make(env)`` (e.g. another
-        library's policy wrapped as a :class:`~drake_mfc.controllers.Controller`)."""
-        from ..evaluate import evaluate
+        library's policy wrapped as a :class:`~drake_mfc.env.controllers.Controller`)."""
+        from ..env.evaluate import evaluate
 
         r = evaluate(self.scenario, episodes=self.episodes, progress=False, controller=make)
         j = float(r.returns.mean())

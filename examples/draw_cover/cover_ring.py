@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import torch
 
-from drake_mfc.controllers import Controller
-from drake_mfc.rules import DecisionRules
+from drake_mfc.env.controllers import Controller
+from drake_mfc.core.rules import DecisionRules
 
 
 class TowardsRing(Controller):

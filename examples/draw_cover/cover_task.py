@@ -25,10 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from drake_mfc import transport
-from drake_mfc.controllers import OraclePart, oracle_for, towards
-from drake_mfc.errors import ConfigError
-from drake_mfc.tasks import StepResult, Task, register
+from drake_mfc.core import transport
+from drake_mfc.env.controllers import OraclePart, oracle_for, towards
+from drake_mfc.core.errors import ConfigError
+from drake_mfc.core.tasks import StepResult, Task, register
 
 DEFAULT_DRAWING = ("........",
                    "..####..",

@@ -37,7 +37,7 @@ def test_evaluate_json_has_the_metrics_and_the_score(tmp_path, capsys):
 def test_evaluate_prints_trainings_score(capsys, tmp_path):
     """The same number training logs for the policy (its Scorer, N = 300, 20 episodes)."""
     from drake_mfc.learn.score import EVAL_EPISODES, Scorer
-    from drake_mfc.resolve import resolve_controller
+    from drake_mfc.env.resolve import resolve_controller
     from drake_mfc.scenario import Scenario
 
     s = Scenario.load(ROOT / "diagrams/aggregation.yaml")

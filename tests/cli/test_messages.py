@@ -36,7 +36,7 @@ def test_output_piped_into_head_ends_quietly():
 
 def test_policy_help_lists_every_kind_of_policy():
     from drake_mfc.cli import build_parser
-    from drake_mfc.controllers import controller_names
+    from drake_mfc.env.controllers import controller_names
 
     p = build_parser()
     sub = next(a for a in p._actions if a.__class__.__name__ == "_SubParsersAction")
@@ -69,8 +69,8 @@ def test_a_policy_on_changed_task_parameters_gets_a_notice(tmp_path, capsys):
     """A shipped policy (compared with the config.yaml beside it) or a new one
     (its header's task_params) on a scenario whose task differs says so once;
     equal parameters, or only the measured reward's target samples, say nothing."""
-    from drake_mfc import resolve
-    from drake_mfc.env import SwarmEnv
+    from drake_mfc.env import resolve
+    from drake_mfc.env.swarm import SwarmEnv
     from drake_mfc.learn import PPOConfig, load_policy, train
 
     base = Scenario.load(ROOT / "diagrams" / "moving_gaussian.yaml").replace(agents=20)
@@ -156,15 +156,15 @@ def test_version_info_and_quiet_graph(tmp_path, capsys):
 def test_an_out_that_cannot_be_made_is_refused_before_any_work(tmp_path, capsys, monkeypatch, command, out):
     """As root, os.access says /proc and /sys are writable: the folder is made
     and written to, for real, before anything is computed (exit 2, the option named)."""
-    import drake_mfc.diagram
-    import drake_mfc.evaluate
+    import drake_mfc.diagram.builder
+    import drake_mfc.env.evaluate
     import drake_mfc.flight.planning.plan as plan_mod
 
     def no_work(*a, **k):
         raise AssertionError("work started before --out was checked")
 
-    monkeypatch.setattr(drake_mfc.evaluate, "evaluate", no_work)
-    monkeypatch.setattr(drake_mfc.diagram, "build_diagram", no_work)
+    monkeypatch.setattr(drake_mfc.env.evaluate, "evaluate", no_work)
+    monkeypatch.setattr(drake_mfc.diagram.builder, "build_diagram", no_work)
     monkeypatch.setattr(plan_mod, "make_plan", no_work)
     scenario = ROOT / ("diagrams/moving_gaussian_flight.yaml" if command == "plan" else "diagrams/aggregation.yaml")
     target = out + "/p.mcap" if command == "plan" else out
@@ -175,7 +175,7 @@ def test_an_out_that_cannot_be_made_is_refused_before_any_work(tmp_path, capsys,
 
 def test_checking_an_out_folder_leaves_nothing_behind(tmp_path):
     from drake_mfc.cli._common import check_out_dir
-    from drake_mfc.errors import DrakeMfcError
+    from drake_mfc.core.errors import DrakeMfcError
 
     check_out_dir(tmp_path / "a" / "b" / "c")                 # writable: checked by writing, then removed again
     assert not (tmp_path / "a").exists()
@@ -187,7 +187,7 @@ def test_checking_an_out_folder_leaves_nothing_behind(tmp_path):
 
 @pytest.mark.parametrize("kind", ["scenario", "arena", "fleet"])
 def test_a_yaml_value_error_names_the_file_and_the_key(tmp_path, kind):
-    from drake_mfc.errors import ConfigError
+    from drake_mfc.core.errors import ConfigError
     from drake_mfc.flight.config import Arena, Fleet
 
     f = tmp_path / f"my_{kind}.yaml"
@@ -247,7 +247,7 @@ def test_an_aborted_flight_reports_its_tracking_only_up_to_the_abort():
     """After Ctrl-C the drones land off their plan: that is no tracking error of it."""
     import numpy as np
 
-    from drake_mfc.flight.lab.fly import FlightLog, tracking_error
+    from drake_mfc.flight.lab.phases import FlightLog, tracking_error
     from drake_mfc.flight.planning.poly import NCOEF, PiecewisePoly
 
     c = np.zeros((2, 4, NCOEF))

@@ -9,8 +9,8 @@ import zygote
 import yaml
 
 from drake_mfc.cli import main
-from drake_mfc.controllers import controller_names
-from drake_mfc.tasks import task_names
+from drake_mfc.env.controllers import controller_names
+from drake_mfc.core.tasks import task_names
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -57,7 +57,7 @@ def test_evaluate_every_task_and_controller(tmp_path, task, policy):
 
 
 def test_evaluate_batch_size_does_not_change_results(tmp_path):
-    from drake_mfc.evaluate import evaluate
+    from drake_mfc.env.evaluate import evaluate
     from drake_mfc.scenario import Scenario
     s = Scenario.load(scenario_file(tmp_path, "formation")).with_options(policy="random")
     a = evaluate(s, episodes=5, batch_size=5, progress=False)

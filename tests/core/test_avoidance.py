@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import torch
 
-from drake_mfc import dynamics, rng
-from drake_mfc.avoidance import (
+from drake_mfc.core import dynamics, rng
+from drake_mfc.core.avoidance import (
     Avoidance,
     fly_epoch,
     min_distance,
@@ -15,7 +15,7 @@ from drake_mfc.avoidance import (
     velocity_reference,
 )
 from drake_mfc.scenario import Scenario
-from drake_mfc.space import Space
+from drake_mfc.core.space import Space
 
 SP = Space()
 
@@ -96,7 +96,7 @@ def test_resampling_reaches_min_distance_and_is_batch_independent():
 
 
 def test_resampling_impossible_says_so():
-    from drake_mfc.errors import ResamplingError
+    from drake_mfc.core.errors import ResamplingError
     with pytest.raises(ResamplingError, match="init_min_distance"):
         resample_initial(SP.uniform(torch.rand(1, 3000, 2)), rng.as_seeds([0]), SP, 0.2, max_rounds=5)
 
@@ -109,7 +109,7 @@ def test_large_swarm_velocities_are_finite():
 
 
 def test_speed_limit_saturates_the_norm_by_hand():
-    from drake_mfc.avoidance import saturate
+    from drake_mfc.core.avoidance import saturate
     v = np.array([[[3.0, 4.0], [0.3, 0.0]]])
     out = saturate(v.copy(), 1.0)
     np.testing.assert_allclose(out, [[[0.6, 0.8], [0.3, 0.0]]])
@@ -125,7 +125,7 @@ def test_speed_limit_saturates_the_norm_by_hand():
 
 
 def test_step_stats_by_hand():
-    from drake_mfc.avoidance import StepStats, velocities_array
+    from drake_mfc.core.avoidance import StepStats, velocities_array
     av = Avoidance(c_rep=0.2)                                  # h = 0.02, range 1
     x = np.array([[[0.0, 0.0], [0.5, 0.0]]])
     st = StepStats(1)
@@ -139,7 +139,7 @@ def test_step_stats_by_hand():
 @pytest.mark.long
 def test_instability_is_detected_and_the_speed_limit_keeps_strong_repulsion_apart(capsys, tmp_path):
     from drake_mfc.cli import main
-    from drake_mfc.evaluate import evaluate
+    from drake_mfc.env.evaluate import evaluate
     from drake_mfc.scenario import Scenario
     base = Scenario.load("diagrams/formation.yaml").with_options(agents=100, seed=3, policy="oracle")
     gentle = evaluate(base.with_options(c_rep=1e-4), episodes=1, progress=False).metrics()
@@ -160,8 +160,8 @@ def test_instability_is_detected_and_the_speed_limit_keeps_strong_repulsion_apar
 
 def test_avoidance_stability_threshold_and_its_range_cap():
     """Bugs: the stability threshold doubled; the min(range, distance) cap removed."""
-    from drake_mfc.avoidance import Avoidance, step_stats
-    from drake_mfc.evaluate import avoidance_report
+    from drake_mfc.core.avoidance import Avoidance, step_stats
+    from drake_mfc.env.evaluate import avoidance_report
 
     av = Avoidance(range=1.0, substeps=10, dt=1.0)                 # h = 0.1
     vel = np.array([[[2.0, 0.0], [1.0, 0.0]]])                     # steps 0.2 and 0.1

@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from drake_mfc import dynamics, rng
-from drake_mfc.avoidance import Avoidance, euler_reference, fly_epoch, velocities
-from drake_mfc.env import MARLView, SwarmEnv
-from drake_mfc.evaluate import evaluate
-from drake_mfc.rules import DecisionRules, draw_from_bins, draw_moves_reference
+from drake_mfc.core import dynamics, rng
+from drake_mfc.core.avoidance import Avoidance, euler_reference, fly_epoch, velocities
+from drake_mfc.env.swarm import MARLView, SwarmEnv
+from drake_mfc.env.evaluate import evaluate
+from drake_mfc.core.rules import DecisionRules, draw_from_bins, draw_moves_reference
 from drake_mfc.scenario import Scenario
-from drake_mfc.space import Space
+from drake_mfc.core.space import Space
 
 SP = Space()
 
@@ -110,7 +110,7 @@ def test_avoidance_substep_clips_to_the_box(path):
 
 
 def test_open_loop_rules_come_from_one_rollout_shared_by_all_episodes(monkeypatch):
-    import drake_mfc.evaluate as E
+    import drake_mfc.env.evaluate as E
     calls = []
     real = E.open_loop_rules
 

@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from drake_mfc import rng
+from drake_mfc.core import rng
 
 G, M1, M2 = np.uint64(0x9E3779B97F4A7C15), np.uint64(0xBF58476D1CE4E5B9), np.uint64(0x94D049BB133111EB)
 

@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 import torch
 
-from drake_mfc.errors import ConfigError
-from drake_mfc.rules import DecisionRules, draw_moves
-from drake_mfc.space import Space, project_disk
+from drake_mfc.core.errors import ConfigError
+from drake_mfc.core.rules import DecisionRules, draw_moves
+from drake_mfc.core.space import Space, project_disk
 
 SP = Space()
 
@@ -87,8 +87,8 @@ def test_bin_kernel_matches_torch_reference_and_numpy():
 
 
 def test_move_kernel_matches_torch_reference():
-    from drake_mfc import rng
-    from drake_mfc.rules import draw_moves_reference
+    from drake_mfc.core import rng
+    from drake_mfc.core.rules import draw_moves_reference
     g = torch.Generator().manual_seed(4)
     raw = torch.rand((3, 144), generator=g) * 2.4 - 1.2
     rules = DecisionRules.from_raw(raw, SP)
@@ -103,7 +103,7 @@ def test_move_kernel_matches_torch_reference():
 
 
 def test_move_kernel_clip_kernel_match_torch():
-    from drake_mfc import dynamics
+    from drake_mfc.core import dynamics
     x = SP.uniform(torch.rand((3, 100, 2)))
     u = (torch.rand((3, 100, 2)) - 0.5) * 2          # some moves leave X
     assert torch.equal(dynamics.targets(x, u, torch.tensor([0, 1, 2]), 0, SP), SP.clip(x + u))

@@ -3,9 +3,9 @@ import pytest
 import torch
 from scipy.optimize import linear_sum_assignment
 
-from drake_mfc import rng, transport
-from drake_mfc.space import Space
-from drake_mfc.tasks import make_task
+from drake_mfc.core import rng, transport
+from drake_mfc.core.space import Space
+from drake_mfc.core.tasks import make_task
 
 SP = Space()
 S0 = rng.as_seeds([0])
@@ -162,7 +162,7 @@ def test_moving_gaussian_centre_and_extras():
 @pytest.mark.parametrize("name,params", [("formation", {"target_samples": 0}), ("aggregation", {"move_cost": -1}),
                                          ("task_allocation", {"max_tasks": 2.5}), ("formation", {"bogus": 1})])
 def test_bad_task_params(name, params):
-    from drake_mfc.errors import ConfigError
+    from drake_mfc.core.errors import ConfigError
     with pytest.raises(ConfigError, match="task_params"):
         make_task(name, params)
 

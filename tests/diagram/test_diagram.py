@@ -11,14 +11,14 @@ import pytest
 import zygote
 import torch
 
-from drake_mfc.diagram import build_diagram, simulate
-from drake_mfc.errors import PolicyError
-from drake_mfc.evaluate import evaluate
-from drake_mfc.export import agent_names, read_trajectories_mcap
+from drake_mfc.diagram.builder import build_diagram, simulate
+from drake_mfc.core.errors import PolicyError
+from drake_mfc.env.evaluate import evaluate
+from drake_mfc.diagram.export import agent_names, read_trajectories_mcap
 from drake_mfc.learn import PPOConfig, Trainer, save_policy
 from drake_mfc.scenario import Scenario
-from drake_mfc.systems import PotentialFieldAvoidance
-from drake_mfc.tasks import task_names
+from drake_mfc.diagram.systems import PotentialFieldAvoidance
+from drake_mfc.core.tasks import task_names
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -76,7 +76,7 @@ def test_diagram_agrees_with_environment_open_loop(small, tmp_path, task, avoid)
 
 def test_noise_and_3d_agree(small):
     from drake_mfc.scenario import Noise
-    from drake_mfc.space import Space
+    from drake_mfc.core.space import Space
 
     scn = small("aggregation", agents=10, steps=3, noise=Noise((0.05, 0.02)), policy="random")
     _check_agreement(scn, seed=1)
@@ -89,10 +89,10 @@ def test_noise_and_3d_agree(small):
 def test_substep_sees_targets_of_the_same_epoch(small):
     """Event order: with avoidance the plant's first substep after epoch k must
     fly to the targets decided at epoch k (one plain loop reproduces it)."""
-    from drake_mfc import dynamics
-    from drake_mfc.avoidance import fly_epoch
-    from drake_mfc.rng import Stream, uniform
-    from drake_mfc.rules import DecisionRules, draw_moves
+    from drake_mfc.core import dynamics
+    from drake_mfc.core.avoidance import fly_epoch
+    from drake_mfc.core.rng import Stream, uniform
+    from drake_mfc.core.rules import DecisionRules, draw_moves
 
     scn = small("aggregation", agents=6, steps=2, policy="random").with_options(c_rep=0.1)
     r = simulate(scn, seed=4)
@@ -264,7 +264,7 @@ def test_substep_logging_and_initial_positions(small):
 
 
 def test_meshcat_replay_does_not_announce_a_server(caplog):
-    from drake_mfc.export import meshcat_html
+    from drake_mfc.diagram.export import meshcat_html
     from drake_mfc.scenario import Scenario
     s = Scenario(task="aggregation", agents=3, steps=2)
     with caplog.at_level(logging.INFO, logger="drake"):

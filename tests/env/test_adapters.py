@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import drake_mfc.gym_env  # noqa: F401
-from drake_mfc.gym_env import IDS
+import drake_mfc.env.gym  # noqa: F401
+from drake_mfc.env.gym import IDS
 
 ALL = [f"drake_mfc/{v}-v0" for v in IDS.values()]
 
@@ -51,7 +51,7 @@ def test_gymnasium_keyword_typo_names_the_allowed_keywords():
 
     with pytest.raises(TypeError, match=r"unknown keyword argument\(s\) agnets; allowed: task, scenario, agents"):
         gym.make("drake_mfc/Aggregation-v0", agnets=30)
-    from drake_mfc.gym_env import MFCEnv
+    from drake_mfc.env.gym import MFCEnv
     with pytest.raises(TypeError, match="render_mode, info_positions"):
         MFCEnv("aggregation", rendermode="rgb_array")
 
@@ -86,7 +86,7 @@ def test_gym_render_info_and_unknown_kwargs():
 def test_pettingzoo_parallel_api(task):
     from pettingzoo.test import parallel_api_test
 
-    from drake_mfc.marl_env import parallel_env
+    from drake_mfc.env.marl import parallel_env
     env = parallel_env(task, agents=4, steps=12)
     parallel_api_test(env, num_cycles=15)
     obs, _ = env.reset(seed=3)

@@ -1,9 +1,9 @@
 import pytest
 import torch
 
-from drake_mfc.controllers import controller_names, make_controller
-from drake_mfc.env import MARLView, MFCView, Moves, SwarmEnv
-from drake_mfc.tasks import task_names
+from drake_mfc.env.controllers import controller_names, make_controller
+from drake_mfc.env.swarm import MARLView, MFCView, Moves, SwarmEnv
+from drake_mfc.core.tasks import task_names
 
 
 def rollout(scenario, seeds, policy="random"):

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from drake_mfc.controllers import make_controller
-from drake_mfc.env import SwarmEnv
-from drake_mfc.evaluate import evaluate
-from drake_mfc.rules import V_MIN, V_SCALE, DecisionRules
+from drake_mfc.env.controllers import make_controller
+from drake_mfc.env.swarm import SwarmEnv
+from drake_mfc.env.evaluate import evaluate
+from drake_mfc.core.rules import V_MIN, V_SCALE, DecisionRules
 from drake_mfc.scenario import Scenario
 
 SCENARIOS = ("aggregation", "formation", "moving_gaussian", "task_allocation", "task_allocation_slots")
@@ -142,8 +142,8 @@ def test_task_allocation_rules_on_a_hand_built_observation():
 
 
 def test_slots_option_is_validated_and_gym_bounds_cover_positions():
-    from drake_mfc.errors import ConfigError
-    from drake_mfc.gym_env import MFCEnv
+    from drake_mfc.core.errors import ConfigError
+    from drake_mfc.env.gym import MFCEnv
 
     with pytest.raises(ConfigError, match="observe_slots"):
         Scenario.from_dict({"task": "task_allocation", "task_params": {"observe_slots": "yes"}})
@@ -214,7 +214,7 @@ def test_bc_term_holds_ppo_near_the_rules():
 
 
 def test_init_rules_is_refused_in_marl():
-    from drake_mfc.errors import ConfigError
+    from drake_mfc.core.errors import ConfigError
     from drake_mfc.learn import PPOConfig
 
     with pytest.raises(ConfigError, match="init"):
@@ -246,7 +246,7 @@ def test_rules_constants_can_be_varied_and_evaluated():
     """Rules(env, **params) passes the rule's constants (benchmarks/investigations/rules_grid.py);
     evaluate(controller=...) runs such a controller, and with no params it is
     exactly --policy rules."""
-    from drake_mfc.controllers import Rules
+    from drake_mfc.env.controllers import Rules
 
     s = Scenario.load("diagrams/task_allocation_slots.yaml").replace(agents=2)
     env = SwarmEnv(s)
@@ -270,8 +270,8 @@ def test_rules_constants_can_be_varied_and_evaluated():
 def test_moving_gaussian_rules_lead_the_target_along_its_motion():
     """Bug: the feed-forward reversed (c_t - c_{t+1}). A swarm standing on the
     target of epoch t is moved, on average, along c_{t+1} - c_t."""
-    from drake_mfc.controllers import make_controller
-    from drake_mfc.env import SwarmEnv
+    from drake_mfc.env.controllers import make_controller
+    from drake_mfc.env.swarm import SwarmEnv
 
     s = Scenario(task="moving_gaussian", agents=2000, steps=10, name="mg")
     env = SwarmEnv(s)

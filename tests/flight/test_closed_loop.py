@@ -249,7 +249,7 @@ def test_the_twin_only_flies_the_commands_that_were_sent(tmp_path):
 
 
 def test_a_lost_pose_lands_everyone(tmp_path):
-    from drake_mfc.errors import UploadError
+    from drake_mfc.core.errors import UploadError
 
     with pytest.raises(UploadError) as e:
         closed(tmp_path, n=4, epochs=6, faults={"cf02": Faults(link_lost_after=2.0)})
@@ -314,7 +314,7 @@ def test_the_closed_loop_diagram_is_the_simulations_but_for_its_plant(tmp_path):
     import ast
 
     from drake_mfc.cli import main
-    from drake_mfc.diagram import build_diagram
+    from drake_mfc.diagram.builder import build_diagram
     from drake_mfc.flight.lab.closedloop import FleetPlant
     from drake_mfc.flight.planning.plan import plan_scenario
     from drake_mfc.scenario import Scenario
@@ -340,7 +340,7 @@ def test_the_closed_loop_diagram_is_the_simulations_but_for_its_plant(tmp_path):
     assert main(["graph", "diagrams/moving_gaussian.yaml", "--closed-loop-flight", str(tmp_path / "fleet.yaml"),
                  "-o", str(out), "--quiet"]) == 0
     assert "fleet_plant" in out.read_text() and "swarm_plant" not in out.read_text()
-    for f in [ROOT / "drake_mfc/diagram.py", *(ROOT / "drake_mfc/systems").glob("*.py")]:
+    for f in [ROOT / "drake_mfc/diagram/builder.py", *(ROOT / "drake_mfc/diagram/systems").glob("*.py")]:
         for node in ast.walk(ast.parse(f.read_text())):
             if isinstance(node, (ast.Import, ast.ImportFrom)):
                 mod = getattr(node, "module", None) or ""
@@ -350,10 +350,10 @@ def test_the_closed_loop_diagram_is_the_simulations_but_for_its_plant(tmp_path):
 @pytest.mark.parametrize("scenario", ["formation.yaml", "moving_gaussian.yaml", "task_allocation.yaml"])
 def test_the_flown_return_is_the_diagrams_reward_of_the_measured_positions(tmp_path, scenario):
     """episode_rewards (how a flown log is scored) is the reward meter's, epoch for epoch."""
-    from drake_mfc.diagram import build_diagram
+    from drake_mfc.diagram.builder import build_diagram
     from drake_mfc.flight.planning.plan import plan_scenario
     from drake_mfc.scenario import Scenario
-    from drake_mfc.tasks import episode_rewards
+    from drake_mfc.core.tasks import episode_rewards
 
     s = plan_scenario(Scenario.load(ROOT / "diagrams" / scenario), FAST, fleet_of(tmp_path, 6), 5, control=None)
     ro = build_diagram(s).simulate(4)

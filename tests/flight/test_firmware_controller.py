@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from numpy.polynomial import polynomial as P
 
-from drake_mfc.errors import PlanError
+from drake_mfc.core.errors import PlanError
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.planning import firmware as F
 from drake_mfc.flight.planning.plan import make_plan

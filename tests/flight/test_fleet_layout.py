@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from drake_mfc.cli import main
-from drake_mfc.errors import ConfigError
+from drake_mfc.core.errors import ConfigError
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.lab.radio import radio_of
 from drake_mfc.flight.planning.layout import (

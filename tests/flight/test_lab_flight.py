@@ -11,10 +11,10 @@ import yaml
 from conftest import free_udp_block
 
 from drake_mfc.cli import main
-from drake_mfc.errors import ConfigError, DrakeMfcError, UploadError
+from drake_mfc.core.errors import ConfigError, DrakeMfcError, UploadError
 from drake_mfc.flight.config import Arena, Fleet, MocapSystem
 from drake_mfc.flight.formats.planfile import read_plan, write_plan
-from drake_mfc.flight.lab.fly import broadcast_radio
+from drake_mfc.flight.lab.phases import broadcast_radio
 from drake_mfc.flight.lab.link import (
     Broadcaster,
     Link,

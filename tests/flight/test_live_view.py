@@ -14,7 +14,7 @@ from mcap_ros2._dynamic import generate_dynamic
 
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.formats.planfile import planned_path, read_plan, write_plan
-from drake_mfc.flight.lab.fly import fly
+from drake_mfc.flight.lab.phases import fly_plan
 from drake_mfc.flight.lab.live import LiveView, foxglove_layout
 from drake_mfc.flight.lab.upload import upload
 from drake_mfc.flight.planning.plan import make_plan
@@ -115,7 +115,7 @@ def test_the_live_view_publishes_the_flown_logs_topics_as_the_swarm_flies(short_
         view.links.update(links)
         # the twin flies faster than real time: slow its clock's steps to the wall's so the view sees them
         b.clock.add(lambda now, dt: time.sleep(dt * 0.5))
-        fl = fly(short_plan, links, FLEET, FAST, backend=b, log=view.event)
+        fl = fly_plan(short_plan, links, FLEET, FAST, backend=b, log=view.event)
         assert fl.ok
         assert _wait(lambda: any(m.data.startswith("armed") for _, m in viewer.topics("/flight/events")))
         events = [m.data for _, m in viewer.topics("/flight/events")]
@@ -132,7 +132,7 @@ def test_the_live_view_publishes_the_flown_logs_topics_as_the_swarm_flies(short_
 
 
 def test_a_taken_port_is_refused_naming_the_option():
-    from drake_mfc.errors import ConfigError
+    from drake_mfc.core.errors import ConfigError
 
     view = LiveView(read_plan_stub(), port=0).start()
     try:

@@ -12,7 +12,7 @@ import yaml
 from conftest import free_udp_block
 
 from drake_mfc.cli import main
-from drake_mfc.errors import ConfigError, PlanError
+from drake_mfc.core.errors import ConfigError, PlanError
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.formats.planfile import PlanFileError, read_plan, write_plan
 from drake_mfc.flight.lab.link import start_spread_allowance

@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drake_mfc.errors import PlanError
+from drake_mfc.core.errors import PlanError
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.planning.pairs import closest_series
 from drake_mfc.flight.planning.plan import closest_pair, make_plan
@@ -65,7 +65,7 @@ def test_the_fast_pose_encoder_writes_the_dynamic_encoders_bytes():
     length around the 8-byte alignment, times up to the int32 seconds' end)."""
     from mcap_ros2._dynamic import serialize_dynamic
 
-    from drake_mfc.ros_msgs import POSE_STAMPED, POSE_STAMPED_DEF, encode_pose_stamped, pose_stamped
+    from drake_mfc.common.ros_msgs import POSE_STAMPED, POSE_STAMPED_DEF, encode_pose_stamped, pose_stamped
 
     enc = serialize_dynamic(POSE_STAMPED, POSE_STAMPED_DEF)[POSE_STAMPED]
     rng = np.random.default_rng(1)

@@ -9,7 +9,7 @@ import yaml
 from conftest import free_udp_block
 
 from drake_mfc.cli import main
-from drake_mfc.errors import ConfigError, PlanError
+from drake_mfc.core.errors import ConfigError, PlanError
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.formats.planfile import PlanFileError, read_plan, write_plan
 from drake_mfc.flight.planning.plan import check_plan, make_plan, piece_layout
@@ -406,7 +406,7 @@ def test_c_rep_auto_finds_the_smallest_repulsion_that_keeps_the_drones_apart(tmp
     until every check passes, bisects to 10%, and the plan is that repulsion's;
     a bracket's lower end failed. Other failures, or no repulsion that closes it
     within the doublings, are refused with the report."""
-    from drake_mfc.errors import PlanError
+    from drake_mfc.core.errors import PlanError
     from drake_mfc.flight.config import Arena, Fleet
     from drake_mfc.flight.planning.plan import plan_smallest_repulsion
 

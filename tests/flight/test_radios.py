@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import yaml
 
-from drake_mfc.errors import UploadError
+from drake_mfc.core.errors import UploadError
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.formats.planfile import read_plan, write_plan
-from drake_mfc.flight.lab.fly import fly
+from drake_mfc.flight.lab.phases import fly_plan
 from drake_mfc.flight.lab.radio import broadcast_groups, broadcast_together, hl_start_trajectory, radio_of
 from drake_mfc.flight.lab.upload import upload
 from drake_mfc.flight.planning.layout import fleet_document, layout
@@ -116,7 +116,7 @@ def test_thirty_drones_on_three_radios_take_off_and_start_with_one_broadcast_a_r
     rep, links = upload(plan30, FLEET30, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
     assert rep.ok, rep.failures
     said = []
-    fl = fly(plan30, links, FLEET30, FAST, backend=b, log=said.append)
+    fl = fly_plan(plan30, links, FLEET30, FAST, backend=b, log=said.append)
     assert fl.ok and fl.landed
     # a person reads it: every 5 s a line a radio, not one a drone
     status = [m for m in said if "up, worst tracking" in m]
@@ -150,7 +150,7 @@ def test_a_dead_drone_or_a_silent_radio_lands_everyone_on_every_radio(plan30, de
     rep, links = upload(plan30, FLEET30, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
     assert rep.ok, rep.failures
     with pytest.raises(UploadError) as e:
-        fly(plan30, links, FLEET30, FAST, backend=b, log=lambda m: None)
+        fly_plan(plan30, links, FLEET30, FAST, backend=b, log=lambda m: None)
     assert set(e.value.failures) == set(victims)
     assert all("lost the link" in v for v in e.value.failures.values())
     fl = e.value.flight
@@ -188,7 +188,7 @@ def test_the_upload_logs_each_drone_at_its_radios_rate(plan30):
     """What the upload asks for is what the budget says: the twin's log blocks run
     at 50 ms (20 Hz) for 10 drones a radio; and a link timeout shorter than two
     periods of the slowest budgeted stream is refused before anything is sent."""
-    from drake_mfc.errors import ConfigError
+    from drake_mfc.core.errors import ConfigError
 
     b = TwinBackend(FLEET30)
     rep, _ = upload(plan30, FLEET30, arena=FAST, preflight=False, progress=False, backend=b)
@@ -369,7 +369,7 @@ def test_an_emulated_drone_takes_only_its_own_item_of_packed_positions():
 def test_status_lines_count_the_drones_up_and_name_the_worst_per_radio():
     from types import SimpleNamespace
 
-    from drake_mfc.flight.lab.fly import status_lines
+    from drake_mfc.flight.lab.phases import status_lines
 
     names = FLEET30.names[:4] + FLEET30.names[10:12]                     # 4 on the first radio, 2 on the second
     z = {n: 1.0 for n in names}

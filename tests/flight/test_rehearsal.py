@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from drake_mfc.errors import UploadError
+from drake_mfc.core.errors import UploadError
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.formats.planfile import read_plan, write_plan
-from drake_mfc.flight.lab.fly import PREFLIGHT_TIMEOUT_MAX_S, fly, rehearsal_window
+from drake_mfc.flight.lab.phases import PREFLIGHT_TIMEOUT_MAX_S, fly_plan, rehearsal_window
 from drake_mfc.flight.lab.upload import upload
 from drake_mfc.flight.planning.plan import make_plan
 from drake_mfc.flight.timeline import flight_timeline
@@ -47,7 +47,7 @@ def _rehearse(plan, arena, faults=None):
 def test_a_rehearsal_runs_every_phase_with_the_motors_off_and_undoes_the_override(short_plan):
     logs = []
     b, links = _rehearse(short_plan, FAST)
-    fl = fly(short_plan, links, FLEET, FAST, backend=b, log=logs.append, rehearse=True)
+    fl = fly_plan(short_plan, links, FLEET, FAST, backend=b, log=logs.append, rehearse=True)
     assert fl.ok and fl.rehearsal is not None and fl.rehearsal["released"] == FLEET.names
     assert any("tracking and altitude checks are skipped" in m for m in logs)
     for n in FLEET.names:
@@ -71,7 +71,7 @@ def test_a_rehearsal_runs_every_phase_with_the_motors_off_and_undoes_the_overrid
 
 def test_without_the_override_the_same_sequence_flies(short_plan):
     b, links = _rehearse(short_plan, FAST)
-    assert fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None).ok
+    assert fly_plan(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None).ok
     assert all(b[n].has_flown for n in FLEET.names)
     assert all(not _sets(b[n], "motorPowerSet.enable") for n in FLEET.names)
 
@@ -82,7 +82,7 @@ def test_a_fault_in_a_rehearsal_still_undoes_the_override_on_every_drone(short_p
     logs = []
     b, links = _rehearse(short_plan, FAST, {"cf04": Faults(link_lost_after=0.5)})
     with pytest.raises(UploadError) as e:
-        fly(short_plan, links, FLEET, FAST, backend=b, log=logs.append, rehearse=True)
+        fly_plan(short_plan, links, FLEET, FAST, backend=b, log=logs.append, rehearse=True)
     assert "lost the link" in e.value.failures["cf04"]
     reh = e.value.flight.rehearsal
     assert reh["released"] == [n for n in FLEET.names if n != "cf04"] and set(reh["not_released"]) == {"cf04"}
@@ -96,7 +96,7 @@ def test_a_fault_in_a_rehearsal_still_undoes_the_override_on_every_drone(short_p
 def test_a_rehearsal_ignores_tracking_but_not_the_supervisor(short_plan):
     b, links = _rehearse(short_plan, FAST, {"cf02": Faults(supervisor_after=0.5, supervisor_fault="tumbled")})
     with pytest.raises(UploadError) as e:
-        fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None, rehearse=True)
+        fly_plan(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None, rehearse=True)
     assert e.value.failures == {"cf02": "the supervisor reports it tumbled"}
     assert all(b[n].params["motorPowerSet.enable"] == 0 for n in FLEET.names)
 
@@ -124,7 +124,7 @@ def test_the_default_plans_rehearsal_lands_before_the_firmware_would_disarm(tmp_
     plan = read_plan(plan_file)
     logs = []
     b, links = _rehearse(plan, ARENA)
-    fl = fly(plan, links, FLEET, ARENA, backend=b, log=logs.append, rehearse=True)
+    fl = fly_plan(plan, links, FLEET, ARENA, backend=b, log=logs.append, rehearse=True)
     assert fl.ok, fl.faults
     assert any("lands after" in m and "supervisor.prefltTimeout" in m for m in logs)
     for n in FLEET.names:

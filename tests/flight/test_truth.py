@@ -13,7 +13,7 @@ import yaml
 
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.formats.planfile import read_plan, write_plan
-from drake_mfc.flight.lab.fly import fly
+from drake_mfc.flight.lab.phases import fly_plan
 from drake_mfc.flight.lab.upload import upload
 from drake_mfc.flight.planning.firmware import PLAN_CONTROLLER, controller_record
 from drake_mfc.flight.planning.plan import make_plan
@@ -80,7 +80,7 @@ def test_a_fleet_file_silent_on_the_controller_gets_the_plans(plan3, tmp_path):
     for n in fleet.names:
         assert b[n].params["stabilizer.controller"] == 2
         assert any("stabilizer.controller set to the plan's 2 (Mellinger)" in x for x in rep.results[n].notes)
-    fl = fly(plan3, links, fleet, FAST, backend=b, log=lambda m: None)
+    fl = fly_plan(plan3, links, fleet, FAST, backend=b, log=lambda m: None)
     assert fl.ok
 
 
@@ -186,7 +186,7 @@ def test_kill_9_of_the_emulator_in_flight_gives_landed_unknown_for_every_drone(t
     import signal
 
     from drake_mfc.cli import main
-    from drake_mfc.flight.lab import fly as fly_module
+    from drake_mfc.flight.lab import phases as fly_module
 
     fleet = _cli_fleet(tmp_path)
     plan = _plan(fleet, tmp_path / "p.mcap", 8)
@@ -253,7 +253,7 @@ def test_firmware_without_power_management_is_refused_unless_the_fleet_file_says
         r = rep.results[n]
         assert r.vbat is None and not r.battery_watched
         assert any("battery not watched" in x for x in r.notes)
-    fl = fly(plan3, links, fleet, FAST, backend=b, log=lambda m: None)
+    fl = fly_plan(plan3, links, fleet, FAST, backend=b, log=lambda m: None)
     assert fl.ok and all(len(s) and np.isnan(s[:, 4]).all() for s in fl.samples.values())
     # a firmware that has it is still watched, whatever the fleet file says
     b, rep, links = _upload(plan3, fleet)
@@ -261,7 +261,7 @@ def test_firmware_without_power_management_is_refused_unless_the_fleet_file_says
 
 
 def test_battery_monitored_must_be_a_boolean(tmp_path):
-    from drake_mfc.errors import ConfigError
+    from drake_mfc.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match="battery.monitored"):
         small_fleet(tmp_path, type_extra={"battery": {"monitored": "no"}})
@@ -274,7 +274,7 @@ def test_old_protocol_firmware_arms_over_the_platform_port_and_flies(plan3, tmp_
     b, rep, links = _upload(plan3, fleet, protocol_version=7)
     assert rep.ok, rep.failures
     assert all(r.protocol == 7 for r in rep.results.values())
-    assert fly(plan3, links, fleet, FAST, backend=b, log=lambda m: None).ok
+    assert fly_plan(plan3, links, fleet, FAST, backend=b, log=lambda m: None).ok
     assert all(any(e.kind == "arming_request" and e.data["success"] for e in b[n].events) for n in fleet.names)
 
 
@@ -318,7 +318,7 @@ def test_a_host_stall_is_reported_as_such_and_blames_no_drone(tmp_path, capsys, 
     import os
 
     from drake_mfc.cli import main
-    from drake_mfc.flight.lab import fly as fly_module
+    from drake_mfc.flight.lab import phases as fly_module
 
     fleet = _cli_fleet(tmp_path)
     plan = _plan(fleet, tmp_path / "p.mcap", 12)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from conftest import free_udp_block
 
-from drake_mfc.errors import UploadError
+from drake_mfc.core.errors import UploadError
 from drake_mfc.flight.config import Arena, Fleet
 from drake_mfc.flight.formats.planfile import read_plan, write_plan
-from drake_mfc.flight.lab.fly import fly, tracking_error
+from drake_mfc.flight.lab.phases import fly_plan, tracking_error
 from drake_mfc.flight.lab.upload import upload
 from drake_mfc.flight.planning.plan import make_plan
 from drake_mfc.flight.twin.backend import SimClock, TwinBackend
@@ -55,7 +55,7 @@ def test_the_default_plan_flies_on_the_twin_faster_than_real_time(tmp_path, defa
     rep, links = upload(plan, FLEET, arena=ARENA, preflight=True, keep_links=True, progress=False, backend=b,
                         toc_cache=tmp_path / "toc")
     assert rep.ok, rep.failures
-    fl = fly(plan, links, FLEET, ARENA, backend=b, log=lambda m: None)
+    fl = fly_plan(plan, links, FLEET, ARENA, backend=b, log=lambda m: None)
     wall = time.perf_counter() - t0
     assert fl.ok and fl.start_spread <= ARENA.flight.max_start_spread
     assert b.clock.monotonic() > max(p.duration for p in plan.polys.values()) + ARENA.takeoff.duration
@@ -103,7 +103,7 @@ def test_a_fault_on_the_twin_lands_every_drone_and_names_the_one(short_plan, fau
     rep, links = upload(short_plan, FLEET, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
     assert rep.ok, rep.failures
     with pytest.raises(UploadError) as e:
-        fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
+        fly_plan(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
     assert says in e.value.failures["cf04"] and set(e.value.failures) == {"cf04"}
     fl = e.value.flight
     assert fl.told_to_land and fl.stage == ("arming" if says == "refused to arm" else "trajectory")
@@ -131,7 +131,7 @@ def test_take_off_packets_spread_over_the_limit_abort_before_the_start(short_pla
     rep, links = upload(short_plan, FLEET, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
     assert rep.ok, rep.failures
     with pytest.raises(UploadError) as e:
-        fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
+        fly_plan(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
     assert set(e.value.failures) == {"fleet"} and "take-off packets spread over" in e.value.failures["fleet"]
     assert e.value.flight.takeoff_spread > FAST.flight.max_start_spread
     for n in FLEET.names:
@@ -142,7 +142,7 @@ def test_take_off_packets_spread_over_the_limit_abort_before_the_start(short_pla
                        "flight": {"max_start_spread": 0.5}})
     b = TwinBackend(FLEET, {"cf10": Faults(delay=0.15)})
     rep, links = upload(short_plan, FLEET, arena=ok, preflight=True, keep_links=True, progress=False, backend=b)
-    assert fly(short_plan, links, FLEET, ok, backend=b, log=lambda m: None).ok
+    assert fly_plan(short_plan, links, FLEET, ok, backend=b, log=lambda m: None).ok
 
 
 @pytest.mark.parametrize("what", ["tumbled", "crashed", "locked"])
@@ -151,7 +151,7 @@ def test_a_supervisor_fault_in_flight_lands_everyone_and_names_the_drone(short_p
     rep, links = upload(short_plan, FLEET, arena=FAST, preflight=True, keep_links=True, progress=False, backend=b)
     assert rep.ok, rep.failures
     with pytest.raises(UploadError) as e:
-        fly(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
+        fly_plan(short_plan, links, FLEET, FAST, backend=b, log=lambda m: None)
     assert e.value.failures == {"cf04": f"the supervisor reports it {what}"}
     fl = e.value.flight
     assert fl.told_to_land and fl.landed is False

@@ -6,9 +6,9 @@ import math
 import pytest
 import torch
 
-from drake_mfc.env import SwarmEnv
-from drake_mfc.errors import ConfigError, PolicyError
-from drake_mfc.evaluate import evaluate
+from drake_mfc.env.swarm import SwarmEnv
+from drake_mfc.core.errors import ConfigError, PolicyError
+from drake_mfc.env.evaluate import evaluate
 from drake_mfc.learn import PPOConfig, Trainer, load_policy, save_policy
 from drake_mfc.learn.networks import DTYPE, BinwisePolicy
 from drake_mfc.learn.policy import space_header
@@ -120,7 +120,7 @@ def test_binwise_policy_file_round_trip_and_refusals(tmp_path):
 def test_binwise_clone_follows_the_slot_rules(tmp_path):
     """--network binwise --init rules: a short clone already moves the agents'
     bins as the rules controller does, task slots and own-bin offsets included."""
-    from drake_mfc.controllers import make_controller
+    from drake_mfc.env.controllers import make_controller
     from drake_mfc.learn import train
 
     s = Scenario.load(SLOTS).replace(agents=100, steps=60)

@@ -11,9 +11,9 @@ import pytest
 import zygote
 import torch
 
-from drake_mfc.env import SwarmEnv
-from drake_mfc.errors import ConfigError, PolicyError
-from drake_mfc.evaluate import evaluate, resolve_controller
+from drake_mfc.env.swarm import SwarmEnv
+from drake_mfc.core.errors import ConfigError, PolicyError
+from drake_mfc.env.evaluate import evaluate, resolve_controller
 from drake_mfc.learn import (
     PPOConfig,
     Trainer,
@@ -356,7 +356,7 @@ def test_training_reward_approximation_tracks_exact_w1():
 
 
 def test_a_run_interrupted_before_its_first_checkpoint_can_start_again(tmp_path):
-    from drake_mfc.errors import DrakeMfcError
+    from drake_mfc.core.errors import DrakeMfcError
     from drake_mfc.learn import PPOConfig, train
     from drake_mfc.learn.run import existing_run, resume_settings
     from drake_mfc.scenario import Scenario
@@ -377,9 +377,9 @@ def test_a_run_interrupted_before_its_first_checkpoint_can_start_again(tmp_path)
 
 def test_load_policy_works_with_env_evaluate_and_diagram():
     import drake_mfc
-    from drake_mfc.diagram import build_diagram
-    from drake_mfc.env import SwarmEnv
-    from drake_mfc.evaluate import evaluate
+    from drake_mfc.diagram.builder import build_diagram
+    from drake_mfc.env.swarm import SwarmEnv
+    from drake_mfc.env.evaluate import evaluate
     from drake_mfc.scenario import Scenario
     pol = drake_mfc.load_policy("policies/aggregation")
     assert pol.mode == "mfc" and pol.header["task"] == "aggregation"
@@ -392,7 +392,7 @@ def test_load_policy_works_with_env_evaluate_and_diagram():
     ev = evaluate(s.with_options(policy=pol.path), episodes=1, progress=False)
     r = build_diagram(s.with_options(policy=pol.path)).simulate(0)
     assert ev.rollout["rewards"][0] == pytest.approx(r0) and r.rewards[0] == pytest.approx(r0)
-    with pytest.raises(drake_mfc.errors.PolicyError, match="shipped policy"):
+    with pytest.raises(drake_mfc.core.errors.PolicyError, match="shipped policy"):
         drake_mfc.load_policy("policies/nope")
 
 
@@ -406,7 +406,7 @@ def test_every_ppo_option_is_defined_once_in_its_field():
     import dataclasses
 
     from drake_mfc.cli import build_parser
-    from drake_mfc.settings import options
+    from drake_mfc.common.settings import options
 
     sub = next(a for a in build_parser()._actions if a.dest == "command").choices["train"]
     by_opt = {a.option_strings[0]: a for a in sub._actions if a.option_strings}

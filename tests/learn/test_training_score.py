@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from drake_mfc.errors import ConfigError
-from drake_mfc.evaluate import evaluate
+from drake_mfc.core.errors import ConfigError
+from drake_mfc.env.evaluate import evaluate
 from drake_mfc.learn import PPOConfig, load_policy, train
 from drake_mfc.learn import score as score_mod
 from drake_mfc.learn.config import preset_settings
@@ -31,7 +31,7 @@ def test_references_normalise_zero_to_0_and_oracle_to_1():
     s = _scn()
     sc = Scorer(s, episodes=3, agents=40)
     for ctl, want in (("zero", 0.0), ("oracle", 1.0)):
-        from drake_mfc.controllers import make_controller
+        from drake_mfc.env.controllers import make_controller
         j, v = sc.controller_score(lambda env, c=ctl: make_controller(c, env))
         assert v == pytest.approx(want, abs=1e-12), ctl
     assert sc.refs.oracle > sc.refs.zero                      # aggregation: the oracle earns more
@@ -48,7 +48,7 @@ def test_references_are_cached_and_keyed_by_the_scenario(tmp_path, monkeypatch):
     s = _scn()
     a = references(s, 2, 30)
     assert len(list(tmp_path.glob("aggregation-*.json"))) == 1
-    import drake_mfc.evaluate as ev
+    import drake_mfc.env.evaluate as ev
 
     def boom(*_a, **_k):
         raise AssertionError("the cached references were recomputed")

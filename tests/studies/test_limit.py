@@ -1,4 +1,4 @@
-"""The mean-field limit evaluator (drake_mfc/limit.py): each test fails for the
+"""The mean-field limit evaluator (drake_mfc/studies/limit.py): each test fails for the
 deliberate small bug named in its docstring."""
 import math
 
@@ -14,9 +14,9 @@ def _mg(steps=3):
 
 def _limit_by_hand(s, agents, replicas, grid):
     """The limit's returns recomputed from its definition (limit.py docstring)."""
-    from drake_mfc.env import SwarmEnv
-    from drake_mfc.limit import _target, grid_w1
-    from drake_mfc.resolve import resolve_controller
+    from drake_mfc.env.swarm import SwarmEnv
+    from drake_mfc.studies.limit import _target, grid_w1
+    from drake_mfc.env.resolve import resolve_controller
 
     big = s.replace(agents=agents, avoidance_enabled=False)
     env = SwarmEnv(big)
@@ -41,7 +41,7 @@ def _limit_by_hand(s, agents, replicas, grid):
 def test_limit_w1_uses_each_epochs_own_target_and_the_half_grid():
     """Bugs: W1 against the next epoch's target; the grid-error term computed on
     the fine grid twice."""
-    from drake_mfc.limit import limit_return
+    from drake_mfc.studies.limit import limit_return
 
     s = _mg()
     res = limit_return(s, agents=3000, replicas=2, grid=12)
@@ -55,7 +55,7 @@ def test_limit_interval_is_the_975_student_quantile_plus_the_grid_term():
     """Bug: the interval from the 0.95 instead of the 0.975 quantile."""
     from scipy.stats import t as student_t
 
-    from drake_mfc.limit import limit_return
+    from drake_mfc.studies.limit import limit_return
 
     res = limit_return(_mg(2), agents=2000, replicas=3, grid=8)
     v = np.asarray(res.per_replica)

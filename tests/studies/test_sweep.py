@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from drake_mfc.cli import main
-from drake_mfc.errors import ConfigError
+from drake_mfc.core.errors import ConfigError
 from drake_mfc.scenario import Scenario
-from drake_mfc.sweep import SweepSpec, run_sweep
+from drake_mfc.studies.sweep import SweepSpec, run_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -46,7 +46,7 @@ def test_sweep_runs_every_cell_resumes_and_redoes_a_broken_one(tmp_path):
     assert [(x["policy"], x["agents"], x["c_rep"]) for x in r][:3] == [("oracle", "6", ""), ("oracle", "6", "0.001"),
                                                                        ("oracle", "12", "")]
     # a cell is exactly an evaluation with those options
-    from drake_mfc.evaluate import evaluate
+    from drake_mfc.env.evaluate import evaluate
     s = Scenario.load(ROOT / "diagrams/aggregation.yaml").with_options(policy="zero", agents=12, c_rep=0.001, seed=3)
     m = evaluate(s, episodes=2, progress=False).metrics()
     cell = next(x for x in r if x["policy"] == "zero" and x["agents"] == "12" and x["c_rep"] == "0.001")
@@ -171,7 +171,7 @@ def test_ray_backend_on_loopback_gives_the_same_cells(tmp_path):
 def test_limit_of_the_zero_policy_is_the_closed_form():
     """The zero policy keeps mu_0 = Uniform([-2, 2]^2): every epoch's aggregation
     reward is -E|x| = -2 (sqrt 2 + ln(1 + sqrt 2)) / 3, no move cost."""
-    from drake_mfc.limit import limit_return
+    from drake_mfc.studies.limit import limit_return
     s = Scenario.load(ROOT / "diagrams/aggregation.yaml").with_options(policy="zero")
     exact = -50 * 2 * (math.sqrt(2) + math.log(1 + math.sqrt(2))) / 3
     r = limit_return(s, agents=200_000, replicas=8)
@@ -180,7 +180,7 @@ def test_limit_of_the_zero_policy_is_the_closed_form():
 
 
 def test_grid_w1_of_the_target_against_itself_and_a_shift():
-    from drake_mfc.limit import grid_w1
+    from drake_mfc.studies.limit import grid_w1
     rng = np.random.default_rng(0)
     x = np.concatenate([rng.normal([1, 0], math.sqrt(0.05), (40_000, 2)),
                         rng.normal([-1, 0], math.sqrt(0.05), (40_000, 2))])
@@ -211,7 +211,7 @@ FIGURE_SECONDS = {"curves": 60, "snapshots": 20, "objective_vs_n": 20, "open_loo
 def test_reproduce_smoke(tmp_path, figure):
     """A reduced reproduce, a figure a test (the figures are independent): two
     small N, 1 episode per cell; a rerun resumes from the sweep cells there."""
-    from drake_mfc.reproduce import FIGURES
+    from drake_mfc.studies.reproduce import FIGURES
 
     assert set(FIGURE_SECONDS) == set(FIGURES)
     args = ["reproduce", "--out", str(tmp_path), "--quick", "--episodes", "1", "--workers", "1", "--quiet",
@@ -232,7 +232,7 @@ def test_reproduce_smoke(tmp_path, figure):
 def test_reproduce_without_only_writes_every_figure_in_order(tmp_path, monkeypatch):
     """``reproduce`` with no --only runs every figure once, in FIGURES order (the
     figures themselves are the smoke tests above)."""
-    import drake_mfc.reproduce as R
+    import drake_mfc.studies.reproduce as R
 
     ran = []
     monkeypatch.setattr(R, "_FIGS", {f: (lambda out, ctx, f=f: ran.append(f) or f"{f} ok") for f in R.FIGURES})
@@ -243,7 +243,7 @@ def test_reproduce_without_only_writes_every_figure_in_order(tmp_path, monkeypat
 def test_sweep_cell_id_follows_the_episode_count():
     """Bug: a cell id that leaves out the episode count (a rerun with other
     episodes would reuse stale cells)."""
-    from drake_mfc.sweep import SweepSpec
+    from drake_mfc.studies.sweep import SweepSpec
 
     d = {"scenario": str(ROOT / "diagrams/aggregation.yaml"), "grid": {"policy": ["zero"]}, "episodes": 2}
     a, b = SweepSpec(**d), SweepSpec(**{**d, "episodes": 3})
@@ -255,7 +255,7 @@ def test_sweep_cell_id_follows_the_episode_count():
 def test_a_training_cells_record_is_written_after_its_policy(tmp_path, monkeypatch):
     """Bug: the record written before the policy (a crash between them leaves a
     finished-looking cell without its policy)."""
-    from drake_mfc import sweep
+    from drake_mfc.studies.sweep import cells as sweep
 
     (tmp_path / "cells").mkdir()
     real = sweep.atomic_open
@@ -266,9 +266,9 @@ def test_a_training_cells_record_is_written_after_its_policy(tmp_path, monkeypat
         return real(path, mode, *a, **k)
     monkeypatch.setattr(sweep, "atomic_open", failing)
     with pytest.raises(OSError):
-        sweep._write_record(tmp_path, "abc", {"kind": "train", "policy_safetensors_hex": b"xy".hex()})
+        sweep.write_record(tmp_path, "abc", {"kind": "train", "policy_safetensors_hex": b"xy".hex()})
     assert not (tmp_path / "cells" / "abc.json").exists()
     monkeypatch.setattr(sweep, "atomic_open", real)
-    sweep._write_record(tmp_path, "abc", {"kind": "train", "policy_safetensors_hex": b"xy".hex()})
+    sweep.write_record(tmp_path, "abc", {"kind": "train", "policy_safetensors_hex": b"xy".hex()})
     assert (tmp_path / "cells" / "abc.safetensors").read_bytes() == b"xy"
     assert (tmp_path / "cells" / "abc.json").is_file()

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import yaml
 
-from ...errors import DrakeMfcError
+from ...core.errors import DrakeMfcError
 from ..timeline import HOVER_BEFORE_LAND, HOVER_BEFORE_START
 from ..config import PIECE_BYTES, TRAJECTORY_MEMORY
 

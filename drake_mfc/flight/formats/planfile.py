@@ -32,9 +32,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ...errors import DrakeMfcError
-from ...io import atomic_open
-from ...ros_msgs import (EVENTS, encode_pose_stamped, FLOAT32, FLOAT32_DEF, PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, STRING,
+from ...core.errors import DrakeMfcError
+from ...common.io import atomic_open
+from ...common.ros_msgs import (EVENTS, encode_pose_stamped, FLOAT32, FLOAT32_DEF, PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, STRING,
                          STRING_DEF, TRAJECTORY_PIECE, TRAJECTORY_PIECE_DEF, duration_msg, path_msg, pose_stamped)
 from ..planning.plan import Plan
 from ..planning.poly import NCOEF, PiecewisePoly

@@ -1,7 +1,7 @@
 """Closed loop: the scenario's Drake diagram flown on the fleet's clock, the fleet in the swarm
 plant's place (docs/flight.md, "Closed loop").
 
-The diagram is :func:`drake_mfc.diagram.build_diagram`'s, with :class:`FleetPlant` given as its
+The diagram is :func:`drake_mfc.diagram.builder.build_diagram`'s, with :class:`FleetPlant` given as its
 plant: the policy controller, the zero-order hold, the task source, the reward meter and the
 potential field are the simulation's own systems. Each command round (``COMMAND_PERIOD_S`` of
 flight)::
@@ -38,13 +38,13 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ...scenario import Scenario
-from ...systems._common import PLANT_OFFSET
+from ...diagram.systems._common import PLANT_OFFSET
 from ..config import Arena, Fleet
 from ..formats.planfile import PlanFile
 from ..planner import PP_SIZE, go_to_piece
 from ..planning.firmware import controller_record
 from ..planning.poly import PiecewisePoly
-from .fly import (HOST_STALL_S, STATUS_S, Flight, FlightLog, _Fault, abort, arm, fault_of, finish, host_stall, land,
+from .phases import (HOST_STALL_S, STATUS_S, Flight, FlightLog, _Fault, abort, arm, fault_of, finish, host_stall, land,
                   names_text, silent_neighbours, start_recording, status_lines, take_off, watch)
 from .radio import Backend, DroneLink
 
@@ -257,7 +257,7 @@ class Commander:
 
 class FleetPlant(LeafSystem):
     """The fleet in the swarm plant's place: the same ports as
-    :class:`drake_mfc.systems.SwarmPlant` with avoidance on (inputs ``velocities``,
+    :class:`drake_mfc.diagram.systems.SwarmPlant` with avoidance on (inputs ``velocities``,
     ``min_distance``, ``step_stats``; outputs ``positions``, ``histogram``).
 
     Its state is the drones' positions as last measured (swarm units), latched by
@@ -384,7 +384,7 @@ class ClosedLoop:
     backend's clock, its commands checked by a :class:`Commander`."""
 
     def __init__(self, f: Flight, scenario: Scenario, seed: int):
-        from ...diagram import build_diagram
+        from ...diagram.builder import build_diagram
 
         self.f, self.scenario, self.seed = f, scenario, int(seed)
         self.arena = f.arena
@@ -406,7 +406,7 @@ class ClosedLoop:
         """One epoch of the same scenario's diagram, on the ground, fed ``positions`` (swarm units)
         and sending nothing: the compiled kernels and the policy warm before take-off, not in
         the loop's first rounds (there they cost 0.3-0.5 s). Returns its seconds."""
-        from ...diagram import build_diagram
+        from ...diagram.builder import build_diagram
 
         t0 = time.perf_counter()
         s = self.scenario.replace(steps=1)
@@ -570,12 +570,12 @@ def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Flee
                     plan: PlanFile, backend: Backend, seed: int, log=print,
                     rehearse: bool = False) -> tuple[FlightLog, ClosedLoopRecord]:
     """Arm, take off together, hover, the closed loop for the scenario's horizon, land, stop.
-    Raises :class:`~drake_mfc.errors.UploadError` naming every faulted drone (after landing
+    Raises :class:`~drake_mfc.core.errors.UploadError` naming every faulted drone (after landing
     everyone; ``flight`` and ``record`` attached). ``rehearse``: the same with the motors
     held off (:func:`.fly.hold_motors`): the drones stay on the floor, so the loop decides from
     where they stand and its commands move setpoints only; tracking is not judged."""
-    from ...errors import UploadError
-    from .fly import hold_motors, rehearsal_window
+    from ...core.errors import UploadError
+    from .phases import hold_motors, rehearsal_window
 
     f = ClosedFlight(plan, links, fleet, arena, backend, log, rehearse=rehearse,
                      meanwhile="each flies its last go_to piece to rest on its target meanwhile")
@@ -636,7 +636,7 @@ def replay(scenario: Scenario, record: dict) -> np.ndarray:
     """The decisions again from a flown log's record: the same diagram, its plant fed the
     positions latched in flight (from where the loop began); returns the moves ``[T, N, D]``
     it decides (the flown ones: every draw is keyed by the seed, the epoch and the agent)."""
-    from ...diagram import build_diagram
+    from ...diagram.builder import build_diagram
 
     measured = iter(np.asarray(record["measured"], dtype=float))
     plant = FleetPlant(scenario, float(record["period_swarm"]), lambda: next(measured), lambda *a: None)

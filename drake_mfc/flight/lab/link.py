@@ -27,7 +27,7 @@ import warnings
 from pathlib import Path
 from urllib.parse import urlparse
 
-from ...errors import ConfigError
+from ...core.errors import ConfigError
 from .radio import (CONNECT_BASE_S, CONNECT_PER_DRONE_S, HL_COMMANDS, HL_ERRNO, Backend,  # noqa: F401
                     Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply, broadcast_radio,
                     broadcast_together, emulated_broadcast_port, default_connect_timeout, hl_reply,

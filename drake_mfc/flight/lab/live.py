@@ -26,8 +26,8 @@ from __future__ import annotations
 import threading
 import time
 
-from ...errors import ConfigError
-from ...ros_msgs import (EVENTS, FLOAT32, FLOAT32_DEF, PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, STRING,
+from ...core.errors import ConfigError
+from ...common.ros_msgs import (EVENTS, FLOAT32, FLOAT32_DEF, PATH, PATH_DEF, POSE_STAMPED, POSE_STAMPED_DEF, STRING,
                          STRING_DEF, path_msg, pose_stamped)
 from ..formats.planfile import FRAME, planned_path
 #: seconds between re-sends of the planned paths

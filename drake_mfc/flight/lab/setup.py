@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from ...errors import DrakeMfcError
+from ...core.errors import DrakeMfcError
 from ..config import Fleet, MocapSystem
 from .radio import (LOC_GENERIC, LOC_POSITION_PACKED, PORT_LOCALIZATION, DroneLink, Final, Transient, pack_poses,
                     pack_positions)

@@ -27,7 +27,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from ...errors import ConfigError, UploadError
+from ...core.errors import ConfigError, UploadError
 from ..config import Arena, Fleet
 from .link import CflibBackend, toc_cache_dir
 from .radio import (Backend, DroneLink, Final, Transient, broadcast_groups, broadcast_uri, close_links,

@@ -203,6 +203,112 @@ def _compensate(u, mo):
     return UINT16_MAX * (v / mo[6])
 
 
+@nb.njit(**_OPTS)
+def _gyro(s, lp, lpf):
+    """The gyro, sampled and low-passed (lpf2pApply) on each body axis; ``lp`` holds the
+    filters' delay elements ``[d1x, d2x, d1y, d2y, d1z, d2z]``."""
+    b0, b1, b2, a1, a2 = lpf[0], lpf[1], lpf[2], lpf[3], lpf[4]
+    d0 = s[10] - lp[0] * a1 - lp[1] * a2
+    gfx = d0 * b0 + lp[0] * b1 + lp[1] * b2
+    lp[1], lp[0] = lp[0], d0
+    d0 = s[11] - lp[2] * a1 - lp[3] * a2
+    gfy = d0 * b0 + lp[2] * b1 + lp[3] * b2
+    lp[3], lp[2] = lp[2], d0
+    d0 = s[12] - lp[4] * a1 - lp[5] * a2
+    gfz = d0 * b0 + lp[4] * b1 + lp[5] * b2
+    lp[5], lp[4] = lp[4], d0
+    return gfx, gfy, gfz
+
+
+@nb.njit(**_OPTS)
+def _mellinger(s, t_, gfx, gfy, gfz, gains, dt_c, c):
+    """controllerMellinger with a yaw setpoint of 0 (modeAbs) and mode.x == modeAbs: the
+    thrust and the int16 roll, pitch and yaw commands. ``c`` is the controller's memory
+    ``[ie_x, ie_y, ie_z, iem_x, iem_y, iem_z, prev_w_roll, prev_w_pitch, prev_sp_roll, prev_sp_pitch]``."""
+    (mass_c, massThrust, kp_xy, kd_xy, ki_xy, i_range_xy, kp_z, kd_z, ki_z, i_range_z, kR_xy, kw_xy, ki_m_xy,
+     i_range_m_xy, kR_z, kw_z, ki_m_z, i_range_m_z, kd_omega_rp) = (
+        gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6], gains[7], gains[8], gains[9],
+        gains[10], gains[11], gains[12], gains[13], gains[14], gains[15], gains[16], gains[17], gains[18])
+    px, py, pz, vx, vy, vz = s[0], s[1], s[2], s[3], s[4], s[5]
+    x, yq, z, w = s[6], s[7], s[8], s[9]
+    ex, ey, ez = t_[0] - px, t_[1] - py, t_[2] - pz
+    evx, evy, evz = t_[3] - vx, t_[4] - vy, t_[5] - vz
+    c[2] = _clamp(c[2] + ez * dt_c, -i_range_z, i_range_z)
+    c[0] = _clamp(c[0] + ex * dt_c, -i_range_xy, i_range_xy)
+    c[1] = _clamp(c[1] + ey * dt_c, -i_range_xy, i_range_xy)
+    zx = 2 * (x * z + w * yq)                       # quat2rotmat's third column
+    zy = 2 * (yq * z - w * x)
+    zz = 1 - 2 * x * x - 2 * yq * yq
+    tx = mass_c * t_[6] + kp_xy * ex + kd_xy * evx + ki_xy * c[0]
+    ty = mass_c * t_[7] + kp_xy * ey + kd_xy * evy + ki_xy * c[1]
+    tz = mass_c * (t_[8] + GRAVITY) + kp_z * ez + kd_z * evz + ki_z * c[2]
+    current_thrust = tx * zx + ty * zy + tz * zz
+    n = math.sqrt(tx * tx + ty * ty + tz * tz)
+    zdx, zdy, zdz = tx / n, ty / n, tz / n
+    # y_des = normalize(z_des x (cos 0, sin 0, 0)); x_des = y_des x z_des
+    n = math.sqrt(zdz * zdz + zdy * zdy)
+    ydx, ydy, ydz = 0.0, zdz / n, -zdy / n
+    xdx = ydy * zdz - ydz * zdy
+    xdy = ydz * zdx - ydx * zdz
+    xdz = ydx * zdy - ydy * zdx
+    eRx = ((-1 + 2 * x * x + 2 * yq * yq) * ydz + zdy
+           - 2 * (x * ydx * z + yq * ydy * z - x * yq * zdx + x * x * zdy + z * z * zdy - yq * z * zdz)
+           + 2 * w * (-(yq * ydx) - z * zdx + x * (ydy + zdz)))
+    eRy = (xdz - zdx - 2 * (x * x * xdz + yq * (xdz * yq - xdy * z) - (yq * yq + z * z) * zdx
+                            + x * (-(xdx * z) + yq * zdy + z * zdz)
+                            + w * (x * xdy + z * zdy - yq * (xdx + zdz))))
+    eRz = (ydx - 2 * (yq * (x * xdx + yq * ydx - x * ydy) + w * (x * xdz + yq * ydz))
+           + 2 * (-(xdz * yq) + w * (xdx + ydy) + x * ydz) * z - 2 * ydx * z * z
+           + xdy * (-1 + 2 * x * x + 2 * z * z))
+    eRy = -eRy                                      # the Crazyflie's legacy pitch
+    sp_roll, sp_pitch = t_[12], t_[13]
+    g_roll, g_pitch, g_yaw = gfx, -gfy, gfz
+    ewx = sp_roll - g_roll
+    ewy = -sp_pitch - g_pitch
+    ewz = 0.0 - g_yaw
+    ed_roll = ((sp_roll - c[8]) - (g_roll - c[6])) / dt_c
+    ed_pitch = (-(sp_pitch - c[9]) - (g_pitch - c[7])) / dt_c
+    c[6], c[7] = g_roll, g_pitch
+    c[8], c[9] = sp_roll, sp_pitch
+    c[3] = _clamp(c[3] - eRx * dt_c, -i_range_m_xy, i_range_m_xy)
+    c[4] = _clamp(c[4] - eRy * dt_c, -i_range_m_xy, i_range_m_xy)
+    c[5] = _clamp(c[5] - eRz * dt_c, -i_range_m_z, i_range_m_z)
+    Mx = -kR_xy * eRx + kw_xy * ewx + ki_m_xy * c[3] + kd_omega_rp * ed_roll
+    My = -kR_xy * eRy + kw_xy * ewy + ki_m_xy * c[4] + kd_omega_rp * ed_pitch
+    Mz = -kR_z * eRz + kw_z * ewz + ki_m_z * c[5]
+    thrust_cmd = massThrust * current_thrust
+    if thrust_cmd > 0:
+        return (thrust_cmd, int(_clamp(Mx, -32000.0, 32000.0)),       # int16 fields: truncated
+                int(_clamp(My, -32000.0, 32000.0)), int(_clamp(-Mz, -32000.0, 32000.0)))
+    for i in range(6):
+        c[i] = 0.0
+    return thrust_cmd, 0, 0, 0
+
+
+@nb.njit(**_OPTS)
+def _power(thrust_cmd, roll_cmd, pitch_cmd, yaw_cmd, mo, sc, cmd):
+    """powerDistributionLegacy (int16 halves, int32 motor commands), batteryCompensation,
+    powerDistributionCap (idle thrust 0), then each motor's rotor speed into ``cmd`` (RotorPy's
+    rotors r1..r4 are M4, M1, M2, M3); returns the largest uncapped command and whether it
+    passed full scale."""
+    k_eta, w_min, w_max = sc[2], sc[9], sc[10]
+    r = int(roll_cmd / 2.0)
+    p = int(pitch_cmd / 2.0)
+    m1 = int(thrust_cmd - r + p + yaw_cmd)
+    m2 = int(thrust_cmd - r - p - yaw_cmd)
+    m3 = int(thrust_cmd + r - p + yaw_cmd)
+    m4 = int(thrust_cmd + r + p - yaw_cmd)
+    hi = max(max(m1, m2), max(m3, m4))
+    c1, c2, c3, c4 = (int(_compensate(m1, mo)), int(_compensate(m2, mo)), int(_compensate(m3, mo)),
+                      int(_compensate(m4, mo)))
+    top = max(max(c1, c2), max(c3, c4), 0)
+    red = top - UINT16_MAX if top > UINT16_MAX else 0
+    for j, c in ((0, c4), (1, c1), (2, c2), (3, c3)):
+        f = _thrust(mo[6] * max(c - red, 0) / UINT16_MAX, mo)
+        cmd[j] = min(max(math.sqrt(f / k_eta), w_min), w_max)
+    return float(hi), hi > UINT16_MAX
+
+
 @nb.njit(parallel=True, **_OPTS)
 def _fly(sp, floor, x0, gains, mo, lpf, hl_every, ctl_every, sc, I, Iinv, rotors, dirs, drag,
          peak, error, capped):
@@ -210,17 +316,13 @@ def _fly(sp, floor, x0, gains, mo, lpf, hl_every, ctl_every, sc, I, Iinv, rotors
     acceleration, jerk and the rate setpoint about body x and y (rad/s). One drone
     per batch element, one firmware tick (1 ms) a step; writes per tick the
     largest uncapped motor command, the tracking error and whether a command
-    passed full scale."""
+    passed full scale. Each tick: the gyro's filter; every ``hl_every`` ticks the
+    high-level setpoint; every ``ctl_every`` the Mellinger controller and the power
+    distribution; then RotorPy's Crazyflie one RK4 step, standing on the floor."""
     H, B = sp.shape[0], sp.shape[1]
     ticks = peak.shape[0]
-    (mass_c, massThrust, kp_xy, kd_xy, ki_xy, i_range_xy, kp_z, kd_z, ki_z, i_range_z, kR_xy, kw_xy, ki_m_xy,
-     i_range_m_xy, kR_z, kw_z, ki_m_z, i_range_m_z, kd_omega_rp) = (
-        gains[0], gains[1], gains[2], gains[3], gains[4], gains[5], gains[6], gains[7], gains[8], gains[9],
-        gains[10], gains[11], gains[12], gains[13], gains[14], gains[15], gains[16], gains[17], gains[18])
-    k_eta, w_min, w_max = sc[2], sc[9], sc[10]
     dt_c = ctl_every / float(MAIN_RATE)                       # the controller's period (s)
     dt = 1.0 / MAIN_RATE
-    b0, b1, b2, a1, a2 = lpf[0], lpf[1], lpf[2], lpf[3], lpf[4]
     for b in nb.prange(B):
         s = np.zeros(20)
         s[0], s[1], s[2], s[9] = x0[b, 0], x0[b, 1], x0[b, 2], 1.0
@@ -228,101 +330,18 @@ def _fly(sp, floor, x0, gains, mo, lpf, hl_every, ctl_every, sc, I, Iinv, rotors
         k1, k2, k3, k4 = np.empty(20), np.empty(20), np.empty(20), np.empty(20)
         cmd = np.zeros(4)
         R = np.empty((3, 3))
-        ie_x, ie_y, ie_z, iem_x, iem_y, iem_z = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-        prev_w_roll, prev_w_pitch, prev_sp_roll, prev_sp_pitch = 0.0, 0.0, 0.0, 0.0
+        ctl = np.zeros(10)                                    # the controller's integrals and last rates
+        lp = np.zeros(6)                                      # the gyro filters' delay elements
         peak_now, capped_now = 0.0, False
-        d1x, d2x, d1y, d2y, d1z, d2z = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
         h = 0
         for k in range(ticks):
-            # the gyro, sampled and low-passed every tick (lpf2pApply)
-            d0 = s[10] - d1x * a1 - d2x * a2
-            gfx = d0 * b0 + d1x * b1 + d2x * b2
-            d2x, d1x = d1x, d0
-            d0 = s[11] - d1y * a1 - d2y * a2
-            gfy = d0 * b0 + d1y * b1 + d2y * b2
-            d2y, d1y = d1y, d0
-            d0 = s[12] - d1z * a1 - d2z * a2
-            gfz = d0 * b0 + d1z * b1 + d2z * b2
-            d2z, d1z = d1z, d0
+            gfx, gfy, gfz = _gyro(s, lp, lpf)
             if k % hl_every == 0:
                 h = min(k // hl_every, H - 1)
             t_ = sp[h, b]
             if k % ctl_every == 0:
-                # controllerMellinger with a yaw setpoint of 0 (modeAbs) and mode.x == modeAbs
-                px, py, pz, vx, vy, vz = s[0], s[1], s[2], s[3], s[4], s[5]
-                x, yq, z, w = s[6], s[7], s[8], s[9]
-                ex, ey, ez = t_[0] - px, t_[1] - py, t_[2] - pz
-                evx, evy, evz = t_[3] - vx, t_[4] - vy, t_[5] - vz
-                ie_z = _clamp(ie_z + ez * dt_c, -i_range_z, i_range_z)
-                ie_x = _clamp(ie_x + ex * dt_c, -i_range_xy, i_range_xy)
-                ie_y = _clamp(ie_y + ey * dt_c, -i_range_xy, i_range_xy)
-                zx = 2 * (x * z + w * yq)                       # quat2rotmat's third column
-                zy = 2 * (yq * z - w * x)
-                zz = 1 - 2 * x * x - 2 * yq * yq
-                tx = mass_c * t_[6] + kp_xy * ex + kd_xy * evx + ki_xy * ie_x
-                ty = mass_c * t_[7] + kp_xy * ey + kd_xy * evy + ki_xy * ie_y
-                tz = mass_c * (t_[8] + GRAVITY) + kp_z * ez + kd_z * evz + ki_z * ie_z
-                current_thrust = tx * zx + ty * zy + tz * zz
-                n = math.sqrt(tx * tx + ty * ty + tz * tz)
-                zdx, zdy, zdz = tx / n, ty / n, tz / n
-                # y_des = normalize(z_des x (cos 0, sin 0, 0)); x_des = y_des x z_des
-                n = math.sqrt(zdz * zdz + zdy * zdy)
-                ydx, ydy, ydz = 0.0, zdz / n, -zdy / n
-                xdx = ydy * zdz - ydz * zdy
-                xdy = ydz * zdx - ydx * zdz
-                xdz = ydx * zdy - ydy * zdx
-                eRx = ((-1 + 2 * x * x + 2 * yq * yq) * ydz + zdy
-                       - 2 * (x * ydx * z + yq * ydy * z - x * yq * zdx + x * x * zdy + z * z * zdy - yq * z * zdz)
-                       + 2 * w * (-(yq * ydx) - z * zdx + x * (ydy + zdz)))
-                eRy = (xdz - zdx - 2 * (x * x * xdz + yq * (xdz * yq - xdy * z) - (yq * yq + z * z) * zdx
-                                        + x * (-(xdx * z) + yq * zdy + z * zdz)
-                                        + w * (x * xdy + z * zdy - yq * (xdx + zdz))))
-                eRz = (ydx - 2 * (yq * (x * xdx + yq * ydx - x * ydy) + w * (x * xdz + yq * ydz))
-                       + 2 * (-(xdz * yq) + w * (xdx + ydy) + x * ydz) * z - 2 * ydx * z * z
-                       + xdy * (-1 + 2 * x * x + 2 * z * z))
-                eRy = -eRy                                      # the Crazyflie's legacy pitch
-                sp_roll, sp_pitch = t_[12], t_[13]
-                g_roll, g_pitch, g_yaw = gfx, -gfy, gfz
-                ewx = sp_roll - g_roll
-                ewy = -sp_pitch - g_pitch
-                ewz = 0.0 - g_yaw
-                ed_roll = ((sp_roll - prev_sp_roll) - (g_roll - prev_w_roll)) / dt_c
-                ed_pitch = (-(sp_pitch - prev_sp_pitch) - (g_pitch - prev_w_pitch)) / dt_c
-                prev_w_roll, prev_w_pitch = g_roll, g_pitch
-                prev_sp_roll, prev_sp_pitch = sp_roll, sp_pitch
-                iem_x = _clamp(iem_x - eRx * dt_c, -i_range_m_xy, i_range_m_xy)
-                iem_y = _clamp(iem_y - eRy * dt_c, -i_range_m_xy, i_range_m_xy)
-                iem_z = _clamp(iem_z - eRz * dt_c, -i_range_m_z, i_range_m_z)
-                Mx = -kR_xy * eRx + kw_xy * ewx + ki_m_xy * iem_x + kd_omega_rp * ed_roll
-                My = -kR_xy * eRy + kw_xy * ewy + ki_m_xy * iem_y + kd_omega_rp * ed_pitch
-                Mz = -kR_z * eRz + kw_z * ewz + ki_m_z * iem_z
-                thrust_cmd = massThrust * current_thrust
-                if thrust_cmd > 0:
-                    roll_cmd = int(_clamp(Mx, -32000.0, 32000.0))      # int16 fields: truncated
-                    pitch_cmd = int(_clamp(My, -32000.0, 32000.0))
-                    yaw_cmd = int(_clamp(-Mz, -32000.0, 32000.0))
-                else:
-                    roll_cmd, pitch_cmd, yaw_cmd = 0, 0, 0
-                    ie_x, ie_y, ie_z, iem_x, iem_y, iem_z = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-                # powerDistributionLegacy: int16 halves, int32 motor commands
-                r = int(roll_cmd / 2.0)
-                p = int(pitch_cmd / 2.0)
-                m1 = int(thrust_cmd - r + p + yaw_cmd)
-                m2 = int(thrust_cmd - r - p - yaw_cmd)
-                m3 = int(thrust_cmd + r - p + yaw_cmd)
-                m4 = int(thrust_cmd + r + p - yaw_cmd)
-                hi = max(max(m1, m2), max(m3, m4))
-                peak_now = float(hi)
-                capped_now = hi > UINT16_MAX
-                # batteryCompensation, then powerDistributionCap (idle thrust 0)
-                c1, c2, c3, c4 = (int(_compensate(m1, mo)), int(_compensate(m2, mo)), int(_compensate(m3, mo)),
-                                  int(_compensate(m4, mo)))
-                top = max(max(c1, c2), max(c3, c4), 0)
-                red = top - UINT16_MAX if top > UINT16_MAX else 0
-                # the motors' thrust at their PWM; RotorPy's rotors r1..r4 are M4, M1, M2, M3
-                for j, c in ((0, c4), (1, c1), (2, c2), (3, c3)):
-                    f = _thrust(mo[6] * max(c - red, 0) / UINT16_MAX, mo)
-                    cmd[j] = min(max(math.sqrt(f / k_eta), w_min), w_max)
+                thrust_cmd, roll_cmd, pitch_cmd, yaw_cmd = _mellinger(s, t_, gfx, gfy, gfz, gains, dt_c, ctl)
+                peak_now, capped_now = _power(thrust_cmd, roll_cmd, pitch_cmd, yaw_cmd, mo, sc, cmd)
             peak[k, b] = peak_now
             capped[k, b] = capped_now
             error[k, b] = math.sqrt((s[0] - t_[0]) ** 2 + (s[1] - t_[1]) ** 2 + (s[2] - t_[2]) ** 2)
@@ -332,6 +351,7 @@ def _fly(sp, floor, x0, gains, mo, lpf, hl_every, ctl_every, sc, I, Iinv, rotors
                 s[2] = floor[b]
                 for i in (3, 4, 5, 10, 11, 12):
                     s[i] = 0.0
+
 
 @dataclass
 class FirmwareFlight:

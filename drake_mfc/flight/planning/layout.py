@@ -35,7 +35,7 @@ from urllib.parse import urlparse
 
 import numpy as np
 
-from ...errors import ConfigError
+from ...core.errors import ConfigError
 
 #: drones a Crazyradio serves by default (Crazyswarm: 49 Crazyflies on 3 radios)
 PER_RADIO = 15

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...errors import PlanError
+from ...core.errors import PlanError
 from ...scenario import Scenario
 from ..config import FIT_CONTINUITY, PIECE_BYTES, TRAJECTORY_MEMORY, Arena, Fleet
 from .poly import NCOEF, PiecewisePoly, fit_piecewise
@@ -263,10 +263,10 @@ def make_plan(scenario: Scenario, arena: Arena, fleet: Fleet, epochs: int | None
     the simulation is unstable or any check fails (nothing is written).
     ``closed_loop`` (default: the arena's ``closed_loop.enabled``) flies the plan
     through the quadrotor model and adds its checks and the separation budget.
-    ``inserts``: systems of your own on the diagram's wires (:func:`drake_mfc.diagram.build_diagram`)."""
+    ``inserts``: systems of your own on the diagram's wires (:func:`drake_mfc.diagram.builder.build_diagram`)."""
     import time
 
-    from ...diagram import build_diagram
+    from ...diagram.builder import build_diagram
 
     t0 = time.perf_counter()
     s = plan_scenario(scenario, arena, fleet, epochs)

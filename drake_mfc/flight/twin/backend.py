@@ -5,7 +5,7 @@ faster than real time.
 
     backend = TwinBackend(fleet, {"cf03": Faults(drift_after=2.0)})
     report, links = upload(plan, fleet, arena=arena, preflight=True, keep_links=True, backend=backend)
-    flight = fly(plan, links, fleet, arena, backend=backend)
+    flight = fly_plan(plan, links, fleet, arena, backend=backend)
 
 Each :class:`TwinLink` sends the same CRTP packets as cflib (the parameter
 write, the log block's create and start, 24-byte memory chunks, the

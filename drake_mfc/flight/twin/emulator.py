@@ -62,7 +62,7 @@ from urllib.parse import urlparse
 
 import numpy as np
 
-from ...errors import ConfigError
+from ...core.errors import ConfigError
 from ..lab.radio import Clock
 from ..lab.radio import emulated_broadcast_port
 from ..lab.radio import radio_id as radio_id_of
@@ -1005,114 +1005,135 @@ class EmulatedCrazyflie:
         return not (self.supervisor_bits() >> SV_CAN_FLY) & 1
 
     def _hl_command(self, cmd: int, d: bytes) -> int:
-        now = self.now()
-        if cmd == HL_SET_GROUP_MASK:
-            self.params["hlCommander.groupmask"] = d[1]
-            self.record("set_group_mask", mask=d[1])
+        """crtp_commander_high_level.c's ``handleCommand``: the command's handler by number
+        (:data:`HL_HANDLERS`), or ENOEXEC for a number the firmware does not know."""
+        handler = self.HL_HANDLERS.get(cmd)
+        if handler is None:
+            self.record("hl_unknown", command=cmd)
+            return ENOEXEC
+        return handler(self, cmd, d, self.now())
+
+    def _refused(self, what: str) -> int:
+        """EBUSY where the high-level commander is blocked (not armed, or busy), recorded."""
+        self.record(f"{what}_refused", why="busy (not armed)" if not self.armed else "busy")
+        return EBUSY
+
+    def _hl_set_group_mask(self, cmd: int, d: bytes, now: float) -> int:
+        self.params["hlCommander.groupmask"] = d[1]
+        self.record("set_group_mask", mask=d[1])
+        return 0
+
+    def _hl_takeoff_land(self, cmd: int, d: bytes, now: float) -> int:
+        _, mask, height, _yaw, _use_yaw, duration = struct.unpack("<BBff?f", d[:15])
+        kind = "takeoff" if cmd == HL_TAKEOFF_2 else "land"
+        if self._blocked():
+            return self._refused(kind)
+        if not self._in_group(mask):
             return 0
-        if cmd in (HL_TAKEOFF_2, HL_LAND_2):
-            _, mask, height, _yaw, _use_yaw, duration = struct.unpack("<BBff?f", d[:15])
-            kind = "takeoff" if cmd == HL_TAKEOFF_2 else "land"
-            if self._blocked():
-                self.record(f"{kind}_refused", why="busy (not armed)" if not self.armed else "busy")
-                return EBUSY
-            if not self._in_group(mask):
-                return 0
+        sp = self._setpoint(now)
+        start = sp[0] if sp is not None else self.true_pos.copy()
+        to = np.array([start[0], start[1], height])
+        self._plan = {"kind": kind, "t0": now, "duration": max(duration, 1e-3), "from": np.array(start), "to": to}
+        self._traj_finished = False
+        self.record(kind, height=round(height, 4), duration=round(duration, 4), group_mask=mask)
+        return 0
+
+    def _hl_stop(self, cmd: int, d: bytes, now: float) -> int:
+        mask = d[1] if len(d) > 1 else 0
+        if not self._in_group(mask):
+            return 0
+        self._plan = None
+        self._traj_started = None
+        if self.true_pos[2] < 0.05:
+            self.flying = False                          # motors off on the ground: landed
+        self.record("stop", group_mask=mask)
+        return 0
+
+    def _hl_go_to(self, cmd: int, d: bytes, now: float) -> int:
+        """go_to / go_to2: the planner's piece from its current goal, or from the state
+        estimate (zero acceleration) where it is stopped."""
+        if cmd == HL_GO_TO:
+            _, mask, rel, x, y, z, _yaw, duration = struct.unpack("<BBBfffff", d[:23])
+            linear = 0
+        else:
+            _, mask, rel, linear, x, y, z, _yaw, duration = struct.unpack("<BBBBfffff", d[:24])
+        if self._blocked():
+            return self._refused("go_to")
+        if not self._in_group(mask):
+            return 0
+        goal = self._goal(now)
+        if goal is None:
+            goal = (self.estimate.copy(), self.true_vel.copy(), np.zeros(3))
+        coeffs, to = go_to_piece(*goal, np.array([x, y, z]), duration, bool(rel), bool(linear))
+        self._plan = {"kind": "goto", "t0": now, "coeffs": coeffs, "duration": float(duration), "to": to}
+        if self._traj_started is None:
+            self._traj_started = now                   # the first command in the air: the faults' clock
+        self._traj_finished = False
+        self.go_tos += 1
+        return 0
+
+    def _hl_define_trajectory(self, cmd: int, d: bytes, now: float) -> int:
+        _, tid, location, typ, offset, n = struct.unpack("<BBBBIB", d[:9])
+        if tid >= NUM_TRAJECTORY_DEFINITIONS:
+            return ENOEXEC
+        self.trajectories[tid] = {"offset": offset, "n_pieces": n, "type": typ, "location": location}
+        self.record("define_trajectory", id=tid, offset=offset, n_pieces=n, type=typ)
+        return 0
+
+    def _defined_trajectory(self, tid: int, desc: dict) -> PiecewisePoly | None:
+        """The pieces a definition points at in the trajectory memory (pptraj.c / pptraj_compressed.c),
+        or None (recorded as an error) where they cannot be read."""
+        if desc["type"] == TRAJ_POLY4D_COMPRESSED:
+            # pptraj_compressed.c: read from the offset up to the zero-duration segment (n_pieces unused)
+            try:
+                return decode(bytes(self.memory[desc["offset"]:]))
+            except CompressedError as e:
+                self.errors.append(f"compressed trajectory {tid}: {e}")
+                return None
+        if desc["type"] == TRAJ_POLY4D:
+            raw = bytes(self.memory[desc["offset"]:desc["offset"] + PIECE_BYTES * desc["n_pieces"]])
+            return PiecewisePoly.unpack(raw) if len(raw) >= PIECE_BYTES * desc["n_pieces"] else None
+        self.errors.append(f"trajectory type {desc['type']} is not emulated")
+        return None
+
+    def _hl_start_trajectory(self, cmd: int, d: bytes, now: float) -> int:
+        if cmd == HL_START_TRAJECTORY:
+            _, mask, rel, rev, tid, scale = struct.unpack("<BBBBBf", d[:9])
+        else:
+            _, mask, rel, _ryaw, rev, tid, scale = struct.unpack("<BBBBBBf", d[:10])
+        if self._blocked():
+            return self._refused("start_trajectory")
+        if not self._in_group(mask):
+            return 0
+        desc = self.trajectories.get(tid)
+        if desc is None or tid >= NUM_TRAJECTORY_DEFINITIONS:
+            return 0                                     # the firmware silently ignores an undefined id
+        if desc["type"] == TRAJ_POLY4D_COMPRESSED and (scale != 1 or rev):
+            return ENOEXEC
+        poly = self._defined_trajectory(tid, desc)
+        if poly is None:
+            return 0
+        if rev:
+            self.errors.append("reversed trajectories are not emulated")
+        shift = np.zeros(3)
+        if rel:
             sp = self._setpoint(now)
-            start = sp[0] if sp is not None else self.true_pos.copy()
-            to = np.array([start[0], start[1], height])
-            self._plan = {"kind": kind, "t0": now, "duration": max(duration, 1e-3), "from": np.array(start),
-                          "to": to}
-            self._traj_finished = False
-            self.record(kind, height=round(height, 4), duration=round(duration, 4), group_mask=mask)
-            return 0
-        if cmd == HL_STOP:
-            mask = d[1] if len(d) > 1 else 0
-            if not self._in_group(mask):
-                return 0
-            self._plan = None
-            self._traj_started = None
-            if self.true_pos[2] < 0.05:
-                self.flying = False                          # motors off on the ground: landed
-            self.record("stop", group_mask=mask)
-            return 0
-        if cmd in (HL_GO_TO, HL_GO_TO_2):
-            # crtp_commander_high_level.c go_to / go_to2: the planner's piece from its current goal, or
-            # from the state estimate (zero acceleration) where it is stopped
-            if cmd == HL_GO_TO:
-                _, mask, rel, x, y, z, _yaw, duration = struct.unpack("<BBBfffff", d[:23])
-                linear = 0
-            else:
-                _, mask, rel, linear, x, y, z, _yaw, duration = struct.unpack("<BBBBfffff", d[:24])
-            if self._blocked():
-                self.record("go_to_refused", why="busy (not armed)" if not self.armed else "busy")
-                return EBUSY
-            if not self._in_group(mask):
-                return 0
-            goal = self._goal(now)
-            if goal is None:
-                goal = (self.estimate.copy(), self.true_vel.copy(), np.zeros(3))
-            coeffs, to = go_to_piece(*goal, np.array([x, y, z]), duration, bool(rel), bool(linear))
-            self._plan = {"kind": "goto", "t0": now, "coeffs": coeffs, "duration": float(duration), "to": to}
-            if self._traj_started is None:
-                self._traj_started = now                   # the first command in the air: the faults' clock
-            self._traj_finished = False
-            self.go_tos += 1
-            return 0
-        if cmd == HL_DEFINE_TRAJECTORY:
-            _, tid, location, typ, offset, n = struct.unpack("<BBBBIB", d[:9])
-            if tid >= NUM_TRAJECTORY_DEFINITIONS:
-                return ENOEXEC
-            self.trajectories[tid] = {"offset": offset, "n_pieces": n, "type": typ, "location": location}
-            self.record("define_trajectory", id=tid, offset=offset, n_pieces=n, type=typ)
-            return 0
-        if cmd in (HL_START_TRAJECTORY, HL_START_TRAJECTORY_2):
-            if cmd == HL_START_TRAJECTORY:
-                _, mask, rel, rev, tid, scale = struct.unpack("<BBBBBf", d[:9])
-            else:
-                _, mask, rel, _ryaw, rev, tid, scale = struct.unpack("<BBBBBBf", d[:10])
-            if self._blocked():
-                self.record("start_trajectory_refused", why="busy (not armed)" if not self.armed else "busy")
-                return EBUSY
-            if not self._in_group(mask):
-                return 0
-            desc = self.trajectories.get(tid)
-            if desc is None or tid >= NUM_TRAJECTORY_DEFINITIONS:
-                return 0                                     # the firmware silently ignores an undefined id
-            if desc["type"] == TRAJ_POLY4D_COMPRESSED and (scale != 1 or rev):
-                return ENOEXEC
-            if desc["type"] == TRAJ_POLY4D_COMPRESSED:
-                # pptraj_compressed.c: read from the offset up to the zero-duration segment (n_pieces unused)
-                try:
-                    poly = decode(bytes(self.memory[desc["offset"]:]))
-                except CompressedError as e:
-                    self.errors.append(f"compressed trajectory {tid}: {e}")
-                    return 0
-            elif desc["type"] == TRAJ_POLY4D:
-                raw = bytes(self.memory[desc["offset"]:desc["offset"] + PIECE_BYTES * desc["n_pieces"]])
-                if len(raw) < PIECE_BYTES * desc["n_pieces"]:
-                    return 0
-                poly = PiecewisePoly.unpack(raw)
-            else:
-                self.errors.append(f"trajectory type {desc['type']} is not emulated")
-                return 0
-            if rev:
-                self.errors.append("reversed trajectories are not emulated")
-            shift = np.zeros(3)
-            if rel:
-                sp = self._setpoint(now)
-                here = sp[0] if sp is not None else self.true_pos
-                shift = np.asarray(here) - poly.evaluate(np.array([0.0]))[0, :3]
-            if not self.flying and self._motor_override() is None:       # (held motors: a rehearsal)
-                self.errors.append(f"start_trajectory {tid} while landed")
-            self._plan = {"kind": "trajectory", "t0": now, "poly": poly, "timescale": scale or 1.0, "shift": shift}
-            self._traj_started = now
-            self._traj_finished = False
-            self.record("start_trajectory", id=tid, relative=bool(rel), reversed=bool(rev),
-                        time_scale=round(scale, 4), group_mask=mask)
-            return 0
-        self.record("hl_unknown", command=cmd)
-        return ENOEXEC
+            here = sp[0] if sp is not None else self.true_pos
+            shift = np.asarray(here) - poly.evaluate(np.array([0.0]))[0, :3]
+        if not self.flying and self._motor_override() is None:       # (held motors: a rehearsal)
+            self.errors.append(f"start_trajectory {tid} while landed")
+        self._plan = {"kind": "trajectory", "t0": now, "poly": poly, "timescale": scale or 1.0, "shift": shift}
+        self._traj_started = now
+        self._traj_finished = False
+        self.record("start_trajectory", id=tid, relative=bool(rel), reversed=bool(rev),
+                    time_scale=round(scale, 4), group_mask=mask)
+        return 0
+
+    #: the high-level commander's commands by number (crtp_commander_high_level.c)
+    HL_HANDLERS = {HL_SET_GROUP_MASK: _hl_set_group_mask, HL_TAKEOFF_2: _hl_takeoff_land, HL_LAND_2: _hl_takeoff_land,
+                   HL_STOP: _hl_stop, HL_GO_TO: _hl_go_to, HL_GO_TO_2: _hl_go_to,
+                   HL_DEFINE_TRAJECTORY: _hl_define_trajectory, HL_START_TRAJECTORY: _hl_start_trajectory,
+                   HL_START_TRAJECTORY_2: _hl_start_trajectory}
 
     #: the firmware subsystems behind the state lock, by CRTP port: ``handler(self, channel, payload)``
     SUBSYSTEMS = {PORT_LOG: lambda self, ch, d: self._log(ch, d),

@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 from urllib.parse import urlparse
 
-from ...errors import DrakeMfcError
+from ...core.errors import DrakeMfcError
 
 #: seconds a radio process may take to serve (its imports included), and to write its record when stopped
 READY_S, STOP_S = 60.0, 60.0
