@@ -148,9 +148,9 @@ mutate drake_mfc/flight/lab/link.py "        lazy = not read_all_params and" "  
 W=tests/flight/test_firmware_controller.py
 mutate drake_mfc/flight/planning/firmware.py "return np.stack([-np.sum(h * yb, axis=-1), np.sum(h * xb, axis=-1)], axis=-1)" "return np.stack([np.sum(h * yb, axis=-1), np.sum(h * xb, axis=-1)], axis=-1)" $W -k feed_forward
 mutate drake_mfc/flight/planning/firmware.py "+ kd_omega_rp * ed_roll" "+ 0.0 * ed_roll" $W -k kicks
-mutate drake_mfc/flight/planning/firmware.py "                ed_pitch = (-(sp_pitch - prev_sp_pitch) - (g_pitch - prev_w_pitch)) / dt_c" "                ed_pitch = (-(g_pitch - prev_w_pitch)) / dt_c" $W -k kicks
-mutate drake_mfc/flight/planning/firmware.py "roll_cmd = int(_clamp(Mx, -32000.0, 32000.0))" "roll_cmd = int(Mx)" $W -k kicks
-mutate drake_mfc/flight/planning/firmware.py "                r = int(roll_cmd / 2.0)" "                r = int(roll_cmd)" $W -k kicks
+mutate drake_mfc/flight/planning/firmware.py "    ed_pitch = (-(sp_pitch - c[9]) - (g_pitch - c[7])) / dt_c" "    ed_pitch = (-(g_pitch - c[7])) / dt_c" $W -k kicks
+mutate drake_mfc/flight/planning/firmware.py "return (thrust_cmd, int(_clamp(Mx, -32000.0, 32000.0))," "return (thrust_cmd, int(Mx)," $W -k kicks
+mutate drake_mfc/flight/planning/firmware.py "    r = int(roll_cmd / 2.0)" "    r = int(roll_cmd)" $W -k kicks
 mutate drake_mfc/flight/planning/plan.py "    return Check(\"firmware_motors\", frac, lim, w[\"name\"], w[\"peak_motor_t\"] - t0, frac <= lim," "    return Check(\"firmware_motors\", frac, lim, w[\"name\"], w[\"peak_motor_t\"] - t0, True," $W -k refuses_acceleration
 # a fleet laid out for the swarm (issue 33, 1)
 L=tests/flight/test_fleet_layout.py
@@ -182,7 +182,7 @@ mutate drake_mfc/flight/lab/radio.py "        if key[0] != \"radio\" and not (ud
             return None" "        if key[0] != \"radio\" and not (udp and key[0] == \"udp\"):
             continue" $Q -k three_radios_of_ten
 mutate drake_mfc/flight/lab/radio.py "        out[n] = max(TELEMETRY_MIN_HZ, min(float(log_rate), share))" "        out[n] = float(log_rate)" $Q -k telemetry_fits
-mutate drake_mfc/flight/lab/upload.py "link.start_log(\"pose\", POSE_LOG, self.log_rates[n], op)" "link.start_log(\"pose\", POSE_LOG, 10.0, op)" $Q -k radios_rate
+mutate drake_mfc/flight/lab/upload.py "link.start_log(\"pose\", res._log, self.log_rates[n], op)" "link.start_log(\"pose\", res._log, 10.0, op)" $Q -k radios_rate
 mutate drake_mfc/flight/lab/radio.py "            mag = int(((1 << 9) - 1) * (abs(q[i]) / _SQRT1_2) + 0.5)" "            mag = int(((1 << 9) - 1) * abs(q[i]) + 0.5)" $Q -k quatcompress
 mutate drake_mfc/flight/lab/radio.py "            negbit = int((q[i] < 0) ^ negate)" "            negbit = int(q[i] < 0)" $Q -k quatcompress
 mutate drake_mfc/flight/twin/emulator.py "            self._packed_items(\"extpose_packed\", d, 1, _POSE_PACKED_ITEM)" "            self._packed_items(\"extpose_packed\", d, 0, _POSE_PACKED_ITEM)" $Q -k own_item
@@ -234,7 +234,7 @@ mutate drake_mfc/flight/twin/emulator.py "            self.estimate = self.estim
 mutate drake_mfc/flight/twin/emulator.py "        return {n: ([float(v) for v in d.true_pos], [0.0, 0.0, 0.0, 1.0]) for n, d in self.drones.items()}" "        return {n: ([float(v) for v in d.estimate], [0.0, 0.0, 0.0, 1.0]) for n, d in self.drones.items()}" $L -k bodies_not_the_estimates
 mutate drake_mfc/flight/twin/emulator.py "                self.true_pos = np.array([body[0], body[1], max(0.0, body[2])])     # not through the floor" "                self.true_pos = body" $L -k seen_where_it_flies
 mutate drake_mfc/flight/twin/processes.py "            if any(self.fleet.uses_mocap(n) for n in self.fleet.names):" "            if False:" $L -k seen_where_it_flies
-mutate drake_mfc/cli/upload.py "    if system is None and emu is not None:" "    if False:" $L -k seen_where_it_flies
+mutate drake_mfc/cli/_flight.py "    if system is None and emu is not None:" "    if False:" $L -k seen_where_it_flies
 mutate drake_mfc/flight/lab/setup.py "                self._lines.append({\"error\": f\"the motion-capture source failed ({type(e).__name__}: {e})\"})" "                pass" $L -k bodies_not_the_estimates
 # the start's last copy closed over the radios (stop 41)
 mutate drake_mfc/flight/lab/radio.py "            if k >= planned and (len(broadcasts) < 2 or last - first <= TIGHT_ROUND_S" "            if k >= planned and (len(broadcasts) < 2 or True" $Q -k together
@@ -266,7 +266,7 @@ mutate drake_mfc/flight/planning/plan.py "            if v >= need:
 C=tests/flight/test_closed_loop.py
 mutate drake_mfc/flight/planner.py "    c[..., 2] = ddx0 / 2" "    c[..., 2] = ddx0" $C -k blends
 mutate drake_mfc/flight/planner.py "        goal = goal + p0" "        goal = goal" $C -k relative
-mutate drake_mfc/flight/twin/emulator.py "                goal = (self.estimate.copy(), self.true_vel.copy(), np.zeros(3))" "                goal = (self.true_pos * 0, self.true_vel.copy(), np.zeros(3))" $C -k stopped_planner
+mutate drake_mfc/flight/twin/emulator.py "            goal = (self.estimate.copy(), self.true_vel.copy(), np.zeros(3))" "            goal = (self.true_pos * 0, self.true_vel.copy(), np.zeros(3))" $C -k stopped_planner
 mutate drake_mfc/flight/twin/emulator.py "            self._push = self._push * math.exp(-dt / PUSH_RECOVERY_S)" "            self._push = self._push" $C -k gust_pushes
 mutate drake_mfc/flight/lab/closedloop.py "            bad = (d < req) & (ok[iu] | ok[ju])" "            bad = (d < 0) & (ok[iu] | ok[ju])" $C -k "break_the_separation"
 mutate drake_mfc/flight/lab/closedloop.py "            if ok[i]:
