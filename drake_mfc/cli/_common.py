@@ -114,7 +114,11 @@ class JsonReport:
         if not self.on:
             return False
         sys.stdout = self._stdout
-        if exc is not None:
+        if isinstance(exc, KeyboardInterrupt):            # Ctrl-C: the document says so (exit 130 stays)
+            self.doc["ok"] = False
+            self.doc["error"] = "interrupted (Ctrl-C)"
+            self.doc.setdefault("outcome", "interrupted")
+        elif exc is not None:
             if not isinstance(exc, DrakeMfcError):
                 return False
             self.doc["ok"] = False

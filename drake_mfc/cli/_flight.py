@@ -248,3 +248,14 @@ def say_emulating(fleet, emu) -> None:
     print(f"emulating {len(fleet.names)} Crazyflies on loopback (a dry run: nothing leaves this machine; "
           f"{len(emu.radios)} emulated radio(s) at {EMULATED_RADIO_RATE:g} round trips/s each, one a "
           f"loopback host, broadcasts on each: {hosts})")
+
+
+def rehearsal_report(reh: dict | None) -> dict | None:
+    """What ``--json`` and the flown log say of a rehearsal (None: a flight), the same for
+    ``upload --rehearse`` and ``fly --rehearse``."""
+    if reh is None:
+        return None
+    return {"motors_held_off": True, "tracking_checked": False, "altitude_checked": False,
+            "preflight_timeout_ms": reh["timeout_ms"], "sequence_s": reh["sequence_s"],
+            "trajectory_rehearsed_s": reh["trajectory_s"], "trajectory_shortened": reh["shortened"],
+            "override_undone": reh["released"], "override_not_undone": reh["not_released"]}

@@ -52,7 +52,12 @@ def register(sub) -> None:
                          "loop (CrazySim)")
     em.add_argument("--protocol-version", type=int, choices=range(1, 21), default=None, metavar="V",
                     help="the CRTP protocol version to report (default: 12; below 12 there is no supervisor port "
-                         "and arming goes over the platform port, as older firmware)")
+                         "and arming goes over the platform port, below 10 no START_TRAJECTORY_2, below 8 no "
+                         "GO_TO_2, as older firmware: such a command gets ENOEXEC); with --faulty, only those "
+                         "drones speak it (a mixed radio), the others 12")
+    em.add_argument("--clock-rate", type=positive_float, default=1.0, metavar="R",
+                    help="the drones' clocks run at R of wall time (their log stamps; e.g. 0.9, as a software-in-the-"
+                         "loop firmware starved of CPU); default 1")
     em.add_argument("--faulty", nargs="+", metavar="NAME", help="drones the faults apply to (default: all)")
     em.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     em.add_argument("--record", metavar="FILE.json", help="write what every drone received")
@@ -108,11 +113,11 @@ def run(args) -> int:
                standing_offset=tuple(args.wrong_spot) if args.wrong_spot else (0.0, 0.0, 0.0),
                link_lost_after=args.link_lost_after, drift_after=args.drift_after,
                controller_fixed=args.controller_fixed, push_after=args.push_after,
-               push=tuple(args.push) if args.push_after is not None else (0.0, 0.0, 0.0))
+               push=tuple(args.push) if args.push_after is not None else (0.0, 0.0, 0.0), clock_rate=args.clock_rate)
     faults = {n: f for n in faulty} if f != Faults() else {}
     rate = None if args.rate == 0 else args.rate
     firmware = {"without_logs": ("pm",) if args.no_pm else (),
-                **({"protocol_version": args.protocol_version} if args.protocol_version else {})}
+                **({"protocol_version": {n: args.protocol_version for n in faulty}} if args.protocol_version else {})}
     emu = EmulatedFleet.for_fleet(fleet, faults, rate=rate, **firmware) if fleet is not None else \
         EmulatedFleet(robots, faults, rate=rate, **firmware)
     # Ctrl-C, or SIGTERM, stops it even where SIGINT was ignored when it started: a process started in the

@@ -7,7 +7,7 @@ from pathlib import Path
 from ._common import (DEFAULT_ARENA, DEFAULT_FLEET, DEFAULT_FLIGHT_SCENARIO, JsonReport, json_option, nonneg_float,
                       nonneg_int, positive_int)
 from ._flight import (RadioLog, emulated_fleet, link_options, live_view, loopback_hint, mocap_for, needs_start,
-                      print_emulated, say_emulating)
+                      print_emulated, rehearsal_report, say_emulating)
 
 
 def register(sub) -> None:
@@ -22,12 +22,14 @@ def register(sub) -> None:
                                    "drone's path (separation ellipsoid) before it is sent: a command that fails is "
                                    "not sent and the drone holds. Set-up and --start's pre-flight, arming, take-off "
                                    "together, watch, landing on any fault or Ctrl-C are the open-loop flight's "
-                                   "(upload --start). Without --start: connect, set up and check only. Writes the "
+                                   "(upload --start). N is the fleet file's number of robots ('drake-mfc fleet N' "
+                                   "writes one). Without --start: connect, set up and check only. Writes the "
                                    "flown log (MCAP: each drone's pose and commanded path, the decisions) and its "
                                    "figure.")
     p.add_argument("scenario", metavar="SCENARIO", nargs="?", default=DEFAULT_FLIGHT_SCENARIO,
-                   help=f"scenario YAML with a policy (default: {DEFAULT_FLIGHT_SCENARIO}); flown with its own "
-                        "control mode's policy, closed loop")
+                   help=f"scenario YAML with a policy, or a shipped scenario's name (formation, aggregation, ...; "
+                        f"default: {DEFAULT_FLIGHT_SCENARIO}); flown with its own control mode's policy, closed "
+                        "loop, one agent a drone: N is the fleet's (its robots), not the scenario's agents")
     p.add_argument("--fleet", default=DEFAULT_FLEET, metavar="FILE", help=f"Crazyswarm2 crazyflies.yaml (default: "
                                                                            f"{DEFAULT_FLEET})")
     p.add_argument("--arena", default=DEFAULT_ARENA, metavar="FILE", help=f"arena file (default: {DEFAULT_ARENA})")
@@ -41,7 +43,10 @@ def register(sub) -> None:
     link_options(p, "connect, set-up, pre-flight, arming, take-off, the closed loop, land: the loop decides from where "
                     "the drones stand")
     p.add_argument("--flown", metavar="FILE.mcap",
-                   help="where to write the flown log (default: flight/plans/<scenario>.closed.mcap, + .png)")
+                   help="where to write the flown log (default: flight/plans/<scenario>.closed.mcap, a rehearsal's "
+                        ".closed.rehearsal.mcap; + .png); refused before connecting where it cannot be written, and "
+                        "kept where it exists unless --overwrite")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --flown file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     json_option(p)
     p.set_defaults(func=run)
@@ -65,7 +70,17 @@ def _scenario(args, arena, fleet):
     s = s.replace(control="closed_loop")
     s = plan_scenario(s, arena, fleet, args.epochs, control=None)
     initial_swarm_positions(arena, fleet, s)              # the fleet stands in the box, apart
+    _check_policy(s)
     return s
+
+
+def _check_policy(s) -> None:
+    """The policy loaded and checked to fit the scenario before any drone is connected: a
+    garbage or foreign policy file is refused here, not after the whole fleet is set up."""
+    from ..env.resolve import resolve_controller
+    from ..env.swarm import SwarmEnv
+
+    resolve_controller(s.policy, SwarmEnv(s, avoidance=False))
 
 
 def _run(args, doc: dict) -> int:
@@ -79,6 +94,7 @@ def _run(args, doc: dict) -> int:
 
     arena, fleet = Arena.load(args.arena), Fleet.load(args.fleet)
     s = _scenario(args, arena, fleet)
+    _check_flown(args)
     seed = s.seed if args.seed is None else args.seed
     seconds = s.horizon * s.avoidance.dt * arena.seconds_per_unit
     plan = hover_plan(fleet, arena, seconds, s, seed)
@@ -106,9 +122,29 @@ def _run(args, doc: dict) -> int:
 
 
 def _flight_dir(args) -> Path:
+    """Where the flown log goes: ``--flown``, else ``flight/plans/<scenario>.closed.mcap``
+    (a rehearsal's ``.closed.rehearsal.mcap``, so it never replaces a flight's log)."""
     if args.flown:
         return Path(args.flown)
-    return Path("flight/plans") / f"{Path(args.scenario).stem}.closed.mcap"
+    suffix = ".closed.rehearsal.mcap" if args.rehearse else ".closed.mcap"
+    return Path("flight/plans") / f"{Path(args.scenario).stem}{suffix}"
+
+
+def _check_flown(args) -> Path:
+    """The flown log's path refused before any drone is connected where it cannot be written
+    (not .mcap, a folder, a folder that cannot be made); an existing ``--flown`` file is kept
+    unless ``--overwrite``; the default one is replaced, and that is said."""
+    from ..core.errors import DrakeMfcError
+    from ._common import check_output
+
+    out = _flight_dir(args)
+    check_output(out, (".mcap",), "--flown")          # its folder holds the radio log too
+    if args.start:
+        if out.exists():
+            if args.flown and not args.overwrite:
+                raise DrakeMfcError(f"--flown {out}: exists; give another file or add --overwrite to replace it")
+            print(f"note: {out} exists (an earlier flight's log); this flight's replaces it")
+    return out
 
 
 def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu, radio_log, doc, view=None) -> int:
@@ -137,7 +173,7 @@ def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu,
                            for n, r in report.results.items()},
                 "failures": report.failures})
     if not report.ok:
-        silent = report.stage == "connect" and len(report.failures) == len(report.results)
+        silent = report.stage == "connect" and all(r.protocol is None for r in report.results.values())
         print(f"drake-mfc: set-up failed for {len(report.failures)} of {len(report.results)} drone(s): "
               + "; ".join(f"{n}: {w}" for n, w in report.failures.items()) + "; no drone was told to take off"
               + radio_log.mention() + (loopback_hint([fleet.robot(n).uri for n in fleet.names])
@@ -175,7 +211,8 @@ def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu,
         doc["stage"], doc["outcome"] = flight.stage, flight.outcome
         doc["flight"] = {"ok": rc == 0, "stage": flight.stage, "outcome": flight.outcome, "landed": flight.landed,
                          "told_to_land": flight.told_to_land, "faults": flight.faults,
-                         "host_stalls": flight.host_stalls, "rehearsal": flight.rehearsal is not None}
+                         "host_stalls": flight.host_stalls, "clock_rates": flight.clock_rates,
+                         "rehearsal": rehearsal_report(flight.rehearsal)}
         if flight.rehearsal is not None and flight.rehearsal["not_released"]:
             rc = 1
         for n, d in doc["drones"].items():
@@ -245,7 +282,8 @@ def _write_flown(args, s, seed, plan, flight, record, events) -> str:
     out = _flight_dir(args)
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = {"control": "closed_loop", "faults": json.dumps(flight.faults),
-            "host_stalls": json.dumps(flight.host_stalls)}
+            "host_stalls": json.dumps(flight.host_stalls), "clock_rates": json.dumps(flight.clock_rates),
+            **({"rehearsal": json.dumps(rehearsal_report(flight.rehearsal))} if flight.rehearsal is not None else {})}
     paths = plan.polys
     if record is not None:
         meta["closed_loop"] = json.dumps(record.as_dict())

@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ._common import DEFAULT_FLEET, JsonReport, json_option
 from ._flight import (RadioLog, emulated_fleet, link_options, live_view, loopback_hint, mocap_for, needs_start,
-                      plan_context, print_emulated, say_emulating)
+                      plan_context, print_emulated, rehearsal_report, say_emulating)
 
 
 def register(sub) -> None:
@@ -128,7 +128,7 @@ def _upload_and_fly(args, plan, fleet, arena, toc, timeout, mocap, emu, radio_lo
     if not report.ok:
         what = "connecting and checking the fleet file" if report.stage == "connect" else \
             ("set-up and pre-flight checks" if args.start else "set-up and upload")
-        silent = report.stage == "connect" and len(report.failures) == len(report.results)
+        silent = report.stage == "connect" and all(r.protocol is None for r in report.results.values())
         print(f"drake-mfc: {what} failed for {len(report.failures)} of {len(report.results)} drone(s): "
               + "; ".join(f"{n}: {w}" for n, w in report.failures.items())
               + "; no drone was told to take off" + radio_log.mention()
@@ -203,15 +203,12 @@ def _figures(flight, errors) -> dict:
             "start_radio_spread_s": flight.start_radio_spread,
             "start_last_radio_spread_s": flight.start_last_radio_spread,
             "takeoff_spread_s": flight.takeoff_spread, "faults": flight.faults, "host_stalls": flight.host_stalls,
+            "clock_rates": flight.clock_rates,
             "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) and tracked else None
                                      for n, e in errors.items()},
             "vbat_min_v": {n: float(np.nanmin(s[:, 4])) if len(s) and np.isfinite(s[:, 4]).any() else None
                            for n, s in flight.samples.items()},
-            "rehearsal": None if reh is None else {
-                "motors_held_off": True, "tracking_checked": False, "altitude_checked": False,
-                "preflight_timeout_ms": reh["timeout_ms"], "sequence_s": reh["sequence_s"],
-                "trajectory_rehearsed_s": reh["trajectory_s"], "trajectory_shortened": reh["shortened"],
-                "override_undone": reh["released"], "override_not_undone": reh["not_released"]}}
+            "rehearsal": rehearsal_report(reh)}
 
 
 def _write_flown(args, plan, flight, errors, events=()) -> str:
@@ -228,7 +225,7 @@ def _write_flown(args, plan, flight, errors, events=()) -> str:
     fig = _figures(flight, errors)                # MCAP metadata is text: numbers as repr, the rest as JSON
     meta = {"start_method": fig["start_method"], "start_spread_s": repr(fig["start_spread_s"]),
             "takeoff_spread_s": repr(fig["takeoff_spread_s"]),
-            **{k: json.dumps(fig[k]) for k in ("faults", "tracking_error_max_m", "vbat_min_v", "host_stalls")},
+            **{k: json.dumps(fig[k]) for k in ("faults", "tracking_error_max_m", "vbat_min_v", "host_stalls", "clock_rates")},
             **({"rehearsal": json.dumps(fig["rehearsal"])} if fig["rehearsal"] is not None else {})}
     write_flown(plan.metadata, plan.names, flight.samples, out, meta, polys=plan.polys, events=list(events))
     fig = flown_figure(plan, flight, errors)

@@ -142,8 +142,9 @@ def formation(n: int, epochs: int = 4):
     return s, epochs
 
 
-def closed(tmp_path, n=4, epochs=4, faults=None, seed=3, arena=FAST):
-    """Set-up (no trajectories) and a closed-loop formation on ``n`` twin drones."""
+def closed(tmp_path, n=4, epochs=4, faults=None, seed=3, arena=FAST, **twin):
+    """Set-up (no trajectories) and a closed-loop formation on ``n`` twin drones (``twin``: the
+    emulated firmware's options, e.g. ``protocol_version``)."""
     from drake_mfc.flight.lab.closedloop import fly_closed_loop, hover_plan
     from drake_mfc.flight.lab.upload import upload
     from drake_mfc.flight.planning.plan import plan_scenario
@@ -153,7 +154,7 @@ def closed(tmp_path, n=4, epochs=4, faults=None, seed=3, arena=FAST):
     fleet = fleet_of(tmp_path, n)
     s = plan_scenario(Scenario.load(ROOT / "diagrams/formation.yaml"), arena, fleet, epochs, control=None)
     plan = hover_plan(fleet, arena, s.horizon * s.avoidance.dt * arena.seconds_per_unit, s, seed)
-    b = TwinBackend(fleet, faults or {})
+    b = TwinBackend(fleet, faults or {}, **twin)
     rep, links = upload(plan, fleet, arena=arena, preflight=True, keep_links=True, progress=False, backend=b,
                         trajectories=False)
     assert rep.ok, rep.failures
@@ -271,7 +272,9 @@ def test_fly_emulate_start_json_flies_closed_loop_over_cflib_and_its_log_replays
 
     from conftest import free_udp_block
     from drake_mfc.cli import main
+    from drake_mfc.core.errors import ConfigError
     from drake_mfc.flight.lab.closedloop import replay
+    from drake_mfc.scenario import Scenario
 
     base = free_udp_block(3)
     d = yaml.safe_load((ROOT / "flight/crazyflies.yaml").read_text())
@@ -304,6 +307,12 @@ def test_fly_emulate_start_json_flies_closed_loop_over_cflib_and_its_log_replays
     s = _scenario(SimpleNamespace(scenario="diagrams/formation.yaml", policy=None, c_rep=None, seed=None,
                                   epochs=4), FAST, Fleet.load(fleet))
     assert replay(s, rec) == pytest.approx(np.asarray(rec["moves"]), abs=1e-6)
+    # the scenario as loaded (or named) is enough: the record carries the one flown (issue 47)
+    assert replay("formation", rec) == pytest.approx(np.asarray(rec["moves"]), abs=1e-6)
+    assert replay(Scenario.load(ROOT / "diagrams/formation.yaml"), rec) == pytest.approx(np.asarray(rec["moves"]),
+                                                                                         abs=1e-6)
+    with pytest.raises(ConfigError, match="another scenario"):
+        replay("aggregation", rec)
     assert (tmp_path / "f.png").exists()
 
 

@@ -38,6 +38,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from ...scenario import Scenario
+from ...core.errors import ConfigError
 from ...diagram.systems._common import PLANT_OFFSET
 from ..config import Arena, Fleet
 from ..formats.planfile import PlanFile
@@ -45,7 +46,7 @@ from ..planner import PP_SIZE, go_to_piece
 from ..planning.firmware import controller_record
 from ..planning.poly import PiecewisePoly
 from .phases import (HOST_STALL_S, STATUS_S, Flight, FlightLog, _Fault, abort, arm, fault_of, finish, host_stall, land,
-                  names_text, silent_neighbours, start_recording, status_lines, take_off, watch)
+                  names_text, note_clocks, silent_neighbours, start_recording, status_lines, take_off, watch)
 from .radio import Backend, DroneLink
 
 #: seconds of flight between command rounds (5 an epoch at the default 1-s epoch)
@@ -351,6 +352,9 @@ class ClosedLoopRecord:
     tracking: dict = field(default_factory=dict)
     #: per drone, the setpoint it flew (the accepted go_to pieces), from the loop's start
     paths: dict = field(default_factory=dict)
+    #: the scenario flown (its ``to_dict``: the fleet's N, the epochs, the arena's speed limit): what
+    #: :func:`replay` decides with
+    scenario: dict = field(default_factory=dict)
 
     @property
     def flown_return(self) -> float:
@@ -376,7 +380,7 @@ class ClosedLoopRecord:
                 "rewards": None if self.rewards is None else self.rewards.tolist(),
                 "flown_return": self.flown_return, "latency": self.latency_stats(),
                 "late": self.late, "refused": self.refused, "commands_sent": int(sum(self.accepted)),
-                "closest_m": self.closest}
+                "closest_m": self.closest, "scenario": self.scenario}
 
 
 class ClosedLoop:
@@ -395,7 +399,7 @@ class ClosedLoop:
         dt = scenario.avoidance.dt
         if abs(dt / self.period - round(dt / self.period)) > 1e-9:
             self.period = dt / max(1, round(dt / self.period))     # whole rounds an epoch
-        self.record = ClosedLoopRecord(self.period, self.seed)
+        self.record = ClosedLoopRecord(self.period, self.seed, scenario=scenario.to_dict())
         self.plant = FleetPlant(scenario, self.period, self._measure, self._command)
         self.sd = build_diagram(scenario, plant=self.plant)
         self.commander: Commander | None = None
@@ -481,6 +485,7 @@ class ClosedLoop:
                 self._wait_until(t_wall0 + (m * P - MEASURE_LEAD) * self.spu, m)
             sim.AdvanceTo(m * P + PLANT_OFFSET + 1e-9 if m < rounds else (T * dt if rounds == full else rounds * P))
             if f.clock.monotonic() >= t_status:          # after the round's commands: in its slack
+                note_clocks(f)
                 for line in status_lines(f, "closed loop"):
                     f.log(line)
                 t_status += STATUS_S
@@ -632,12 +637,28 @@ def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Flee
     return fl, loop.record
 
 
-def replay(scenario: Scenario, record: dict) -> np.ndarray:
+def replay(scenario, record: dict) -> np.ndarray:
     """The decisions again from a flown log's record: the same diagram, its plant fed the
     positions latched in flight (from where the loop began); returns the moves ``[T, N, D]``
-    it decides (the flown ones: every draw is keyed by the seed, the epoch and the agent)."""
+    it decides (the flown ones: every draw is keyed by the seed, the epoch and the agent).
+
+    ``scenario`` is the scenario as loaded (a :class:`Scenario`, a path or a shipped name):
+    the record carries the one flown (the fleet's N, the epochs, the arena's limits), which is
+    used, and the two must be of the same task. A record from before it carried one needs the
+    flown scenario itself."""
     from ...diagram.builder import build_diagram
 
+    given = scenario if isinstance(scenario, Scenario) or scenario is None else Scenario.load(scenario)
+    if record.get("scenario"):
+        flown = Scenario.from_dict(record["scenario"], name=given.name if given is not None else "")
+        if given is not None and given.task != flown.task:
+            raise ConfigError("scenario", given.task, f"the flown scenario's task ({flown.task}): the record "
+                                                      "is of another scenario")
+        scenario = flown
+    elif given is None:
+        raise ConfigError("record", "no scenario", "a record with its flown scenario, or that scenario given")
+    else:
+        scenario = given
     measured = iter(np.asarray(record["measured"], dtype=float))
     plant = FleetPlant(scenario, float(record["period_swarm"]), lambda: next(measured), lambda *a: None)
     sd = build_diagram(scenario, plant=plant)

@@ -31,7 +31,7 @@ from ...core.errors import ConfigError
 from .radio import (CONNECT_BASE_S, CONNECT_PER_DRONE_S, HL_COMMANDS, HL_ERRNO, Backend,  # noqa: F401
                     Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply, broadcast_radio,
                     broadcast_together, emulated_broadcast_port, default_connect_timeout, hl_reply,
-                    hl_start_trajectory, radio_of, start_spread_allowance)
+                    hl_start_trajectory, radio_of, start_spread_allowance, PROTOCOL_LATEST)
 
 #: seconds a close waits for the link's incoming-packet thread (it polls its queue every second)
 INCOMING_STOP_S = 2.0
@@ -503,8 +503,8 @@ class Broadcaster(Broadcast):
                 time.sleep(self.delay)
         return time.monotonic() - t0
 
-    def start_trajectory(self, trajectory_id: int, group_mask: int) -> float:
-        return self.send_hl(hl_start_trajectory(trajectory_id, group_mask))
+    def start_trajectory(self, trajectory_id: int, group_mask: int, protocol: int = PROTOCOL_LATEST) -> float:
+        return self.send_hl(hl_start_trajectory(trajectory_id, group_mask, protocol))
 
     def send_copy(self, payload: bytes, port: int = 8, channel: int = 0) -> None:
         self._radio.send_packet([(port << 4) | 0x0C | (channel & 0x03)] + list(payload))
@@ -533,8 +533,8 @@ class UdpBroadcaster(Broadcast):
     def send_copy(self, payload: bytes, port: int = 8, channel: int = 0) -> None:
         self._sock.sendto(bytes([(port << 4) | 0x0C | (channel & 0x03)]) + bytes(payload), self.addr)
 
-    def start_trajectory(self, trajectory_id: int, group_mask: int) -> float:
-        t0, t1 = broadcast_together([self], hl_start_trajectory(trajectory_id, group_mask), self.repeats,
+    def start_trajectory(self, trajectory_id: int, group_mask: int, protocol: int = PROTOCOL_LATEST) -> float:
+        t0, t1 = broadcast_together([self], hl_start_trajectory(trajectory_id, group_mask, protocol), self.repeats,
                                     self.delay, Clock())
         return t1 - t0
 

@@ -69,7 +69,10 @@ class LiveView:
 
         view = self
 
-        class Listener:                     # foxglove.ServerListener: a viewer that subscribes gets the paths
+        class Listener(foxglove.ServerListener):     # every hook the server calls exists (its no-ops)
+            """A viewer that subscribes to a path gets it again; the SDK calls the other hooks
+            (on_unsubscribe, ...) too, so the listener is the SDK's own class."""
+
             def on_subscribe(self, _client, channel) -> None:
                 if channel.topic.endswith("/path"):
                     with view._lock:

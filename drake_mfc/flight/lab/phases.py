@@ -48,7 +48,8 @@ from ..formats.planfile import PlanFile
 from ..timeline import LANDING_SETTLE, flight_timeline
 from .link import CflibBackend
 from .radio import (Backend, DroneLink, broadcast_groups, broadcast_radio, broadcast_together,  # noqa: F401
-                    broadcast_uri, close_links, hl_start_trajectory, hl_takeoff, radio_of)
+                    broadcast_uri, close_links, common_protocol, hl_start_trajectory, hl_takeoff, radio_of,
+                    CLOCK_RATE_NOTE)
 from .setup import FLIGHT_GROUP, SV_CAN_FLY, SV_CRASHED, SV_IS_FLYING, SV_LOCKED, SV_TUMBLED
 
 TRAJECTORY_ID = 1
@@ -97,6 +98,10 @@ class FlightLog:
     #: a rehearsal's window (:func:`rehearsal_window`) and ``released`` / ``not_released``: the drones
     #: whose motor override was undone, and those where it could not be (None: a flight)
     rehearsal: dict | None = None
+    #: per drone whose clock runs more than :data:`.radio.CLOCK_RATE_NOTE` off the host's: its
+    #: fitted rate (drone seconds per host second), named once when found; its samples are timed
+    #: by the fit, so no lost link or tracking fault comes of it
+    clock_rates: dict[str, float] = field(default_factory=dict)
 
     @property
     def landed(self) -> bool | str:
@@ -141,6 +146,8 @@ class Flight:
     status_from: dict[str, int] = field(default_factory=dict)
     #: what the drones fly while the host does not listen (the host-stall line says it)
     meanwhile: str = "they fly their uploaded plans meanwhile"
+    #: the radios whose drones speak different protocols, named once (:func:`radio_protocol`)
+    mixed_radios: set = field(default_factory=set)
 
     def __post_init__(self):
         self.names = [n for n in self.plan.names if n in self.links]
@@ -190,11 +197,9 @@ def fault_of(f: Flight, n: str, phase: str) -> str | None:
     locked / cannot fly, or an estimate off its plan."""
     link, arena = f.links[n], f.arena
     tel = link.telemetry["pose"]
-    if link.lost.is_set():
-        return f"lost the link ({link.lost_why or 'link lost'})"
-    age = heard_age(f, tel)
-    if age > arena.flight.link_timeout:
-        return f"lost the link (no telemetry for {age:.1f} s)"
+    lost = link_lost(f, n)
+    if lost:
+        return lost
     if link.hl_errors:
         return f"the high-level commander answered: {link.hl_errors[0]}"
     s = tel.get()
@@ -214,6 +219,18 @@ def fault_of(f: Flight, n: str, phase: str) -> str | None:
     if off > tol:
         return (f"left its plan by {off:.2f} m during the {phase} (tolerance {tol:g} m): estimate "
                 f"({est[0]:.2f}, {est[1]:.2f}, {est[2]:.2f}), plan ({want[0]:.2f}, {want[1]:.2f}, {want[2]:.2f})")
+    return None
+
+
+def link_lost(f: Flight, n: str) -> str | None:
+    """Why drone ``n``'s link counts as lost (cflib's event, or no telemetry for longer than
+    ``flight.link_timeout``), or None."""
+    link = f.links[n]
+    if link.lost.is_set():
+        return f"lost the link ({link.lost_why or 'link lost'})"
+    age = heard_age(f, link.telemetry["pose"])
+    if age > f.arena.flight.link_timeout:
+        return f"lost the link (no telemetry for {age:.1f} s)"
     return None
 
 
@@ -304,6 +321,18 @@ def status_lines(f: Flight, phase: str) -> list[str]:
     return out
 
 
+def note_clocks(f: Flight) -> None:
+    """Name, once each, a drone whose clock runs more than 1 % off the host's (the fit of its
+    telemetry's stamps: :class:`.radio.Telemetry`); its rate goes into the flown log."""
+    for n in f.names:
+        tel = f.links[n].telemetry.get("pose")
+        if tel is None or n in f.fl.clock_rates or abs(tel.rate - 1.0) <= CLOCK_RATE_NOTE:
+            continue
+        f.fl.clock_rates[n] = round(tel.rate, 4)
+        f.log(f"note: {n}'s clock runs at {tel.rate:.3f} of the host's ({abs(tel.rate - 1) * 100:.1f} % "
+              f"{'slow' if tel.rate < 1 else 'fast'}); its samples are timed by the fitted rate")
+
+
 def watch(f: Flight, seconds: float, phase: str) -> None:
     """Check every drone at twice the log rate for ``seconds``; :class:`_Fault`
     naming each faulted one; every ``STATUS_S`` a status line a radio."""
@@ -323,6 +352,7 @@ def watch(f: Flight, seconds: float, phase: str) -> None:
         if faults:
             raise _Fault({**faults, **silent_neighbours(f, faults)})
         if f.clock.monotonic() >= t_status:
+            note_clocks(f)
             for line in status_lines(f, phase):
                 f.log(line)
             t_status += STATUS_S
@@ -453,6 +483,9 @@ def arm(f: Flight) -> None:
                    if not int(f.links[n].telemetry["pose"].get()["supervisor.info"]) >> SV_CAN_FLY & 1]
         if not not_yet:
             break
+        lost = {n: f"{why} while arming" for n in not_yet if (why := link_lost(f, n))}
+        if lost:                                         # not the supervisor's doing: nothing is heard of it
+            raise _Fault({**lost, **silent_neighbours(f, lost)})
         if f.clock.monotonic() > t_end:
             raise _Fault({n: f"armed, but the supervisor does not report can-fly within {CAN_FLY_S:g} s"
                           for n in not_yet})
@@ -460,15 +493,34 @@ def arm(f: Flight) -> None:
     f.log(f"armed: {names_text(f.names)}")
 
 
-def broadcast(f: Flight, groups: dict, payload: bytes, rounds: list | None = None) -> tuple[float, float]:
+def radio_protocol(f: Flight, names: list[str]) -> int:
+    """The protocol every drone of a radio understands (the lowest they reported at connect):
+    a broadcast's packets take its form. A radio whose drones differ is named once."""
+    versions = {n: f.links[n].protocol_version for n in names if n in f.links}
+    common = common_protocol(versions.values())
+    if len(set(versions.values())) > 1:
+        key = tuple(sorted(names))
+        if key not in f.mixed_radios:
+            f.mixed_radios.add(key)
+            by = ", ".join(f"{v}: {names_text(sorted(n for n, w in versions.items() if w == v))}"
+                           for v in sorted(set(versions.values())))
+            f.log(f"note: the drones of radio {broadcast_uri(f.fleet, names)} speak CRTP protocols {by}; its "
+                  f"broadcasts take protocol {common}'s form, which all of them understand")
+    return common
+
+
+def broadcast(f: Flight, groups: dict, payload, rounds: list | None = None) -> tuple[float, float]:
     """``payload`` broadcast on every radio of ``groups`` at the same moment
-    (:func:`.radio.broadcast_together`, the fleet's repeats); every radio closed after."""
+    (:func:`.radio.broadcast_together`, the fleet's repeats); every radio closed after.
+    ``payload`` is the packet, or a function of a protocol version giving it: then each
+    radio's copy takes the form its drones all understand (:func:`radio_protocol`)."""
     b = f.fleet.broadcasts
-    bcs = []
+    bcs, payloads = [], []
     try:
         for names in groups.values():
             bcs.append(f.backend.broadcaster(broadcast_uri(f.fleet, names), b.num_repeats, b.delay_between_repeats_ms))
-        return broadcast_together(bcs, payload, b.num_repeats, b.delay_between_repeats_ms, f.clock, rounds)
+            payloads.append(payload(radio_protocol(f, names)) if callable(payload) else payload)
+        return broadcast_together(bcs, payloads, b.num_repeats, b.delay_between_repeats_ms, f.clock, rounds)
     finally:
         for bc in bcs:
             bc.close()
@@ -502,7 +554,8 @@ def start(f: Flight) -> None:
     groups = broadcast_groups(f.fleet, f.names, udp=f.backend.udp_broadcasts)
     if groups is not None:
         rounds: list = []
-        t0, t1 = broadcast(f, groups, hl_start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP), rounds)
+        t0, t1 = broadcast(f, groups, lambda protocol: hl_start_trajectory(TRAJECTORY_ID, FLIGHT_GROUP, protocol),
+                           rounds)
         fl.start_spread = t1 - t0
         fl.start_radio_spread = max(b - a for a, b in rounds) if rounds else 0.0
         fl.start_last_radio_spread = rounds[-1][1] - rounds[-1][0] if rounds else 0.0
@@ -591,6 +644,12 @@ def abort(f: Flight, faults: dict[str, str]) -> None:
         pass
     _each(f, lambda link: link.stop())
     f.fl.told_to_land = True
+    # a radio that went away shows its drones' links lost one by one: by now (the landing's wait
+    # later) every drone not heard from is named, not only the first that passed the timeout
+    also = {n: f"{why} (found after the abort)" for n in f.names if n not in f.fl.faults and (why := link_lost(f, n))}
+    if also:
+        f.fl.faults = {**f.fl.faults, **also}
+        f.log(f"lost the link as well: {names_text(sorted(also))}")
 
 
 def finish(f: Flight) -> None:

@@ -27,6 +27,20 @@ from abc import ABC, abstractmethod
 from collections import deque
 from urllib.parse import urlparse
 
+#: the CRTP protocol version of today's firmware (crtp.h ``CRTP_PROTOCOL_VERSION``)
+PROTOCOL_LATEST = 12
+#: the high-level commands by number (crtp_commander_high_level.c)
+HL_GO_TO, HL_START_TRAJECTORY, HL_GO_TO_2, HL_SPIRAL, HL_START_TRAJECTORY_2 = 4, 5, 12, 11, 13
+#: the protocol version from which the firmware knows a high-level command (the others: every
+#: version this tool flies); cflib's high_level_commander falls back on the same versions
+HL_SINCE = {HL_GO_TO_2: 8, HL_SPIRAL: 8, HL_START_TRAJECTORY_2: 10}
+
+#: the drone-clock fit of :class:`Telemetry`: the least delayed sample per bucket of this many
+#: drone seconds, the last this many buckets (a minute), fitted once they span this many seconds
+CLOCK_BUCKET_S, CLOCK_BUCKETS, CLOCK_FIT_SPAN_S = 0.5, 120, 3.0
+#: a drone whose clock runs further than this from the host's (as a fraction) is named
+CLOCK_RATE_NOTE = 0.01
+
 #: seconds a connect may take: a base plus this much per drone sharing its radio (see
 #: :func:`default_connect_timeout`)
 CONNECT_BASE_S, CONNECT_PER_DRONE_S = 10.0, 8.0
@@ -85,10 +99,16 @@ class Telemetry:
     every log packet with its milliseconds since boot, so a sample that the host
     read late (a stalled or loaded host) keeps the time it was measured at.
 
-    ``offset`` maps the drone's clock onto the host's: the smallest ``arrival -
-    stamp`` seen (the least delayed sample: radio latency only). ``t_latest`` is
-    the latest sample's measurement time on the host's clock (its stamp plus the
-    offset; a sample without a stamp: its arrival), ``t_arrival`` when it arrived.
+    The drone's clock maps onto the host's as ``host = stamp + offset + skew * stamp``:
+    a line under the least-delayed samples (radio latency only). Per :data:`CLOCK_BUCKET_S`
+    of drone time the least delayed sample is kept (the last :data:`CLOCK_BUCKETS`); once
+    they span :data:`CLOCK_FIT_SPAN_S` the skew is their least-squares slope and the line is
+    lowered onto the lowest of them; before, the skew is 0 and the offset the smallest
+    ``arrival - stamp`` seen. ``rate`` is the drone's clock rate against the host's
+    (``1 / (1 + skew)``: 0.9 for a clock that runs 10 % slow), so a clock that runs slow or
+    fast (a starved simulated firmware) still times its samples right. ``t_latest`` is
+    the latest sample's measurement time on the host's clock (a sample without a stamp:
+    its arrival), ``t_arrival`` when it arrived.
     While ``recording`` every sample is kept as ``(arrival, drone seconds or None,
     {variable: value})``; :meth:`timed_history` gives them on the host's clock."""
 
@@ -107,6 +127,36 @@ class Telemetry:
         self.error = ""
         self._last_ms: int | None = None
         self._wrap_ms = 0
+        self.skew = 0.0
+        #: per bucket of drone time: (drone seconds, the least arrival - stamp in it)
+        self._buckets: deque = deque(maxlen=CLOCK_BUCKETS)
+
+    @property
+    def rate(self) -> float:
+        """Drone clock seconds per host second (1.0 until the fit has enough span)."""
+        return 1.0 / (1.0 + self.skew)
+
+    def _fit_clock(self, drone: float, off: float) -> None:
+        """Keep the bucket's least delayed sample; when a bucket closes, refit the line under
+        them (twice a second: cheap at 100 drones' 100 Hz); a sample below the line lowers it."""
+        key = int(drone // CLOCK_BUCKET_S)
+        b = self._buckets
+        if b and b[-1][0] == key:
+            if off < b[-1][2]:
+                b[-1] = (key, drone, off)
+        else:
+            if len(b) >= 3 and b[-1][1] - b[0][1] >= CLOCK_FIT_SPAN_S:
+                n = len(b)
+                dm = sum(x[1] for x in b) / n
+                om = sum(x[2] for x in b) / n
+                sxx = sum((x[1] - dm) ** 2 for x in b)
+                if sxx > 0:
+                    self.skew = sum((x[1] - dm) * (x[2] - om) for x in b) / sxx
+                    self.offset = min(x[2] - self.skew * x[1] for x in b)
+            b.append((key, drone, off))
+        low = off - self.skew * drone
+        if self.offset is None or low < self.offset:
+            self.offset = low
 
     def _drone_seconds(self, ts) -> float | None:
         if ts is None:
@@ -123,10 +173,9 @@ class Telemetry:
         with self.lock:
             drone = self._drone_seconds(ts)
             if drone is not None:
-                off = now - drone
-                self.offset = off if self.offset is None else min(self.offset, off)
+                self._fit_clock(drone, now - drone)
             self.latest = dict(data)
-            self.t_latest = now if drone is None else drone + self.offset
+            self.t_latest = now if drone is None else drone + self.offset + self.skew * drone
             self.t_arrival = now
             self.count += 1
             self.window.append(dict(data))
@@ -144,7 +193,7 @@ class Telemetry:
 
     def to_host(self, drone: float | None, arrival: float) -> float:
         """A sample's measurement time on the host's clock (its arrival where it has no stamp)."""
-        return arrival if drone is None or self.offset is None else drone + self.offset
+        return arrival if drone is None or self.offset is None else drone + self.offset + self.skew * drone
 
     def timed_history(self, since: int = 0) -> list[tuple[float, dict]]:
         """The recorded samples from index ``since`` as ``(host time measured, values)``."""
@@ -172,6 +221,13 @@ class DroneLink(ABC):
                 raise Transient(f"link lost while {what} ({self.lost_why})")
             if self.clock.monotonic() > t_end:
                 raise Transient(f"no answer within {timeout:g} s while {what}")
+
+    @property
+    def protocol_version(self) -> int:
+        """The CRTP protocol version the drone's firmware reported at connect (the platform
+        service's); the packets this tool packs itself take its form (:data:`HL_SINCE`).
+        A backend that cannot ask says today's."""
+        return PROTOCOL_LATEST
 
     # -- parameters ---------------------------------------------------------------
     @abstractmethod
@@ -261,9 +317,10 @@ class Broadcast(ABC):
     """One packet to every drone listening on a radio channel, repeated."""
 
     @abstractmethod
-    def start_trajectory(self, trajectory_id: int, group_mask: int) -> float:
-        """Start the trajectory on every drone of ``group_mask``; returns the
-        spread (s) between the first and the last repeat."""
+    def start_trajectory(self, trajectory_id: int, group_mask: int, protocol: int = PROTOCOL_LATEST) -> float:
+        """Start the trajectory on every drone of ``group_mask`` in the form ``protocol`` knows
+        (:func:`hl_start_trajectory`: the lowest of the radio's drones); returns the spread (s)
+        between the first and the last repeat."""
 
     @abstractmethod
     def send_copy(self, payload: bytes, port: int = 8, channel: int = 0) -> None:
@@ -275,16 +332,31 @@ class Broadcast(ABC):
     def close(self) -> None: ...
 
 
-#: the high-level commander's broadcastable packets (crtp_commander_high_level.c; cflib's layout)
-def hl_start_trajectory(trajectory_id: int, group_mask: int) -> bytes:
-    """COMMAND_START_TRAJECTORY_2: group mask, relative position, relative yaw, reversed, id, time scale."""
-    return struct.pack("<BBBBBBf", 13, group_mask, 0, 0, 0, trajectory_id, 1.0)
+def common_protocol(versions) -> int:
+    """The protocol every drone of a group understands (a broadcast's), the lowest; today's
+    where none is known."""
+    known = [int(v) for v in versions if v is not None]
+    return min(known) if known else PROTOCOL_LATEST
 
 
-def hl_go_to(position, duration_s: float, group_mask: int = 0, relative: bool = False) -> bytes:
-    """COMMAND_GO_TO_2: group mask, relative, linear (false: smooth), x y z (m), yaw 0, duration (cflib's layout)."""
+#: the high-level commander's broadcastable packets (crtp_commander_high_level.c; cflib's layout),
+#: each in the form the drone's protocol version knows
+def hl_start_trajectory(trajectory_id: int, group_mask: int, protocol: int = PROTOCOL_LATEST) -> bytes:
+    """COMMAND_START_TRAJECTORY_2 (protocol 10 on): group mask, relative position, relative yaw,
+    reversed, id, time scale; before 10 COMMAND_START_TRAJECTORY: the same without relative yaw."""
+    if protocol < HL_SINCE[HL_START_TRAJECTORY_2]:
+        return struct.pack("<BBBBBf", HL_START_TRAJECTORY, group_mask, 0, 0, trajectory_id, 1.0)
+    return struct.pack("<BBBBBBf", HL_START_TRAJECTORY_2, group_mask, 0, 0, 0, trajectory_id, 1.0)
+
+
+def hl_go_to(position, duration_s: float, group_mask: int = 0, relative: bool = False,
+             protocol: int = PROTOCOL_LATEST) -> bytes:
+    """COMMAND_GO_TO_2 (protocol 8 on): group mask, relative, linear (false: smooth), x y z (m), yaw 0,
+    duration (cflib's layout); before 8 COMMAND_GO_TO: the same without linear (always smooth)."""
     x, y, z = (float(v) for v in position)
-    return struct.pack("<BBBBfffff", 12, group_mask, int(relative), 0, x, y, z, 0.0, float(duration_s))
+    if protocol < HL_SINCE[HL_GO_TO_2]:
+        return struct.pack("<BBBfffff", HL_GO_TO, group_mask, int(relative), x, y, z, 0.0, float(duration_s))
+    return struct.pack("<BBBBfffff", HL_GO_TO_2, group_mask, int(relative), 0, x, y, z, 0.0, float(duration_s))
 
 
 def hl_takeoff(height_m: float, duration_s: float, group_mask: int) -> bytes:
@@ -404,9 +476,10 @@ BROADCAST_SWITCH_S = 0.02
 TIGHT_ROUND_S, TIGHTEN_EXTRA = 0.002, 5
 
 
-def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int, delay_ms: float,
+def broadcast_together(broadcasts: list[Broadcast], payload: bytes | list[bytes], repeats: int, delay_ms: float,
                        clock: Clock, rounds: list | None = None) -> tuple[float, float]:
-    """``payload`` on every radio at the same moment: copy k goes out on each
+    """``payload`` (or one a radio, in ``broadcasts``' order: each in the form its drones'
+    protocol knows) on every radio at the same moment: copy k goes out on each
     radio in turn (microseconds apart), then the next after ``delay_ms``, as
     Crazyswarm2 repeats a broadcast. Returns when the first copy went out and
     when the last did (a drone that missed every copy but the last starts then);
@@ -417,6 +490,9 @@ def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int
     same interpreter) the sender holds the GIL between its sends
     (:data:`BROADCAST_SWITCH_S`): with a 0.1-ms switch interval instead, the 15
     copies on 7 radios went out over 72 ms, not 14."""
+    payloads = [payload] * len(broadcasts) if isinstance(payload, (bytes, bytearray)) else list(payload)
+    if len(payloads) != len(broadcasts):
+        raise ValueError(f"{len(payloads)} payloads for {len(broadcasts)} radios")
     real = type(clock) is Clock
     switch = sys.getswitchinterval()
     if real:
@@ -426,8 +502,8 @@ def broadcast_together(broadcasts: list[Broadcast], payload: bytes, repeats: int
         k, planned = 0, int(repeats)
         while True:
             first = clock.monotonic()
-            for b in broadcasts:
-                b.send_copy(payload)
+            for b, pl in zip(broadcasts, payloads):
+                b.send_copy(pl)
             last = clock.monotonic()
             if rounds is not None:
                 rounds.append((first, last))

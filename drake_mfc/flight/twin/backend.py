@@ -25,7 +25,7 @@ import struct
 import threading
 
 from ..lab.radio import (Backend, Broadcast, Clock, DroneLink, Final, Telemetry, Transient, arming_reply,
-                         broadcast_together, hl_go_to, hl_reply, hl_start_trajectory, radio_of)
+                         broadcast_together, hl_go_to, hl_reply, hl_start_trajectory, radio_of, PROTOCOL_LATEST)
 from .emulator import (EIO, LOG_FMT, PARAM_FMT, PARAM_RONLY, PORT_HL, PORT_LOC, PORT_LOG, PORT_MEM, PORT_PARAM,
                        PORT_PLATFORM, PORT_SUPERVISOR, EmulatedCrazyflie, EmulatedFleet)
 
@@ -226,10 +226,10 @@ class TwinLink(DroneLink):
         self._hl(struct.pack("<BB", 3, 0))
 
     def start_trajectory(self, trajectory_id: int) -> None:
-        self._hl(struct.pack("<BBBBBBf", 13, 0, 0, 0, 0, trajectory_id, 1.0))
+        self._hl(hl_start_trajectory(trajectory_id, 0, self.drone.protocol_version))
 
     def go_to(self, position, duration_s: float) -> None:
-        self._hl(hl_go_to(position, duration_s))
+        self._hl(hl_go_to(position, duration_s, protocol=self.drone.protocol_version))
 
     def request_arming(self, arm: bool, timeout: float) -> tuple[bool, bool] | None:
         if self.drone.protocol_version < 12:          # as cflib: the platform port, which does not answer
@@ -258,8 +258,8 @@ class TwinBroadcast(Broadcast):
     def __init__(self, drones: list[EmulatedCrazyflie], repeats: int, delay_ms: float, clock: SimClock):
         self.drones, self.repeats, self.delay, self.clock = drones, int(repeats), float(delay_ms) / 1000.0, clock
 
-    def start_trajectory(self, trajectory_id: int, group_mask: int) -> float:
-        t0, t1 = broadcast_together([self], hl_start_trajectory(trajectory_id, group_mask), self.repeats,
+    def start_trajectory(self, trajectory_id: int, group_mask: int, protocol: int = PROTOCOL_LATEST) -> float:
+        t0, t1 = broadcast_together([self], hl_start_trajectory(trajectory_id, group_mask, protocol), self.repeats,
                                     self.delay * 1000.0, self.clock)
         return t1 - t0
 

@@ -23,7 +23,7 @@ subsystem a lab flight touches:
   that requires arming; the firmware disarms 30 s after arming without a
   take-off), crash recovery, emergency stop;
 - high-level commander (port 8): take-off, land, stop, define and start
-  trajectory (both protocol forms), group masks from ``hlCommander.groupmask``,
+  trajectory (both protocol forms; a command newer than the drone's protocol version, GO_TO_2 before 8 or START_TRAJECTORY_2 before 10, is ENOEXEC, as the firmware of that version knows no such number), group masks from ``hlCommander.groupmask``,
   refused with EBUSY while the supervisor blocks flight (not armed), and every
   command answered with the firmware's 4-byte reply ``[command, data[1],
   data[2], errno]``;
@@ -64,7 +64,7 @@ import numpy as np
 
 from ...core.errors import ConfigError
 from ..lab.radio import Clock
-from ..lab.radio import emulated_broadcast_port
+from ..lab.radio import HL_SINCE, emulated_broadcast_port
 from ..lab.radio import radio_id as radio_id_of
 from ..planning.compressed import CompressedError, decode
 from ..planner import evaluate, go_to_piece
@@ -207,6 +207,9 @@ class Faults:
     push: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: a firmware build that runs this controller whatever ``stabilizer.controller`` is told (None: it obeys)
     controller_fixed: int | None = None
+    #: its clock's rate against wall time: the log packets' millisecond stamps advance this many ms a
+    #: real ms (a software-in-the-loop firmware starved of CPU ran at 0.88-0.93)
+    clock_rate: float = 1.0
 
     def __post_init__(self):
         if not 0 <= self.loss < 1:
@@ -222,6 +225,8 @@ class Faults:
         if self.controller_fixed is not None and not 1 <= int(self.controller_fixed) < CONTROLLER_TYPE_COUNT:
             raise ConfigError("controller_fixed", self.controller_fixed,
                               f"null or a controller type in [1, {CONTROLLER_TYPE_COUNT - 1}] (1 PID, 2 Mellinger)")
+        if not 0.5 <= self.clock_rate <= 2.0:
+            raise ConfigError("clock_rate", self.clock_rate, "a clock rate in [0.5, 2] (drone seconds per wall second)")
         if self.supervisor_fault not in ("tumbled", "crashed", "locked"):
             raise ConfigError("supervisor_fault", self.supervisor_fault, "tumbled, crashed or locked")
         for k in ("link_lost_after", "drift_after", "supervisor_after"):
@@ -656,7 +661,7 @@ class EmulatedCrazyflie:
             values = self._log_values(now) if due else {}
             for bid, b in due:
                 b["next"] = max(b["next"] + b["period"], now)
-                ts = int(now * 1000) & 0xFFFFFF
+                ts = int(now * 1000 * self.faults.clock_rate) & 0xFFFFFF      # the firmware's own clock
                 body = bytes([bid]) + struct.pack("<I", ts)[:3]
                 for vid, fetch in b["vars"]:
                     g, n, _ = self.log_toc[vid]
@@ -1008,8 +1013,9 @@ class EmulatedCrazyflie:
         """crtp_commander_high_level.c's ``handleCommand``: the command's handler by number
         (:data:`HL_HANDLERS`), or ENOEXEC for a number the firmware does not know."""
         handler = self.HL_HANDLERS.get(cmd)
-        if handler is None:
-            self.record("hl_unknown", command=cmd)
+        if handler is None or HL_SINCE.get(cmd, 0) > self.protocol_version:
+            # a number this firmware's version does not know: ENOEXEC (on a broadcast nothing answers)
+            self.record("hl_unknown", command=cmd, protocol_version=self.protocol_version)
             return ENOEXEC
         return handler(self, cmd, d, self.now())
 
@@ -1230,10 +1236,14 @@ class EmulatedFleet:
                  standing: dict | None = None, positioning: dict | None = None, rate: float | None = None,
                  param_toc_size: int = PARAM_TOC_SIZE, log_toc_size: int = LOG_TOC_SIZE,
                  without_params: tuple[str, ...] = (), clock: Clock | None = None,
-                 without_logs: tuple[str, ...] = (), protocol_version: int = PROTOCOL_VERSION):
+                 without_logs: tuple[str, ...] = (), protocol_version: int | dict = PROTOCOL_VERSION):
         faults, standing, positioning = faults or {}, standing or {}, positioning or {}
         names = [n for n, _ in robots]
-        for what, d in (("faults", faults), ("standing", standing), ("positioning", positioning)):
+        #: each drone's CRTP protocol version: one for all, or by name (the others today's)
+        versions = (dict(protocol_version) if isinstance(protocol_version, dict)
+                    else {n: protocol_version for n in names})
+        for what, d in (("faults", faults), ("standing", standing), ("positioning", positioning),
+                        ("protocol_version", versions)):
             unknown = sorted(set(d) - set(names))
             if unknown:
                 raise ConfigError(what, unknown[0], "a drone of the fleet: " + ", ".join(names))
@@ -1251,7 +1261,7 @@ class EmulatedFleet:
                     positioning=positioning.get(name, "onboard"), radio=radio,
                     param_toc_size=param_toc_size, log_toc_size=log_toc_size, without_params=without_params,
                     clock=clock, radio_id=radio_id_of(uri), host=host, without_logs=without_logs,
-                    protocol_version=protocol_version)
+                    protocol_version=versions.get(name, PROTOCOL_VERSION))
             if clock is None:
                 for host, radio in self.radios.items():
                     self.broadcasts.append(EmulatedBroadcast(
