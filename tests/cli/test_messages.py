@@ -285,3 +285,68 @@ def test_a_fleet_that_does_not_answer_gets_a_summary_not_cflibs_tracebacks(tmp_p
     assert rc == 1 and "Traceback" not in out.err + out.out
     assert f"are in {tmp_path / 'p.cflib.log'}" in out.err and "--emulate" in out.err
     assert "Traceback" in (tmp_path / "p.cflib.log").read_text()
+
+
+# -- fly: what a new user meets (issue 47) -------------------------------------------------
+def _fleet3(tmp_path) -> Path:
+    import yaml
+
+    root = Path(__file__).resolve().parents[2]
+    d = yaml.safe_load((root / "flight/crazyflies.yaml").read_text())
+    d["robots"] = dict(list(d["robots"].items())[:3])
+    f = tmp_path / "fleet.yaml"
+    f.write_text(yaml.safe_dump(d, sort_keys=False))
+    return f
+
+
+def _no_connect(monkeypatch):
+    """Any attempt to reach a drone fails the test: the refusals below come before connecting."""
+    import drake_mfc.flight.lab.upload as U
+
+    def connect(*a, **k):
+        raise AssertionError("connected before refusing")
+    monkeypatch.setattr(U, "upload", connect)
+
+
+def test_fly_refuses_a_garbage_policy_before_connecting(tmp_path, capsys, monkeypatch):
+    _no_connect(monkeypatch)
+    bad = tmp_path / "policy.safetensors"
+    bad.write_bytes(b"not a policy at all")
+    assert main(["fly", "formation", "--fleet", str(_fleet3(tmp_path)), "--policy", str(bad), "--start"]) == 2
+    assert "policy" in capsys.readouterr().err.lower()
+
+
+def test_fly_refuses_a_flown_log_it_cannot_write_before_connecting(tmp_path, capsys, monkeypatch):
+    _no_connect(monkeypatch)
+    fleet = str(_fleet3(tmp_path))
+    (tmp_path / "file").write_text("x")
+    assert main(["fly", "formation", "--fleet", fleet, "--start", "--flown", str(tmp_path / "file/sub/f.mcap")]) == 2
+    assert "--flown" in capsys.readouterr().err
+    kept = tmp_path / "kept.mcap"
+    kept.write_bytes(b"an earlier flight")
+    assert main(["fly", "formation", "--fleet", fleet, "--start", "--flown", str(kept)]) == 2
+    assert "exists" in capsys.readouterr().err and kept.read_bytes() == b"an earlier flight"
+    assert main(["fly", "formation", "--fleet", fleet, "--start", "--flown", str(tmp_path / "f.txt")]) == 2
+
+
+def test_fly_rehearsal_writes_its_own_log_name():
+    from types import SimpleNamespace
+
+    from drake_mfc.cli.fly import _flight_dir
+
+    assert _flight_dir(SimpleNamespace(flown=None, rehearse=True, scenario="formation")) == \
+        Path("flight/plans/formation.closed.rehearsal.mcap")
+    assert _flight_dir(SimpleNamespace(flown=None, rehearse=False, scenario="diagrams/formation.yaml")) == \
+        Path("flight/plans/formation.closed.mcap")
+
+
+def test_ctrl_c_between_set_up_and_arming_still_prints_the_json(tmp_path, capsys, monkeypatch):
+    import drake_mfc.flight.lab.upload as U
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(U, "upload", interrupted)
+    monkeypatch.chdir(tmp_path)
+    assert main(["fly", "formation", "--fleet", str(_fleet3(tmp_path)), "--start", "--json"]) == 130
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["ok"] is False and doc["outcome"] == "interrupted" and "Ctrl-C" in doc["error"]

@@ -144,3 +144,32 @@ def test_malformed_yaml(tmp_path, capsys):
     p.write_text("task: [unclosed\n")
     assert main(["evaluate", str(p)]) == 2
     assert "valid YAML" in capsys.readouterr().err
+
+
+# -- from any folder (issue 47) ----------------------------------------------------------
+def test_a_scenario_is_named_and_the_shipped_files_are_found_from_any_folder(tmp_path, monkeypatch, capsys):
+    """From a folder without diagrams/ or flight/: a shipped scenario by its name, and the
+    defaults' relative paths (flight/arena.yaml, diagrams/...) the package's own copies; a file of
+    the user's own by path as before, and one in the folder wins over the shipped one."""
+    from drake_mfc.common.shipped import find_file, shipped_file, shipped_scenarios
+    from drake_mfc.flight.config import Arena, Fleet
+    from drake_mfc.scenario import Scenario
+
+    monkeypatch.chdir(tmp_path)
+    assert {"formation", "moving_gaussian_flight", "aggregation"} <= set(shipped_scenarios())
+    s = Scenario.load("formation")
+    assert s.task == "formation" and s.name == "formation"
+    assert Scenario.load("diagrams/moving_gaussian_flight.yaml").task == "moving_gaussian"
+    assert Arena.load("flight/arena.yaml") == Arena.load(shipped_file("flight/arena.yaml"))
+    assert len(Fleet.load("flight/crazyflies.yaml")) == 10
+    assert main(["evaluate", "formation", "--agents", "10", "--episodes", "2", "--out", str(tmp_path / "r")]) == 0
+    own = tmp_path / "diagrams" / "formation.yaml"          # the folder's own copy comes first
+    own.parent.mkdir()
+    own.write_text(yaml.safe_dump({"task": "aggregation"}))
+    assert find_file("formation", scenario=True) == Path("diagrams/formation.yaml")
+    assert Scenario.load("formation").task == "aggregation"
+    assert find_file("../../etc/passwd") == Path("../../etc/passwd")    # only diagrams/ and flight/ are shipped
+    capsys.readouterr()
+    assert main(["evaluate", "no_such_scenario", "--episodes", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "no_such_scenario" in err and "shipped scenario's name" in err and "formation" in err

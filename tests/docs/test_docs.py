@@ -68,10 +68,61 @@ def runnable(page: str) -> list[int]:
     return [k for k, (lang, _, _) in enumerate(blocks((ROOT / page).read_text())) if lang in ("bash", "python")]
 
 
+def installed(tmp_path: Path) -> Path:
+    """The package as a user installs it (issue 47): a wheel built from a copy of the sources
+    (``pip install .``, not editable), installed into a folder of its own; its shipped fleet's
+    drones on free ports of this test's own. Returns the folder (``bin/drake-mfc`` in it)."""
+    src = tmp_path / "src"
+    src.mkdir()
+    for f in ("pyproject.toml", "setup.py", "README.md"):
+        shutil.copy2(ROOT / f, src / f)
+    junk = shutil.ignore_patterns("__pycache__", "*.nbi", "*.nbc", "plans", "*.egg-info")
+    for d in ("drake_mfc", "diagrams", "flight"):
+        shutil.copytree(ROOT / d, src / d, ignore=junk)
+    pip = [sys.executable, "-m", "pip", "--disable-pip-version-check", "-q"]
+    for cmd in (lambda: ["wheel", "--no-deps", "--no-build-isolation", "-w", str(tmp_path / "wheel"), str(src)],
+                lambda: ["install", "--no-deps", "--target", str(tmp_path / "site"),
+                         *map(str, (tmp_path / "wheel").glob("*.whl"))]):
+        r = subprocess.run(pip + cmd(), capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, f"{cmd()}:\n{r.stdout[-2000:]}\n{r.stderr[-2000:]}"
+    site = tmp_path / "site"
+    fleet = site / "drake_mfc" / "data" / "flight" / "crazyflies.yaml"
+    assert fleet.is_file() and (site / "drake_mfc" / "data" / "diagrams" / "moving_gaussian_flight.yaml").is_file()
+    ports = [int(p) for p in re.findall(r"udp://127\.0\.0\.1:(\d+)", fleet.read_text())]
+    base = free_udp_block(max(ports) - min(ports) + 1)
+    fleet.write_text(re.sub(r"(udp://127\.0\.0\.1:)(\d+)", lambda m: f"{m.group(1)}{base + int(m.group(2)) - min(ports)}",
+                            fleet.read_text()))
+    return site
+
+
+def run_installed(body: str, tmp_path: Path, env: dict) -> None:
+    """The README's main job as a new user runs it: the installed package (:func:`installed`),
+    its console script, from an empty folder (``tmp_path/work``): nothing of the checkout in
+    reach, the shipped scenario, arena, fleet and policy found in the package."""
+    site = installed(tmp_path)
+    env = {**env, "PYTHONPATH": str(site), "PATH": f"{site / 'bin'}{os.pathsep}{env['PATH']}"}
+    work = tmp_path / "work"
+    r = subprocess.run([sys.executable, "-c", "import drake_mfc; print(drake_mfc.__file__)"], cwd=work, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and Path(r.stdout.strip()).is_relative_to(site), r.stdout + r.stderr
+    assert sorted(work.iterdir()) == [], "the main job must start from an empty folder"
+    r = subprocess.run(["bash", "-euo", "pipefail", "-c", body], cwd=work, env=env, capture_output=True, text=True,
+                       timeout=900)
+    assert r.returncode == 0, f"README main job, installed, from an empty folder:\n{body}\n{r.stdout[-3000:]}\n" \
+                              f"{r.stderr[-3000:]}"
+
+
 def run_page(page: str, tmp_path: Path, only: int | None = None) -> list[str]:
     """Run the page's blocks in order (``only``: that block alone; every
-    ``yaml file=`` block is still written) in a scratch workspace."""
-    work = workspace(tmp_path)
+    ``yaml file=`` block is still written) in a scratch workspace; the README's
+    main job installed, in an empty folder (:func:`run_installed`)."""
+    main_job = page == "README.md" and only is not None and "bash scripts/setup.sh" in blocks(
+        (ROOT / page).read_text())[only][2]
+    if main_job:
+        work = tmp_path / "work"
+        work.mkdir()
+    else:
+        work = workspace(tmp_path)
     cwd = work / CWD.get(page, ".")
     env = {**os.environ, "DRAKE_MFC_TOC_CACHE": str(tmp_path / "toc"), "DRAKE_MFC_SCORE_CACHE": str(tmp_path / "scores"),
            "MPLBACKEND": "Agg"}
@@ -93,6 +144,9 @@ def run_page(page: str, tmp_path: Path, only: int | None = None) -> list[str]:
         elif lang == "bash":
             if page == "README.md" and "bash scripts/setup.sh" in body:
                 body = quick_start(body)
+                run_installed(body, tmp_path, env)
+                ran.append(body)
+                continue
             r = subprocess.run(["bash", "-euo", "pipefail", "-c", body], cwd=cwd, env=env, capture_output=True,
                                text=True, timeout=900)
             assert r.returncode == 0, f"{page} block {k}:\n{body}\n{r.stdout[-3000:]}\n{r.stderr[-3000:]}"

@@ -389,7 +389,10 @@ def test_fly_rehearses_with_the_motors_off_and_serves_the_live_view(tmp_path, ca
                "--toc-cache", str(tmp_path / "toc")])
     out = capsys.readouterr()
     doc = json.loads(out.out)
-    assert rc == 0 and doc["flight"]["rehearsal"] is True and doc["live"]["messages_sent"] > 0
+    # the rehearsal's report is upload --rehearse's (issue 47: it was a bare true here)
+    reh = doc["flight"]["rehearsal"]
+    assert rc == 0 and reh["motors_held_off"] is True and reh["tracking_checked"] is False
+    assert sorted(reh["override_undone"]) == sorted(doc["drones"]) and doc["live"]["messages_sent"] > 0
     assert doc["flight"]["closed_loop"]["commands_sent"] > 0
     assert out.err.count("on the ground (never took off)") == 2              # the motors stayed off
 
