@@ -35,6 +35,12 @@ done
 sed -i 's/xQueueSend(crtpPacketDelivery, &p, 0);/xQueueSend(crtpPacketDelivery, \&p, portMAX_DELAY);/' \
     "$src/src/hal/src/socketlink.c"
 mkdir -p "$SITL_DIR/build"
-cmake -S "$src/sitl_make" -B "$SITL_DIR/build" -DCMAKE_BUILD_TYPE=Release >/dev/null
-cmake --build "$SITL_DIR/build" --target cf2 -j "$(nproc)" >/dev/null
+log="$SITL_DIR/build.log"
+echo "sitl: building cf2 (about 40 s on 2 cores; the compiler's output in $log)" >&2
+if ! { cmake -S "$src/sitl_make" -B "$SITL_DIR/build" -DCMAKE_BUILD_TYPE=Release \
+       && cmake --build "$SITL_DIR/build" --target cf2 -j "$(nproc)"; } >"$log" 2>&1; then
+    tail -20 "$log" >&2
+    echo "sitl: the build failed; the whole log: $log" >&2
+    exit 1
+fi
 echo "$SITL_DIR/build/cf2"

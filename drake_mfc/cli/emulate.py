@@ -58,6 +58,10 @@ def register(sub) -> None:
     em.add_argument("--clock-rate", type=positive_float, default=1.0, metavar="R",
                     help="the drones' clocks run at R of wall time (their log stamps; e.g. 0.9, as a software-in-the-"
                          "loop firmware starved of CPU); default 1")
+    em.add_argument("--firmware", metavar="PATH/cf2",
+                    help="the Crazyflie firmware itself in the loop: one instance of this software-in-the-loop build "
+                         "(bash scripts/build_sitl_firmware.sh) a drone of --fleet, each flying this tool's airframe "
+                         "model (the one the firmware's controllers assume) at its URI; the fault options do not apply")
     em.add_argument("--faulty", nargs="+", metavar="NAME", help="drones the faults apply to (default: all)")
     em.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     em.add_argument("--record", metavar="FILE.json", help="write what every drone received")
@@ -88,6 +92,9 @@ def run(args) -> int:
     from ..flight.config import Fleet
     from ..flight.twin.emulator import EmulatedFleet, Faults
     from ..common.io import write_json
+
+    if args.firmware:
+        return _firmware_in_the_loop(args)
 
     if args.drones is not None:
         robots = [(f"cf{i + 1:02d}", f"udp://127.0.0.1:{args.base_port + i}") for i in range(args.drones)]
@@ -150,4 +157,38 @@ def run(args) -> int:
                                                                  for e in d.events]}
                                      for n, d in emu.drones.items()})
             print(f"wrote {args.record}")
+    return 0
+
+
+def _firmware_in_the_loop(args) -> int:
+    """``--firmware``: the fleet's drones as instances of the firmware itself (flight/twin/sitl.py)."""
+    import signal
+    import time as _time
+
+    from ..flight.config import Fleet
+    from ..flight.twin.sitl import SitlFleet
+
+    if args.drones is not None:
+        raise DrakeMfcError("--firmware flies the drones of a fleet file (--fleet), standing on their "
+                            "initial_position: --drones is for the emulator")
+    fleet = Fleet.load(args.fleet)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    with SitlFleet(fleet, args.firmware) as sitl:
+        print(f"firmware in the loop: {len(fleet)} instances of {args.firmware}"
+              f"{' at real-time priority' if sitl.realtime else ' (no real-time priority here: a starved instance runs slow)'}: "
+              + ", ".join(f"{r.name} {r.uri}" for r in fleet.robots))
+        t_end = _time.monotonic() + args.duration if args.duration else None
+        try:
+            print("Ctrl-C to stop" + (f" (or after {args.duration:g} s)" if args.duration else ""), flush=True)
+            while t_end is None or _time.monotonic() < t_end:
+                _time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        rate = sitl.physics_rate()
+        for n, d in sitl.summary().items():
+            print(f"  {n} ({d['uri']}): at {d['position']}; {d['motor_packets']} motor packets, "
+                  f"{d['relayed'][0]} packets from the lab, {d['relayed'][1]} to it"
+                  + ("" if d["running"] else "; its instance had exited"))
+        print(f"  physics: {rate:.3f} of real time ({sitl.late_steps} resumptions after falling behind)")
     return 0
