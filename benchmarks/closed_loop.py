@@ -55,37 +55,45 @@ def _cell(v) -> str:
     return f"{m:.2f} ± {h:.2f}"
 
 
-def closed_flight(scenario, arena, fleet, seed: int, faults=None) -> dict:
+def _twin(fleet, faults):
+    from drake_mfc.flight.twin.backend import TwinBackend
+
+    return TwinBackend(fleet, faults or {})
+
+
+def closed_flight(scenario, arena, fleet, seed: int, faults=None, backend=_twin) -> dict:
+    """One closed-loop flight; ``backend(fleet, faults)`` makes the radio seam (default the twin)."""
     from drake_mfc.diagram.builder import build_diagram
     from drake_mfc.flight.lab.closedloop import fly_closed_loop, hover_plan
     from drake_mfc.flight.lab.upload import upload
-    from drake_mfc.flight.twin.backend import TwinBackend
 
     plan = hover_plan(fleet, arena, scenario.horizon * scenario.avoidance.dt * arena.seconds_per_unit, scenario, seed)
-    b = TwinBackend(fleet, faults or {})
+    b = backend(fleet, faults)
     rep, links = upload(plan, fleet, arena=arena, preflight=True, keep_links=True, progress=False, backend=b,
                         trajectories=False)
     assert rep.ok, rep.failures
     fl, rec = fly_closed_loop(scenario, links, fleet, arena, plan, b, seed, log=lambda m: None)
     predicted = build_diagram(scenario).simulate(seed, initial_positions=np.asarray(rec.initial))
     return {"flown": rec.flown_return, "rewards": rec.rewards, "predicted": predicted.episode_return,
-            "ok": fl.ok, "refused": len(rec.refused), "closest": rec.closest,
-            "late": len(rec.late), "latency": rec.latency_stats()}
+            "ok": fl.ok, "faults": fl.faults, "refused": len(rec.refused), "closest": rec.closest,
+            "late": len(rec.late), "latency": rec.latency_stats(),
+            "tracking": max((float(np.max(v[:, 1])) for v in rec.tracking.values() if len(v)), default=float("nan")),
+            "clock_rates": {n: links[n].telemetry["pose"].rate for n in links}}
 
 
-def open_flight(scenario, arena, fleet, seed: int, folder: Path, faults=None) -> dict:
+def open_flight(scenario, arena, fleet, seed: int, folder: Path, faults=None, backend=_twin) -> dict:
+    """One open-loop flight (plan, upload, fly); ``backend`` as :func:`closed_flight`'s."""
     from drake_mfc.flight.formats.planfile import read_plan, write_plan
-    from drake_mfc.flight.lab.phases import fly_plan
+    from drake_mfc.flight.lab.phases import fly_plan, tracking_error
     from drake_mfc.flight.lab.upload import upload
     from drake_mfc.flight.planning.plan import make_plan, unwarp, warp
-    from drake_mfc.flight.twin.backend import TwinBackend
     from drake_mfc.core.tasks import episode_rewards
 
     plan = make_plan(scenario, arena, fleet, seed=seed)
     path = folder / f"ol_{scenario.task}_{seed}.mcap"
     write_plan(plan, path)
     pf = read_plan(path)
-    b = TwinBackend(fleet, faults or {})
+    b = backend(fleet, faults)
     rep, links = upload(pf, fleet, arena=arena, preflight=True, keep_links=True, progress=False, backend=b)
     assert rep.ok, rep.failures
     fl = fly_plan(pf, links, fleet, arena, log=lambda m: None, backend=b)
@@ -99,8 +107,11 @@ def open_flight(scenario, arena, fleet, seed: int, folder: Path, faults=None) ->
         pos.append(np.stack([np.interp(t_epoch, smp[:, 0], smp[:, k]) for k in (1, 2, 3)], axis=1))
     x = arena.to_swarm(np.stack(pos, axis=1))                          # [T+1, N, 2]
     r = episode_rewards(s.task_obj, s.space, x, np.zeros((T, len(pf.names), 2)), seed).numpy()
-    return {"flown": float(r.sum()), "rewards": r, "predicted": plan.episode_return, "ok": fl.ok,
-            "t_mid": float(t_epoch[T // 2])}
+    errors = tracking_error(pf, fl)
+    return {"flown": float(r.sum()), "rewards": r, "predicted": plan.episode_return, "ok": fl.ok, "faults": fl.faults,
+            "t_mid": float(t_epoch[T // 2]),
+            "tracking": max((float(e[:, 1].max()) for e in errors.values() if len(e)), default=float("nan")),
+            "clock_rates": {n: links[n].telemetry["pose"].rate for n in links}}
 
 
 def recovery_epochs(gust: np.ndarray, calm: np.ndarray, k0: int) -> int | None:

@@ -286,4 +286,10 @@ mutate drake_mfc/flight/twin/emulator.py "        if handler is None or HL_SINCE
 mutate drake_mfc/flight/lab/radio.py "                    self.skew = sum((x[1] - dm) * (x[2] - om) for x in b) / sxx" "                    self.skew = 0.0" $V -k "clock"
 mutate drake_mfc/flight/lab/radio.py "        return arrival if drone is None or self.offset is None else drone + self.offset + self.skew * drone" "        return arrival if drone is None or self.offset is None else drone + self.offset" $V -k fits_the_drones_clock
 mutate drake_mfc/flight/lab/phases.py "        if tel is None or n in f.fl.clock_rates or abs(tel.rate - 1.0) <= CLOCK_RATE_NOTE:" "        if tel is None or abs(tel.rate - 1.0) <= CLOCK_RATE_NOTE:" $V -k "named_once"
+# the firmware in the loop (issue 47)
+X=tests/flight/test_sitl.py
+mutate drake_mfc/flight/twin/sitl.py "                elif data[0] >> 4 == PORT_SIM and data[0] & 0x03 == 0 and len(data) == 9:" "                elif data[0] == _header(PORT_SIM, 0) and len(data) == 9:" $X -k socket_protocol
+mutate drake_mfc/flight/twin/sitl.py "ROTOR_XY = np.array([[ARM, -ARM], [-ARM, -ARM], [-ARM, ARM], [ARM, ARM]])" "ROTOR_XY = np.array([[ARM, ARM], [-ARM, ARM], [-ARM, -ARM], [ARM, -ARM]])" $X -k turn_the_body
+mutate drake_mfc/flight/twin/sitl.py "THRUST_PER_PWM = 1.0 / (4 * 132000.0)" "THRUST_PER_PWM = 1.0 / 132000.0" $X -k hovers
+mutate drake_mfc/flight/twin/sitl.py "    a = [int(max(-32768.0, min(32767.0, v / G_PER_LSB))) for v in acc_g]" "    a = [int(max(-32768.0, min(32767.0, v / G_PER_LSB / 9.81))) for v in acc_g]" $X -k sensor_packets
 exit $survived

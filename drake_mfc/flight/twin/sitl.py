@@ -76,9 +76,10 @@ def _header(port: int, channel: int) -> int:
 
 
 def imu_packet(acc_g, gyro_deg) -> bytes:
-    """``[header, 0, ax ay az, gx gy gz]`` (int16, saturated as the sensor does)."""
-    a = [int(max(-32768, min(32767, round(v / G_PER_LSB)))) for v in acc_g]
-    g = [int(max(-32768, min(32767, round(v / DEG_PER_LSB)))) for v in gyro_deg]
+    """``[header, 0, ax ay az, gx gy gz]``: int16, truncated as CrazySim's ``static_cast<int16_t>``
+    does (saturated at the sensor's range)."""
+    a = [int(max(-32768.0, min(32767.0, v / G_PER_LSB))) for v in acc_g]
+    g = [int(max(-32768.0, min(32767.0, v / DEG_PER_LSB))) for v in gyro_deg]
     return bytes([_header(PORT_SIM, 0), 0]) + struct.pack("<6h", *a, *g)
 
 
