@@ -21,6 +21,7 @@ benchmarks/results/firmware_in_the_loop.md.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import re
@@ -54,8 +55,9 @@ def _fleet(folder: Path, n: int):
 class Instances:
     """``drake-mfc emulate --firmware`` for one flight: started, waited for, stopped (its summary kept)."""
 
-    def __init__(self, firmware: str, fleet_file: Path):
-        self.cmd = [sys.executable, "-m", "drake_mfc", "emulate", "--firmware", firmware, "--fleet", str(fleet_file)]
+    def __init__(self, firmware: str, fleet_file: Path, realtime: str):
+        self.cmd = [sys.executable, "-m", "drake_mfc", "emulate", "--firmware", firmware, "--fleet", str(fleet_file),
+                    "--realtime", realtime]
         self.out = ""
 
     def __enter__(self):
@@ -95,11 +97,14 @@ def main() -> None:
     ap.add_argument("--drones", type=int, default=3)
     ap.add_argument("--flights", type=int, default=2)
     ap.add_argument("--epochs", type=int, default=12)
+    ap.add_argument("--realtime", choices=("auto", "on", "off"), default="on",
+                    help="emulate --firmware's --realtime (default on: at real-time priority even without a spare core)")
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/firmware_in_the_loop.md"))
     a = ap.parse_args()
 
     from closed_loop import closed_flight, open_flight
 
+    from drake_mfc.core.errors import UploadError
     from drake_mfc.flight.config import Arena
     from drake_mfc.flight.lab.link import CflibBackend
     from drake_mfc.flight.planning.plan import plan_scenario
@@ -123,12 +128,17 @@ def main() -> None:
             runs = []
             for seed in range(a.flights):
                 t0 = time.perf_counter()
-                with Instances(a.firmware, fleet_file) as inst:
+                with Instances(a.firmware, fleet_file, a.realtime) as inst:
                     b = lambda fleet, faults: CflibBackend()          # noqa: E731 -- stock cflib, the URIs' UDP
-                    r = (closed_flight(s, arena, fleet, seed, backend=b) if loop == "closed"
-                         else open_flight(base.replace(control="open_loop", steps=a.epochs), smooth, fleet, seed,
-                                          folder, backend=b))
+                    try:
+                        r = (closed_flight(s, arena, fleet, seed, backend=b) if loop == "closed"
+                             else open_flight(base.replace(control="open_loop", steps=a.epochs), smooth, fleet, seed,
+                                              folder, backend=b))
+                    except (UploadError, AssertionError) as e:        # an aborted flight is a result, kept
+                        r = {"ok": False, "faults": str(e).splitlines()[1:] or [str(e)], "flown": math.nan,
+                             "predicted": math.nan, "tracking": math.nan, "clock_rates": {"-": math.nan}}
                 r["physics"] = inst.physics
+                r["realtime"] = "at real-time priority" in inst.out
                 r["wall"] = time.perf_counter() - t0
                 runs.append(r)
                 print(f"{task} {loop} seed {seed}: flown {r['flown']:.3f} predicted {r['predicted']:.3f} ok {r['ok']} "
@@ -136,10 +146,14 @@ def main() -> None:
                       f"{max(r['clock_rates'].values()):.4f}, physics {r['physics']:.3f}, {r['wall']:.0f} s"
                       + (f", faults {r['faults']}" if r["faults"] else ""), flush=True)
             rows.append((task, loop, runs))
+            raw = [{k: v for k, v in r.items() if k != "rewards"} for r in runs]
+            with open(folder / "runs.jsonl", "a") as f:                    # the raw runs, kept as they come
+                f.write(json.dumps({"task": task, "loop": loop, "runs": raw}, default=float) + "\n")
     lines = ["# The tool's flights on the Crazyflie firmware itself (software in the loop)", "",
              f"`python benchmarks/firmware_in_the_loop.py --firmware PATH/cf2 --drones {a.drones} --flights {a.flights} "
-             f"--epochs {a.epochs}`; CrazySim's firmware (llanesc/crazyflie-firmware sitl-release 6a4d2d00, CRTP "
-             f"protocol 7, built by scripts/build_sitl_firmware.sh), {a.drones} instances, this project's airframe "
+             f"--epochs {a.epochs} --realtime {a.realtime}`; CrazySim's firmware (llanesc/crazyflie-firmware sitl-release 6a4d2d00, CRTP "
+             f"protocol 7, built by scripts/build_sitl_firmware.sh), {a.drones} instances "
+             f"({'at' if rows and rows[0][2][0].get('realtime') else 'not at'} real-time priority), this project's airframe "
              f"(flight/twin/sitl.py), stock cflib over UDP in real time; the open loop's plans with fit_smoothing 0.003; "
              f"{os.cpu_count()} cores; "
              f"{time.strftime('%Y-%m-%d')}; {time.perf_counter() - t_all:.0f} s in all.", "",
@@ -147,16 +161,23 @@ def main() -> None:
              "largest tracking error (m) | decision latency median / worst (ms) | rounds late | drones' clock rate "
              "(fitted) | physics pace |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines_faults: list[str] = []
     for task, loop, runs in rows:
         lat = [r["latency"] for r in runs if "latency" in r]
-        ratio = [r["flown"] / r["predicted"] for r in runs if r["predicted"]]
-        clocks = [v for r in runs for v in r["clock_rates"].values()]
+        ratio = [r["flown"] / r["predicted"] for r in runs if r["predicted"] and r["ok"]]
+        clocks = [v for r in runs for v in r["clock_rates"].values() if v == v] or [math.nan]
         lines.append(
             f"| {task} | {loop} | {sum(r['ok'] for r in runs)}/{len(runs)} | {_cell([r['flown'] for r in runs])} | "
-            f"{_cell([r['predicted'] for r in runs])} | {_cell(ratio)} | {max(r['tracking'] for r in runs):.3f} | "
+            f"{_cell([r['predicted'] for r in runs])} | {_cell(ratio)} | "
+            f"{max((r['tracking'] for r in runs if r['ok']), default=math.nan):.3f} | "
             + (f"{np.median([x['median_ms'] for x in lat]):.1f} / {max(x['worst_ms'] for x in lat):.1f} | "
-               f"{sum(r['late'] for r in runs)} |" if lat else "- | - |")
+               f"{sum(r.get('late', 0) for r in runs)} |" if lat else "- | - |")
             + f" {min(clocks):.4f}-{max(clocks):.4f} | {min(r['physics'] for r in runs):.3f} |")
+        for r in runs:
+            if not r["ok"]:
+                lines_faults.append(f"- {task}, {loop}: {'; '.join(map(str, r['faults']))[:300]}")
+    if lines_faults:
+        lines += ["", "Flights that did not end well:"] + lines_faults
     lines += ["", "Tracking is the firmware's own estimate (its Kalman filter fed the airframe's pose as motion "
               "capture) against what it was commanded; the clock rate is the tool's fit of each drone's log stamps "
               "against the host's clock (1 % off is named in a flight's report)."]

@@ -62,6 +62,9 @@ def register(sub) -> None:
                     help="the Crazyflie firmware itself in the loop: one instance of this software-in-the-loop build "
                          "(bash scripts/build_sitl_firmware.sh) a drone of --fleet, each flying this tool's airframe "
                          "model (the one the firmware's controllers assume) at its URI; the fault options do not apply")
+    em.add_argument("--realtime", choices=("auto", "on", "off"), default="auto",
+                    help="with --firmware: the instances and the physics at real-time priority (auto: where a core "
+                         "is left for the lab's own process; on: always, where the OS allows; off: never)")
     em.add_argument("--faulty", nargs="+", metavar="NAME", help="drones the faults apply to (default: all)")
     em.add_argument("--duration", type=positive_float, metavar="S", help="stop after S seconds (default: Ctrl-C)")
     em.add_argument("--record", metavar="FILE.json", help="write what every drone received")
@@ -174,9 +177,14 @@ def _firmware_in_the_loop(args) -> int:
     fleet = Fleet.load(args.fleet)
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
-    with SitlFleet(fleet, args.firmware) as sitl:
+    with SitlFleet(fleet, args.firmware, realtime={"auto": "auto", "on": True, "off": False}[args.realtime]) as sitl:
         print(f"firmware in the loop: {len(fleet)} instances of {args.firmware}"
-              f"{' at real-time priority' if sitl.realtime else ' (no real-time priority here: a starved instance runs slow)'}: "
+              + (" at real-time priority" if sitl.realtime else
+                 " (not at real-time priority: " + ("--realtime off" if args.realtime == "off" else
+                                                    "no core would be left for the lab's process"
+                                                    if not sitl.spare_core and args.realtime == "auto"
+                                                    else "the OS does not allow it")
+                 + "; a starved instance's clock runs slow, and the tool's reports say so)") + ": "
               + ", ".join(f"{r.name} {r.uri}" for r in fleet.robots))
         t_end = _time.monotonic() + args.duration if args.duration else None
         try:

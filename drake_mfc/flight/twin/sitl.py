@@ -25,8 +25,10 @@ needs more PWM to hover sags by the integral's lag. The motors follow their comm
 :data:`MOTOR_TAU_S`; the ground holds the drone up.
 
 The instances run on this machine's scheduler: starved of CPU their FreeRTOS clock runs slow
-(the tool's telemetry fits each drone's clock rate and names one more than 1 % off); where the
-OS allows, :class:`SitlFleet` runs them and its physics at real-time priority (``chrt``), and
+(the tool's telemetry fits each drone's clock rate and names one more than 1 % off). Where the
+OS allows and a core is left for the lab's own process (more cores than instances + 1),
+:class:`SitlFleet` runs them and its physics at real-time priority (``chrt``; on two cores,
+three instances at real-time priority starved the flying tool's telemetry into lost links), and
 measures its physics' pace (:meth:`SitlFleet.physics_rate`).
 """
 from __future__ import annotations
@@ -195,14 +197,19 @@ class SitlFleet:
     """The fleet's drones, each a firmware instance flying this module's airframe from its
     ``initial_position``; a context manager; :meth:`physics_rate` its physics' pace."""
 
-    def __init__(self, fleet, firmware: str | Path, *, realtime: bool = True, connect_timeout: float = 20.0):
+    def __init__(self, fleet, firmware: str | Path, *, realtime: bool | str = "auto", connect_timeout: float = 20.0):
         firmware = Path(firmware)
         if not (firmware.is_file() and os.access(firmware, os.X_OK)):
             raise ConfigError("--firmware", str(firmware), "the path of a built cf2 (bash scripts/build_sitl_firmware.sh "
                                                            "prints it)")
         self.fleet, self.firmware = fleet, firmware
         self.workdir = Path(tempfile.mkdtemp(prefix="drake-mfc-sitl-"))
-        self.realtime = realtime and _realtime()
+        # real-time priority only with a core to spare for the lab's own process: instances at real-time
+        # priority on every core starve the tool that flies them (its telemetry threads: links seen lost)
+        # (``realtime`` True forces it, False never: the choice between a slow firmware clock and a starved host)
+        self.spare_core = (os.cpu_count() or 1) > len(fleet.robots) + 1
+        want = self.spare_core if realtime == "auto" else bool(realtime)
+        self.realtime = want and _realtime()
         self.drones: dict[str, SitlDrone] = {}
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
