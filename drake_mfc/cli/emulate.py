@@ -90,7 +90,6 @@ def _host_port(text: str) -> tuple[str, int]:
 def run(args) -> int:
     import dataclasses
     import threading
-    import time as _time
 
     from ..flight.config import Fleet
     from ..flight.twin.emulator import EmulatedFleet, Faults
@@ -146,13 +145,7 @@ def run(args) -> int:
             threading.Thread(target=stream_poses, args=(emu.true_poses, args.poses_to, stop_poses),
                              name="poses-to", daemon=True).start()
         print(f"emulating {len(robots)} Crazyflies: " + ", ".join(f"{n} {u}" for n, u in robots))
-        t_end = _time.monotonic() + args.duration if args.duration else None
-        try:
-            print("Ctrl-C to stop" + (f" (or after {args.duration:g} s)" if args.duration else ""), flush=True)
-            while t_end is None or _time.monotonic() < t_end:
-                _time.sleep(0.2)
-        except KeyboardInterrupt:
-            pass
+        _serve(args.duration)
         stop_poses.set()
         print_emulated(emu)
         if args.record:
@@ -166,7 +159,6 @@ def run(args) -> int:
 def _firmware_in_the_loop(args) -> int:
     """``--firmware``: the fleet's drones as instances of the firmware itself (flight/twin/sitl.py)."""
     import signal
-    import time as _time
 
     from ..flight.config import Fleet
     from ..flight.twin.sitl import SitlFleet
@@ -178,7 +170,7 @@ def _firmware_in_the_loop(args) -> int:
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     with SitlFleet(fleet, args.firmware, realtime={"auto": "auto", "on": True, "off": False}[args.realtime]) as sitl:
-        print(f"firmware in the loop: {len(fleet)} instances of {args.firmware}"
+        print(f"firmware in the loop: {len(fleet)} instance{'' if len(fleet) == 1 else 's'} of {args.firmware}"
               + (" at real-time priority" if sitl.realtime else
                  " (not at real-time priority: " + ("--realtime off" if args.realtime == "off" else
                                                     "no core would be left for the lab's process"
@@ -186,13 +178,7 @@ def _firmware_in_the_loop(args) -> int:
                                                     else "the OS does not allow it")
                  + "; a starved instance's clock runs slow, and the tool's reports say so)") + ": "
               + ", ".join(f"{r.name} {r.uri}" for r in fleet.robots))
-        t_end = _time.monotonic() + args.duration if args.duration else None
-        try:
-            print("Ctrl-C to stop" + (f" (or after {args.duration:g} s)" if args.duration else ""), flush=True)
-            while t_end is None or _time.monotonic() < t_end:
-                _time.sleep(0.2)
-        except KeyboardInterrupt:
-            pass
+        _serve(args.duration)
         rate = sitl.physics_rate()
         for n, d in sitl.summary().items():
             print(f"  {n} ({d['uri']}): at {d['position']}; {d['motor_packets']} motor packets, "
@@ -200,3 +186,16 @@ def _firmware_in_the_loop(args) -> int:
                   + ("" if d["running"] else "; its instance had exited"))
         print(f"  physics: {rate:.3f} of real time ({sitl.late_steps} resumptions after falling behind)")
     return 0
+
+
+def _serve(duration: float | None) -> None:
+    """Until Ctrl-C (or SIGTERM), or ``duration`` seconds; says so first (the line a caller waits for)."""
+    import time
+
+    t_end = time.monotonic() + duration if duration else None
+    try:
+        print("Ctrl-C to stop" + (f" (or after {duration:g} s)" if duration else ""), flush=True)
+        while t_end is None or time.monotonic() < t_end:
+            time.sleep(0.2)
+    except KeyboardInterrupt:
+        pass
