@@ -292,4 +292,10 @@ mutate drake_mfc/flight/twin/sitl.py "                elif data[0] >> 4 == PORT_
 mutate drake_mfc/flight/twin/sitl.py "ROTOR_XY = np.array([[ARM, -ARM], [-ARM, -ARM], [-ARM, ARM], [ARM, ARM]])" "ROTOR_XY = np.array([[ARM, ARM], [-ARM, ARM], [-ARM, -ARM], [ARM, -ARM]])" $X -k turn_the_body
 mutate drake_mfc/flight/twin/sitl.py "THRUST_PER_PWM = 1.0 / (4 * 132000.0)" "THRUST_PER_PWM = 1.0 / 132000.0" $X -k hovers
 mutate drake_mfc/flight/twin/sitl.py "    a = [int(max(-32768.0, min(32767.0, v / G_PER_LSB))) for v in acc_g]" "    a = [int(max(-32768.0, min(32767.0, v / G_PER_LSB / 9.81))) for v in acc_g]" $X -k sensor_packets
+# the closed loop re-aims a gusted drone, lands everyone for one that does not follow (issue 46, section 3)
+mutate drake_mfc/flight/lab/closedloop.py "        if now - t0 >= FOLLOW_S and off > FOLLOW_SHRINK * peak:" "        if now - t0 >= FOLLOW_S and off > 2 * peak:" tests/flight/test_closed_loop.py -k "does_not_follow or follow_rule"
+mutate drake_mfc/flight/lab/closedloop.py "        if not self._looping(phase):
+            return super().tracking_fault(n, phase, off, est, want)" "        if True:
+            return super().tracking_fault(n, phase, off, est, want)" tests/flight/test_closed_loop.py -k gusted
+mutate drake_mfc/flight/lab/closedloop.py "        peak = max(peak, off)" "        peak = off" tests/flight/test_closed_loop.py -k follow_rule
 exit $survived

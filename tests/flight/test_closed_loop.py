@@ -455,3 +455,54 @@ def test_emulate_takes_the_gust_fault(monkeypatch):
         main(["emulate", "--drones", "2", "--base-port", "23990", "--push-after", "3", "--push", "0", "0.4", "0",
               "--faulty", "cf01", "--duration", "0.1"])
     assert set(seen) == {"cf01"} and seen["cf01"].push_after == 3.0 and seen["cf01"].push == (0.0, 0.4, 0.0)
+
+
+# -- a gust is re-aimed, a drone that does not follow lands everyone (issue 46, section 3) ----
+def test_a_gusted_drone_is_re_aimed_not_aborted_at_the_default_tolerance(tmp_path):
+    """A 0.5-m push (beyond flight.tracking_tolerance 0.3 m) mid-loop: the drone is named, flown back
+    by its controller and the loop flies on; no one lands early. Bug: the open loop's rule in the loop
+    (everyone landed on the first 0.3 m of a push the controller was already correcting)."""
+    s, b, (fl, rec), lines = closed(tmp_path, n=3, epochs=4,
+                                    faults={"cf02": Faults(push_after=1.5, push=(0.5, 0.0, 0.0))})
+    assert "pushed" in b["cf02"].kinds()
+    assert fl.ok and fl.outcome == "done", (fl.faults, lines)
+    assert any("cf02 is" in m and "re-aimed" in m for m in lines)
+    assert any("cf02 is back within" in m for m in lines)
+
+
+def test_a_drone_that_does_not_follow_its_commands_lands_everyone(tmp_path):
+    """A drone drifting away at 0.5 m/s does not come back: after FOLLOW_S everyone lands, the drone
+    named for not following its commands."""
+    from drake_mfc.core.errors import UploadError
+
+    with pytest.raises(UploadError) as e:
+        closed(tmp_path, n=3, epochs=6, faults={"cf03": Faults(drift_after=1.0, drift_speed=0.5)})
+    fl = e.value.flight
+    assert fl.told_to_land and "cf03" in fl.faults
+    assert "did not follow its commands" in fl.faults["cf03"] or "more than 3 x the tolerance" in fl.faults["cf03"]
+
+
+def test_the_follow_rule_counts_from_when_the_tolerance_was_passed():
+    """Unit: off, then still off after FOLLOW_S at more than half its farthest: a fault; coming back
+    to half within it: none; and back within the tolerance forgets it."""
+    from types import SimpleNamespace
+
+    from drake_mfc.flight.lab.closedloop import FOLLOW_S, ClosedFlight
+
+    t = [0.0]
+    said = []
+    f = SimpleNamespace(arena=FAST, clock=SimpleNamespace(monotonic=lambda: t[0]), log=said.append, straying={},
+                        _looping=lambda phase: True)
+    rule = lambda off: ClosedFlight.tracking_fault(f, "cf01", "closed loop", off, np.zeros(3), np.zeros(3))  # noqa
+    assert rule(0.2) is None and rule(0.5) is None                         # passed the tolerance: given time
+    t[0] = FOLLOW_S - 0.01
+    assert rule(0.45) is None
+    t[0] = FOLLOW_S + 0.01
+    assert "did not follow" in rule(0.45)
+    f.straying.clear()
+    t[0] = 10.0
+    assert rule(0.8) is None
+    t[0] = 10.0 + FOLLOW_S + 0.1
+    assert rule(0.35) is None                        # still off, but back within half its farthest: no fault
+    assert rule(0.1) is None and "cf01" not in f.straying and any("back within" in m for m in said)
+    assert "more than 3 x" in rule(1.0)                                   # far off: at once

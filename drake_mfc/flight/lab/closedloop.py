@@ -550,6 +550,39 @@ class ClosedFlight(Flight):
     against the setpoint the host predicts for each drone's last accepted command."""
 
     loop: ClosedLoop | None = None
+    #: per drone off its setpoint by more than the tracking tolerance: (host time it passed it, the
+    #: farthest it has been since) -- the closed loop gives it :data:`FOLLOW_S` to come back
+    straying: dict = field(default_factory=dict)
+
+    def tracking_fault(self, n: str, phase: str, off: float, est, want) -> str | None:
+        """In the loop a displaced drone is re-aimed, not landed: the next rounds decide from where it
+        is and its controller flies it back. Everyone lands where it does not follow its commands:
+        still off by more than half its farthest distance :data:`FOLLOW_S` after it passed the
+        tolerance, or off by more than :data:`FOLLOW_MAX` times the tolerance at all. Outside the
+        loop (take-off, landing) the open loop's rule."""
+        if not self._looping(phase):
+            return super().tracking_fault(n, phase, off, est, want)
+        tol = self.arena.flight.tracking_tolerance
+        now = self.clock.monotonic()
+        if off <= tol:
+            if self.straying.pop(n, None) is not None:
+                self.log(f"closed loop: {n} is back within {tol:g} m of its setpoint")
+            return None
+        t0, peak = self.straying.get(n, (now, off))
+        peak = max(peak, off)
+        if n not in self.straying:
+            self.log(f"closed loop: {n} is {off:.2f} m off its setpoint (tolerance {tol:g} m): re-aimed from where "
+                     f"it is; it has {FOLLOW_S:g} s to come back")
+        self.straying[n] = (t0, peak)
+        where = (f"estimate ({est[0]:.2f}, {est[1]:.2f}, {est[2]:.2f}), setpoint ({want[0]:.2f}, {want[1]:.2f}, "
+                 f"{want[2]:.2f})")
+        if off > FOLLOW_MAX * tol:
+            return f"{off:.2f} m off its setpoint, more than {FOLLOW_MAX:g} x the tolerance {tol:g} m: {where}"
+        if now - t0 >= FOLLOW_S and off > FOLLOW_SHRINK * peak:
+            return (f"did not follow its commands: {off:.2f} m off its setpoint {now - t0:.1f} s after it passed the "
+                    f"tolerance {tol:g} m (at most {peak:.2f} m; not back to {FOLLOW_SHRINK:g} of that within "
+                    f"{FOLLOW_S:g} s): {where}")
+        return None
 
     @functools.cached_property
     def index(self) -> dict[str, int]:
@@ -569,6 +602,12 @@ class ClosedFlight(Flight):
         if self._looping(phase):
             return self.loop.commander.setpoint_of(self.index[n], now), False
         return super().expected(n, phase, now)          # take-off: its spot; after: where the loop left it
+
+
+#: a drone off its setpoint by more than flight.tracking_tolerance in the loop must be back within half its
+#: farthest distance this many seconds after it passed the tolerance (the firmware's controller takes a
+#: 0.5-m push back in well under a second); off by more than FOLLOW_MAX x the tolerance lands everyone at once
+FOLLOW_S, FOLLOW_SHRINK, FOLLOW_MAX = 1.5, 0.5, 3.0
 
 
 def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Fleet, arena: Arena,

@@ -158,6 +158,15 @@ class Flight:
         self.clock = self.backend.clock
         self.sleep = self.sleep or self.clock.sleep
 
+    def tracking_fault(self, n: str, phase: str, off: float, est, want) -> str | None:
+        """The tracking rule of :func:`fault_of`: off its plan by more than ``flight.tracking_tolerance``
+        (the open loop's: the drones fly uploaded plans nothing re-aims)."""
+        tol = self.arena.flight.tracking_tolerance
+        if off > tol:
+            return (f"left its plan by {off:.2f} m during the {phase} (tolerance {tol:g} m): estimate "
+                    f"({est[0]:.2f}, {est[1]:.2f}, {est[2]:.2f}), plan ({want[0]:.2f}, {want[1]:.2f}, {want[2]:.2f})")
+        return None
+
     def send_all(self, what: str, command) -> dict[str, float]:
         """``command(link)`` to every drone back to back; when each went out."""
         t = {}
@@ -214,12 +223,8 @@ def fault_of(f: Flight, n: str, phase: str) -> str | None:
         return f"the supervisor no longer lets it fly (state bits 0x{bits:04x}: disarmed?)"
     if f.rehearse:
         return None                                  # on the floor: no tracking, no altitude
-    tol = arena.flight.tracking_tolerance
     off, est, want = offset_of(f, n, phase, s, tel.t_latest)
-    if off > tol:
-        return (f"left its plan by {off:.2f} m during the {phase} (tolerance {tol:g} m): estimate "
-                f"({est[0]:.2f}, {est[1]:.2f}, {est[2]:.2f}), plan ({want[0]:.2f}, {want[1]:.2f}, {want[2]:.2f})")
-    return None
+    return f.tracking_fault(n, phase, off, est, want)
 
 
 def link_lost(f: Flight, n: str) -> str | None:
