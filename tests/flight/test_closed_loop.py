@@ -506,3 +506,15 @@ def test_the_follow_rule_counts_from_when_the_tolerance_was_passed():
     assert rule(0.35) is None                        # still off, but back within half its farthest: no fault
     assert rule(0.1) is None and "cf01" not in f.straying and any("back within" in m for m in said)
     assert "more than 3 x" in rule(1.0)                                   # far off: at once
+
+
+def test_a_pair_closer_than_the_separation_lands_everyone(tmp_path):
+    """cf01 pushed 0.4 m onto cf02 (0.5 m apart) just after the loop began: the next latch sees the
+    pair closer than the separation and everyone lands, both named. Bug: the re-aim rule alone (a
+    pushed drone given 1.5 s to come back, even onto another)."""
+    from drake_mfc.core.errors import UploadError
+
+    with pytest.raises(UploadError) as e:
+        closed(tmp_path, n=3, epochs=4, faults={"cf01": Faults(push_after=0.3, push=(0.4, 0.0, 0.0))})
+    faults = e.value.flight.faults
+    assert "came" in faults.get("cf01", "") and "cf02" in faults["cf01"] and "separation" in faults.get("cf02", "")

@@ -400,6 +400,8 @@ class ClosedLoop:
         if abs(dt / self.period - round(dt / self.period)) > 1e-9:
             self.period = dt / max(1, round(dt / self.period))     # whole rounds an epoch
         self.record = ClosedLoopRecord(self.period, self.seed, scenario=scenario.to_dict())
+        #: the closest pair of the last latched estimates: (ellipsoid distance, one, the other)
+        self.closest_pair: tuple[float, str, str] = (math.inf, "", "")
         self.plant = FleetPlant(scenario, self.period, self._measure, self._command)
         self.sd = build_diagram(scenario, plant=self.plant)
         self.commander: Commander | None = None
@@ -440,8 +442,10 @@ class ClosedLoop:
         self.record.pose_age.append(self._t_latch - oldest)
         if len(p) > 1:
             iu, ju = np.triu_indices(len(p), 1)
-            self.record.closest = min(self.record.closest,
-                                      float(self.arena.ellipsoid_distance(p[iu] - p[ju]).min()))
+            d = self.arena.ellipsoid_distance(p[iu] - p[ju])
+            k = int(np.argmin(d))
+            self.record.closest = min(self.record.closest, float(d[k]))
+            self.closest_pair = (float(d[k]), self.names[iu[k]], self.names[ju[k]])
         return x
 
     def _command(self, t_swarm: float, x: np.ndarray, v: np.ndarray) -> None:
@@ -502,6 +506,11 @@ class ClosedLoop:
             faults = {n: why for n in self.names if (why := fault_of(f, n, "closed loop"))}
             if faults:
                 raise _Fault({**faults, **silent_neighbours(f, faults)})
+            d, a, b = self.closest_pair
+            if d < self.arena.separation.horizontal:      # the latched estimates of a pair: too close
+                req = self.arena.separation.horizontal
+                raise _Fault({a: f"came {d:.3f} m from {b} (separation {req:g} m, on the ellipsoid)",
+                              b: f"came {d:.3f} m from {a} (separation {req:g} m, on the ellipsoid)"})
             wait = due - f.clock.monotonic()
             if wait <= 0:
                 break
@@ -558,8 +567,9 @@ class ClosedFlight(Flight):
         """In the loop a displaced drone is re-aimed, not landed: the next rounds decide from where it
         is and its controller flies it back. Everyone lands where it does not follow its commands:
         still off by more than half its farthest distance :data:`FOLLOW_S` after it passed the
-        tolerance, or off by more than :data:`FOLLOW_MAX` times the tolerance at all. Outside the
-        loop (take-off, landing) the open loop's rule."""
+        tolerance, or off by more than :data:`FOLLOW_MAX` times the tolerance at all (and, in
+        :meth:`ClosedLoop._wait_until`, where a pair of latched estimates comes closer than the
+        separation). Outside the loop (take-off, landing) the open loop's rule."""
         if not self._looping(phase):
             return super().tracking_fault(n, phase, off, est, want)
         tol = self.arena.flight.tracking_tolerance
