@@ -298,5 +298,5 @@ mutate drake_mfc/flight/lab/closedloop.py "        if not self._looping(phase):
             return super().tracking_fault(n, phase, off, est, want)" "        if True:
             return super().tracking_fault(n, phase, off, est, want)" tests/flight/test_closed_loop.py -k gusted
 mutate drake_mfc/flight/lab/closedloop.py "        peak = max(peak, off)" "        peak = off" tests/flight/test_closed_loop.py -k follow_rule
-mutate drake_mfc/flight/lab/closedloop.py "            if d < self.arena.separation.horizontal:      # the latched estimates of a pair: too close" "            if False:" tests/flight/test_closed_loop.py -k pair_closer
+mutate drake_mfc/flight/lab/closedloop.py "            if d < PAIR_FRACTION * self.arena.separation.horizontal:      # a pair's latched estimates: too close" "            if False:" tests/flight/test_closed_loop.py -k pair_closer
 exit $survived

@@ -507,10 +507,10 @@ class ClosedLoop:
             if faults:
                 raise _Fault({**faults, **silent_neighbours(f, faults)})
             d, a, b = self.closest_pair
-            if d < self.arena.separation.horizontal:      # the latched estimates of a pair: too close
+            if d < PAIR_FRACTION * self.arena.separation.horizontal:      # a pair's latched estimates: too close
                 req = self.arena.separation.horizontal
-                raise _Fault({a: f"came {d:.3f} m from {b} (separation {req:g} m, on the ellipsoid)",
-                              b: f"came {d:.3f} m from {a} (separation {req:g} m, on the ellipsoid)"})
+                why = f"m (separation {req:g} m on the ellipsoid; landing below {PAIR_FRACTION:g} of it)"
+                raise _Fault({a: f"came {d:.3f} m from {b} {why}", b: f"came {d:.3f} m from {a} {why}"})
             wait = due - f.clock.monotonic()
             if wait <= 0:
                 break
@@ -618,6 +618,10 @@ class ClosedFlight(Flight):
 #: farthest distance this many seconds after it passed the tolerance (the firmware's controller takes a
 #: 0.5-m push back in well under a second); off by more than FOLLOW_MAX x the tolerance lands everyone at once
 FOLLOW_S, FOLLOW_SHRINK, FOLLOW_MAX = 1.5, 0.5, 3.0
+#: everyone lands where a pair of latched estimates comes closer than this fraction of the separation: the
+#: commands keep the paths a separation apart, and each estimate is off its path by its tracking (about
+#: 0.02 m on the firmware), so a pair a few centimetres inside it is tracking, one at 0.8 of it is not
+PAIR_FRACTION = 0.8
 
 
 def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Fleet, arena: Arena,
