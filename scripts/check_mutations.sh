@@ -168,10 +168,10 @@ mutate drake_mfc/flight/planning/plan.py "            full[:, :2] = cs[:, 2 * i:
 mutate drake_mfc/common/ros_msgs.py "    pad = -(len(head) - 4) % 8" "    pad = -len(head) % 8" $S -k fast_pose_encoder
 # several radios (issue 33, 3)
 Q=tests/flight/test_radios.py
-mutate drake_mfc/flight/lab/radio.py "            for b in broadcasts:
-                b.send_copy(payload)
-" "            for b in broadcasts:
-                b.send_copy(payload)
+mutate drake_mfc/flight/lab/radio.py "            for b, pl in zip(broadcasts, payloads):
+                b.send_copy(pl)
+" "            for b, pl in zip(broadcasts, payloads):
+                b.send_copy(pl)
                 clock.sleep(delay_ms / 1000.0)
 " $Q -k together
 mutate drake_mfc/flight/lab/phases.py "    a = f.arena
