@@ -42,7 +42,7 @@ from ..common.shipped import shipped_file
 #: the checkout the package runs from (its committed training logs), where there is one
 REPO = Path(__file__).resolve().parents[2]
 #: the shipped scenarios (a checkout's diagrams/, or the wheel's copy)
-DIAGRAMS = shipped_file("diagrams/formation.yaml").parent
+DIAGRAMS = (shipped_file("diagrams/formation.yaml") or REPO / "diagrams/formation.yaml").parent
 FIGURES = ("curves", "snapshots", "objective_vs_n", "open_loop", "avoidance", "flight")
 NS = [2, 5, 10, 20, 50, 100, 300, 1000]
 MARL_NS = [2, 5, 10, 20, 50]
