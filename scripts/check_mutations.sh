@@ -251,7 +251,7 @@ mutate drake_mfc/flight/twin/emulator.py "        elif wanted == 0:
             running = 1" "        elif wanted == 0:
             running = 2" $T -k selects_controllers
 mutate drake_mfc/flight/lab/setup.py "    if not rt.battery_monitored:" "    if True:" $T -k power_management
-mutate drake_mfc/flight/lab/phases.py "    if link.lost.is_set():
+mutate drake_mfc/flight/lab/phases.py "    if lost:
         return \"unknown\"" "    if False:
         return \"unknown\"" $T -k "kill_9"
 mutate drake_mfc/flight/lab/phases.py "    if z > GROUND_Z:" "    if z < GROUND_Z:" $T -k "stage_is"
@@ -282,7 +282,7 @@ mutate drake_mfc/flight/lab/radio.py "    if protocol < HL_SINCE[HL_START_TRAJEC
 mutate drake_mfc/flight/lab/radio.py "    if protocol < HL_SINCE[HL_GO_TO_2]:" "    if False:" $V -k "closed_loop_with_go_to or packers"
 mutate drake_mfc/flight/lab/radio.py "    return min(known) if known else PROTOCOL_LATEST" "    return max(known) if known else PROTOCOL_LATEST" $V -k mixed_radio
 mutate drake_mfc/flight/lab/phases.py "            payloads.append(payload(radio_protocol(f, names)) if callable(payload) else payload)" "            payloads.append(payload(12) if callable(payload) else payload)" $V -k "mixed_radio or protocol_7_fleet_starts"
-mutate drake_mfc/flight/twin/emulator.py "        if handler is None or HL_SINCE.get(cmd, 0) > self.protocol_version:" "        if handler is None:" $V -k refuses_a_command
+mutate drake_mfc/flight/twin/emulator.py "        if handler is None or COMMAND_SINCE.get(cmd, 0) > self.protocol_version:" "        if handler is None:" $V -k refuses_a_command
 mutate drake_mfc/flight/lab/radio.py "                    self.skew = sum((x[1] - dm) * (x[2] - om) for x in b) / sxx" "                    self.skew = 0.0" $V -k "clock"
 mutate drake_mfc/flight/lab/radio.py "        return arrival if drone is None or self.offset is None else drone + self.offset + self.skew * drone" "        return arrival if drone is None or self.offset is None else drone + self.offset" $V -k fits_the_drones_clock
 mutate drake_mfc/flight/lab/phases.py "        if tel is None or n in f.fl.clock_rates or abs(tel.rate - 1.0) <= CLOCK_RATE_NOTE:" "        if tel is None or abs(tel.rate - 1.0) <= CLOCK_RATE_NOTE:" $V -k "named_once"

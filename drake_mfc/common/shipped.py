@@ -67,15 +67,11 @@ def find_file(path: str | Path, scenario: bool = False) -> Path:
     shipped copy; for a scenario also a bare name (``formation``: ``diagrams/formation.yaml``).
     Unchanged where none exists, so the loader's error names what was given."""
     p = Path(path)
-    if p.exists():
-        return p
     candidates = [p]
     if scenario and len(p.parts) == 1:
         candidates.append(Path(SCENARIO_DIR) / (p.name if p.suffix in (".yaml", ".yml") else f"{p.name}.yaml"))
     for c in candidates:
-        if c != p and c.exists():
-            return c
-        q = shipped_file(c)
-        if q is not None:
-            return q
+        found = c if c.exists() else shipped_file(c)
+        if found is not None:
+            return found
     return p

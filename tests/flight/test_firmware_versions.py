@@ -50,8 +50,8 @@ def _fly(plan, fleet, faults=None, **twin):
     return b, fly_plan(plan, links, fleet, FAST, backend=b, log=lines.append), lines
 
 
-def _started(b, n) -> list[int]:
-    """The high-level commands drone ``n`` carried out (command numbers of its accepted replies)."""
+def _unknown_commands(b, n) -> list[int]:
+    """The high-level command numbers drone ``n``'s firmware did not know (answered ENOEXEC)."""
     return [e.data.get("command") for e in b[n].events if e.kind == "hl_unknown"]
 
 
@@ -80,7 +80,7 @@ def test_a_protocol_7_fleet_starts_from_one_broadcast_with_no_command_refused(pl
     assert fl.ok, (fl.faults, lines)
     assert "one broadcast" in fl.start_method
     for n in fleet4.names:
-        assert not _started(b, n), f"{n} got a command its protocol lacks"
+        assert not _unknown_commands(b, n), f"{n} got a command its protocol lacks"
         assert any(e.kind == "start_trajectory" for e in b[n].events)
 
 
@@ -102,7 +102,7 @@ def test_a_protocol_7_fleet_flies_closed_loop_with_go_to(tmp_path):
     s, b, (fl, rec), lines = closed(tmp_path, n=3, epochs=3, protocol_version=7)
     assert fl.ok, (fl.faults, lines)
     for n in b.fleet.drones:
-        assert not _started(b, n)
+        assert not _unknown_commands(b, n)
         assert b[n].go_tos > 0 and not rec.refused
 
 

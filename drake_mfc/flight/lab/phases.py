@@ -599,14 +599,10 @@ def land(f: Flight) -> None:
 def ground_state(f: Flight, n: str) -> tuple[object, str]:
     """Whether drone ``n`` is seen on the ground now: ``(True, "")``, ``(False, why)`` or
     ``("unknown", why)`` (its link lost or its telemetry stale: nothing seen of it)."""
-    link = f.links[n]
-    if link.lost.is_set():
-        return "unknown", f"its link was lost ({link.lost_why or 'link lost'}): not seen after the landing"
-    tel = link.telemetry["pose"]
-    age = heard_age(f, tel)
-    if age > f.arena.flight.link_timeout:
-        return "unknown", f"no telemetry for {age:.1f} s: not seen after the landing"
-    s = tel.get()
+    lost = link_lost(f, n)
+    if lost:
+        return "unknown", f"{lost}: not seen after the landing"
+    s = f.links[n].telemetry["pose"].get()
     z, bits = float(s["stateEstimate.z"]), int(s["supervisor.info"])
     for bit, what in ((SV_CRASHED, "crashed"), (SV_TUMBLED, "tumbled"), (SV_LOCKED, "locked (emergency stop)")):
         if bits >> bit & 1:

@@ -64,7 +64,7 @@ import numpy as np
 
 from ...core.errors import ConfigError
 from ..lab.radio import Clock
-from ..lab.radio import HL_SINCE, emulated_broadcast_port
+from ..lab.radio import emulated_broadcast_port
 from ..lab.radio import radio_id as radio_id_of
 from ..planning.compressed import CompressedError, decode
 from ..planner import evaluate, go_to_piece
@@ -143,6 +143,12 @@ PARAM_TOC_SIZE, LOG_TOC_SIZE = 420, 700
 # high-level commander commands
 HL_SET_GROUP_MASK, HL_TAKEOFF, HL_LAND, HL_STOP, HL_GO_TO, HL_START_TRAJECTORY, HL_DEFINE_TRAJECTORY = 0, 1, 2, 3, 4, 5, 6
 HL_TAKEOFF_2, HL_LAND_2, HL_GO_TO_2, HL_START_TRAJECTORY_2 = 7, 8, 12, 13
+HL_SPIRAL = 11
+#: the protocol version whose firmware first knows a command (crtp.h's CRTP_PROTOCOL_VERSION when it came:
+#: spiral and go_to2 with 8, start_trajectory2 with 10); a firmware of an older version has no such case in
+#: crtp_commander_high_level.c's handleCommand, so the command is ENOEXEC. The emulator's own table, from the
+#: firmware's history, not the tool's (lab/radio.py HL_SINCE), so the two are checked against each other
+COMMAND_SINCE = {HL_SPIRAL: 8, HL_GO_TO_2: 8, HL_START_TRAJECTORY_2: 10}
 TRAJ_POLY4D, TRAJ_POLY4D_COMPRESSED = 0, 1
 
 # supervisor bitfield (firmware supervisor.c / cflib Supervisor)
@@ -1013,7 +1019,7 @@ class EmulatedCrazyflie:
         """crtp_commander_high_level.c's ``handleCommand``: the command's handler by number
         (:data:`HL_HANDLERS`), or ENOEXEC for a number the firmware does not know."""
         handler = self.HL_HANDLERS.get(cmd)
-        if handler is None or HL_SINCE.get(cmd, 0) > self.protocol_version:
+        if handler is None or COMMAND_SINCE.get(cmd, 0) > self.protocol_version:
             # a number this firmware's version does not know: ENOEXEC (on a broadcast nothing answers)
             self.record("hl_unknown", command=cmd, protocol_version=self.protocol_version)
             return ENOEXEC
