@@ -9,6 +9,7 @@ Example (every key but ``task`` is optional; values shown are the defaults)::
     policy: oracle             # a built-in controller name or a policy file
     control: closed_loop       # closed_loop | open_loop
     open_loop_agents: 10000    # swarm size of the rollout that fixes open-loop rules
+    prior_agents: null         # closed loop: the mean-field observer's N0 (null: the policy's own; 0: none)
     avoidance:
       enabled: false
       c_rep: 0.001
@@ -70,6 +71,9 @@ class Scenario:
     policy: str = "oracle"
     control: str = "closed_loop"
     open_loop_agents: int = 10_000
+    #: the mean-field observer's weight of the prediction, in agents (N0 of
+    #: drake_mfc.env.observer); None: the policy's own (its header's ``prior_agents``)
+    prior_agents: float | None = None
     avoidance_enabled: bool = False
     avoidance: Avoidance = field(default_factory=Avoidance)
     noise: Noise = field(default_factory=Noise)
@@ -84,6 +88,13 @@ class Scenario:
             _int("steps", self.steps, 1)
         _int("seed", self.seed, 0)
         _int("open_loop_agents", self.open_loop_agents, 1)
+        if self.prior_agents is not None:
+            if isinstance(self.prior_agents, bool) or not isinstance(self.prior_agents, (int, float)) \
+                    or not self.prior_agents >= 0:
+                raise ConfigError("prior_agents", self.prior_agents,
+                                  "null (the policy's own), 0 (the histogram as measured), a number of agents > 0, "
+                                  "or .inf (the open loop's prediction only)")
+            object.__setattr__(self, "prior_agents", float(self.prior_agents))
         if not isinstance(self.policy, str) or not self.policy:
             raise ConfigError("policy", self.policy, "a built-in controller name or a policy file path")
         if self.control not in CONTROL_MODES:
@@ -121,7 +132,7 @@ class Scenario:
         return dataclasses.replace(self, **changes)
 
     def with_options(self, agents=None, seed=None, policy=None, c_rep=None,
-                     open_loop=None, avoidance=None, max_speed=None) -> "Scenario":
+                     open_loop=None, avoidance=None, max_speed=None, prior_agents=None) -> "Scenario":
         """Apply command-line overrides. ``c_rep`` switches avoidance on with that
         coefficient; ``avoidance=False`` switches it off; ``max_speed`` sets the
         avoidance speed limit."""
@@ -140,6 +151,8 @@ class Scenario:
             s = s.replace(avoidance_enabled=bool(avoidance))
         if open_loop is not None:
             s = s.replace(control="open_loop" if open_loop else "closed_loop")
+        if prior_agents is not None:
+            s = s.replace(prior_agents=prior_agents)
         return s
 
     def to_dict(self) -> dict[str, Any]:
@@ -149,6 +162,7 @@ class Scenario:
             "name": self.name, "task": self.task, "agents": self.agents, "steps": self.horizon,
             "seed": self.seed, "policy": self.policy, "control": self.control,
             "open_loop_agents": self.open_loop_agents,
+            **({} if self.prior_agents is None else {"prior_agents": self.prior_agents}),
             "avoidance": {"enabled": self.avoidance_enabled, **av},
             "noise": {"std": list(self.noise.std)},
             "space": {"low": list(self.space.low), "high": list(self.space.high),
@@ -162,14 +176,14 @@ class Scenario:
             raise ConfigError("scenario", type(data).__name__, "a mapping of keys to values")
         data = dict(data)
         allowed = {"name", "task", "agents", "steps", "seed", "policy", "control", "open_loop_agents",
-                   "avoidance", "noise", "space", "task_params"}
+                   "prior_agents", "avoidance", "noise", "space", "task_params"}
         unknown = sorted(set(data) - allowed)
         if unknown:
             raise ConfigError(unknown[0], data[unknown[0]], "one of the keys " + ", ".join(sorted(allowed)))
         if "task" not in data:
             raise ConfigError("task", None, ", ".join(task_names()))
         kw: dict[str, Any] = {k: data[k] for k in ("task", "agents", "steps", "seed", "policy", "control",
-                                                   "open_loop_agents") if k in data}
+                                                   "open_loop_agents", "prior_agents") if k in data}
         kw["name"] = str(data.get("name") or name)
         av = _section(data, "avoidance", Avoidance, extra=("enabled",))
         kw["avoidance_enabled"] = av.pop("enabled", False)

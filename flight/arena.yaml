@@ -51,3 +51,5 @@ flight:                     # watched in flight (upload --start)
   log_rate: 20              # Hz: every drone's pose, battery and supervisor state are logged this often
   link_timeout: 1.0         # s: a drone whose log stream is older than this has lost its link
   max_start_spread: 0.1     # s: largest spread of the start packets over the fleet (measured where no broadcast)
+  fleet_minimum: 0.5        # closed loop: a drone whose battery falls below voltage_critical lands alone while at
+                            # least this fraction of the fleet still flies; below it everyone lands

@@ -19,7 +19,7 @@ from ..core.errors import DrakeMfcError
 
 #: the commands in the order ``drake-mfc --help`` lists them (each a module here)
 COMMANDS = ("evaluate", "simulate", "graph", "info", "plan", "check", "export", "sweep", "reproduce", "fleet",
-            "upload", "fly", "emulate", "train")
+            "upload", "fly", "emulate", "train", "calibrate")
 
 
 def build_parser() -> argparse.ArgumentParser:

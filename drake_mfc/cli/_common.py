@@ -30,8 +30,28 @@ def run_options(p: argparse.ArgumentParser, default_episodes: int = 100) -> None
                         "time) before every Euler substep (default: the scenario's avoidance.max_speed, null = none)")
     p.add_argument("--open-loop", action="store_true",
                    help="decentralised open-loop control with decision rules fixed by one large-swarm rollout")
+    prior_agents_option(p)
     p.add_argument("--out", metavar="DIR", help="output folder (default: runs/<scenario>)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def prior_agents(text: str) -> float:
+    """argparse type of ``--prior-agents``: a number >= 0, or inf."""
+    try:
+        v = float(text)
+    except ValueError:
+        v = float("nan")
+    if not v >= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number of agents >= 0 (0: the histogram as measured), "
+                                         "or inf (the open loop's prediction only)")
+    return v
+
+
+def prior_agents_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--prior-agents", type=prior_agents, metavar="N0",
+                   help="closed loop: the mean-field observer's weight of its prediction, in agents (the policy "
+                        "decides from (1 - k) x prediction + k x the swarm's histogram, k = N / (N + N0); "
+                        "0: the histogram as measured; default: the policy's own, docs/model.md)")
 
 
 def scenario_from_args(args):
@@ -46,7 +66,8 @@ def scenario_from_args(args):
     return s.with_options(agents=args.agents, seed=args.seed, policy=args.policy, c_rep=args.c_rep,
                           open_loop=True if args.open_loop else None,
                           avoidance=False if args.no_avoidance else None,
-                          max_speed=getattr(args, "max_speed", None))
+                          max_speed=getattr(args, "max_speed", None),
+                          prior_agents=getattr(args, "prior_agents", None))
 
 
 def check_out_dir(out: Path, option: str = "--out") -> None:

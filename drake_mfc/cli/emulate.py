@@ -38,6 +38,11 @@ def register(sub) -> None:
                     help="go silent S seconds after the trajectory starts")
     em.add_argument("--drift-after", type=nonneg_float, metavar="S",
                     help="drift off the plan (0.5 m/s) S seconds after the trajectory starts")
+    em.add_argument("--battery-after", type=nonneg_float, metavar="S",
+                    help="a failing battery: S s after the first high-level command in the air it reads "
+                         "--battery-low volts under load (default 3.5)")
+    em.add_argument("--battery-low", type=positive_float, default=3.5, metavar="V",
+                    help="what a failing battery reads in flight (default: 3.5)")
     em.add_argument("--push-after", type=nonneg_float, metavar="S",
                     help="a gust: S seconds after its first high-level command in the air (the trajectory's start, "
                          "or the closed loop's first go_to) the drone is pushed --push metres off its setpoint, and "
@@ -122,6 +127,7 @@ def run(args) -> int:
                standing_offset=tuple(args.wrong_spot) if args.wrong_spot else (0.0, 0.0, 0.0),
                link_lost_after=args.link_lost_after, drift_after=args.drift_after,
                controller_fixed=args.controller_fixed, push_after=args.push_after,
+               battery_after=args.battery_after, battery_low=args.battery_low,
                push=tuple(args.push) if args.push_after is not None else (0.0, 0.0, 0.0), clock_rate=args.clock_rate)
     faults = {n: f for n in faulty} if f != Faults() else {}
     rate = None if args.rate == 0 else args.rate

@@ -5,7 +5,7 @@ import sys
 from pathlib import Path
 
 from ._common import (DEFAULT_ARENA, DEFAULT_FLEET, DEFAULT_FLIGHT_SCENARIO, JsonReport, json_option, nonneg_float,
-                      nonneg_int, positive_int)
+                      nonneg_int, positive_int, prior_agents_option)
 from ._flight import (RadioLog, emulated_fleet, link_options, live_view, loopback_hint, mocap_for, needs_start,
                       print_emulated, rehearsal_report, say_emulating)
 
@@ -40,6 +40,7 @@ def register(sub) -> None:
     p.add_argument("--policy", metavar="P", help="policy file or shipped policy (default: the scenario's)")
     p.add_argument("--c-rep", type=nonneg_float, metavar="C",
                    help="repulsion coefficient (default: the scenario's, at least the arena's c_rep_min)")
+    prior_agents_option(p)
     link_options(p, "connect, set-up, pre-flight, arming, take-off, the closed loop, land: the loop decides from where "
                     "the drones stand")
     p.add_argument("--flown", metavar="FILE.mcap",
@@ -64,7 +65,8 @@ def _scenario(args, arena, fleet):
     from ..scenario import Scenario
 
     s = Scenario.load(args.scenario)
-    opts = {k: v for k, v in (("policy", args.policy), ("c_rep", args.c_rep), ("seed", args.seed)) if v is not None}
+    opts = {k: v for k, v in (("policy", args.policy), ("c_rep", args.c_rep), ("seed", args.seed),
+                              ("prior_agents", args.prior_agents)) if v is not None}
     if opts:
         s = s.with_options(**opts)
     s = s.replace(control="closed_loop")
@@ -212,6 +214,7 @@ def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu,
         doc["flight"] = {"ok": rc == 0, "stage": flight.stage, "outcome": flight.outcome, "landed": flight.landed,
                          "told_to_land": flight.told_to_land, "faults": flight.faults,
                          "host_stalls": flight.host_stalls, "clock_rates": flight.clock_rates,
+                         "left": flight.left,
                          "rehearsal": rehearsal_report(flight.rehearsal)}
         if flight.rehearsal is not None and flight.rehearsal["not_released"]:
             rc = 1

@@ -70,6 +70,10 @@ def register(sub) -> None:
     t.add_argument("--stop-at-score", type=float, metavar="X",
                    help="end the run (writing everything) at the first evaluation whose score is at least X, "
                         "e.g. 0.9 (default: run all --steps)")
+    from .calibrate import calibration_options
+
+    calibration_options(t.add_argument_group("the closed loop's observer (MFC; drake-mfc calibrate)"),
+                        "at the end, choose the policy's prior agents N0 by measurement (drake-mfc calibrate): ")
     ppo = t.add_argument_group("PPO hyperparameters (the defaults shown are Table I's, what --preset paper uses; "
                                 "the shipped and scratch presets change some, and the run prints which)")
     from ..learn.config import PPOConfig
@@ -138,9 +142,19 @@ def run(args) -> int:
             hit = next((r for r in scored if r["score"] >= goal), None)
             if hit is not None:
                 tail += f"; {goal} first at {hit['steps']} steps, {hit['elapsed_s']:.0f} s"
-    print(f"{s.name or s.task}: PPO {cfg.mode}, N = {s.agents}, {t.steps} steps, {t.iteration} train batches, "
+    from ..learn.run import trained_for
+
+    sizes = {"agents": s.agents, "swarm_sizes": list(cfg.swarm_sizes) if cfg.swarm_sizes else None}
+    print(f"{s.name or s.task}: PPO {cfg.mode}, {trained_for(sizes)}, {t.steps} steps, {t.iteration} train batches, "
           f"last mean return {last:.3f}{tail}")
     print(f"wrote {out}/policy.safetensors, progress.csv, curve.png, config.yaml, checkpoint.safetensors")
+    if cfg.mode == "mfc" and args.calibrate_episodes > 0:
+        from ..learn.calibrate import calibrate, write_prior_agents
+        from .calibrate import report
+
+        path = out / "policy.safetensors"
+        report(calibrate(s, str(path), args.calibrate_sizes, args.calibrate_grid, args.calibrate_episodes,
+                         progress=not args.quiet), path, True, write_prior_agents)
     return 0
 
 

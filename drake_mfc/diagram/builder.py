@@ -212,6 +212,8 @@ def build_diagram(scenario: Scenario, avoidance: bool | None = None,
         ctl = b.AddSystem(PolicyController(s, lambda env: resolve_controller(s.policy, env), layout))
         systems["policy_controller"] = ctl
         b.Connect(plant.GetOutputPort("histogram"), ctl.GetInputPort("histogram"))
+        if plant.HasOutputPort("flying"):                   # the lab's fleet: drones may leave the swarm
+            b.Connect(plant.GetOutputPort("flying"), ctl.GetInputPort("flying"))
     b.Connect(plant.GetOutputPort("positions"), ctl.GetInputPort("positions"))
 
     # The targets are held across the epoch by Drake's own zero-order hold; it

@@ -28,10 +28,40 @@ class OpenLoop(Controller):
         return self.rules[env.t]
 
 
-def resolve_controller(policy: str, env: SwarmEnv) -> Controller:
+def resolve_controller(policy: str, env: SwarmEnv, observe: bool = True) -> Controller:
     """A built-in controller by name, a trained policy file (checked to fit the
     scenario), or a controller of the user's own code: ``module:Class`` or
-    ``path/to/file.py:Class``, a :class:`Controller` subclass made with ``Class(env)``."""
+    ``path/to/file.py:Class``, a :class:`Controller` subclass made with ``Class(env)``.
+
+    With ``observe``, a controller with decision rules decides from the mean-field
+    observer's estimate where the prior agents N0 (:func:`prior_agents_of`) are > 0
+    (:class:`~drake_mfc.env.observer.MeanFieldObserver`)."""
+    ctl = _resolve(policy, env)
+    n0 = prior_agents_of(env.scenario, ctl) if observe else 0.0
+    if n0 > 0:
+        from .observer import MeanFieldObserver
+
+        return MeanFieldObserver(env, ctl, n0)
+    return ctl
+
+
+def prior_agents_of(scenario: Scenario, ctl: Controller) -> float:
+    """The observer's N0 for ``ctl`` on ``scenario``: the scenario's ``prior_agents`` where
+    set, else a learned MFC policy's header ``prior_agents`` (0 where it has none: the
+    histogram as measured; built-in and user controllers likewise)."""
+    if scenario.prior_agents is not None:
+        if scenario.prior_agents > 0 and not ctl.has_decision_rules:
+            raise PolicyError(f"prior_agents {scenario.prior_agents:g}: controller {ctl.name!r} acts with per-agent "
+                              "moves, which the mean-field observer cannot carry (it needs decision rules); "
+                              "give prior_agents 0 or a policy with decision rules")
+        return scenario.prior_agents
+    header = getattr(getattr(ctl, "policy", None), "header", None) or {}
+    if not ctl.has_decision_rules:
+        return 0.0
+    return float(header.get("prior_agents", 0.0) or 0.0)
+
+
+def _resolve(policy: str, env: SwarmEnv) -> Controller:
     if policy in controller_names():
         return make_controller(policy, env)
     p = policy_path(policy)
@@ -69,7 +99,7 @@ def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:
     no avoidance, seed ``-(seed + 1)`` so it shares no numbers with the
     evaluated episodes) and record its decision rules h_0 .. h_{T-1}."""
     env = SwarmEnv(scenario, agents=scenario.open_loop_agents, avoidance=False)
-    ctl = resolve_controller(policy, env)
+    ctl = resolve_controller(policy, env, observe=False)
     if not ctl.has_decision_rules:
         raise PolicyError(f"controller {policy!r} acts with per-agent moves and has no decision rules, "
                           "so it cannot run open loop; use a policy or the zero/random controllers")

@@ -68,6 +68,12 @@ class SwarmEnv:
         self.step_stats: StepStats | None = None
         self._bins: torch.Tensor | None = None
         self._hist: torch.Tensor | None = None
+        #: ``[B, N]`` which agents are still in the swarm (None: all): a drone that has left (landed)
+        #: keeps its position for the others' avoidance but is out of the histogram the policy sees
+        self.flying: torch.Tensor | None = None
+        #: the histogram the controllers observe in place of the measured one (the mean-field
+        #: observer's estimate, :mod:`drake_mfc.env.observer`); None: the measured histogram
+        self.observed_histogram: torch.Tensor | None = None
 
     # -- episode ---------------------------------------------------------
     @property
@@ -81,20 +87,23 @@ class SwarmEnv:
         self.positions = dynamics.initial_positions(self.seeds, self.agents, self.space, self.avoidance, self.dtype)
         self.task_state = self.task.reset(self.seeds, self.space, self.dtype)
         self._bins = self._hist = None
+        self.flying = None
         self.min_distance = (min_distance(self.positions) if self.track_min_distance
                              else torch.full((self.batch_size,), math.inf, dtype=torch.float64))
         self.step_stats = (StepStats(self.batch_size) if self.track_min_distance and self.avoidance is not None
                            else None)
 
     def set_state(self, seeds, t: int, positions: torch.Tensor, task_state: TaskState,
-                  histogram: torch.Tensor | None = None) -> None:
+                  histogram: torch.Tensor | None = None, flying: torch.Tensor | None = None) -> None:
         """Put the environment into a given state (the Drake systems use this to
         run the core's controllers on the diagram's values). ``histogram``, when
-        given, is the histogram of ``positions`` computed elsewhere."""
+        given, is the histogram of ``positions`` (of the ``flying`` ones ``[B, N]``,
+        where given) computed elsewhere."""
         self.seeds = rng.as_seeds(seeds, self.device)
         self.t = int(t)
         self.positions = positions
         self.task_state = task_state
+        self.flying = None if flying is None or bool(flying.all()) else flying
         self._bins = None
         self._hist = histogram
 
@@ -102,8 +111,19 @@ class SwarmEnv:
     def bins(self) -> torch.Tensor:
         """Bin of every agent ``[B, N]`` at the current state (computed once per state)."""
         if self._bins is None:
+            hist = self._hist
             self._bins, self._hist = self.space.bins_and_histogram(self.positions)
+            if hist is not None:
+                self._hist = hist
+            elif self.flying is not None:
+                self._hist = flying_histogram(self._bins, self.flying, self.space.num_bins, self.dtype)
         return self._bins
+
+    def flying_count(self) -> torch.Tensor:
+        """Agents still in each swarm ``[B]``."""
+        if self.flying is None:
+            return torch.full((self.batch_size,), self.agents, dtype=torch.int64)
+        return self.flying.sum(dim=1)
 
     def moves_of(self, action: Action) -> torch.Tensor:
         """The moves ``u_t`` an action gives at the current state."""
@@ -135,21 +155,31 @@ class SwarmEnv:
         return self.space.num_bins + self.task.extra_dim(self.space)
 
     def histogram(self) -> torch.Tensor:
-        """Histogram of mu_t ``[B, M]`` (fractions of agents)."""
+        """Histogram of mu_t ``[B, M]`` (fractions of the agents still flying)."""
         if self._hist is None:
             self.bins
         return self._hist
 
     def observation(self) -> torch.Tensor:
-        """MFC observation ``[B, obs_dim]``: histogram of mu_t, then the task's extras."""
+        """MFC observation ``[B, obs_dim]``: histogram of mu_t (or the :attr:`observed_histogram`
+        put in its place), then the task's extras."""
         ex = self.task.extras(self.task_state, self.t, self.space, self.batch_size, self.dtype)
-        return torch.cat((self.histogram(), ex.to(self.device)), dim=1)
+        h = self.histogram() if self.observed_histogram is None else self.observed_histogram
+        return torch.cat((h, ex.to(self.device)), dim=1)
 
     def agent_observation(self) -> torch.Tensor:
         """MARL observation ``[B, N, obs_dim + D]``: the MFC observation plus the own position."""
         o = self.observation()
         B, N = self.batch_size, self.agents
         return torch.cat((o[:, None, :].expand(B, N, o.shape[1]), self.positions), dim=2)
+
+
+def flying_histogram(bins: torch.Tensor, flying: torch.Tensor, num_bins: int, dtype=torch.float64) -> torch.Tensor:
+    """Histogram ``[B, M]`` of the agents with ``flying [B, N]`` (fractions of those; zeros where none)."""
+    from ..core.space import histogram_of_bins
+
+    h = histogram_of_bins(bins, num_bins, flying.to(dtype), normalise=False, dtype=dtype)
+    return h / flying.sum(dim=1, keepdim=True).clamp(min=1).to(dtype)
 
 
 class MFCView:

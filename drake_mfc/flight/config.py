@@ -372,6 +372,12 @@ class FlightWatch:
                                                                       "older than this has lost its link"))
     max_start_spread: float = setting(0.1, number(lambda v: 0 <= v <= 1, "seconds in [0, 1]: the largest spread of the "
                                                                           "start packets the plan may meet"))
+    #: closed loop: a drone that must leave (its battery below voltage_critical) lands alone while at
+    #: least this fraction of the fleet (rounded up) still flies after it; below, everyone lands
+    fleet_minimum: float = setting(0.5, number(lambda v: 0 < v <= 1, "a fraction in (0, 1]: the closed loop flies on "
+                                                                      "without a drone that must leave while at least "
+                                                                      "this fraction of the fleet still flies (1: any "
+                                                                      "drone that leaves lands everyone)"))
 
 
 @dataclass(frozen=True)

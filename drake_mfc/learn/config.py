@@ -105,6 +105,23 @@ def _widths(text: str) -> tuple[int, ...]:
     return w
 
 
+def _sizes(text: str) -> tuple[int, ...]:
+    """argparse type of ``--swarm-sizes``: comma-separated swarm sizes."""
+    import argparse
+
+    try:
+        n = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated swarm sizes, e.g. 5,10,20,50,300") from None
+    if not n or min(n) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: swarm sizes must be >= 1")
+    return n
+
+
+SWARM_SIZES = Kind(lambda v: v is None or (isinstance(v, (tuple, list)) and bool(v)
+                                           and all(isinstance(n, int) and not isinstance(n, bool) and n >= 1
+                                                   for n in v)),
+                   "null or a non-empty list of swarm sizes >= 1, e.g. 5,10,20,50,300", _sizes)
 HIDDEN = Kind(lambda v: isinstance(v, (tuple, list)) and bool(v)
               and all(isinstance(h, int) and not isinstance(h, bool) and h >= 1 for h in v),
               "a non-empty list of layer widths >= 1, e.g. 256,256", _widths)
@@ -170,6 +187,14 @@ class PPOConfig:
                                 "reading the task slots as each bin sees them; task_allocation_slots only)")
     #: swarms stepped together; train_batch / num_envs steps each per batch
     num_envs: int = setting(20, integer(1), option="--num-envs", help="swarms stepped together")
+    #: MFC: the swarm sizes the episodes are drawn from, in turn (each batch of
+    #: ``num_envs`` episodes has one N; the next batch the next N). None: the
+    #: scenario's N only (``--agents``). A policy for a lab's fleet sees coarse
+    #: histograms of few drones there, which one trained at N = 300 never saw
+    #: (docs/training.md, "Swarm sizes")
+    swarm_sizes: tuple[int, ...] | None = setting(None, SWARM_SIZES, option="--swarm-sizes",
+                                                  help="MFC: comma-separated swarm sizes the episodes take in turn, "
+                                                       "e.g. 5,10,20,50,300 (default: the scenario's N only)")
     #: training-only override of the formation / moving-Gaussian target sample
     #: count (None: the scenario's). Evaluation always uses the scenario's
     #: exact W1; see docs/training.md, "Training formation fast"
@@ -232,6 +257,11 @@ class PPOConfig:
     def __post_init__(self):
         validate(self)
         object.__setattr__(self, "hidden", tuple(self.hidden))
+        if self.swarm_sizes is not None:
+            object.__setattr__(self, "swarm_sizes", tuple(self.swarm_sizes))
+            if self.mode != "mfc":
+                raise ConfigError("swarm_sizes", list(self.swarm_sizes), "null in MARL mode (one N a run: its "
+                                  "samples are per agent)")
         # what one setting means for another
         if self.network != "mlp" and self.mode != "mfc":
             raise ConfigError("network", self.network, "mlp in MARL mode (binwise emits per-bin rules)")
@@ -278,6 +308,8 @@ class PPOConfig:
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["hidden"] = list(self.hidden)
+        if self.swarm_sizes is not None:
+            d["swarm_sizes"] = list(self.swarm_sizes)
         return d
 
     @classmethod
@@ -289,6 +321,7 @@ class PPOConfig:
         if unknown:
             raise ConfigError(unknown[0], data[unknown[0]], "one of " + ", ".join(sorted(known)))
         kw = dict(data)
-        if "hidden" in kw and isinstance(kw["hidden"], list):
-            kw["hidden"] = tuple(kw["hidden"])
+        for k in ("hidden", "swarm_sizes"):
+            if isinstance(kw.get(k), list):
+                kw[k] = tuple(kw[k])
         return cls(**kw)

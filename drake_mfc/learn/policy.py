@@ -8,7 +8,14 @@ and one metadata entry ``drake_mfc``, a JSON document::
      "activation": "tanh", "obs_scale": 1.0, "space": {...}, "agents": ...,
      "steps": ..., "scenario": ..., "command": ...,
      "network": "mlp" | "binwise", "slots": [slots_at, count],
-     "task_params": {...}}
+     "task_params": {...}, "swarm_sizes": [5, 10, ...], "prior_agents": N0,
+     "observer": {...}}
+
+``swarm_sizes`` (absent: ``agents`` only) are the swarm sizes the episodes of
+training took in turn (``train --swarm-sizes``). ``prior_agents`` (absent or
+null: 0) is the mean-field observer's N0 the policy decides with in closed
+loop (:mod:`drake_mfc.env.observer`; a scenario's ``prior_agents`` overrides
+it); ``observer`` how it was chosen (:mod:`drake_mfc.learn.calibrate`).
 
 ``task_params`` (absent in older files) are the task parameters of the
 training scenario; a scenario with other values gets a notice, not a refusal
@@ -223,6 +230,9 @@ def load_policy(path: str | Path) -> PolicyFile:
     scale = h.get("obs_scale", 1.0)
     if not isinstance(scale, (int, float)) or isinstance(scale, bool) or not 0 < scale < float("inf"):
         raise PolicyError(f"policy file {str(p)!r}: obs_scale {scale!r}; expected a finite number > 0")
+    n0 = h.get("prior_agents")
+    if n0 is not None and (not isinstance(n0, (int, float)) or isinstance(n0, bool) or not 0 <= n0 < float("inf")):
+        raise PolicyError(f"policy file {str(p)!r}: prior_agents {n0!r}; expected null or a finite number >= 0")
     net = _header_net(h, obs, act, tuple(hidden), float(scale), str(p))
     want = {k: tuple(v.shape) for k, v in net.state_dict().items()}
     got = {k: tuple(v.shape) for k, v in tensors.items()}

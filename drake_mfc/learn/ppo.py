@@ -152,8 +152,12 @@ class Trainer:
         self.config = config
         train_scn = training_scenario(scenario, config.target_samples)
         self.scenario = scenario
-        self.env = SwarmEnv(train_scn)
-        self.view = MFCView(self.env) if config.mode == "mfc" else MARLView(self.env)
+        #: one environment a swarm size (config.swarm_sizes, else the scenario's N); the episode
+        #: batches take them in turn, and ``env``/``view`` are the current batch's
+        self.sizes = tuple(config.swarm_sizes or (train_scn.agents,))
+        self.envs = [SwarmEnv(train_scn, agents=n) for n in self.sizes]
+        self.views = [MFCView(e) if config.mode == "mfc" else MARLView(e) for e in self.envs]
+        self.env, self.view = self.envs[0], self.views[0]
         self.gen = torch.Generator().manual_seed(config.seed)
         from .policy import new_policy_net
 
@@ -175,8 +179,14 @@ class Trainer:
         self._rules_ctl = None
 
     # -- episodes ---------------------------------------------------------
+    def _size_index(self, episodes_started: int) -> int:
+        """Which swarm size the episode batch starting at ``episodes_started`` has."""
+        return (episodes_started // self.config.num_envs) % len(self.sizes)
+
     def _new_episodes(self) -> torch.Tensor:
         B = self.config.num_envs
+        k = self._size_index(self.episodes_started)
+        self.env, self.view = self.envs[k], self.views[k]
         base = (self.config.seed + 1) << 32
         seeds = torch.arange(self.episodes_started, self.episodes_started + B, dtype=torch.int64) + base
         self.episodes_started += B
@@ -438,6 +448,8 @@ class Trainer:
         self.episodes_started, self.episodes_done = int(meta["episodes_started"]), int(meta["episodes_done"])
         self.kl_coeff = float(meta["kl_coeff"])
         if meta.get("env_t") is not None:
+            k = self._size_index(self.episodes_started - self.config.num_envs)
+            self.env, self.view = self.envs[k], self.views[k]
             e = self.env
             e.set_state(t["env.seeds"].clone(), int(meta["env_t"]), t["env.positions"].clone(),
                         {k[9:]: v.clone() for k, v in t.items() if k.startswith("env.task.")})

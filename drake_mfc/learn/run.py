@@ -227,6 +227,14 @@ def _open_trainer(scenario: Scenario, config: PPOConfig, out: Path, resume: bool
     return trainer, rows
 
 
+def trained_for(header: dict) -> str:
+    """What a policy header says it was trained for: ``N = 300`` or ``N in 5, 10, ..., 300``."""
+    sizes = header.get("swarm_sizes")
+    if sizes:
+        return "N in " + ", ".join(str(n) for n in sizes)
+    return f"N = {header.get('agents', '?')}"
+
+
 class _RunFolder:
     """What a run writes as it goes: progress rows (with their scores and
     elapsed time), TensorBoard, the policy, the checkpoint and the curve."""
@@ -244,7 +252,9 @@ class _RunFolder:
         self.header = {"mode": config.mode, "task": scenario.task_obj.name, "space": space_header(scenario.space),
                        "agents": scenario.agents, "scenario": scenario.name or scenario.task, "command": command,
                        "seed": config.seed, "task_params": scenario.to_dict()["task_params"]}
-        self.title = f"{scenario.name or scenario.task}: PPO {config.mode}, N = {scenario.agents}, seed {config.seed}"
+        if config.swarm_sizes is not None:
+            self.header["swarm_sizes"] = list(config.swarm_sizes)
+        self.title = f"{scenario.name or scenario.task}: PPO {config.mode}, {trained_for(self.header)}, seed {config.seed}"
         self.mode = config.mode
         # a resumed run continues its elapsed time
         clock0 = time.perf_counter() - (rows[-1]["elapsed_s"] if rows and not math.isnan(rows[-1]["elapsed_s"]) else 0.0)

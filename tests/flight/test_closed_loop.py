@@ -518,3 +518,85 @@ def test_a_pair_closer_than_the_separation_lands_everyone(tmp_path):
         closed(tmp_path, n=3, epochs=4, faults={"cf01": Faults(push_after=0.3, push=(0.4, 0.0, 0.0))})
     faults = e.value.flight.faults
     assert "came" in faults.get("cf01", "") and "cf02" in faults["cf01"] and "separation" in faults.get("cf02", "")
+
+
+# -- a drone that must leave lands alone, the loop flies on with N-1 (issue 46, section 3) -----
+def test_a_drone_below_voltage_critical_lands_alone_and_the_others_fly_on(tmp_path):
+    """cf02's battery reads 3.5 V (below its type's voltage_critical 3.7 V) 1.5 s into the loop: after
+    BATTERY_CRITICAL_S it is told to land alone, is sent no go_to after that, and is stopped; the three
+    others keep getting commands to the end, the decisions from then on come from the histogram of the
+    three, and everyone is seen landed. Bugs: the battery only reported (flown to the end); everyone
+    landed; its go_tos still sent after it left; the histogram still counting it."""
+    from drake_mfc.flight.lab.closedloop import replay
+
+    s, b, (fl, rec), lines = closed(tmp_path, n=4, epochs=6,
+                                    faults={"cf02": Faults(battery_after=1.5, battery_low=3.5)})
+    assert fl.ok and fl.outcome == "done", (fl.faults, lines)
+    assert set(fl.left) == {"cf02"} and "voltage_critical 3.7" in fl.left["cf02"]
+    assert any("cf02 leaves the swarm" in m and "3 of 4" in m for m in lines)
+    kinds = b["cf02"].kinds()
+    assert "stop" in kinds[kinds.index("land"):] and kinds.count("land") == 1   # landed once, then stopped
+    # the rounds after it left latch it out of the swarm; from then on only the three get commands
+    left_round = next(i for i, m in enumerate(rec.flying) if m[1] == 0)
+    assert all(m == [1, 0, 1, 1] for m in rec.flying[left_round:])
+    # (round 0's command comes before the first latch: latch k is followed by command k + 1)
+    assert rec.accepted[left_round] == 4 and len(rec.accepted) - left_round > 10
+    assert all(1 <= a <= 3 for a in rec.accepted[left_round + 1:])
+    assert b["cf02"].go_tos <= left_round + 1 < min(b[n].go_tos for n in ("cf01", "cf03", "cf04")) - 10
+    assert all(v is True for v in fl.landed_state.values()), fl.landed_state
+    d = rec.as_dict()
+    assert replay(s, d) == pytest.approx(rec.moves, abs=1e-9)
+    again = replay(s, {**d, "flying": [[1, 1, 1, 1]] * len(d["flying"])})
+    epoch_left = (left_round + 1) * rec.period / s.avoidance.dt
+    k = int(np.ceil(epoch_left - 1e-9))
+    assert k < s.horizon and np.abs(again[k:] - rec.moves[k:]).max() > 1e-6
+    assert again[:k] == pytest.approx(rec.moves[:k], abs=1e-12)
+
+
+def test_the_fleet_minimum_lands_everyone(tmp_path):
+    """With flight.fleet_minimum 1.0 a drone that must leave lands everyone, the drone named with the
+    minimum. Bug: the minimum not checked (or checked against the fleet before the drone left)."""
+    from drake_mfc.core.errors import UploadError
+
+    strict = FAST.merged({"flight": {"fleet_minimum": 1.0}})
+    with pytest.raises(UploadError) as e:
+        closed(tmp_path, n=3, epochs=5, arena=strict, faults={"cf01": Faults(battery_after=1.0, battery_low=3.5)})
+    fl = e.value.flight
+    assert fl.told_to_land and "fleet_minimum 1" in fl.faults["cf01"] and "2 of 3" in fl.faults["cf01"]
+    assert not fl.left
+
+
+def test_a_battery_above_voltage_critical_flies_on(tmp_path):
+    """3.75 V in flight (above 3.7 V): nobody leaves. Bug: the comparison flipped or the warning level used."""
+    s, b, (fl, rec), lines = closed(tmp_path, n=3, epochs=3,
+                                    faults={"cf01": Faults(battery_after=0.5, battery_low=3.75)})
+    assert fl.ok and not fl.left, (fl.faults, lines)
+
+
+def test_the_open_loop_lands_everyone_for_a_battery_below_voltage_critical():
+    """Open loop (its plans checked against each other, none re-aimed): a drone whose battery stays below
+    voltage_critical for BATTERY_CRITICAL_S is a fault for everyone; a dip shorter than that is not."""
+    from types import SimpleNamespace
+
+    from drake_mfc.flight.lab.phases import BATTERY_CRITICAL_S, Flight, battery_critical
+
+    t = [0.0]
+    fleet = fleet_of_types()
+    f = SimpleNamespace(fleet=fleet, rehearse=False, low_since={}, clock=SimpleNamespace(monotonic=lambda: t[0]))
+    assert battery_critical(f, "cf01", "trajectory", {"pm.vbat": 3.5}) is None       # the dip starts
+    t[0] = BATTERY_CRITICAL_S - 0.05
+    assert battery_critical(f, "cf01", "trajectory", {"pm.vbat": 3.6}) is None
+    assert battery_critical(f, "cf01", "trajectory", {"pm.vbat": 3.8}) is None       # back up: forgotten
+    t[0] = 5.0
+    assert battery_critical(f, "cf01", "trajectory", {"pm.vbat": 3.5}) is None
+    t[0] = 5.0 + BATTERY_CRITICAL_S
+    why = battery_critical(f, "cf01", "trajectory", {"pm.vbat": 3.5})
+    assert "3.50 V below" in why and "voltage_critical 3.7" in why
+    assert Flight.battery_fault(None, "cf01", "trajectory", why) == why               # open loop: a fault
+    assert battery_critical(f, "cf01", "landing", {"pm.vbat": 3.5}) is None          # landing anyway
+
+
+def fleet_of_types():
+    from drake_mfc.flight.config import Fleet
+
+    return Fleet.load(ROOT / "flight/crazyflies.yaml")

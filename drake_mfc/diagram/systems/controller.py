@@ -54,8 +54,8 @@ class _EpochController(LeafSystem, Seeded):
 
 
 class PolicyController(_EpochController):
-    """Closed loop: reads ``positions``, ``histogram`` and (for tasks with a
-    state) ``task_state``; evaluates the policy or built-in controller once per
+    """Closed loop: reads ``positions``, ``histogram``, (for tasks with a
+    state) ``task_state`` and, where the plant has it, ``flying``; evaluates the policy or built-in controller once per
     epoch on that information and draws every agent's move from its decision
     rule (stream MOVE, the same numbers as the environment).
 
@@ -68,6 +68,9 @@ class PolicyController(_EpochController):
     def __init__(self, scenario: Scenario, controller_factory, task_layout: TaskStateLayout | None = None):
         super().__init__(scenario, "policy_controller")
         self._hist = self.DeclareVectorInputPort("histogram", self.space.num_bins)
+        #: optional: 1 for an agent still in the swarm, 0 for one that left (a plant of the lab's fleet
+        #: has it); unconnected, every agent counts
+        self._flying = self.DeclareVectorInputPort("flying", self.N)
         self.layout = task_layout
         self._task = self.DeclareVectorInputPort("task_state", task_layout.size) if task_layout else None
         self.controller: Controller = controller_factory(self._env)
@@ -76,7 +79,9 @@ class PolicyController(_EpochController):
         env = self._env
         state = self.layout.unflatten(self._task.Eval(context)) if self._task is not None else {}
         hist = torch.from_numpy(self._hist.Eval(context)[None, :].copy())
-        env.set_state(self.seed(context), k, self._positions(context), state, histogram=hist)
+        flying = (torch.from_numpy(self._flying.Eval(context)[None, :] > 0.5)
+                  if self._flying.HasValue(context) else None)
+        env.set_state(self.seed(context), k, self._positions(context), state, histogram=hist, flying=flying)
         if k == 0:
             self.controller.reset(env)
         return env.moves_of(self.controller.act(env))

@@ -45,6 +45,7 @@ from ..formats.planfile import PlanFile
 from ..planner import PP_SIZE, go_to_piece
 from ..planning.firmware import controller_record
 from ..planning.poly import PiecewisePoly
+from ..timeline import LANDING_SETTLE
 from .phases import (HOST_STALL_S, STATUS_S, Flight, FlightLog, _Fault, abort, arm, fault_of, finish, host_stall, land,
                   names_text, note_clocks, silent_neighbours, start_recording, status_lines, take_off, watch)
 from .radio import Backend, DroneLink
@@ -213,10 +214,31 @@ class Commander:
         near = np.einsum("pd,pd->p", gap, gap) < req * req
         return iu[near], ju[near]
 
-    def _check(self, t: float, targets: np.ndarray, duration: float, which: np.ndarray):
-        """The drones of ``which`` whose new piece of ``duration`` passes, committed; why each other failed."""
+    def land(self, i: int, t: float, height: float, duration: float) -> tuple[float | None, str]:
+        """Drone ``i`` told at host time ``t`` to land alone: the firmware's land piece (planner.c
+        ``plan_land``: from its current goal, at rest, straight down to ``height``) over ``duration``,
+        or twice or four times it where that breaks the speed or acceleration limits, checked against
+        the others' accepted paths and committed. Returns (the duration that passed, "") or (None, why)."""
+        N = len(self.names)
+        which = np.zeros(N, bool)
+        which[i] = True
+        target = self.setpoint(t).copy()
+        target[i, 2] = height
+        why = {}
+        for D in (duration, 2 * duration, 4 * duration):
+            ok, why = self._check(t, target, float(D), which, from_rest=which)
+            if ok[i]:
+                return float(D), ""
+        return None, why.get(i, "refused")
+
+    def _check(self, t: float, targets: np.ndarray, duration: float, which: np.ndarray,
+               from_rest: np.ndarray | None = None):
+        """The drones of ``which`` whose new piece of ``duration`` passes, committed; why each other failed.
+        ``from_rest`` ``[N]``: those whose piece starts at rest (a land), not from their goal's motion."""
         a, N = self.arena, len(self.names)
         p, v, acc = (self.setpoint(t, d) for d in (0, 1, 2))
+        if from_rest is not None:
+            v, acc = np.where(from_rest[:, None], 0.0, v), np.where(from_rest[:, None], 0.0, acc)
         new, _ = go_to_piece(p, v, acc, targets, duration)
         times = t + np.linspace(0.0, duration, max(2, int(math.ceil(duration * CHECK_RATE)) + 1))
         t0n, durn = np.full(N, t), np.full(N, duration)
@@ -267,15 +289,18 @@ class FleetPlant(LeafSystem):
     at those positions to ``command(t, positions [N, D], velocities [N, D])``. ``measure``
     and ``command`` are the lab's (:class:`ClosedLoop`) or a replay's."""
 
-    def __init__(self, scenario: Scenario, period: float, measure, command):
+    def __init__(self, scenario: Scenario, period: float, measure, command, flying=None):
         LeafSystem.__init__(self)
         self.set_name("fleet_plant")
         self.scenario, self.space = scenario, scenario.space
         self.N, self.D = scenario.agents, scenario.space.dim
         self.period, self.measure, self.command = float(period), measure, command
+        #: ``flying() -> [N] bool``: the drones still in the swarm, latched with the positions (None: all)
+        self.flying = flying
         n = self.N * self.D
         self.avoidance = scenario.avoidance
         self._x = self.DeclareDiscreteState(n)
+        self._fly = self.DeclareDiscreteState(np.ones(self.N))
         self._dmin = self.DeclareDiscreteState(1)
         self._vel = self.DeclareVectorInputPort("velocities", n)
         self._md = self.DeclareVectorInputPort("min_distance", 1)
@@ -284,11 +309,15 @@ class FleetPlant(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, PLANT_OFFSET, self._command)
         self.DeclareStateOutputPort("positions", self._x)
         self.DeclareVectorOutputPort("histogram", self.space.num_bins, self._histogram,
-                                     prerequisites_of_calc={self.discrete_state_ticket(self._x)})
+                                     prerequisites_of_calc={self.discrete_state_ticket(self._x),
+                                                            self.discrete_state_ticket(self._fly)})
+        #: 1 for a drone still in the swarm, 0 for one that left (the policy controller's ``flying``)
+        self.DeclareStateOutputPort("flying", self._fly)
 
     def set_positions(self, context, positions) -> None:
         context.SetDiscreteState(int(self._x), np.asarray(positions, dtype=np.float64).reshape(-1))
         context.SetDiscreteState(int(self._dmin), np.array([math.inf]))
+        context.SetDiscreteState(int(self._fly), np.ones(self.N))
 
     def min_distance(self, context) -> float:
         return float(context.get_discrete_state(self._dmin).GetAtIndex(0))
@@ -298,6 +327,9 @@ class FleetPlant(LeafSystem):
         x = np.asarray(self.measure(), dtype=np.float64).reshape(self.N, self.D)
         x = np.clip(x, np.asarray(self.space.low), np.asarray(self.space.high))      # the swarm's box X
         discrete_state.get_mutable_vector(int(self._x)).SetFromVector(x.reshape(-1))
+        if self.flying is not None:
+            discrete_state.get_mutable_vector(int(self._fly)).SetFromVector(
+                np.asarray(self.flying(), dtype=float).reshape(self.N))
 
     def _command(self, context, discrete_state):
         x = context.get_discrete_state(self._x).value().reshape(self.N, self.D)
@@ -310,8 +342,15 @@ class FleetPlant(LeafSystem):
     def _histogram(self, context, output: BasicVector):
         import torch
 
-        x = context.get_discrete_state(self._x).value().reshape(1, self.N, self.D)
-        output.SetFromVector(self.space.histogram(torch.from_numpy(x.copy()))[0].numpy())
+        from ...env.swarm import flying_histogram
+
+        x = torch.from_numpy(context.get_discrete_state(self._x).value().reshape(1, self.N, self.D).copy())
+        fly = context.get_discrete_state(self._fly).value() > 0.5
+        if fly.all():
+            output.SetFromVector(self.space.histogram(x)[0].numpy())
+            return
+        h = flying_histogram(self.space.bin_index(x), torch.from_numpy(fly[None].copy()), self.space.num_bins)
+        output.SetFromVector(h[0].numpy())
 
 
 def hover_plan(fleet: Fleet, arena: Arena, duration: float, scenario: Scenario, seed: int) -> PlanFile:
@@ -343,6 +382,9 @@ class ClosedLoopRecord:
     parts: list = field(default_factory=list)
     late: list = field(default_factory=list)       # {"round", "s"}: rounds that started late
     accepted: list = field(default_factory=list)   # per round: commands sent
+    flying: list = field(default_factory=list)     # per round: [N] 1 for a drone still in the swarm, 0 if it left
+    #: the drones that left and landed alone: {"t": s from the loop's start, "drone", "why", "flying": how many flew on}
+    left: list = field(default_factory=list)
     positions: np.ndarray | None = None            # [T+1, N, D] at the epochs (the diagram's logger)
     moves: np.ndarray | None = None                # [T, N, D]
     rewards: np.ndarray | None = None              # [T]: the task's reward from the measured positions
@@ -380,7 +422,8 @@ class ClosedLoopRecord:
                 "rewards": None if self.rewards is None else self.rewards.tolist(),
                 "flown_return": self.flown_return, "latency": self.latency_stats(),
                 "late": self.late, "refused": self.refused, "commands_sent": int(sum(self.accepted)),
-                "closest_m": self.closest, "scenario": self.scenario}
+                "closest_m": self.closest, "scenario": self.scenario,
+                **({"flying": self.flying, "left": self.left} if self.left else {})}
 
 
 class ClosedLoop:
@@ -402,7 +445,12 @@ class ClosedLoop:
         self.record = ClosedLoopRecord(self.period, self.seed, scenario=scenario.to_dict())
         #: the closest pair of the last latched estimates: (ellipsoid distance, one, the other)
         self.closest_pair: tuple[float, str, str] = (math.inf, "", "")
-        self.plant = FleetPlant(scenario, self.period, self._measure, self._command)
+        #: the drones still in the swarm (a drone that must leave lands alone: :meth:`_leave`), the ones
+        #: found to leave and not yet told, and when each that left is to be stopped (host time)
+        self.flying = np.ones(len(self.names), bool)
+        self.leaving: dict[str, str] = {}
+        self._stop_at: dict[str, float] = {}
+        self.plant = FleetPlant(scenario, self.period, self._measure, self._command, flying=lambda: self.flying.copy())
         self.sd = build_diagram(scenario, plant=self.plant)
         self.commander: Commander | None = None
         self._t_latch = 0.0
@@ -439,6 +487,7 @@ class ClosedLoop:
         self._t_latch = self.f.clock.monotonic()
         x = self.arena.to_swarm(p)
         self.record.measured.append(x.copy())
+        self.record.flying.append(self.flying.astype(int).tolist())
         self.record.pose_age.append(self._t_latch - oldest)
         if len(p) > 1:
             iu, ju = np.triu_indices(len(p), 1)
@@ -454,7 +503,7 @@ class ClosedLoop:
         goal = np.clip(x + v * lead, np.asarray(sp.low), np.asarray(sp.high))
         targets = a.to_arena(goal)
         now = self.f.clock.monotonic()
-        ok, duration = self.commander.propose(now, targets)
+        ok, duration = self.commander.propose(now, targets, which=self.flying)
         checked = self.f.clock.monotonic()
         for i, n in enumerate(self.names):
             if ok[i]:
@@ -463,6 +512,31 @@ class ClosedLoop:
         self.record.accepted.append(int(ok.sum()))
         self.record.latency.append(done - self._t_latch)
         self.record.parts.append((now - self._t_latch, checked - now, done - checked))
+
+    def _leave(self, n: str, why: str) -> None:
+        """Drone ``n`` must leave (its battery): it lands alone on the firmware's land piece, checked
+        against the others' paths first (the others' next commands are checked against it), and is
+        stopped once down; the loop decides from the histogram of those still flying from the next
+        round on. Everyone lands where the fleet would fall below ``flight.fleet_minimum`` or the
+        descent is refused."""
+        f, a, N = self.f, self.arena, len(self.names)
+        i = self.names.index(n)
+        stay = int(self.flying.sum()) - 1
+        need = math.ceil(a.flight.fleet_minimum * N - 1e-9)
+        if stay < need:
+            raise _Fault({n: f"{why}: it must land, and {stay} of {N} would fly on, below flight.fleet_minimum "
+                             f"{a.flight.fleet_minimum:g} ({need} drones): everyone lands"})
+        now = f.clock.monotonic()
+        duration, refused = self.commander.land(i, now, a.landing.height, a.landing.duration)
+        if duration is None:
+            raise _Fault({n: f"{why}: it must land, and its descent was refused ({refused}): everyone lands"})
+        f.links[n].land(a.landing.height, duration)
+        self.flying[i] = False
+        f.left[n] = f.fl.left[n] = why
+        self.record.left.append({"t": now - self.commander.t_begin, "drone": n, "why": why, "flying": stay})
+        self._stop_at[n] = now + duration + LANDING_SETTLE
+        f.log(f"closed loop: {n} leaves the swarm ({why}): it lands alone, its descent checked against the others; "
+              f"the loop flies on with {stay} of {N}")
 
     # -- the loop --------------------------------------------------------------------
     def run(self) -> None:
@@ -506,6 +580,11 @@ class ClosedLoop:
             faults = {n: why for n in self.names if (why := fault_of(f, n, "closed loop"))}
             if faults:
                 raise _Fault({**faults, **silent_neighbours(f, faults)})
+            for n in list(self.leaving):
+                self._leave(n, self.leaving.pop(n))
+            for n in [n for n, t in self._stop_at.items() if f.clock.monotonic() >= t]:
+                del self._stop_at[n]
+                f.links[n].stop()
             d, a, b = self.closest_pair
             if d < PAIR_FRACTION * self.arena.separation.horizontal:      # a pair's latched estimates: too close
                 req = self.arena.separation.horizontal
@@ -562,6 +641,14 @@ class ClosedFlight(Flight):
     #: per drone off its setpoint by more than the tracking tolerance: (host time it passed it, the
     #: farthest it has been since) -- the closed loop gives it :data:`FOLLOW_S` to come back
     straying: dict = field(default_factory=dict)
+
+    def battery_fault(self, n: str, phase: str, why: str) -> str | None:
+        """In the loop a drone whose battery must land leaves alone (:meth:`ClosedLoop._leave`, at the
+        loop's next check); outside it (take-off, the hover after) the open loop's rule: everyone lands."""
+        if not self._looping(phase):
+            return super().battery_fault(n, phase, why)
+        self.loop.leaving.setdefault(n, why)
+        return None
 
     def tracking_fault(self, n: str, phase: str, off: float, est, want) -> str | None:
         """In the loop a displaced drone is re-aimed, not landed: the next rounds decide from where it
@@ -713,7 +800,9 @@ def replay(scenario, record: dict) -> np.ndarray:
     else:
         scenario = given
     measured = iter(np.asarray(record["measured"], dtype=float))
-    plant = FleetPlant(scenario, float(record["period_swarm"]), lambda: next(measured), lambda *a: None)
+    flying = iter(np.asarray(record["flying"], dtype=bool)) if record.get("flying") else None
+    plant = FleetPlant(scenario, float(record["period_swarm"]), lambda: next(measured), lambda *a: None,
+                       flying=(lambda: next(flying)) if flying is not None else None)
     sd = build_diagram(scenario, plant=plant)
     sim, ctx = _started(sd, int(record["seed"]), np.asarray(record["initial"], dtype=float))
     sim.AdvanceTo(scenario.horizon * scenario.avoidance.dt)

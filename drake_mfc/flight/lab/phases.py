@@ -19,8 +19,11 @@ watch every drone, land everyone on any fault, and keep the flown log.
   than ``flight.link_timeout``), a drone whose estimate leaves its plan by more
   than ``flight.tracking_tolerance``, a supervisor fault (tumbled, crashed,
   locked, no longer able to fly), an error reply of the high-level commander,
-  or Ctrl-C: then every drone is told to land, then stop, and the report says
-  which drone and why.
+  a battery below its robot type's ``battery.voltage_critical`` in flight for
+  :data:`BATTERY_CRITICAL_S` (the open loop: its plans were checked against
+  each other, so a drone that leaves its plan lands everyone; the closed loop
+  lands that drone alone, :mod:`.closedloop`), or Ctrl-C: then every drone is
+  told to land, then stop, and the report says which drone and why.
 - Rehearsal (``rehearse``): the same sequence with the motors held off by the
   firmware's own override, set before arming and undone after the disarm, also
   on a fault or Ctrl-C: ``motorPowerSet.m1``..``m4`` = 0, then
@@ -102,6 +105,8 @@ class FlightLog:
     #: fitted rate (drone seconds per host second), named once when found; its samples are timed
     #: by the fit, so no lost link or tracking fault comes of it
     clock_rates: dict[str, float] = field(default_factory=dict)
+    #: the drones that left the flight and landed alone (closed loop): name -> why
+    left: dict[str, str] = field(default_factory=dict)
 
     @property
     def landed(self) -> bool | str:
@@ -148,6 +153,11 @@ class Flight:
     meanwhile: str = "they fly their uploaded plans meanwhile"
     #: the radios whose drones speak different protocols, named once (:func:`radio_protocol`)
     mixed_radios: set = field(default_factory=set)
+    #: per drone, the host time its battery first read below voltage_critical in this stretch
+    low_since: dict = field(default_factory=dict)
+    #: the drones that left the flight and landed alone (closed loop): name -> why; the watch
+    #: judges them no more, the landing observes them with the others
+    left: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.names = [n for n in self.plan.names if n in self.links]
@@ -167,14 +177,27 @@ class Flight:
                     f"({est[0]:.2f}, {est[1]:.2f}, {est[2]:.2f}), plan ({want[0]:.2f}, {want[1]:.2f}, {want[2]:.2f})")
         return None
 
-    def send_all(self, what: str, command) -> dict[str, float]:
-        """``command(link)`` to every drone back to back; when each went out."""
+    def battery_fault(self, n: str, phase: str, why: str) -> str | None:
+        """A battery that has read below its type's voltage_critical for :data:`BATTERY_CRITICAL_S`
+        (``why``): the open loop lands everyone (another drone's plan may cross where this one
+        would land). :class:`.closedloop.ClosedFlight` lands it alone instead."""
+        return why
+
+    def send_all(self, what: str, command, names: list[str] | None = None) -> dict[str, float]:
+        """``command(link)`` to every drone (or those of ``names``) back to back; when each went out."""
         t = {}
-        for n in self.names:
+        names = self.names if names is None else names
+        for n in names:
             command(self.links[n])
             t[n] = self.clock.monotonic()
-        self.log(f"{what}: {names_text(self.names)}")
+        self.log(f"{what}: {names_text(names)}")
         return t
+
+    @property
+    def airborne(self) -> list[str]:
+        """The drones to land: all but those that left and landed alone (a land command to a drone
+        stopped on the floor would lift it to the landing height)."""
+        return [n for n in self.names if n not in self.left]
 
     def expected(self, n: str, phase: str, now: float):
         """(position the drone should be near, horizontal only?)"""
@@ -205,6 +228,8 @@ def fault_of(f: Flight, n: str, phase: str) -> str | None:
     telemetry, a refused high-level command, the supervisor's tumbled / crashed /
     locked / cannot fly, or an estimate off its plan."""
     link, arena = f.links[n], f.arena
+    if n in f.left:
+        return None                                  # landed alone (closed loop): not judged any more
     tel = link.telemetry["pose"]
     lost = link_lost(f, n)
     if lost:
@@ -221,10 +246,32 @@ def fault_of(f: Flight, n: str, phase: str) -> str | None:
         return why
     if not bits >> SV_CAN_FLY & 1:
         return f"the supervisor no longer lets it fly (state bits 0x{bits:04x}: disarmed?)"
+    low = battery_critical(f, n, phase, s)
+    if low:
+        why = f.battery_fault(n, phase, low)
+        if why:
+            return why
     if f.rehearse:
         return None                                  # on the floor: no tracking, no altitude
     off, est, want = offset_of(f, n, phase, s, tel.t_latest)
     return f.tracking_fault(n, phase, off, est, want)
+
+
+def battery_critical(f: Flight, n: str, phase: str, s: dict) -> str | None:
+    """Why drone ``n``'s battery says it must leave, or None: ``pm.vbat`` below its robot type's
+    ``battery.voltage_critical`` in every sample for :data:`BATTERY_CRITICAL_S` (in the air: not
+    during the landing, not in a rehearsal, where the motors draw nothing)."""
+    vbat = s.get("pm.vbat")
+    crit = f.fleet.robot_type(n).voltage_critical
+    if vbat is None or crit is None or f.rehearse or phase == "landing" or not vbat < crit:
+        f.low_since.pop(n, None)
+        return None
+    now = f.clock.monotonic()
+    since = f.low_since.setdefault(n, now)
+    if now - since < BATTERY_CRITICAL_S:
+        return None
+    return (f"battery {vbat:.2f} V below robot_types.{f.fleet.robot_type(n).name}.battery.voltage_critical "
+            f"{crit:g} V for {now - since:.1f} s in flight")
 
 
 def link_lost(f: Flight, n: str) -> str | None:
@@ -292,6 +339,9 @@ STATUS_S = 5.0
 HOST_STALL_S = 0.25
 #: a drone counts as up above this height (m)
 UP_HEIGHT = 0.2
+#: seconds a battery must read below its type's voltage_critical in flight before the drone must
+#: leave (one sample is a sag under a burst of thrust; the firmware's own low-power state waits too)
+BATTERY_CRITICAL_S = 1.0
 
 
 def status_lines(f: Flight, phase: str) -> list[str]:
@@ -589,7 +639,7 @@ def start(f: Flight) -> None:
 def land(f: Flight) -> None:
     """Land everyone, watched, then stop the motors."""
     a = f.arena
-    f.send_all("land", lambda link: link.land(a.landing.height, a.landing.duration))
+    f.send_all("land", lambda link: link.land(a.landing.height, a.landing.duration), f.airborne)
     watch(f, a.landing.duration + LANDING_SETTLE, "landing")
     f.send_all("stop", lambda link: link.stop())
     f.fl.told_to_land = True
@@ -638,7 +688,7 @@ def abort(f: Flight, faults: dict[str, str]) -> None:
     f.fl.aborted_at = {n: now - f.starts[n] if n in f.starts else -1.0 for n in f.names}   # -1: before the start
     f.log("aborting the flight: land, then stop, every drone (" + "; ".join(f"{k}: {v}" for k, v in faults.items())
           + ")")
-    _each(f, lambda link: link.land(a.landing.height, a.landing.duration))
+    _each(f, lambda link: link.land(a.landing.height, a.landing.duration), f.airborne)
     try:
         f.clock.sleep(a.landing.duration + LANDING_SETTLE)
     except KeyboardInterrupt:
@@ -685,8 +735,8 @@ def start_recording(f: Flight) -> None:
             tel.recording = True
 
 
-def _each(f: Flight, command) -> None:
-    for n in f.names:
+def _each(f: Flight, command, names: list[str] | None = None) -> None:
+    for n in f.names if names is None else names:
         try:
             command(f.links[n])
         except Exception:

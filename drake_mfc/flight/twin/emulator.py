@@ -213,6 +213,11 @@ class Faults:
     push: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: a firmware build that runs this controller whatever ``stabilizer.controller`` is told (None: it obeys)
     controller_fixed: int | None = None
+    #: a failing battery: ``battery_after`` seconds after the drone's first high-level command in the
+    #: air (as ``push_after``) its cell reads ``battery_low`` volts under the motors' load (sagging
+    #: from then on as a cell near its end does; at rest it reads the sag higher)
+    battery_after: float | None = None
+    battery_low: float = 3.5
     #: its clock's rate against wall time: the log packets' millisecond stamps advance this many ms a
     #: real ms (a software-in-the-loop firmware starved of CPU ran at 0.88-0.93)
     clock_rate: float = 1.0
@@ -235,11 +240,17 @@ class Faults:
             raise ConfigError("clock_rate", self.clock_rate, "a clock rate in [0.5, 2] (drone seconds per wall second)")
         if self.supervisor_fault not in ("tumbled", "crashed", "locked"):
             raise ConfigError("supervisor_fault", self.supervisor_fault, "tumbled, crashed or locked")
-        for k in ("link_lost_after", "drift_after", "supervisor_after"):
+        if not 2.5 <= self.battery_low <= 4.3:
+            raise ConfigError("battery_low", self.battery_low, "volts in [2.5, 4.3] (a 1S LiPo under load)")
+        for k in ("link_lost_after", "drift_after", "supervisor_after", "battery_after"):
             v = getattr(self, k)
             if v is not None and not v >= 0:
                 raise ConfigError(k, v, "null or seconds >= 0 after the trajectory starts")
         self.standing_offset = tuple(float(v) for v in self.standing_offset)
+
+
+#: volts a cell reads lower under the motors' load (hover)
+SAG_V = 0.35
 
 
 @dataclass
@@ -369,6 +380,7 @@ class EmulatedCrazyflie:
         self._flown_since_arming = False
         self._plan: dict | None = None            # current high-level setpoint generator
         self._traj_started: float | None = None
+        self._battery_failed = False          # Faults.battery_after has come: it reads battery_low from then on
         self._traj_finished = False
         self._silent = False
         self._drift = np.zeros(3)
@@ -606,7 +618,21 @@ class EmulatedCrazyflie:
                 self.estimate = self.estimate + a * (np.asarray(meas) - self.estimate)
             else:
                 self.variance = self.variance + 0.02 * dt
-            self.vbat = float(self.faults.battery - (0.35 if self.flying else 0.0))   # sag under the motors' load
+            self.vbat = self._battery(now)
+
+    def _battery(self, now: float) -> float:
+        """``pm.vbat``: the cell's voltage, 0.35 V lower under the motors' load; after
+        :attr:`Faults.battery_after` it reads ``battery_low`` in the air."""
+        sag = SAG_V if self.flying else 0.0
+        after = self.faults.battery_after
+        if after is not None and self._traj_started is not None and now - self._traj_started >= after:
+            if not self._battery_failed:
+                self._battery_failed = True
+                self.record("battery failing", volts=self.faults.battery_low)
+            return float(self.faults.battery_low + SAG_V - sag)
+        if self._battery_failed:
+            return float(self.faults.battery_low + SAG_V - sag)
+        return float(self.faults.battery - sag)
 
     def _maybe_pushed(self, now: float, dt: float) -> None:
         """A gust (:attr:`Faults.push_after`): the body pushed off its setpoint at once, then flown back."""

@@ -1,0 +1,83 @@
+"""``drake-mfc calibrate``: choose a policy's prior agents N0 by measurement."""
+from __future__ import annotations
+
+from ._common import nonneg_int, positive_int
+
+
+def sizes(text: str) -> tuple[int, ...]:
+    from ..learn.config import _sizes
+
+    return _sizes(text)
+
+
+def grid(text: str) -> tuple[float, ...]:
+    import argparse
+    import math
+
+    try:
+        g = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        g = ()
+    if not g or any(not (math.isfinite(x) and x >= 0) for x in g):
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated finite numbers of agents >= 0, "
+                                         "e.g. 0,10,30,100")
+    return tuple(sorted(g))
+
+
+def calibration_options(p, what: str) -> None:
+    from ..learn.calibrate import EPISODES, GRID, SIZES
+
+    p.add_argument("--calibrate-episodes", type=nonneg_int, default=EPISODES, metavar="E",
+                   help=f"{what}episodes per swarm size and candidate (seeded apart from evaluation's; "
+                        f"default: {EPISODES}" + ("; 0: skip the calibration)" if what else ")"))
+    p.add_argument("--calibrate-sizes", type=sizes, default=SIZES, metavar="N,N,...",
+                   help=f"swarm sizes it must do well at (default: {','.join(map(str, SIZES))})")
+    p.add_argument("--calibrate-grid", type=grid, default=GRID, metavar="N0,N0,...",
+                   help=f"candidate prior agents (default: {','.join(f'{g:g}' for g in GRID)})")
+
+
+def register(sub) -> None:
+    c = sub.add_parser("calibrate", help="choose a policy's prior agents N0 (the closed loop's observer) by "
+                                         "measurement",
+                       description="Fly the policy closed loop with the mean-field observer for every candidate N0 "
+                                   "and every swarm size, against the open loop (tasks with a deterministic "
+                                   "mean-field limit) or the plain closed loop (N0 = 0), on the same calibration "
+                                   "episodes; choose the N0 whose smallest gain across the sizes is largest, and "
+                                   "with --write put it into the policy file's header (prior_agents; how it was "
+                                   "chosen: observer). drake-mfc train does this at its end (docs/training.md, "
+                                   "\"The fleet's N\").")
+    c.add_argument("policy", metavar="POLICY", help="policy.safetensors of an MFC policy")
+    c.add_argument("--scenario", metavar="SCENARIO",
+                   help="scenario to calibrate on (default: the one the policy was trained on, by its header's "
+                        "scenario name)")
+    calibration_options(c, "")
+    c.add_argument("--write", action="store_true", help="write the chosen N0 into POLICY's header (atomically)")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from ..core.errors import DrakeMfcError
+    from ..learn.calibrate import calibrate, write_prior_agents
+    from ..learn.policy import load_policy
+    from ..scenario import Scenario
+
+    if args.calibrate_episodes < 1:
+        raise DrakeMfcError("--calibrate-episodes: give at least 1")
+    pol = load_policy(args.policy)
+    if pol.mode != "mfc":
+        raise DrakeMfcError(f"{args.policy}: a {pol.mode} policy; the observer applies to MFC policies only")
+    s = Scenario.load(args.scenario or pol.header.get("scenario") or pol.header["task"])
+    report(calibrate(s, args.policy, args.calibrate_sizes, args.calibrate_grid, args.calibrate_episodes,
+                     progress=not args.quiet), args.policy, args.write, write_prior_agents)
+    return 0
+
+
+def report(cal, path, write: bool, writer) -> None:
+    print(f"prior agents N0 against the {cal.reference}: mean return gain over {cal.episodes} episodes "
+          f"(seeds {cal.seed}..) per swarm size")
+    print(cal.table())
+    print(f"chosen N0 = {cal.prior_agents:g} (the largest smallest gain {min(cal.gain[cal.grid.index(cal.prior_agents)]):+.3f})")
+    if write:
+        writer(path, cal)
+        print(f"wrote prior_agents {cal.prior_agents:g} into {path}")
