@@ -61,8 +61,9 @@ def _twin(fleet, faults):
     return TwinBackend(fleet, faults or {})
 
 
-def closed_flight(scenario, arena, fleet, seed: int, faults=None, backend=_twin) -> dict:
-    """One closed-loop flight; ``backend(fleet, faults)`` makes the radio seam (default the twin)."""
+def closed_flight(scenario, arena, fleet, seed: int, faults=None, backend=_twin, feed_forward: bool = True) -> dict:
+    """One closed-loop flight; ``backend(fleet, faults)`` makes the radio seam (default the twin);
+    ``feed_forward``: the linear go_to leading with the field's velocity (else the smooth go_to only)."""
     from drake_mfc.diagram.builder import build_diagram
     from drake_mfc.flight.lab.closedloop import fly_closed_loop, hover_plan
     from drake_mfc.flight.lab.upload import upload
@@ -72,11 +73,13 @@ def closed_flight(scenario, arena, fleet, seed: int, faults=None, backend=_twin)
     rep, links = upload(plan, fleet, arena=arena, preflight=True, keep_links=True, progress=False, backend=b,
                         trajectories=False)
     assert rep.ok, rep.failures
-    fl, rec = fly_closed_loop(scenario, links, fleet, arena, plan, b, seed, log=lambda m: None)
+    fl, rec = fly_closed_loop(scenario, links, fleet, arena, plan, b, seed, log=lambda m: None,
+                              feed_forward=feed_forward)
     predicted = build_diagram(scenario).simulate(seed, initial_positions=np.asarray(rec.initial))
     return {"flown": rec.flown_return, "rewards": rec.rewards, "predicted": predicted.episode_return,
             "ok": fl.ok, "faults": fl.faults, "refused": len(rec.refused), "closest": rec.closest,
-            "late": len(rec.late), "latency": rec.latency_stats(),
+            "late": len(rec.late), "latency": rec.latency_stats(), "left": dict(fl.left),
+            "linear": int(sum(rec.linear)), "sent": int(sum(rec.accepted)),
             "tracking": max((float(np.max(v[:, 1])) for v in rec.tracking.values() if len(v)), default=float("nan")),
             "clock_rates": {n: links[n].telemetry["pose"].rate for n in links}}
 

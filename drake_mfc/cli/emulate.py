@@ -43,6 +43,16 @@ def register(sub) -> None:
                          "--battery-low volts under load (default 3.5)")
     em.add_argument("--battery-low", type=positive_float, default=3.5, metavar="V",
                     help="what a failing battery reads in flight (default: 3.5)")
+    em.add_argument("--weak-after", type=nonneg_float, metavar="S",
+                    help="a weak motor: S s after the first high-level command in the air the drone moves at only "
+                         "--weak of its setpoint's velocity (it lags a moving setpoint)")
+    em.add_argument("--weak", type=positive_float, default=0.5, metavar="F",
+                    help="the weak drone's fraction of its setpoint's velocity, in (0, 1] (default: 0.5)")
+    em.add_argument("--estimate-drift-after", type=nonneg_float, metavar="S",
+                    help="a drifting estimate: S s after the first high-level command in the air the positions "
+                         "its estimator fuses walk away from the truth at --estimate-drift-speed m/s along x")
+    em.add_argument("--estimate-drift-speed", type=nonneg_float, default=0.05, metavar="V",
+                    help="the estimate's drift in m/s (default: 0.05)")
     em.add_argument("--push-after", type=nonneg_float, metavar="S",
                     help="a gust: S seconds after its first high-level command in the air (the trajectory's start, "
                          "or the closed loop's first go_to) the drone is pushed --push metres off its setpoint, and "
@@ -128,6 +138,8 @@ def run(args) -> int:
                link_lost_after=args.link_lost_after, drift_after=args.drift_after,
                controller_fixed=args.controller_fixed, push_after=args.push_after,
                battery_after=args.battery_after, battery_low=args.battery_low,
+               weak_after=args.weak_after, weak=args.weak, estimate_drift_after=args.estimate_drift_after,
+               estimate_drift_speed=args.estimate_drift_speed,
                push=tuple(args.push) if args.push_after is not None else (0.0, 0.0, 0.0), clock_rate=args.clock_rate)
     faults = {n: f for n in faulty} if f != Faults() else {}
     rate = None if args.rate == 0 else args.rate

@@ -66,7 +66,7 @@ def _scenario(args, arena, fleet):
 
     s = Scenario.load(args.scenario)
     opts = {k: v for k, v in (("policy", args.policy), ("c_rep", args.c_rep), ("seed", args.seed),
-                              ("prior_agents", args.prior_agents)) if v is not None}
+                              ("prior_agents", getattr(args, "prior_agents", None))) if v is not None}
     if opts:
         s = s.with_options(**opts)
     s = s.replace(control="closed_loop")

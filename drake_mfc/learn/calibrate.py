@@ -6,11 +6,11 @@ For every N0 of a grid and every swarm size of a lab's range, the policy
 flies closed loop with the observer on the same calibration episodes as the
 reference: the open loop where the task's mean-field limit is deterministic
 (the decision rules a closed-loop policy should at least match), else the
-plain closed loop (N0 = 0). The chosen N0 maximises the *smallest* gain over
-the reference across the sizes (ties: the smaller N0, more feedback), so on
-the calibration episodes the closed loop is at least as good as its
-reference at every size; the grid's largest N0 is close to the open loop
-itself. The calibration episodes are seeded from :data:`CALIBRATION_SEED`, far
+plain closed loop (N0 = 0). The chosen N0 (:func:`choose`): among those at
+least as good as the reference at every size, the largest mean gain relative
+to the reference's return (the sizes' returns differ in scale); where none
+is, the largest *smallest* gain across the sizes; ties go to the smaller N0
+(more feedback). The grid's largest N0 is close to the open loop itself. The calibration episodes are seeded from :data:`CALIBRATION_SEED`, far
 from the evaluation seeds (0, 1, ...) that results are reported on.
 """
 from __future__ import annotations
@@ -90,10 +90,23 @@ def calibrate(scenario: Scenario, policy: str, sizes=SIZES, grid=GRID, episodes:
                 bar.update()
     finally:
         bar.close()
-    worst = got.min(axis=1)
-    best = int(np.flatnonzero(worst == worst.max())[0])           # ties: the smaller N0 (grid ascending)
+    best = choose(got, np.asarray(ref))
     return Calibration(grid[best], "open loop" if open_ref else "closed loop (N0 = 0)", sizes, grid, episodes,
                        CALIBRATION_SEED, got.tolist(), ref)
+
+
+def choose(gain: np.ndarray, reference: np.ndarray) -> int:
+    """The row of ``gain [candidates, sizes]`` (candidates in ascending N0) to take: among the rows with
+    no negative gain, the largest mean gain relative to ``|reference [sizes]|``; else the largest
+    smallest gain; the first (smallest N0) of equals."""
+    gain = np.asarray(gain, dtype=float)
+    ok = (gain >= 0).all(axis=1)
+    if ok.any():
+        rel = (gain / np.maximum(np.abs(np.asarray(reference, dtype=float)), 1e-12)).mean(axis=1)
+        score = np.where(ok, rel, -np.inf)
+    else:
+        score = gain.min(axis=1)
+    return int(np.flatnonzero(score == score.max())[0])
 
 
 def write_prior_agents(path: str | Path, cal: Calibration) -> None:

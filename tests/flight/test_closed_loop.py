@@ -343,7 +343,7 @@ def test_the_closed_loop_diagram_is_the_simulations_but_for_its_plant(tmp_path):
     wires = lambda d: sorted(str(x) for x in d.diagram.GetGraphvizString(max_depth=1).replace("fleet_plant", "P")
                              .replace("swarm_plant", "P").split("->")[1:])
     assert len(wires(sim)) == len(wires(fly))
-    for port in ("positions", "histogram"):
+    for port in ("positions", "histogram", "flying"):
         assert fly.plant.HasOutputPort(port) and sim.plant.HasOutputPort(port)
     out = tmp_path / "g.dot"
     assert main(["graph", "diagrams/moving_gaussian.yaml", "--closed-loop-flight", str(tmp_path / "fleet.yaml"),
@@ -600,3 +600,85 @@ def fleet_of_types():
     from drake_mfc.flight.config import Fleet
 
     return Fleet.load(ROOT / "flight/crazyflies.yaml")
+
+
+# -- the command path leads with the field's velocity (issue 46, section 2) -----------------
+def test_the_hosts_linear_piece_is_what_the_emulator_flies_and_moves_at_the_fields_velocity():
+    """The host's check of a linear go_to (Commander, from the setpoint it holds) predicts the emulator's
+    setpoint over the whole piece, and that setpoint moves at the commanded velocity from the first
+    instant (the diagram's plant answers the field at once). Bugs: the smooth piece predicted for a
+    linear one; the linear flag not packed; the velocity from the estimate instead of the setpoint."""
+    from drake_mfc.flight.lab.closedloop import Commander
+    from drake_mfc.flight.lab.radio import hl_go_to
+
+    clock, d = hovering()
+    arena = FAST
+    cm = Commander(["cf"], arena, np.array([[0.0, 0.0, 1.0]]), d.now())
+    vel = np.array([0.3, -0.2, 0.0])
+    target = np.array([[0.0, 0.0, 1.0]]) + vel * 0.5
+    t = d.now()
+    ok, dur = cm.propose(t, target, durations=(0.5,), linear=np.array([True]))
+    assert ok[0] and dur[0] == 0.5
+    assert d._hl_command(12, hl_go_to(target[0], 0.5, linear=True)) == 0
+    for dt in (0.0, 0.1, 0.3, 0.5, 0.7):
+        clock.sleep(t + dt - d.now())
+        # (the packet carries float32: micrometres)
+        assert d._setpoint(d.now())[0] == pytest.approx(cm.setpoint_of(0, d.now()), abs=1e-6)
+    # constant velocity: the field's from the first instant, then at rest on the target
+    p, v, _ = evaluate(cm.coeffs[0], 0.5, [0.0, 0.25, 0.5])
+    assert v == pytest.approx(np.tile(vel, (3, 1)), abs=1e-9)
+    assert cm.setpoint(t + 1.0, 1)[0] == pytest.approx([0, 0, 0])
+
+
+def test_a_linear_go_to_is_refused_for_old_firmware_and_a_jump_in_velocity_falls_back(tmp_path):
+    """Protocol 7 has no linear go_to (cflib refuses it too); the check refuses a linear piece whose
+    velocity jumps by more than a_max x a round, which the loop then sends smooth."""
+    from drake_mfc.flight.lab.closedloop import COMMAND_PERIOD_S, Commander
+    from drake_mfc.flight.lab.radio import hl_go_to
+
+    with pytest.raises(ValueError, match="protocol 8"):
+        hl_go_to([0, 0, 1], 0.5, protocol=7, linear=True)
+    assert hl_go_to([0, 0, 1], 0.5, protocol=7)[0] == 4                     # COMMAND_GO_TO, smooth
+    assert hl_go_to([0, 0, 1], 0.5, linear=True)[3] == 1                    # GO_TO_2's linear byte
+    cm = Commander(["a"], FAST, np.array([[0.0, 0.0, 1.0]]), 0.0)
+    jump = FAST.a_max * COMMAND_PERIOD_S
+    ok, _ = cm.propose(0.0, np.array([[(jump + 0.05) * 0.5, 0.0, 1.0]]), durations=(0.5,),
+                       linear=np.array([True]), record=False)
+    assert not ok[0] and "changes the velocity" in cm.last_refused[0] and not cm.refused
+    ok, _ = cm.propose(0.0, np.array([[(jump - 0.05) * 0.5, 0.0, 1.0]]), durations=(0.5,), linear=np.array([True]))
+    assert ok[0]
+
+
+def test_the_closed_loop_sends_linear_go_tos_and_protocol_7_flies_smooth(tmp_path):
+    s, b, (fl, rec), lines = closed(tmp_path, n=3, epochs=3)
+    assert fl.ok and sum(rec.linear) > 0.8 * sum(rec.accepted)
+    for n, e in rec.tracking.items():
+        assert e[:, 1].max() < 0.02                                         # the twin flies the predicted setpoint
+    (tmp_path / "old").mkdir()
+    s, b, (fl, rec), lines = closed(tmp_path / "old", n=3, epochs=3, protocol_version=7)
+    assert fl.ok and sum(rec.linear) == 0 and sum(rec.accepted) > 0
+
+
+# -- the lagging drone and the drifting estimate (the emulator's faults) ----------------------
+def test_a_weak_motor_trails_a_moving_setpoint_and_holds_a_still_one():
+    clock, d = hovering(Faults(weak_after=0.0, weak=0.5))
+    from drake_mfc.flight.lab.radio import hl_go_to
+
+    d._hl_command(12, hl_go_to([2.0, 0.0, 1.0], 4.0, linear=True))      # 0.5 m/s
+    clock.sleep(2.0)
+    sp = d._setpoint(d.now())[0]
+    lag = sp[0] - d.true_pos[0]
+    assert sp[0] == pytest.approx(1.0, abs=0.01) and 0.2 < lag < 0.5          # half speed, closing slowly
+    assert "weak motor" in d.kinds()
+    clock.sleep(12.0)                                                        # held at the target: it arrives
+    assert abs(d.true_pos[0] - 2.0) < 0.05
+
+
+def test_a_drifting_estimate_looks_on_track_while_the_body_walks_away():
+    clock, d = hovering(Faults(estimate_drift_after=0.0, estimate_drift_speed=0.1))
+    from drake_mfc.flight.lab.radio import hl_go_to
+
+    d._hl_command(12, hl_go_to([0.0, 0.0, 1.0], 1.0))
+    clock.sleep(3.0)
+    assert abs(d.estimate[0]) < 0.03                                         # the estimate on its setpoint
+    assert d.true_pos[0] < -0.2                                              # the body ~0.3 m the other way

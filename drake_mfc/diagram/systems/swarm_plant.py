@@ -53,6 +53,9 @@ class SwarmPlant(LeafSystem, Seeded):
         self.DeclareStateOutputPort("positions", self._x)
         self.DeclareVectorOutputPort("histogram", self.space.num_bins, self._histogram,
                                      prerequisites_of_calc={self.discrete_state_ticket(self._x)})
+        #: every agent is in the swarm (a plant of the lab's fleet says which drones left)
+        self.DeclareVectorOutputPort("flying", self.N, lambda c, o: o.SetFromVector(np.ones(self.N)),
+                                     prerequisites_of_calc={self.nothing_ticket()})
 
     # -- state -------------------------------------------------------------
     def positions(self, context) -> torch.Tensor:

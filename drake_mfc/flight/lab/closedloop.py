@@ -177,26 +177,31 @@ class Commander:
         return _paths(self.coeffs, self.t0, self.dur, np.array([t]), derivative)[:, 0]
 
     def propose(self, t: float, targets: np.ndarray, durations=None,
-                which: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                which: np.ndarray | None = None, linear: np.ndarray | None = None,
+                record: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """Check go_to ``targets [N, 3]`` (m) sent at host time ``t``: each drone's path over the
         first of ``durations`` that keeps every limit and every pair apart (a gentler, longer
         piece where the first breaks a limit: it avoids rather than stops) is accepted; the
-        rest are refused and logged. Returns which were accepted (only they are to be sent) and
-        each one's duration."""
+        rest are refused and logged (with ``record``). ``linear [N]``: those flown at constant
+        velocity from their setpoint (the firmware's linear go_to), whose velocity may change by
+        at most ``a_max`` x a round from the setpoint's. Returns which were accepted (only they
+        are to be sent) and each one's duration."""
         N = len(self.names)
         durations = durations or (GO_TO_DURATION_S, 2 * GO_TO_DURATION_S)
         pending = np.ones(N, bool) if which is None else np.asarray(which, bool).copy()
         accepted, chosen, why = np.zeros(N, bool), np.zeros(N), {}
         for D in durations:
-            ok, w = self._check(t, targets, float(D), pending)
+            ok, w = self._check(t, targets, float(D), pending, linear=linear)
             accepted |= ok
             chosen[ok] = D
             pending &= ~ok
             why = {**why, **w}
             if not pending.any():
                 break
-        for i in np.flatnonzero(pending):
-            self.refused.append({"t": t - self.t_begin, "drone": self.names[i], "why": why[i]})
+        self.last_refused = {i: why[i] for i in np.flatnonzero(pending)}
+        if record:
+            for i in np.flatnonzero(pending):
+                self.refused.append({"t": t - self.t_begin, "drone": self.names[i], "why": why[i]})
         self.sent += int(accepted.sum())
         return accepted, chosen
 
@@ -232,14 +237,21 @@ class Commander:
         return None, why.get(i, "refused")
 
     def _check(self, t: float, targets: np.ndarray, duration: float, which: np.ndarray,
-               from_rest: np.ndarray | None = None):
+               from_rest: np.ndarray | None = None, linear: np.ndarray | None = None):
         """The drones of ``which`` whose new piece of ``duration`` passes, committed; why each other failed.
-        ``from_rest`` ``[N]``: those whose piece starts at rest (a land), not from their goal's motion."""
+        ``from_rest`` ``[N]``: those whose piece starts at rest (a land), not from their goal's motion;
+        ``linear`` ``[N]``: those whose piece is the linear go_to's."""
         a, N = self.arena, len(self.names)
         p, v, acc = (self.setpoint(t, d) for d in (0, 1, 2))
         if from_rest is not None:
             v, acc = np.where(from_rest[:, None], 0.0, v), np.where(from_rest[:, None], 0.0, acc)
         new, _ = go_to_piece(p, v, acc, targets, duration)
+        jump = np.zeros(N)
+        if linear is not None and np.any(linear):
+            lin = np.asarray(linear, bool)
+            straight, _ = go_to_piece(p, v, acc, targets, duration, linear=True)
+            new = np.where(lin[:, None, None], straight, new)
+            jump = np.where(lin, np.linalg.norm((targets - p) / duration - v, axis=1), 0.0)
         times = t + np.linspace(0.0, duration, max(2, int(math.ceil(duration * CHECK_RATE)) + 1))
         t0n, durn = np.full(N, t), np.full(N, duration)
         P_new = _paths(new, t0n, durn, times)
@@ -249,9 +261,13 @@ class Commander:
         speed = np.linalg.norm(_paths(new, t0n, durn, times, 1), axis=-1).max(axis=1)
         accel = np.linalg.norm(_paths(new, t0n, durn, times, 2), axis=-1).max(axis=1)
         out = ((P_new < lo) | (P_new > hi)).any(axis=(1, 2))
-        for i in np.flatnonzero(which & (out | (speed > a.v_max) | (accel > a.a_max))):
+        max_jump = a.a_max * COMMAND_PERIOD_S
+        for i in np.flatnonzero(which & (out | (speed > a.v_max) | (accel > a.a_max) | (jump > max_jump))):
             if out[i]:
                 why[i] = "its path leaves the arena's bounds"
+            elif jump[i] > max_jump:
+                why[i] = (f"its linear piece changes the velocity by {jump[i]:.2f} m/s at once (at most a_max x a "
+                          f"round = {max_jump:.2f})")
             elif speed[i] > a.v_max:
                 why[i] = f"its path's speed {speed[i]:.2f} m/s is over v_max {a.v_max:g}"
             else:
@@ -383,6 +399,7 @@ class ClosedLoopRecord:
     late: list = field(default_factory=list)       # {"round", "s"}: rounds that started late
     accepted: list = field(default_factory=list)   # per round: commands sent
     flying: list = field(default_factory=list)     # per round: [N] 1 for a drone still in the swarm, 0 if it left
+    linear: list = field(default_factory=list)     # per round: commands sent as the linear go_to (feed-forward)
     #: the drones that left and landed alone: {"t": s from the loop's start, "drone", "why", "flying": how many flew on}
     left: list = field(default_factory=list)
     positions: np.ndarray | None = None            # [T+1, N, D] at the epochs (the diagram's logger)
@@ -422,6 +439,7 @@ class ClosedLoopRecord:
                 "rewards": None if self.rewards is None else self.rewards.tolist(),
                 "flown_return": self.flown_return, "latency": self.latency_stats(),
                 "late": self.late, "refused": self.refused, "commands_sent": int(sum(self.accepted)),
+                "linear_sent": int(sum(self.linear)),
                 "closest_m": self.closest, "scenario": self.scenario,
                 **({"flying": self.flying, "left": self.left} if self.left else {})}
 
@@ -430,10 +448,14 @@ class ClosedLoop:
     """One closed-loop flight's loop: the diagram with :class:`FleetPlant`, paced by the
     backend's clock, its commands checked by a :class:`Commander`."""
 
-    def __init__(self, f: Flight, scenario: Scenario, seed: int):
+    def __init__(self, f: Flight, scenario: Scenario, seed: int, feed_forward: bool = True):
         from ...diagram.builder import build_diagram
+        from .radio import HL_GO_TO_2, HL_SINCE
 
         self.f, self.scenario, self.seed = f, scenario, int(seed)
+        #: per drone: its commands lead with the field's velocity (the linear go_to, protocol 8 on)
+        self.feed_forward = np.array([bool(feed_forward) and getattr(f.links[n], "protocol_version", 12)
+                                      >= HL_SINCE[HL_GO_TO_2] for n in f.names], dtype=bool)
         self.arena = f.arena
         self.names = f.names
         spu = self.arena.seconds_per_unit
@@ -498,18 +520,40 @@ class ClosedLoop:
         return x
 
     def _command(self, t_swarm: float, x: np.ndarray, v: np.ndarray) -> None:
-        a, sp = self.arena, self.scenario.space
+        """The round's commands: with :attr:`feed_forward`, a linear go_to from each drone's setpoint to
+        where the potential field carries it from its latched estimate in the piece's duration (what
+        the diagram's plant flies from the latched positions: the setpoint moves with the field at once,
+        not through a piece that starts where the last one left it and ends at rest; a drone behind or
+        off its setpoint is re-aimed from where it is); where that is refused (a change of velocity over a_max x a round,
+        a bound, a pair) and for firmware without the linear go_to (protocol < 8), the smooth go_to to
+        where the field carries the drone in ``TARGET_LEAD`` of the piece."""
+        a, sp, N = self.arena, self.scenario.space, len(self.names)
+        lo, hi = np.asarray(sp.low), np.asarray(sp.high)
         lead = TARGET_LEAD * GO_TO_DURATION_S / self.spu             # swarm time the target looks ahead
-        goal = np.clip(x + v * lead, np.asarray(sp.low), np.asarray(sp.high))
-        targets = a.to_arena(goal)
+        smooth = a.to_arena(np.clip(x + v * lead, lo, hi))
         now = self.f.clock.monotonic()
-        ok, duration = self.commander.propose(now, targets, which=self.flying)
+        linear = np.zeros(N, bool)
+        targets, duration = smooth.copy(), np.zeros(N)
+        if self.feed_forward.any():
+            vel = np.zeros((N, 3))
+            vel[:, :2] = v * (a.metres_per_unit / self.spu)          # swarm units per swarm time -> m/s
+            box = a.to_arena(np.stack((lo, hi)))
+            straight = a.to_arena(x) + vel * GO_TO_DURATION_S       # at the flight's altitude
+            straight[:, :2] = np.clip(straight[:, :2], box[:, :2].min(axis=0), box[:, :2].max(axis=0))
+            linear, duration = self.commander.propose(now, straight, durations=(GO_TO_DURATION_S,),
+                                                      which=self.flying & self.feed_forward, linear=self.feed_forward,
+                                                      record=False)
+            targets[linear] = straight[linear]
+        ok_smooth, d_smooth = self.commander.propose(now, smooth, which=self.flying & ~linear)
+        ok = linear | ok_smooth
+        duration = np.where(ok_smooth, d_smooth, duration)
         checked = self.f.clock.monotonic()
         for i, n in enumerate(self.names):
             if ok[i]:
-                self.f.links[n].go_to(targets[i], duration[i])
+                self.f.links[n].go_to(targets[i], duration[i], linear=bool(linear[i]))
         done = self.f.clock.monotonic()
         self.record.accepted.append(int(ok.sum()))
+        self.record.linear.append(int(linear.sum()))
         self.record.latency.append(done - self._t_latch)
         self.record.parts.append((now - self._t_latch, checked - now, done - checked))
 
@@ -570,7 +614,9 @@ class ClosedLoop:
         self.t_loop_end = f.clock.monotonic()
         self.record.positions, self.record.moves, self.record.rewards = _rollout(sd, ctx, s)
         self.record.refused = list(self.commander.refused)
-        f.end = {n: self.commander.setpoint(f.clock.monotonic())[i] for i, n in enumerate(self.names)}
+        # where each comes to rest: the end of its last piece (a linear one runs on to its target)
+        rest = f.clock.monotonic() + 2 * GO_TO_DURATION_S
+        f.end = {n: self.commander.setpoint(rest)[i] for i, n in enumerate(self.names)}
 
     def _wait_until(self, due: float, m: int) -> None:
         """Until host time ``due``, checking every drone meanwhile; a round that starts late is
@@ -713,7 +759,7 @@ PAIR_FRACTION = 0.8
 
 def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Fleet, arena: Arena,
                     plan: PlanFile, backend: Backend, seed: int, log=print,
-                    rehearse: bool = False) -> tuple[FlightLog, ClosedLoopRecord]:
+                    rehearse: bool = False, feed_forward: bool = True) -> tuple[FlightLog, ClosedLoopRecord]:
     """Arm, take off together, hover, the closed loop for the scenario's horizon, land, stop.
     Raises :class:`~drake_mfc.core.errors.UploadError` naming every faulted drone (after landing
     everyone; ``flight`` and ``record`` attached). ``rehearse``: the same with the motors
@@ -724,7 +770,7 @@ def fly_closed_loop(scenario: Scenario, links: dict[str, DroneLink], fleet: Flee
 
     f = ClosedFlight(plan, links, fleet, arena, backend, log, rehearse=rehearse,
                      meanwhile="each flies its last go_to piece to rest on its target meanwhile")
-    loop = ClosedLoop(f, scenario, seed)
+    loop = ClosedLoop(f, scenario, seed, feed_forward=feed_forward)
     f.loop = loop
     loop.warm(arena.to_swarm(np.array([f.polys[n].at(0.0)[:3] for n in f.names])))
     start_recording(f)

@@ -428,9 +428,9 @@ class Link(DroneLink):
     def start_trajectory(self, trajectory_id: int) -> None:
         self.cf.high_level_commander.start_trajectory(trajectory_id, 1.0, relative_position=False)
 
-    def go_to(self, position, duration_s: float) -> None:
+    def go_to(self, position, duration_s: float, linear: bool = False) -> None:
         x, y, z = (float(v) for v in position)
-        self.cf.high_level_commander.go_to(x, y, z, 0.0, float(duration_s))
+        self.cf.high_level_commander.go_to(x, y, z, 0.0, float(duration_s), linear=bool(linear))
 
     def send_extpose(self, position, quaternion) -> None:
         self.cf.extpos.send_extpose(*position, *quaternion)

@@ -289,10 +289,11 @@ class DroneLink(ABC):
         """Start the defined trajectory at absolute positions, time scale 1."""
 
     @abstractmethod
-    def go_to(self, position, duration_s: float) -> None:
-        """The high-level commander's ``go_to`` (COMMAND_GO_TO_2, absolute, smooth, yaw 0, every
-        group): one 7th-order piece from the current setpoint to ``position`` (m), at rest
-        after ``duration_s`` (:mod:`..planner`)."""
+    def go_to(self, position, duration_s: float, linear: bool = False) -> None:
+        """The high-level commander's ``go_to`` (COMMAND_GO_TO_2, absolute, yaw 0, every group): one
+        7th-order piece from the current setpoint to ``position`` (m) over ``duration_s``
+        (:mod:`..planner`): smooth (from the setpoint's motion, at rest at its end) or ``linear``
+        (at constant velocity from the setpoint to ``position``; protocol 8 on)."""
 
     # -- supervisor and localization --------------------------------------------------
     @abstractmethod
@@ -350,13 +351,19 @@ def hl_start_trajectory(trajectory_id: int, group_mask: int, protocol: int = PRO
 
 
 def hl_go_to(position, duration_s: float, group_mask: int = 0, relative: bool = False,
-             protocol: int = PROTOCOL_LATEST) -> bytes:
-    """COMMAND_GO_TO_2 (protocol 8 on): group mask, relative, linear (false: smooth), x y z (m), yaw 0,
-    duration (cflib's layout); before 8 COMMAND_GO_TO: the same without linear (always smooth)."""
+             protocol: int = PROTOCOL_LATEST, linear: bool = False) -> bytes:
+    """COMMAND_GO_TO_2 (protocol 8 on): group mask, relative, linear (false: smooth; true: constant
+    velocity from the current goal to ``position``), x y z (m), yaw 0, duration (cflib's layout);
+    before 8 COMMAND_GO_TO: the same without linear (always smooth; a linear one is refused, as cflib
+    refuses it)."""
     x, y, z = (float(v) for v in position)
     if protocol < HL_SINCE[HL_GO_TO_2]:
+        if linear:
+            raise ValueError(f"a linear go_to needs protocol {HL_SINCE[HL_GO_TO_2]} (GO_TO_2); this firmware "
+                             f"speaks {protocol}")
         return struct.pack("<BBBfffff", HL_GO_TO, group_mask, int(relative), x, y, z, 0.0, float(duration_s))
-    return struct.pack("<BBBBfffff", HL_GO_TO_2, group_mask, int(relative), 0, x, y, z, 0.0, float(duration_s))
+    return struct.pack("<BBBBfffff", HL_GO_TO_2, group_mask, int(relative), int(bool(linear)), x, y, z, 0.0,
+                       float(duration_s))
 
 
 def hl_takeoff(height_m: float, duration_s: float, group_mask: int) -> bytes:

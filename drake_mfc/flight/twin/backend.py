@@ -228,8 +228,8 @@ class TwinLink(DroneLink):
     def start_trajectory(self, trajectory_id: int) -> None:
         self._hl(hl_start_trajectory(trajectory_id, 0, self.drone.protocol_version))
 
-    def go_to(self, position, duration_s: float) -> None:
-        self._hl(hl_go_to(position, duration_s, protocol=self.drone.protocol_version))
+    def go_to(self, position, duration_s: float, linear: bool = False) -> None:
+        self._hl(hl_go_to(position, duration_s, protocol=self.drone.protocol_version, linear=linear))
 
     def request_arming(self, arm: bool, timeout: float) -> tuple[bool, bool] | None:
         if self.drone.protocol_version < 12:          # as cflib: the platform port, which does not answer

@@ -218,6 +218,17 @@ class Faults:
     #: from then on as a cell near its end does; at rest it reads the sag higher)
     battery_after: float | None = None
     battery_low: float = 3.5
+    #: a lagging drone (a weak motor): ``weak_after`` seconds after its first high-level command in the
+    #: air its body moves at only ``weak`` of its setpoint's velocity, closing on the setpoint with time
+    #: constant :data:`WEAK_CATCHUP_S` (so it trails a moving setpoint and holds a still one)
+    weak_after: float | None = None
+    weak: float = 0.5
+    #: a drifting estimate (a flow deck's, or a positioning system's bias): ``estimate_drift_after``
+    #: seconds after the first command in the air the positions its estimator fuses walk away from the
+    #: truth at ``estimate_drift_speed`` m/s along x; the controller flies the estimate onto the
+    #: setpoint, so the body goes the other way while the estimate looks on track
+    estimate_drift_after: float | None = None
+    estimate_drift_speed: float = 0.05
     #: its clock's rate against wall time: the log packets' millisecond stamps advance this many ms a
     #: real ms (a software-in-the-loop firmware starved of CPU ran at 0.88-0.93)
     clock_rate: float = 1.0
@@ -240,9 +251,14 @@ class Faults:
             raise ConfigError("clock_rate", self.clock_rate, "a clock rate in [0.5, 2] (drone seconds per wall second)")
         if self.supervisor_fault not in ("tumbled", "crashed", "locked"):
             raise ConfigError("supervisor_fault", self.supervisor_fault, "tumbled, crashed or locked")
+        if not 0 < self.weak <= 1:
+            raise ConfigError("weak", self.weak, "a fraction in (0, 1] of the setpoint's velocity")
+        if not 0 <= self.estimate_drift_speed <= 1:
+            raise ConfigError("estimate_drift_speed", self.estimate_drift_speed, "m/s in [0, 1]")
         if not 2.5 <= self.battery_low <= 4.3:
             raise ConfigError("battery_low", self.battery_low, "volts in [2.5, 4.3] (a 1S LiPo under load)")
-        for k in ("link_lost_after", "drift_after", "supervisor_after", "battery_after"):
+        for k in ("link_lost_after", "drift_after", "supervisor_after", "battery_after", "weak_after",
+                  "estimate_drift_after"):
             v = getattr(self, k)
             if v is not None and not v >= 0:
                 raise ConfigError(k, v, "null or seconds >= 0 after the trajectory starts")
@@ -251,6 +267,8 @@ class Faults:
 
 #: volts a cell reads lower under the motors' load (hover)
 SAG_V = 0.35
+#: s: a weak drone's body closes on its setpoint with this time constant (beside its share of the velocity)
+WEAK_CATCHUP_S = 2.0
 
 
 @dataclass
@@ -381,6 +399,8 @@ class EmulatedCrazyflie:
         self._plan: dict | None = None            # current high-level setpoint generator
         self._traj_started: float | None = None
         self._battery_failed = False          # Faults.battery_after has come: it reads battery_low from then on
+        self._weak_pos: np.ndarray | None = None   # where a weak drone's body aims (None: at its setpoint)
+        self._estimate_bias = np.zeros(3)     # the fused positions' walk away from the truth
         self._traj_finished = False
         self._silent = False
         self._drift = np.zeros(3)
@@ -591,7 +611,7 @@ class EmulatedCrazyflie:
                         and now - self._traj_started > self.faults.drift_after:
                     self._drift += np.array([1.0, 0.0, 0.0]) * self.faults.drift_speed * dt
                 self._maybe_pushed(now, dt)
-                target = pos + self._drift + self._push
+                target = self._weakened(pos + self._drift, vel, now, dt) + self._push
                 # the on-board controller flies the estimate onto the setpoint: the body follows it
                 err = self.estimate - self.true_pos
                 self.true_vel = vel
@@ -612,6 +632,11 @@ class EmulatedCrazyflie:
             # motion-capture stream's latency the controller's answer to that lag ran away)
             self.estimate = self.estimate + (self.true_pos - body_before)
             meas = self._measurement(now)
+            after = self.faults.estimate_drift_after
+            if after is not None and self._traj_started is not None and now - self._traj_started >= after:
+                self._estimate_bias = self._estimate_bias + np.array([self.faults.estimate_drift_speed, 0, 0]) * dt
+            if meas is not None:
+                meas = np.asarray(meas) + self._estimate_bias
             a = 1.0 - math.exp(-dt / 0.15)
             if meas is not None:
                 self.variance = 1e-6 + (self.variance - 1e-6) * math.exp(-dt / 0.08)
@@ -619,6 +644,20 @@ class EmulatedCrazyflie:
             else:
                 self.variance = self.variance + 0.02 * dt
             self.vbat = self._battery(now)
+
+    def _weakened(self, target: np.ndarray, vel: np.ndarray, now: float, dt: float) -> np.ndarray:
+        """Where the body flies: ``target``, or (a weak motor, :attr:`Faults.weak_after`) a point moving at
+        ``weak`` of the setpoint's velocity ``vel`` and closing on ``target`` with :data:`WEAK_CATCHUP_S`."""
+        after = self.faults.weak_after
+        if after is None or self._traj_started is None or now - self._traj_started < after:
+            if self._weak_pos is None:
+                return target
+        if self._weak_pos is None:
+            self._weak_pos = np.asarray(target, dtype=float).copy()
+            self.record("weak motor", fraction=self.faults.weak)
+        self._weak_pos = self._weak_pos + (self.faults.weak * np.asarray(vel) + (target - self._weak_pos)
+                                           / WEAK_CATCHUP_S) * dt
+        return self._weak_pos
 
     def _battery(self, now: float) -> float:
         """``pm.vbat``: the cell's voltage, 0.35 V lower under the motors' load; after
