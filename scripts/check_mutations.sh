@@ -299,4 +299,34 @@ mutate drake_mfc/flight/lab/closedloop.py "        if not self._looping(phase):
             return super().tracking_fault(n, phase, off, est, want)" tests/flight/test_closed_loop.py -k gusted
 mutate drake_mfc/flight/lab/closedloop.py "        peak = max(peak, off)" "        peak = off" tests/flight/test_closed_loop.py -k follow_rule
 mutate drake_mfc/flight/lab/closedloop.py "            if d < PAIR_FRACTION * self.arena.separation.horizontal:      # a pair's latched estimates: too close" "            if False:" tests/flight/test_closed_loop.py -k pair_closer
+# the closed loop at a lab's N (issue 46): the observer, the sizes, the calibration, a drone that leaves,
+# the feed-forward command path, the emulator's lag and drift
+O=tests/env/test_observer.py
+mutate drake_mfc/env/observer.py "    return agents / (agents + prior_agents)" "    return prior_agents / (agents + prior_agents)" $O -k gain_weighs
+mutate drake_mfc/env/observer.py "            self.particles[b, j] = x[b, who].to(self.particles.dtype)" "            pass" $O -k "mixture or equal_share"
+mutate drake_mfc/env/observer.py "        seeds = torch.full((env.batch_size,), -(s.seed + 1), dtype=torch.int64)" "        seeds = torch.full((env.batch_size,), s.seed + 1, dtype=torch.int64)" $O -k open_loop_exactly
+mutate drake_mfc/env/observer.py "        self.particles = dynamics.targets(self.particles, u, self._seeds, env.t, self.space,
+                                          env.scenario.noise.std)" "        self.particles = dynamics.targets(self.particles, u, self._seeds, env.t, self.space)" $O -k open_loop_exactly
+mutate drake_mfc/env/observer.py "            idx = torch.nonzero(flying[b]).flatten() if flying is not None else torch.arange(env.agents)" "            idx = torch.arange(env.agents)" $O -k has_left
+mutate drake_mfc/env/swarm.py "        h = self.histogram() if self.observed_histogram is None else self.observed_histogram" "        h = self.histogram()" $O -k mixture
+mutate drake_mfc/env/resolve.py "    return float(header.get(\"prior_agents\", 0.0) or 0.0)" "    return 0.0" $O -k header_sets
+L=tests/learn/test_calibrate.py
+mutate drake_mfc/learn/calibrate.py "    ok = (gain >= 0).all(axis=1)" "    ok = (gain >= 0).any(axis=1)" $L -k choice
+mutate drake_mfc/learn/ppo.py "        return (episodes_started // self.config.num_envs) % len(self.sizes)" "        return 0" $L -k in_turn
+C=tests/flight/test_closed_loop.py
+mutate drake_mfc/flight/lab/phases.py "    if vbat is None or crit is None or f.rehearse or phase == \"landing\" or not vbat < crit:" "    if vbat is None or crit is None or f.rehearse or phase == \"landing\" or vbat < crit:" $C -k "below_voltage_critical or above_voltage_critical"
+mutate drake_mfc/flight/lab/phases.py "    if now - since < BATTERY_CRITICAL_S:" "    if False:" $C -k open_loop_lands_everyone_for_a_battery
+mutate drake_mfc/flight/lab/closedloop.py "        if stay < need:" "        if False:" $C -k fleet_minimum
+mutate drake_mfc/flight/lab/closedloop.py "        ok_smooth, d_smooth = self.commander.propose(now, smooth, which=self.flying & ~linear)" "        ok_smooth, d_smooth = self.commander.propose(now, smooth, which=~linear)" $C -k lands_alone
+mutate drake_mfc/flight/lab/closedloop.py "        fly = context.get_discrete_state(self._fly).value() > 0.5
+        if fly.all():" "        fly = context.get_discrete_state(self._fly).value() > 0.5
+        if True:" $C -k "lands_alone or fleet_plant_counts"
+mutate drake_mfc/flight/lab/phases.py "    if n in f.left:
+        return None" "    if False:
+        return None" $C -k lands_alone
+mutate drake_mfc/flight/lab/closedloop.py "            straight, _ = go_to_piece(p, v, acc, targets, duration, linear=True)" "            straight, _ = go_to_piece(p, v, acc, targets, duration)" $C -k linear_piece
+mutate drake_mfc/flight/lab/radio.py "int(bool(linear)), x, y, z, 0.0," "0, x, y, z, 0.0," $C -k "linear_piece or falls_back"
+mutate drake_mfc/flight/lab/closedloop.py "        for i in np.flatnonzero(which & (out | (speed > a.v_max) | (accel > a.a_max) | (jump > max_jump))):" "        for i in np.flatnonzero(which & (out | (speed > a.v_max) | (accel > a.a_max))):" $C -k falls_back
+mutate drake_mfc/flight/twin/emulator.py "        self._weak_pos = self._weak_pos + (self.faults.weak * np.asarray(vel)" "        self._weak_pos = self._weak_pos + (np.asarray(vel)" $C -k weak_motor
+mutate drake_mfc/flight/twin/emulator.py "                meas = np.asarray(meas) + self._estimate_bias" "                meas = np.asarray(meas)" $C -k drifting_estimate
 exit $survived

@@ -97,7 +97,8 @@ _NOTICED: dict[str | tuple[str, tuple[str, ...]], bool] = {}
 def open_loop_rules(scenario: Scenario, policy: str) -> list[DecisionRules]:
     """Roll the policy out once on a large swarm (``scenario.open_loop_agents``,
     no avoidance, seed ``-(seed + 1)`` so it shares no numbers with the
-    evaluated episodes) and record its decision rules h_0 .. h_{T-1}."""
+    evaluated episodes) and record its decision rules h_0 .. h_{T-1}. Without the observer: at
+    N = ``open_loop_agents`` its estimate would be this rollout itself (the same particles)."""
     env = SwarmEnv(scenario, agents=scenario.open_loop_agents, avoidance=False)
     ctl = resolve_controller(policy, env, observe=False)
     if not ctl.has_decision_rules:

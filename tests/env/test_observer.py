@@ -67,6 +67,9 @@ def test_infinite_prior_agents_are_the_open_loop_exactly(small):
     a = evaluate(s.replace(prior_agents=math.inf), episodes=3, progress=False).returns
     b = evaluate(s.replace(control="open_loop"), episodes=3, progress=False).returns
     assert (a == b).all()
+    # the open loop's own rollout never runs through the observer, whatever prior_agents says
+    c = evaluate(s.replace(control="open_loop", prior_agents=50.0), episodes=3, progress=False).returns
+    assert (c == b).all()
 
 
 def test_zero_prior_agents_are_the_plain_closed_loop(small):

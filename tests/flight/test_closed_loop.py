@@ -682,3 +682,28 @@ def test_a_drifting_estimate_looks_on_track_while_the_body_walks_away():
     clock.sleep(3.0)
     assert abs(d.estimate[0]) < 0.03                                         # the estimate on its setpoint
     assert d.true_pos[0] < -0.2                                              # the body ~0.3 m the other way
+
+
+def test_the_fleet_plant_counts_only_the_drones_still_flying(tmp_path):
+    """The histogram the policy reads, and the ``flying`` port, latch who is still in the swarm."""
+    import torch
+    from pydrake.systems.analysis import Simulator
+
+    from drake_mfc.flight.lab.closedloop import FleetPlant
+    from drake_mfc.scenario import Scenario
+
+    s = Scenario(task="aggregation", agents=3, steps=2).with_options(c_rep=0.01)
+    x = np.array([[-1.5, -1.5], [1.5, 1.5], [1.6, 1.4]])
+    flying = np.array([True, False, True])
+    plant = FleetPlant(s, 0.4, lambda: x, lambda *a: None, flying=lambda: flying)
+    sim = Simulator(plant)
+    ctx = sim.get_mutable_context()
+    plant.set_positions(ctx, x)
+    plant.GetInputPort("velocities").FixValue(ctx, np.zeros(6))
+    plant.GetInputPort("min_distance").FixValue(ctx, np.array([1.0]))
+    plant.GetInputPort("step_stats").FixValue(ctx, np.zeros(2))
+    assert plant.GetOutputPort("flying").Eval(ctx).tolist() == [1, 1, 1]        # all, before the first latch
+    sim.AdvanceTo(0.4)
+    h = plant.GetOutputPort("histogram").Eval(ctx)
+    want = s.space.histogram(torch.from_numpy(x[[0, 2]][None].copy()))[0].numpy()
+    assert h == pytest.approx(want) and plant.GetOutputPort("flying").Eval(ctx).tolist() == [1, 0, 1]

@@ -253,7 +253,7 @@ def test_train_cli_writes_run_and_errors_cleanly(tmp_path, capsys):
     scn = tmp_path / "agg.yaml"
     scn.write_text("task: aggregation\nagents: 10\nsteps: 20\n")
     args = ["train", str(scn), "--steps", "200", "--train-batch", "100", "--num-envs", "5", "--minibatch", "50",
-            "--hidden", "16,16", "--init", "none", "--quiet", "--out", str(tmp_path / "run")]
+            "--hidden", "16,16", "--init", "none", "--calibrate-episodes", "0", "--quiet", "--out", str(tmp_path / "run")]
     cmd = zygote.command(["-m", "drake_mfc", *args])
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
