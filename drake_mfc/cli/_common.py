@@ -239,3 +239,46 @@ def backend_options(p: argparse.ArgumentParser) -> None:
 DEFAULT_FLIGHT_SCENARIO = "diagrams/moving_gaussian_flight.yaml"
 DEFAULT_ARENA = "flight/arena.yaml"
 DEFAULT_FLEET = "flight/crazyflies.yaml"
+
+
+# -- the prior agents' calibration (drake-mfc calibrate, and train's end) --------------------------
+def swarm_sizes_arg(text: str) -> tuple[int, ...]:
+    from ..learn.config import _sizes
+
+    return _sizes(text)
+
+
+def prior_agents_grid(text: str) -> tuple[float, ...]:
+    import argparse
+    import math
+
+    try:
+        g = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        g = ()
+    if not g or any(not (math.isfinite(x) and x >= 0) for x in g):
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated finite numbers of agents >= 0, "
+                                         "e.g. 0,10,30,100")
+    return tuple(sorted(g))
+
+
+def calibration_options(p, what: str) -> None:
+    from ..learn.calibrate import EPISODES, GRID, SIZES
+
+    p.add_argument("--calibrate-episodes", type=nonneg_int, default=EPISODES, metavar="E",
+                   help=f"{what}episodes per swarm size and candidate (seeded apart from evaluation's; "
+                        f"default: {EPISODES}" + ("; 0: skip the calibration)" if what else ")"))
+    p.add_argument("--calibrate-sizes", type=swarm_sizes_arg, default=SIZES, metavar="N,N,...",
+                   help=f"swarm sizes it must do well at (default: {','.join(map(str, SIZES))})")
+    p.add_argument("--calibrate-grid", type=prior_agents_grid, default=GRID, metavar="N0,N0,...",
+                   help=f"candidate prior agents (default: {','.join(f'{g:g}' for g in GRID)})")
+
+
+def report(cal, path, write: bool, writer) -> None:
+    print(f"prior agents N0 against the {cal.reference}: mean return gain over {cal.episodes} episodes "
+          f"(seeds {cal.seed}..) per swarm size")
+    print(cal.table())
+    print(f"chosen N0 = {cal.prior_agents:g} (the largest smallest gain {min(cal.gain[cal.grid.index(cal.prior_agents)]):+.3f})")
+    if write:
+        writer(path, cal)
+        print(f"wrote prior_agents {cal.prior_agents:g} into {path}")

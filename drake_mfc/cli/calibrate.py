@@ -1,39 +1,7 @@
 """``drake-mfc calibrate``: choose a policy's prior agents N0 by measurement."""
 from __future__ import annotations
 
-from ._common import nonneg_int, positive_int
-
-
-def sizes(text: str) -> tuple[int, ...]:
-    from ..learn.config import _sizes
-
-    return _sizes(text)
-
-
-def grid(text: str) -> tuple[float, ...]:
-    import argparse
-    import math
-
-    try:
-        g = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        g = ()
-    if not g or any(not (math.isfinite(x) and x >= 0) for x in g):
-        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated finite numbers of agents >= 0, "
-                                         "e.g. 0,10,30,100")
-    return tuple(sorted(g))
-
-
-def calibration_options(p, what: str) -> None:
-    from ..learn.calibrate import EPISODES, GRID, SIZES
-
-    p.add_argument("--calibrate-episodes", type=nonneg_int, default=EPISODES, metavar="E",
-                   help=f"{what}episodes per swarm size and candidate (seeded apart from evaluation's; "
-                        f"default: {EPISODES}" + ("; 0: skip the calibration)" if what else ")"))
-    p.add_argument("--calibrate-sizes", type=sizes, default=SIZES, metavar="N,N,...",
-                   help=f"swarm sizes it must do well at (default: {','.join(map(str, SIZES))})")
-    p.add_argument("--calibrate-grid", type=grid, default=GRID, metavar="N0,N0,...",
-                   help=f"candidate prior agents (default: {','.join(f'{g:g}' for g in GRID)})")
+from ._common import calibration_options, report
 
 
 def register(sub) -> None:
@@ -71,13 +39,3 @@ def run(args) -> int:
     report(calibrate(s, args.policy, args.calibrate_sizes, args.calibrate_grid, args.calibrate_episodes,
                      progress=not args.quiet), args.policy, args.write, write_prior_agents)
     return 0
-
-
-def report(cal, path, write: bool, writer) -> None:
-    print(f"prior agents N0 against the {cal.reference}: mean return gain over {cal.episodes} episodes "
-          f"(seeds {cal.seed}..) per swarm size")
-    print(cal.table())
-    print(f"chosen N0 = {cal.prior_agents:g} (the largest smallest gain {min(cal.gain[cal.grid.index(cal.prior_agents)]):+.3f})")
-    if write:
-        writer(path, cal)
-        print(f"wrote prior_agents {cal.prior_agents:g} into {path}")

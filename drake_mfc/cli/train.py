@@ -70,7 +70,7 @@ def register(sub) -> None:
     t.add_argument("--stop-at-score", type=float, metavar="X",
                    help="end the run (writing everything) at the first evaluation whose score is at least X, "
                         "e.g. 0.9 (default: run all --steps)")
-    from .calibrate import calibration_options
+    from ._common import calibration_options
 
     calibration_options(t.add_argument_group("the closed loop's observer (MFC; drake-mfc calibrate)"),
                         "at the end, choose the policy's prior agents N0 by measurement (drake-mfc calibrate): ")
@@ -150,7 +150,7 @@ def run(args) -> int:
     print(f"wrote {out}/policy.safetensors, progress.csv, curve.png, config.yaml, checkpoint.safetensors")
     if cfg.mode == "mfc" and args.calibrate_episodes > 0:
         from ..learn.calibrate import calibrate, write_prior_agents
-        from .calibrate import report
+        from ._common import report
 
         path = out / "policy.safetensors"
         report(calibrate(s, str(path), args.calibrate_sizes, args.calibrate_grid, args.calibrate_episodes,

@@ -18,11 +18,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..core.errors import PolicyError
-from ..scenario import Scenario
+
+if TYPE_CHECKING:                                    # (torch stays out of `drake-mfc --help`)
+    from ..scenario import Scenario
 
 #: the candidates (agents); 0 is the histogram as measured
 GRID = (0.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0)
@@ -62,14 +65,14 @@ class Calibration:
         return "\n".join(rows)
 
 
-def calibrate(scenario: Scenario, policy: str, sizes=SIZES, grid=GRID, episodes: int = EPISODES,
+def calibrate(scenario: "Scenario", policy: str, sizes=SIZES, grid=GRID, episodes: int = EPISODES,
               progress: bool = True) -> Calibration:
     """Measure the gain of every N0 of ``grid`` over the reference at every size and choose N0."""
     from tqdm.auto import tqdm
 
     from ..env.evaluate import evaluate
 
-    sizes, grid = tuple(int(n) for n in sizes), tuple(float(g) for g in grid)
+    sizes, grid = tuple(int(n) for n in sizes), check_grid(grid)
     if not sizes or not grid or episodes < 1:
         raise PolicyError("calibrate: give at least one swarm size, one N0 and one episode")
     base = scenario.replace(policy=policy, seed=CALIBRATION_SEED, control="closed_loop", prior_agents=None)
