@@ -108,9 +108,21 @@ class PolicyFile:
     def mode(self) -> str:
         return self.header["mode"]
 
-    def controller(self, env: SwarmEnv) -> "LearnedPolicy":
-        """This policy as a controller of ``env`` (checked to fit it)."""
-        return LearnedPolicy(env, self)
+    def controller(self, env: SwarmEnv, observe: bool = True) -> Controller:
+        """This policy as a controller of ``env`` (checked to fit it), deciding as evaluation and the
+        diagram make it decide: through the mean-field observer where its prior agents (the scenario's,
+        else the header's) are > 0 (``observe=False``: the network on the measured histogram alone)."""
+        ctl = LearnedPolicy(env, self)
+        if not observe:
+            return ctl
+        from ..env.resolve import prior_agents_of
+
+        n0 = prior_agents_of(env.scenario, ctl)
+        if n0 > 0:
+            from ..env.observer import MeanFieldObserver
+
+            return MeanFieldObserver(env, ctl, n0)
+        return ctl
 
     def trained_task_params(self) -> dict[str, Any] | None:
         """The task parameters the policy was trained with: the header's, else
