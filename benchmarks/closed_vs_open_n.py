@@ -44,7 +44,8 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "benchmarks/results/closed_vs_open_n.md"))
     a = ap.parse_args()
 
-    from drake_mfc.env.resolve import prior_agents_of, resolve_controller
+    from drake_mfc.env.observer import prior_agents_of
+    from drake_mfc.env.resolve import resolve_controller
     from drake_mfc.env.swarm import SwarmEnv
     from drake_mfc.scenario import Scenario
 

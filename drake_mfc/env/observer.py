@@ -41,6 +41,7 @@ import torch
 from ..core import dynamics
 from ..core.errors import PolicyError
 from ..core.rules import DecisionRules, draw_moves
+from ..scenario import Scenario
 from .controllers import Controller
 from .swarm import SwarmEnv
 
@@ -121,3 +122,25 @@ class MeanFieldObserver(Controller):
                                           env.scenario.noise.std)
         self._t = env.t + 1
         return rules
+
+
+def prior_agents_of(scenario: Scenario, ctl: Controller) -> float:
+    """The observer's N0 for ``ctl`` on ``scenario``: the scenario's ``prior_agents`` where
+    set, else a learned MFC policy's header ``prior_agents`` (0 where it has none: the
+    histogram as measured; built-in and user controllers likewise)."""
+    if scenario.prior_agents is not None:
+        if scenario.prior_agents > 0 and not ctl.has_decision_rules:
+            raise PolicyError(f"prior_agents {scenario.prior_agents:g}: controller {ctl.name!r} acts with per-agent "
+                              "moves, which the mean-field observer cannot carry (it needs decision rules); "
+                              "give prior_agents 0 or a policy with decision rules")
+        return scenario.prior_agents
+    header = getattr(getattr(ctl, "policy", None), "header", None) or {}
+    if not ctl.has_decision_rules:
+        return 0.0
+    return float(header.get("prior_agents", 0.0) or 0.0)
+
+
+def observed(env: SwarmEnv, ctl: Controller) -> Controller:
+    """``ctl`` deciding through the observer where its prior agents (:func:`prior_agents_of`) are > 0."""
+    n0 = prior_agents_of(env.scenario, ctl)
+    return MeanFieldObserver(env, ctl, n0) if n0 > 0 else ctl

@@ -34,31 +34,12 @@ def resolve_controller(policy: str, env: SwarmEnv, observe: bool = True) -> Cont
     ``path/to/file.py:Class``, a :class:`Controller` subclass made with ``Class(env)``.
 
     With ``observe``, a controller with decision rules decides from the mean-field
-    observer's estimate where the prior agents N0 (:func:`prior_agents_of`) are > 0
+    observer's estimate where the prior agents N0 (:func:`.observer.prior_agents_of`) are > 0
     (:class:`~drake_mfc.env.observer.MeanFieldObserver`)."""
+    from .observer import observed
+
     ctl = _resolve(policy, env)
-    n0 = prior_agents_of(env.scenario, ctl) if observe else 0.0
-    if n0 > 0:
-        from .observer import MeanFieldObserver
-
-        return MeanFieldObserver(env, ctl, n0)
-    return ctl
-
-
-def prior_agents_of(scenario: Scenario, ctl: Controller) -> float:
-    """The observer's N0 for ``ctl`` on ``scenario``: the scenario's ``prior_agents`` where
-    set, else a learned MFC policy's header ``prior_agents`` (0 where it has none: the
-    histogram as measured; built-in and user controllers likewise)."""
-    if scenario.prior_agents is not None:
-        if scenario.prior_agents > 0 and not ctl.has_decision_rules:
-            raise PolicyError(f"prior_agents {scenario.prior_agents:g}: controller {ctl.name!r} acts with per-agent "
-                              "moves, which the mean-field observer cannot carry (it needs decision rules); "
-                              "give prior_agents 0 or a policy with decision rules")
-        return scenario.prior_agents
-    header = getattr(getattr(ctl, "policy", None), "header", None) or {}
-    if not ctl.has_decision_rules:
-        return 0.0
-    return float(header.get("prior_agents", 0.0) or 0.0)
+    return observed(env, ctl) if observe else ctl
 
 
 def _resolve(policy: str, env: SwarmEnv) -> Controller:

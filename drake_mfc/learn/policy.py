@@ -115,14 +115,9 @@ class PolicyFile:
         ctl = LearnedPolicy(env, self)
         if not observe:
             return ctl
-        from ..env.resolve import prior_agents_of
+        from ..env.observer import observed
 
-        n0 = prior_agents_of(env.scenario, ctl)
-        if n0 > 0:
-            from ..env.observer import MeanFieldObserver
-
-            return MeanFieldObserver(env, ctl, n0)
-        return ctl
+        return observed(env, ctl)
 
     def trained_task_params(self) -> dict[str, Any] | None:
         """The task parameters the policy was trained with: the header's, else

@@ -520,11 +520,11 @@ class ClosedLoop:
         return x
 
     def _command(self, t_swarm: float, x: np.ndarray, v: np.ndarray) -> None:
-        """The round's commands: with :attr:`feed_forward`, a linear go_to from each drone's setpoint to
-        where the potential field carries it from its latched estimate in the piece's duration (what
-        the diagram's plant flies from the latched positions: the setpoint moves with the field at once,
-        not through a piece that starts where the last one left it and ends at rest; a drone behind or
-        off its setpoint is re-aimed from where it is); where that is refused (a change of velocity over a_max x a round,
+        """The round's commands: with :attr:`feed_forward`, a linear go_to from each drone's setpoint at
+        the potential field's velocity at its latched position over the piece's duration (what the
+        diagram's plant flies from the latched positions: the setpoint moves with the field at once, not
+        through a piece that starts where the last one left it and ends at rest); a drone more than
+        the tracking tolerance off its setpoint (a gust) is re-aimed from where it is; where that is refused (a change of velocity over a_max x a round,
         a bound, a pair) and for firmware without the linear go_to (protocol < 8), the smooth go_to to
         where the field carries the drone in ``TARGET_LEAD`` of the piece."""
         a, sp, N = self.arena, self.scenario.space, len(self.names)
@@ -538,7 +538,14 @@ class ClosedLoop:
             vel = np.zeros((N, 3))
             vel[:, :2] = v * (a.metres_per_unit / self.spu)          # swarm units per swarm time -> m/s
             box = a.to_arena(np.stack((lo, hi)))
-            straight = a.to_arena(x) + vel * GO_TO_DURATION_S       # at the flight's altitude
+            # from the setpoint the drone tracks (its controller takes up a lag of a few millimetres,
+            # or a weak motor's, as in the open loop); a drone off it by more than the tolerance (a gust)
+            # is re-aimed from where it is
+            base = self.commander.setpoint(now)
+            off = np.array([n in getattr(self.f, "straying", {}) for n in self.names], dtype=bool)
+            base[off] = a.to_arena(x)[off]
+            base[:, 2] = a.altitude
+            straight = base + vel * GO_TO_DURATION_S
             straight[:, :2] = np.clip(straight[:, :2], box[:, :2].min(axis=0), box[:, :2].max(axis=0))
             linear, duration = self.commander.propose(now, straight, durations=(GO_TO_DURATION_S,),
                                                       which=self.flying & self.feed_forward, linear=self.feed_forward,
