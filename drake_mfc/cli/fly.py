@@ -232,14 +232,16 @@ def _set_up_and_fly(args, s, seed, plan, fleet, arena, toc, timeout, mocap, emu,
             "flown_return": record.flown_return, "diagram_return": predicted, "rounds": len(record.measured),
             "decision_latency_ms": lat, "pose_age_ms_max": 1000 * max(record.pose_age, default=0.0),
             "rounds_late": record.late, "commands_sent": int(sum(record.accepted)),
+            "commands_linear": int(sum(record.linear)), "prior_agents": record.prior_agents, "left": record.left,
             "commands_refused": record.refused, "closest_pair_m": record.closest, "separation_required_m": req,
             "radios": _radio_load(fleet, arena, record),
             "tracking_error_max_m": {n: float(e[:, 1].max()) if len(e) else None for n, e in record.tracking.items()}}
         print(f"closed loop: flown return {record.flown_return:.3f} (the diagram predicts {predicted:.3f} at "
               f"N = {s.agents}); decision latency median {lat.get('median_ms', 0):.1f} ms, 99th percentile "
               f"{lat.get('p99_ms', 0):.1f} ms, worst {lat.get('worst_ms', 0):.1f} ms; {len(record.late)} round(s) "
-              f"late; {int(sum(record.accepted))} commands sent, {len(record.refused)} refused; closest pair "
-              f"{record.closest:.3f} m (separation {req:g} m)")
+              f"late; {int(sum(record.accepted))} commands sent ({int(sum(record.linear))} linear), "
+              f"{len(record.refused)} refused; closest pair {record.closest:.3f} m (separation {req:g} m)"
+              + "".join(f"; {e['drone']} left at {e['t']:.1f} s ({e['why']}), {e['flying']} flew on" for e in record.left))
     if flight is not None and any(len(v) for v in flight.samples.values()):
         doc["flight"]["flown"] = _write_flown(args, s, seed, plan, flight, record, events)
     if rc == 0 and flight is not None and flight.landed is not True:

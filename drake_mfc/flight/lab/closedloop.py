@@ -190,7 +190,7 @@ class Commander:
         durations = durations or (GO_TO_DURATION_S, 2 * GO_TO_DURATION_S)
         pending = np.ones(N, bool) if which is None else np.asarray(which, bool).copy()
         accepted, chosen, why = np.zeros(N, bool), np.zeros(N), {}
-        for D in durations:
+        for D in durations if pending.any() else ():          # nothing to check: no paths computed
             ok, w = self._check(t, targets, float(D), pending, linear=linear)
             accepted |= ok
             chosen[ok] = D
@@ -400,6 +400,8 @@ class ClosedLoopRecord:
     accepted: list = field(default_factory=list)   # per round: commands sent
     flying: list = field(default_factory=list)     # per round: [N] 1 for a drone still in the swarm, 0 if it left
     linear: list = field(default_factory=list)     # per round: commands sent as the linear go_to (feed-forward)
+    #: the mean-field observer's N0 the policy decided with (0: the histogram as measured)
+    prior_agents: float = 0.0
     #: the drones that left and landed alone: {"t": s from the loop's start, "drone", "why", "flying": how many flew on}
     left: list = field(default_factory=list)
     positions: np.ndarray | None = None            # [T+1, N, D] at the epochs (the diagram's logger)
@@ -439,7 +441,7 @@ class ClosedLoopRecord:
                 "rewards": None if self.rewards is None else self.rewards.tolist(),
                 "flown_return": self.flown_return, "latency": self.latency_stats(),
                 "late": self.late, "refused": self.refused, "commands_sent": int(sum(self.accepted)),
-                "linear_sent": int(sum(self.linear)),
+                "linear_sent": int(sum(self.linear)), "prior_agents": self.prior_agents,
                 "closest_m": self.closest, "scenario": self.scenario,
                 **({"flying": self.flying, "left": self.left} if self.left else {})}
 
@@ -474,6 +476,8 @@ class ClosedLoop:
         self._stop_at: dict[str, float] = {}
         self.plant = FleetPlant(scenario, self.period, self._measure, self._command, flying=lambda: self.flying.copy())
         self.sd = build_diagram(scenario, plant=self.plant)
+        ctl = self.sd.systems.get("policy_controller")
+        self.record.prior_agents = float(getattr(getattr(ctl, "controller", None), "prior_agents", 0.0))
         self.commander: Commander | None = None
         self._t_latch = 0.0
         self.t_loop_end: float | None = None
