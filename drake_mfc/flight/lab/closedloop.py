@@ -58,6 +58,11 @@ COMMAND_PERIOD_S = 0.2
 #: N = 10 where 0.8 s with 0.4 s did 3.9, and formation 0.6 above it (0.5 below); 0.3 s fell
 #: 9 behind (three flights each, benchmarks/closed_loop.py's twin)
 GO_TO_DURATION_S = 0.5
+#: seconds each linear go_to piece lasts (it is replaced every round; where the host stops or is late,
+#: the drone holds at its end): a round and a half, so its checked path (the field's velocity for this
+#: long) stays as short as the smooth piece's (a 0.5-s piece checked twice as long a path at 100 drones
+#: and refused 1,689 of 12,000 commands where the smooth one refused 44)
+LINEAR_DURATION_S = 0.3
 #: the go_to target: where the potential field carries the drone in this fraction of the piece
 #: (with the piece's own blend the drone then flies the field's velocity)
 TARGET_LEAD = 0.5
@@ -525,7 +530,7 @@ class ClosedLoop:
 
     def _command(self, t_swarm: float, x: np.ndarray, v: np.ndarray) -> None:
         """The round's commands: with :attr:`feed_forward`, a linear go_to from each drone's setpoint at
-        the potential field's velocity at its latched position over the piece's duration (what the
+        the potential field's velocity at its latched position for :data:`LINEAR_DURATION_S` (what the
         diagram's plant flies from the latched positions: the setpoint moves with the field at once, not
         through a piece that starts where the last one left it and ends at rest); a drone more than
         the tracking tolerance off its setpoint (a gust) is re-aimed from where it is; where that is refused (a change of velocity over a_max x a round,
@@ -549,9 +554,17 @@ class ClosedLoop:
             off = np.array([n in getattr(self.f, "straying", {}) for n in self.names], dtype=bool)
             base[off] = a.to_arena(x)[off]
             base[:, 2] = a.altitude
-            straight = base + vel * GO_TO_DURATION_S
+            # the setpoint's velocity changes by at most a_max x a round (the check's limit, with a margin):
+            # where the field swings faster (a dense swarm's repulsion) the setpoint follows it at a_max
+            # instead of the command falling back to a smooth piece that brakes from its motion
+            now_v = self.commander.setpoint(now, 1)
+            step = vel - now_v
+            room = 0.95 * a.a_max * COMMAND_PERIOD_S
+            norm = np.linalg.norm(step, axis=1, keepdims=True)
+            vel = now_v + step * np.minimum(1.0, room / np.maximum(norm, 1e-12))
+            straight = base + vel * LINEAR_DURATION_S
             straight[:, :2] = np.clip(straight[:, :2], box[:, :2].min(axis=0), box[:, :2].max(axis=0))
-            linear, duration = self.commander.propose(now, straight, durations=(GO_TO_DURATION_S,),
+            linear, duration = self.commander.propose(now, straight, durations=(LINEAR_DURATION_S,),
                                                       which=self.flying & self.feed_forward, linear=self.feed_forward,
                                                       record=False)
             targets[linear] = straight[linear]
@@ -645,7 +658,7 @@ class ClosedLoop:
             d, a, b = self.closest_pair
             if d < PAIR_FRACTION * self.arena.separation.horizontal:      # a pair's latched estimates: too close
                 req = self.arena.separation.horizontal
-                why = f"m (separation {req:g} m on the ellipsoid; landing below {PAIR_FRACTION:g} of it)"
+                why = f"(separation {req:g} m on the ellipsoid; landing below {PAIR_FRACTION:g} of it)"
                 raise _Fault({a: f"came {d:.3f} m from {b} {why}", b: f"came {d:.3f} m from {a} {why}"})
             wait = due - f.clock.monotonic()
             if wait <= 0:
