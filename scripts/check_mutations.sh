@@ -309,7 +309,8 @@ mutate drake_mfc/env/observer.py "        self.particles = dynamics.targets(self
                                           env.scenario.noise.std)" "        self.particles = dynamics.targets(self.particles, u, self._seeds, env.t, self.space)" $O -k open_loop_exactly
 mutate drake_mfc/env/observer.py "            idx = torch.nonzero(flying[b]).flatten() if flying is not None else torch.arange(env.agents)" "            idx = torch.arange(env.agents)" $O -k has_left
 mutate drake_mfc/env/swarm.py "        h = self.histogram() if self.observed_histogram is None else self.observed_histogram" "        h = self.histogram()" $O -k mixture
-mutate drake_mfc/env/resolve.py "    return float(header.get(\"prior_agents\", 0.0) or 0.0)" "    return 0.0" $O -k header_sets
+mutate drake_mfc/env/observer.py "    return float(header.get(\"prior_agents\", 0.0) or 0.0)" "    return 0.0" $O -k header_sets
+mutate drake_mfc/flight/lab/closedloop.py "            vel = now_v + step * np.minimum(1.0, room / np.maximum(norm, 1e-12))" "            pass" $C -k "linear_setpoint_follows"
 L=tests/learn/test_calibrate.py
 mutate drake_mfc/learn/calibrate.py "    ok = (gain >= 0).all(axis=1)" "    ok = (gain >= 0).any(axis=1)" $L -k choice
 mutate drake_mfc/learn/ppo.py "        return (episodes_started // self.config.num_envs) % len(self.sizes)" "        return 0" $L -k in_turn

@@ -707,3 +707,32 @@ def test_the_fleet_plant_counts_only_the_drones_still_flying(tmp_path):
     h = plant.GetOutputPort("histogram").Eval(ctx)
     want = s.space.histogram(torch.from_numpy(x[[0, 2]][None].copy()))[0].numpy()
     assert h == pytest.approx(want) and plant.GetOutputPort("flying").Eval(ctx).tolist() == [1, 0, 1]
+
+
+def test_the_linear_setpoint_follows_a_fast_field_at_a_max():
+    """A hovering drone whose field asks for 1 m/s at once: the linear command goes out at the velocity a_max
+    allows in a round (0.95 x a_max x the round), not refused into a smooth piece that brakes from its motion."""
+    from types import SimpleNamespace
+
+    from drake_mfc.flight.lab.closedloop import (COMMAND_PERIOD_S, LINEAR_DURATION_S, ClosedLoop, ClosedLoopRecord,
+                                                 Commander)
+    from drake_mfc.scenario import Scenario
+
+    sent = []
+    link = SimpleNamespace(go_to=lambda target, duration, linear=False: sent.append((target, duration, linear)))
+    clock = SimpleNamespace(monotonic=lambda: 10.0)
+    names = ["a", "b"]
+    start = np.array([[-1.0, 0.0, 1.0], [1.0, 0.0, 1.0]])
+    loop = SimpleNamespace(arena=FAST, scenario=Scenario(task="aggregation", agents=2), names=names,
+                           spu=FAST.seconds_per_unit, f=SimpleNamespace(clock=clock, links={"a": link, "b": link},
+                                                                        straying={}),
+                           commander=Commander(names, FAST, start, 10.0), feed_forward=np.array([True, True]),
+                           flying=np.array([True, True]), record=ClosedLoopRecord(0.4, 0), _t_latch=10.0)
+    x = FAST.to_swarm(start)
+    v = np.array([[1.0, 0.0], [0.0, 0.0]]) * FAST.seconds_per_unit / FAST.metres_per_unit     # 1 m/s, and still
+    ClosedLoop._command(loop, 0.0, x, v)
+    (ta, da, la), (tb, db, lb) = sent
+    room = 0.95 * FAST.a_max * COMMAND_PERIOD_S
+    assert la and lb and da == LINEAR_DURATION_S
+    assert ta == pytest.approx(start[0] + [room * LINEAR_DURATION_S, 0, 0], abs=1e-9)
+    assert tb == pytest.approx(start[1], abs=1e-9)
