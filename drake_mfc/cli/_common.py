@@ -278,7 +278,7 @@ def report(cal, path, write: bool, writer) -> None:
     print(f"prior agents N0 against the {cal.reference}: mean return gain over {cal.episodes} episodes "
           f"(seeds {cal.seed}..) per swarm size")
     print(cal.table())
-    print(f"chosen N0 = {cal.prior_agents:g} (the largest smallest gain {min(cal.gain[cal.grid.index(cal.prior_agents)]):+.3f})")
+    print(f"chosen N0 = {cal.prior_agents:g} (its smallest gain {min(cal.gain[cal.grid.index(cal.prior_agents)]):+.3f})")
     if write:
         writer(path, cal)
         print(f"wrote prior_agents {cal.prior_agents:g} into {path}")

@@ -10,7 +10,9 @@ def register(sub) -> None:
                        description="Fly the policy closed loop with the mean-field observer for every candidate N0 "
                                    "and every swarm size, against the open loop (tasks with a deterministic "
                                    "mean-field limit) or the plain closed loop (N0 = 0), on the same calibration "
-                                   "episodes; choose the N0 whose smallest gain across the sizes is largest, and "
+                                   "episodes; choose, among the N0 never worse than the reference at any size, the one "
+                                   "with the largest mean gain relative to the reference's return (where none "
+                                   "is, the largest smallest gain), and "
                                    "with --write put it into the policy file's header (prior_agents; how it was "
                                    "chosen: observer). drake-mfc train does this at its end (docs/training.md, "
                                    "\"The fleet's N\").")

@@ -92,30 +92,27 @@ def preset_settings(name: str, task: str, mode: str = "mfc") -> dict:
     return dict(_MARL.get(task, {"lr": 3e-4}))
 
 
-def _widths(text: str) -> tuple[int, ...]:
-    """argparse type of ``--hidden``: comma-separated layer widths."""
+def positive_ints(text: str, what: str, example: str) -> tuple[int, ...]:
+    """An argparse type's work: ``text`` as comma-separated integers >= 1 (``what`` they are)."""
     import argparse
 
     try:
-        w = tuple(int(x) for x in text.split(","))
+        v = tuple(int(x) for x in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated layer widths, e.g. 256,256") from None
-    if not w or min(w) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: layer widths must be >= 1")
-    return w
+        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated {what}, e.g. {example}") from None
+    if not v or min(v) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: {what} must be >= 1")
+    return v
+
+
+def _widths(text: str) -> tuple[int, ...]:
+    """argparse type of ``--hidden``: comma-separated layer widths."""
+    return positive_ints(text, "layer widths", "256,256")
 
 
 def _sizes(text: str) -> tuple[int, ...]:
-    """argparse type of ``--swarm-sizes``: comma-separated swarm sizes."""
-    import argparse
-
-    try:
-        n = tuple(int(x) for x in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give comma-separated swarm sizes, e.g. 5,10,20,50,300") from None
-    if not n or min(n) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: swarm sizes must be >= 1")
-    return n
+    """argparse type of ``--swarm-sizes`` (and ``--calibrate-sizes``): comma-separated swarm sizes."""
+    return positive_ints(text, "swarm sizes", "5,10,20,50,300")
 
 
 SWARM_SIZES = Kind(lambda v: v is None or (isinstance(v, (tuple, list)) and bool(v)

@@ -123,6 +123,8 @@ class Commander:
         #: every drone's accepted pieces in order: (sent at, duration, coefficients [3, 8]), and when each was sent
         self.pieces = [[(self.t0[i], 0.0, self.coeffs[i].copy())] for i in range(N)]
         self._sent_at = [[self.t0[i]] for i in range(N)]
+        #: the last propose's refusals, recorded or not: drone index -> why
+        self.last_refused: dict[int, str] = {}
 
     def as_polys(self, t_start: float, t_end: float) -> dict[str, PiecewisePoly]:
         """Each drone's setpoint from ``t_start`` to ``t_end`` (host times) as the pieces it flew:
@@ -600,7 +602,7 @@ class ClosedLoop:
             raise _Fault({n: f"{why}: it must land, and its descent was refused ({refused}): everyone lands"})
         f.links[n].land(a.landing.height, duration)
         self.flying[i] = False
-        f.left[n] = f.fl.left[n] = why
+        f.fl.left[n] = why
         self.record.left.append({"t": now - self.commander.t_begin, "drone": n, "why": why, "flying": stay})
         self._stop_at[n] = now + duration + LANDING_SETTLE
         f.log(f"closed loop: {n} leaves the swarm ({why}): it lands alone, its descent checked against the others; "

@@ -155,9 +155,6 @@ class Flight:
     mixed_radios: set = field(default_factory=set)
     #: per drone, the host time its battery first read below voltage_critical in this stretch
     low_since: dict = field(default_factory=dict)
-    #: the drones that left the flight and landed alone (closed loop): name -> why; the watch
-    #: judges them no more, the landing observes them with the others
-    left: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.names = [n for n in self.plan.names if n in self.links]
@@ -192,6 +189,12 @@ class Flight:
             t[n] = self.clock.monotonic()
         self.log(f"{what}: {names_text(names)}")
         return t
+
+    @property
+    def left(self) -> dict[str, str]:
+        """The drones that left the flight and landed alone (closed loop; the flight log's): the watch
+        judges them no more, the landing observes them with the others."""
+        return self.fl.left
 
     @property
     def airborne(self) -> list[str]:

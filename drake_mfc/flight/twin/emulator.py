@@ -632,8 +632,7 @@ class EmulatedCrazyflie:
             # motion-capture stream's latency the controller's answer to that lag ran away)
             self.estimate = self.estimate + (self.true_pos - body_before)
             meas = self._measurement(now)
-            after = self.faults.estimate_drift_after
-            if after is not None and self._traj_started is not None and now - self._traj_started >= after:
+            if self._fault_due(self.faults.estimate_drift_after, now):
                 self._estimate_bias = self._estimate_bias + np.array([self.faults.estimate_drift_speed, 0, 0]) * dt
             if meas is not None:
                 meas = np.asarray(meas) + self._estimate_bias
@@ -648,10 +647,8 @@ class EmulatedCrazyflie:
     def _weakened(self, target: np.ndarray, vel: np.ndarray, now: float, dt: float) -> np.ndarray:
         """Where the body flies: ``target``, or (a weak motor, :attr:`Faults.weak_after`) a point moving at
         ``weak`` of the setpoint's velocity ``vel`` and closing on ``target`` with :data:`WEAK_CATCHUP_S`."""
-        after = self.faults.weak_after
-        if after is None or self._traj_started is None or now - self._traj_started < after:
-            if self._weak_pos is None:
-                return target
+        if self._weak_pos is None and not self._fault_due(self.faults.weak_after, now):
+            return target
         if self._weak_pos is None:
             self._weak_pos = np.asarray(target, dtype=float).copy()
             self.record("weak motor", fraction=self.faults.weak)
@@ -663,15 +660,16 @@ class EmulatedCrazyflie:
         """``pm.vbat``: the cell's voltage, 0.35 V lower under the motors' load; after
         :attr:`Faults.battery_after` it reads ``battery_low`` in the air."""
         sag = SAG_V if self.flying else 0.0
-        after = self.faults.battery_after
-        if after is not None and self._traj_started is not None and now - self._traj_started >= after:
-            if not self._battery_failed:
-                self._battery_failed = True
-                self.record("battery failing", volts=self.faults.battery_low)
-            return float(self.faults.battery_low + SAG_V - sag)
+        if not self._battery_failed and self._fault_due(self.faults.battery_after, now):
+            self._battery_failed = True
+            self.record("battery failing", volts=self.faults.battery_low)
         if self._battery_failed:
             return float(self.faults.battery_low + SAG_V - sag)
         return float(self.faults.battery - sag)
+
+    def _fault_due(self, after: float | None, now: float) -> bool:
+        """Whether a fault set ``after`` seconds past the first high-level command in the air is due."""
+        return after is not None and self._traj_started is not None and now - self._traj_started >= after
 
     def _maybe_pushed(self, now: float, dt: float) -> None:
         """A gust (:attr:`Faults.push_after`): the body pushed off its setpoint at once, then flown back."""
